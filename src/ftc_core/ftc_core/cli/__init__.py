@@ -1,0 +1,1 @@
+"""Console entry points of ftc_core (ftc-sim, ftc-calibrate, ftc-design, ...)."""

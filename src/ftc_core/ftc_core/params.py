@@ -1,0 +1,333 @@
+"""The parameter schema and the ROS 2 parameter-file loader.
+
+One table (`SCHEMA`) says, for every parameter of every node, its type, default, range and whether
+it may change while running. The rclpy nodes declare their parameters from it (with descriptors),
+and the offline tools load the same ``ros__parameters`` YAML file through `load_parameter_file`,
+so a preset means the same thing online and offline.
+
+File layout (ROS 2 form)::
+
+    /**:            # shared by every node
+      ros__parameters: {dt: 0.001, order: 3, ...}
+    observer:
+      ros__parameters: {kappa: [...], ...}
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+SHARED = "/**"
+NODES = ("plant_sim", "observer", "diagnoser", "controller")
+# Sections a parameter file may hold besides the loop nodes (tools with parameters of their own).
+TOOL_SECTIONS = ("recorder", "player")
+
+N = "n"        # array of length order
+N1 = "n+1"     # array of length order + 1
+
+
+class ParameterError(ValueError):
+    """A parameter file or value is invalid. The message names the key and the reason."""
+
+
+@dataclass(frozen=True)
+class Param:
+    name: str
+    type: str                      # 'double', 'integer', 'bool', 'string', 'double_array'
+    default: Any
+    description: str
+    min: float | None = None       # inclusive bounds; for arrays, bounds of every entry
+    max: float | None = None
+    length: str | None = None      # N, N1 or None (free) for arrays
+    choices: tuple[str, ...] = ()  # for strings
+    read_only: bool = True         # False: may be changed at run time with `ros2 param set`
+    positive: bool = False         # strictly > 0 (every entry, for arrays)
+
+
+def _p(*args, **kw) -> Param:
+    return Param(*args, **kw)
+
+
+PI_2 = math.pi / 2
+
+# --- shared by all nodes (the /** section) -------------------------------------------------------
+_SHARED = [
+    _p("dt", "double", 1e-3, "sampling period of the loop [s]; every node steps at t_k = k dt", positive=True, max=0.1),
+    _p("order", "integer", 3, "system order n of (1)", min=1, max=10),
+    _p("lockstep", "bool", True, "lockstep (deterministic) or realtime loop"),
+    _p("duration", "double", 40.0, "scenario length [s]; the plant stops after duration/dt steps", positive=True),
+    _p("ftc_enabled", "bool", True, "switch observer (44) and controller (51) when the fault flag rises"),
+    _p("gamma0", "double", 1.0, "output filter constant gamma_0 of (6)", positive=True),
+    _p("l", "double", 1.0, "observer high gain l of (9)", min=1.0),
+    _p("kappa", "double_array", [16.7, 4.9, 2.8, 0.15], "observer gains kappa_0..kappa_n of (9)", length=N1, positive=True),
+    _p("theta_max", "double", 1.1, "bound theta_max of the gain perturbations used in (25), (30)", positive=True),
+    _p("faulty_l", "double", -1.0, "high gain l_c of (44); -1 keeps l", min=-1.0),
+    _p("faulty_kappa", "double_array", [], "gains kappa_c of (44); empty keeps kappa", length=None, positive=True),
+    _p("state_bound", "double", 1e6, "divergence guard: |state| beyond this stops the node", positive=True),
+]
+
+_PLANT = [
+    _p("model", "string", "one_link_robot", "plant model of (1)", choices=("one_link_robot",)),
+    _p("inertia", "double", 1.0, "one-link robot T [kg m^2] of (52)", positive=True),
+    _p("friction", "double", 0.1, "one-link robot R [N m s/rad] of (52)", min=0.0),
+    _p("gravity", "double", 10.0, "one-link robot E of (52)"),
+    _p("inductance", "double", 1.0, "one-link robot W [H] of (52)", positive=True),
+    _p("resistance", "double", 1.0, "one-link robot Q [Ohm] of (52)", min=0.0),
+    _p("back_emf", "double", 0.2, "one-link robot K_m [N m/A] of (52)", min=0.0),
+    _p("initial_state", "double_array", [2.0, -0.2, 0.3], "x(0) of the plant", length=N),
+    _p("noise_amplitude", "double", 0.5, "measurement noise d_sigma0(t) = a sin(w t + phase) on y", min=0.0),
+    _p("noise_frequency", "double", 500.0, "measurement noise frequency w [rad/s]", min=0.0),
+    _p("noise_phase", "double", 0.0, "measurement noise phase [rad]"),
+    _p("disturbance_amplitude", "double_array", [1.0, 1.0, 0.5], "d_sigma_i(t) amplitudes", length=N, min=0.0),
+    _p("disturbance_frequency", "double_array", [500.0, 450.0, 450.0], "d_sigma_i(t) frequencies [rad/s]", length=N, min=0.0),
+    _p("disturbance_phase", "double_array", [PI_2, 0.0, 0.0], "d_sigma_i(t) phases [rad] (pi/2: cosine)", length=N),
+    _p("fault_enabled", "bool", True, "inject the fault (3)"),
+    _p("fault_time", "double", 20.0, "fault time t_x of (3) [s]", min=0.0),
+    _p("fault_bias", "double", 5.0, "fault eta = bias + amplitude sin(x1 + ... + xn)"),
+    _p("fault_amplitude", "double", 0.3, "fault eta = bias + amplitude sin(x1 + ... + xn)"),
+    _p("command_timeout", "double", 0.05, "realtime: a command older than this is replaced by safe_command [s]", positive=True),
+    _p("safe_command", "double", 0.0, "command applied when the controller's command is stale"),
+]
+
+_OBSERVER = [
+    _p("initial_filter", "double", 0.0, "x_0(0) of the output filter (6)"),
+    _p("initial_estimate", "double_array", [0.5, 0.5, -0.2, 0.3], "xhat_0(0)..xhat_n(0)", length=N1),
+    _p("theta_amplitude", "double_array", [0.1, 0.1, 0.05], "gain perturbation theta_i(t) = 1 + a sin(w t + phase)", length=N, min=0.0, max=0.99),
+    _p("theta_frequency", "double_array", [1.0, 1.0, 1.0], "theta_i(t) frequencies [rad/s]", length=N, min=0.0),
+    _p("theta_phase", "double_array", [PI_2, 0.0, PI_2], "theta_i(t) phases [rad]", length=N),
+    _p("lambda_1", "double_array", [1.5, 1.5, 1.5], "weight law rates lambda_1i of (18)", length=N, positive=True),
+    _p("lambda_2", "double_array", [3.0, 3.0, 3.0], "weight law gains lambda_2i of (18)", length=N),
+    _p("lambda_3", "double_array", [0.5, 0.5, 0.5, 0.5], "d-hat law rates lambda_3i of (12)", length=N1, positive=True),
+    _p("lambda_4", "double_array", [10.0, 10.0, 10.0, 10.0], "d-hat law leakages lambda_4i of (12)", length=N1, positive=True),
+    _p("chi_1", "double", 0.01, "fault-network law rate chi_1 of (48)", positive=True),
+    _p("chi_2", "double", 1000.0, "fault-network law gain chi_2 of (48)"),
+    _p("rbf_centers", "double_array", [4.0, 3.0, 2.0, 1.0, 0.0, -1.0, -2.0, -3.0, -4.0, -5.0],
+       "Gaussian centres c_m (every network uses (c_m, ..., c_m))", length=None),
+    _p("rbf_width", "double_array", [0.1, 0.1, 0.1], "Gaussian denominators of phi_1..phi_n", length=N, positive=True),
+    _p("fault_rbf_width", "double", 3.0, "Gaussian denominator of the fault network psi of (48)", positive=True),
+]
+
+_DIAGNOSER = [
+    _p("window", "double", 1.0, "evaluation window T of (40) [s]", positive=True, read_only=False),
+    _p("max_window", "double", 10.0, "longest window that can be set at run time [s]", positive=True),
+    _p("arm_time", "double", 5.0, "decision logic armed from this time [s]", min=0.0, read_only=False),
+    _p("threshold", "double", 0.04, "P_th: fault when P > P_th", positive=True, read_only=False),
+    _p("raw_threshold", "double", 0.04, "threshold of the comparison detector on y - xhat_1", positive=True, read_only=False),
+]
+
+_CONTROLLER = [
+    _p("rho", "double_array", [1.05, 0.4, 55.0, 0.1], "design constants rho_0..rho_n of (21), (25), (30)", length=N1, positive=True),
+    _p("dsc_lambda", "double_array", [0.25, 0.15, 0.075], "first-order filter constants lambda_1..lambda_n of (16)", length=N, positive=True),
+    _p("faulty_rho", "double_array", [], "rho_c of (49)-(51); empty keeps rho", length=None, positive=True),
+    _p("faulty_dsc_lambda", "double_array", [], "lambda_c of the FTC filters; empty keeps dsc_lambda", length=None, positive=True),
+    _p("command_bound", "double", 1e6, "divergence guard on |u|", positive=True),
+    _p("input_timeout", "double", 0.1, "realtime: estimate older than this (wall clock) gives the safe command [s]", positive=True),
+    _p("safe_command", "double", 0.0, "command published while the estimate is stale"),
+]
+
+SCHEMA: dict[str, list[Param]] = {
+    SHARED: _SHARED,
+    "plant_sim": _PLANT,
+    "observer": _OBSERVER,
+    "diagnoser": _DIAGNOSER,
+    "controller": _CONTROLLER,
+}
+
+# Which shared parameters each node uses (the others are ignored by it, not errors).
+SHARED_USE = {
+    "plant_sim": ("dt", "order", "lockstep", "duration", "state_bound"),
+    "observer": ("dt", "order", "lockstep", "ftc_enabled", "gamma0", "l", "kappa", "faulty_l", "faulty_kappa", "state_bound"),
+    "diagnoser": ("dt", "order", "lockstep"),
+    "controller": ("dt", "order", "lockstep", "ftc_enabled", "gamma0", "l", "kappa", "theta_max", "faulty_l",
+                   "faulty_kappa", "state_bound"),
+}
+
+
+def node_params(node: str) -> list[Param]:
+    """Every parameter a node declares: its shared ones first, then its own."""
+    shared = {p.name: p for p in _SHARED}
+    return [shared[name] for name in SHARED_USE[node]] + SCHEMA[node]
+
+
+def _expected_length(param: Param, order: int) -> int | None:
+    return {N: order, N1: order + 1}.get(param.length)
+
+
+def check_value(param: Param, value: Any, order: int, where: str = "") -> Any:
+    """Check one value against its schema entry; return it normalised (floats, lists); raise ParameterError."""
+    key = f"{where}{param.name}"
+
+    def fail(reason: str):
+        raise ParameterError(f"parameter '{key}': {reason}")
+
+    def number(v, label=""):
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            fail(f"{label}expected a number, got {v!r}")
+        if param.type in ("double", "double_array") and isinstance(v, int):
+            fail(f"{label}expected a double, got the integer {v!r} (write {v}.0)")
+        v = float(v) if param.type != "integer" else int(v)
+        if not math.isfinite(v):
+            fail(f"{label}must be finite, got {v!r}")
+        if param.positive and v <= 0:
+            fail(f"{label}must be > 0, got {v!r}")
+        if param.min is not None and v < param.min:
+            fail(f"{label}must be >= {param.min}, got {v!r}")
+        if param.max is not None and v > param.max:
+            fail(f"{label}must be <= {param.max}, got {v!r}")
+        return v
+
+    if param.type == "bool":
+        if not isinstance(value, bool):
+            fail(f"expected true or false, got {value!r}")
+        return value
+    if param.type == "string":
+        if not isinstance(value, str):
+            fail(f"expected a string, got {value!r}")
+        if param.choices and value not in param.choices:
+            fail(f"must be one of {', '.join(param.choices)}, got {value!r}")
+        return value
+    if param.type == "integer":
+        if isinstance(value, bool) or not isinstance(value, int):
+            fail(f"expected an integer, got {value!r}")
+        return number(value)
+    if param.type == "double":
+        return number(value)
+    if param.type == "double_array":
+        if not isinstance(value, (list, tuple)):
+            fail(f"expected a list of doubles, got {value!r}")
+        values = [number(v, f"entry {i}: ") for i, v in enumerate(value)]
+        want = _expected_length(param, order)
+        if want is not None and len(values) != want:
+            fail(f"expected {want} entries (order {order}), got {len(values)}")
+        return values
+    raise AssertionError(param.type)
+
+
+def check_consistency(node: str, values: Mapping[str, Any]) -> None:
+    """Conditions that involve several parameters of one node (empty override arrays mean 'same')."""
+    order = values["order"]
+    lengths = {"faulty_kappa": order + 1, "faulty_rho": order + 1, "faulty_dsc_lambda": order}
+    for key, want in lengths.items():
+        if key in values and values[key] and len(values[key]) != want:
+            raise ParameterError(f"parameter '{key}': expected {want} entries or none, got {len(values[key])}")
+    if node == "diagnoser" and values["window"] > values["max_window"]:
+        raise ParameterError(f"parameter 'window': {values['window']} exceeds max_window {values['max_window']}")
+    if node == "diagnoser" and values["window"] < values["dt"]:
+        raise ParameterError(f"parameter 'window': {values['window']} is shorter than dt {values['dt']}")
+    if node == "observer" and len(values["rbf_centers"]) == 0:
+        raise ParameterError("parameter 'rbf_centers': needs at least one centre")
+    if node == "plant_sim" and values["model"] == "one_link_robot" and order != 3:
+        raise ParameterError(f"parameter 'order': the one_link_robot model has order 3, got {order}")
+    dt_ns = values["dt"] * 1e9
+    if abs(dt_ns - round(dt_ns)) > 1e-6:
+        raise ParameterError(f"parameter 'dt': must be a whole number of nanoseconds, got {values['dt']}")
+
+
+@dataclass
+class ParameterSet:
+    """A validated parameter file: per node, every declared parameter with its value."""
+    nodes: dict[str, dict[str, Any]]
+    source: str = ""               # the file's text, kept for bag metadata
+    path: str = ""
+    extra: dict[str, dict[str, Any]] = field(default_factory=dict)   # tool sections, unchecked
+
+    def __getitem__(self, node: str) -> dict[str, Any]:
+        return self.nodes[node]
+
+    def with_overrides(self, node: str | None = None, **values) -> "ParameterSet":
+        """A copy with some values replaced (in every node that uses them when node is None), re-validated."""
+        sections = {k: dict(v) for k, v in self.nodes.items()}
+        for name, value in values.items():
+            targets = [node] if node else [n for n in NODES if name in sections[n]]
+            if not targets:
+                raise ParameterError(f"parameter '{name}': no node has it")
+            for target in targets:
+                param = next((p for p in node_params(target) if p.name == name), None)
+                if param is None:
+                    raise ParameterError(f"parameter '{target}.{name}': unknown")
+                sections[target][name] = check_value(param, value, sections[target]["order"], f"{target}.")
+        for target in NODES:
+            check_consistency(target, sections[target])
+        return ParameterSet(sections, self.source, self.path, self.extra)
+
+
+def parse_parameters(document: Any, source: str = "", path: str = "") -> ParameterSet:
+    """Validate a parsed ROS 2 parameter document; fill defaults; raise ParameterError naming the key."""
+    if not isinstance(document, dict):
+        raise ParameterError("parameter file: expected a mapping of node names to 'ros__parameters'")
+    raw: dict[str, dict[str, Any]] = {}
+    for section, body in document.items():
+        name = str(section).lstrip("/") if section != SHARED else SHARED
+        if name not in SCHEMA and name not in TOOL_SECTIONS:
+            raise ParameterError(f"section '{section}': unknown node (known: {SHARED}, {', '.join(NODES + TOOL_SECTIONS)})")
+        if not isinstance(body, dict) or set(body) != {"ros__parameters"} or not isinstance(body["ros__parameters"], dict):
+            raise ParameterError(f"section '{section}': expected exactly one key 'ros__parameters' holding a mapping")
+        raw[name] = body["ros__parameters"]
+    shared_raw = dict(raw.get(SHARED, {}))
+    shared_raw.pop("use_sim_time", None)   # a ROS parameter every node has; not part of the scheme
+    shared_known = {p.name: p for p in _SHARED}
+    for key in shared_raw:
+        if key not in shared_known:
+            raise ParameterError(f"parameter '{SHARED}.{key}': unknown key")
+    order = shared_raw.get("order", shared_known["order"].default)
+    order = check_value(shared_known["order"], order, 3, f"{SHARED}.")
+    nodes: dict[str, dict[str, Any]] = {}
+    for node in NODES:
+        own = dict(raw.get(node, {}))
+        own.pop("use_sim_time", None)
+        known = {p.name: p for p in node_params(node)}
+        for key in own:
+            if key not in known:
+                raise ParameterError(f"parameter '{node}.{key}': unknown key")
+        values: dict[str, Any] = {}
+        for param in node_params(node):
+            if param.name in own:
+                value, where = own[param.name], f"{node}."
+            elif param.name in shared_raw:
+                value, where = shared_raw[param.name], f"{SHARED}."
+            else:
+                value, where = param.default, f"{node}."
+            values[param.name] = check_value(param, value, order, where)
+        check_consistency(node, values)
+        nodes[node] = values
+    extra = {k: v for k, v in raw.items() if k in TOOL_SECTIONS}
+    return ParameterSet(nodes, source, path, extra)
+
+
+class _RosYamlLoader(yaml.SafeLoader):
+    """YAML as rcl reads parameter files: '1e-3' is a double (PyYAML alone would make it a string)."""
+
+
+_RosYamlLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*\.[0-9_]*|\.[0-9_]+|[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)?$"
+               r"|^[-+]?\.(?:inf|Inf|INF)$|^\.(?:nan|NaN|NAN)$"),
+    list("-+0123456789."),
+)
+
+
+def parse_yaml(text: str) -> Any:
+    return yaml.load(text, Loader=_RosYamlLoader)
+
+
+def load_parameter_file(path: str | Path) -> ParameterSet:
+    """Read and validate a ROS 2 parameter YAML file (the one format of nodes and tools)."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ParameterError(f"parameter file '{path}': {exc.strerror or exc}") from None
+    try:
+        document = parse_yaml(text)
+    except yaml.YAMLError as exc:
+        raise ParameterError(f"parameter file '{path}': not valid YAML ({exc})") from None
+    try:
+        return parse_parameters(document, text, str(path))
+    except ParameterError as exc:
+        raise ParameterError(f"{path}: {exc}") from None

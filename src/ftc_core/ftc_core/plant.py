@@ -1,0 +1,136 @@
+"""The strict-feedback plant (1) with disturbances, measurement noise and the sudden fault (3).
+
+The example is the one-link robot (52): x1 = p, x2 = pdot, x3 = tau. Every array carries a leading
+batch axis B, so one call simulates B independent runs (Monte Carlo calibration).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .integrate import rk4_step
+
+
+class OneLinkRobot:
+    """f_i of the one-link robot (52) written in the form (1), and its fault function eta."""
+
+    order = 3
+    state_names = ("position", "velocity", "torque")
+
+    def __init__(self, inertia, friction, gravity, inductance, resistance, back_emf, fault_bias, fault_amplitude):
+        self.R_T = friction / inertia
+        self.E_T = gravity / inertia
+        self.Km_W = back_emf / inductance
+        self.Q_W = resistance / inductance
+        self.fault_bias = fault_bias
+        self.fault_amplitude = fault_amplitude
+
+    def drift(self, x: np.ndarray) -> np.ndarray:
+        """(f_1(x1), f_2(x1, x2), f_3(x1, x2, x3)) for x of shape (B, 3)."""
+        x1, x2, x3 = x[:, 0], x[:, 1], x[:, 2]
+        f = np.empty_like(x)
+        f[:, 0] = 0.1 * np.sin(x1)
+        f[:, 1] = -self.R_T * x2 - self.E_T * np.sin(x1)
+        f[:, 2] = -self.Km_W * x2 - self.Q_W * x3 + np.sin(x1 * x2 * x3)
+        return f
+
+    def fault(self, x: np.ndarray) -> np.ndarray:
+        """eta(x) = 5 + 0.3 sin(x1 + x2 + x3) in the example; shape (B,)."""
+        return self.fault_bias + self.fault_amplitude * np.sin(x.sum(axis=1))
+
+
+MODELS = {"one_link_robot": OneLinkRobot}
+
+
+@dataclass
+class Scenario:
+    """What varies between runs of one preset: noise/disturbance draws, initial state, fault time.
+
+    Column 0 of the sinusoid arrays is the measurement noise d_sigma0, columns 1..n the d_sigma_i.
+    """
+    amplitude: np.ndarray      # (B, n+1)
+    frequency: np.ndarray      # (n+1,)
+    phase: np.ndarray          # (B, n+1)
+    initial_state: np.ndarray  # (B, n)
+    fault_time: np.ndarray     # (B,), +inf for no fault
+
+    @property
+    def batch(self) -> int:
+        return self.initial_state.shape[0]
+
+    @classmethod
+    def nominal(cls, plant_params: dict, batch: int = 1, fault: bool | None = None) -> "Scenario":
+        p = plant_params
+        amp = np.array([p["noise_amplitude"], *p["disturbance_amplitude"]])
+        freq = np.array([p["noise_frequency"], *p["disturbance_frequency"]])
+        phase = np.array([p["noise_phase"], *p["disturbance_phase"]])
+        fault = p["fault_enabled"] if fault is None else fault
+        return cls(
+            amplitude=np.tile(amp, (batch, 1)),
+            frequency=freq,
+            phase=np.tile(phase, (batch, 1)),
+            initial_state=np.tile(np.array(p["initial_state"], float), (batch, 1)),
+            fault_time=np.full(batch, p["fault_time"] if fault else np.inf),
+        )
+
+    @classmethod
+    def randomized(cls, plant_params: dict, rng: np.random.Generator, batch: int, *, fault: bool | None = None,
+                   amplitude_scale=(0.5, 1.5), initial_spread=0.2, fault_time_range=None) -> "Scenario":
+        """Random noise and disturbance phases (uniform) and amplitudes (nominal x U[amplitude_scale]),
+        initial state nominal + U[-initial_spread, initial_spread], and optionally a random fault time."""
+        s = cls.nominal(plant_params, batch, fault)
+        s.amplitude = s.amplitude * rng.uniform(*amplitude_scale, size=s.amplitude.shape)
+        s.phase = rng.uniform(0.0, 2 * np.pi, size=s.phase.shape)
+        s.initial_state = s.initial_state + rng.uniform(-initial_spread, initial_spread, size=s.initial_state.shape)
+        if fault_time_range is not None and np.isfinite(s.fault_time).any():
+            s.fault_time = rng.uniform(*fault_time_range, size=batch)
+        return s
+
+    def select(self, index) -> "Scenario":
+        """The runs `index` (a slice or index array) of this scenario."""
+        return Scenario(self.amplitude[index], self.frequency, self.phase[index],
+                        self.initial_state[index], self.fault_time[index])
+
+
+class Plant:
+    """Plant (1): xdot_i = x_{i+1} + f_i + d_sigma_i(t), xdot_n = u + f_n + beta(t - t_x) eta + d_sigma_n(t),
+    y = x_1 + d_sigma0(t)."""
+
+    def __init__(self, plant_params: dict, dt: float, scenario: Scenario):
+        p = plant_params
+        model_cls = MODELS[p["model"]]
+        self.model = model_cls(p["inertia"], p["friction"], p["gravity"], p["inductance"], p["resistance"],
+                               p["back_emf"], p["fault_bias"], p["fault_amplitude"])
+        self.dt = dt
+        self.scenario = scenario
+        self.x = scenario.initial_state.astype(float).copy()
+        self.n = self.x.shape[1]
+        self._u = np.zeros(scenario.batch)
+
+    def sinusoids(self, t: float) -> np.ndarray:
+        """(d_sigma0(t), d_sigma1(t), ..., d_sigma_n(t)), shape (B, n+1)."""
+        s = self.scenario
+        return s.amplitude * np.sin(s.frequency * t + s.phase)
+
+    def fault_active(self, t: float) -> np.ndarray:
+        """beta(t - t_x) of (3), shape (B,)."""
+        return t >= self.scenario.fault_time
+
+    def measure(self, t: float) -> np.ndarray:
+        """y = x_1 + d_sigma0(t) at the current state (which is the state at t)."""
+        s = self.scenario
+        return self.x[:, 0] + s.amplitude[:, 0] * np.sin(s.frequency[0] * t + s.phase[:, 0])
+
+    def _rhs(self, t: float, x: np.ndarray) -> np.ndarray:
+        d = self.sinusoids(t)
+        dx = self.model.drift(x) + d[:, 1:]
+        dx[:, :-1] += x[:, 1:]
+        dx[:, -1] += self._u + np.where(self.fault_active(t), self.model.fault(x), 0.0)
+        return dx
+
+    def step(self, t: float, u: np.ndarray) -> None:
+        """One RK4 step over [t, t + dt] with u held (zero-order hold)."""
+        self._u = u
+        self.x = rk4_step(self._rhs, t, self.x, self.dt)
