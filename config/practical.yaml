@@ -51,8 +51,12 @@ diagnoser:
     window: 1.0
     max_window: 10.0
     arm_time: 5.0
-    threshold: 0.04
-    raw_threshold: 0.04
+    # P_th = sup of P after arm_time over 40 randomised fault-free runs, produced by
+    #   ftc-calibrate --params config/practical.yaml --runs 40 --seed 1
+    # (the tests check fresh draws with other seeds). The paper's 0.04 is on another scale of e0.
+    threshold: 0.001962
+    # the comparison detector (P of y - xhat1, no output filter), calibrated by the same command
+    raw_threshold: 0.52939
 
 controller:
   ros__parameters:

@@ -112,7 +112,7 @@ class Observer:
                         np.linalg.norm(weights, axis=2))
 
     def _rhs(self, t: float, s: np.ndarray) -> np.ndarray:
-        y, u, faulty_f, base_gains = self._held
+        y, u, faulty_f, gains_at = self._held
         n, B = self.n, s.shape[0]
         x0 = s[:, 0]
         xhat = s[:, self.xh]
@@ -123,7 +123,7 @@ class Observer:
         nn = np.einsum("bir,bir->bi", weights, basis)
         ds = np.empty_like(s)
         ds[:, 0] = output_filter_rate(x0, y, self.gamma0)       # (6)
-        dxhat = xhat @ self._shift_t + dhat + (base_gains * self.theta(t)) * e0[:, None]   # (10)
+        dxhat = xhat @ self._shift_t + dhat + gains_at[t] * e0[:, None]                   # (10)
         dxhat[:, 1:] += nn[:, :n]
         dxhat[:, n] += u + faulty_f * nn[:, n]                  # varpi^T psi only in (44)
         ds[:, self.xh] = dxhat
@@ -133,9 +133,20 @@ class Observer:
         ds[:, self.ws] = dw.reshape(B, -1)
         return ds
 
-    def step(self, t: float, y: np.ndarray, u: np.ndarray, faulty: np.ndarray) -> None:
-        """One RK4 step over [t, t + dt] with y, u and the mode held (readings.md's sampled-data loop)."""
+    def _hold(self, t: float, y, u, faulty) -> None:
         faulty = np.asarray(faulty, bool)
         base = np.where(faulty[:, None], self.faulty_gains, self.gains)
-        self._held = (np.asarray(y, float), np.asarray(u, float), faulty.astype(float), base)
+        h = self.dt
+        # theta_i(t) at the three RK4 stage times, computed once per step
+        gains_at = {s: base * self.theta(s) for s in (t, t + 0.5 * h, t + h)}
+        self._held = (np.asarray(y, float), np.asarray(u, float), faulty.astype(float), gains_at)
+
+    def rate(self, t: float, y, u, faulty) -> np.ndarray:
+        """d(state)/dt at the current state and time t, for inputs y, u and the mode."""
+        self._hold(t, y, u, faulty)
+        return self._rhs(t, self.state)
+
+    def step(self, t: float, y, u, faulty) -> None:
+        """One RK4 step over [t, t + dt] with y, u and the mode held (readings.md's sampled-data loop)."""
+        self._hold(t, y, u, faulty)
         self.state = rk4_step(self._rhs, t, self.state, self.dt)

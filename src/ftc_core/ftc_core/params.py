@@ -73,7 +73,7 @@ _SHARED = [
 ]
 
 _PLANT = [
-    _p("model", "string", "one_link_robot", "plant model of (1)", choices=("one_link_robot",)),
+    _p("model", "string", "one_link_robot", "plant model of (1)", choices=("one_link_robot", "integrator_chain")),
     _p("inertia", "double", 1.0, "one-link robot T [kg m^2] of (52)", positive=True),
     _p("friction", "double", 0.1, "one-link robot R [N m s/rad] of (52)", min=0.0),
     _p("gravity", "double", 10.0, "one-link robot E of (52)"),

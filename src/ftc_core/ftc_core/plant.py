@@ -13,19 +13,30 @@ import numpy as np
 from .integrate import rk4_step
 
 
-class OneLinkRobot:
-    """f_i of the one-link robot (52) written in the form (1), and its fault function eta."""
+class SineSumFault:
+    """The example's fault function eta(x) = bias + amplitude sin(x_1 + ... + x_n) of Section 4."""
+
+    def __init__(self, p: dict):
+        self.fault_bias = p["fault_bias"]
+        self.fault_amplitude = p["fault_amplitude"]
+
+    def fault(self, x: np.ndarray) -> np.ndarray:
+        """eta(x), shape (B,)."""
+        return self.fault_bias + self.fault_amplitude * np.sin(x.sum(axis=1))
+
+
+class OneLinkRobot(SineSumFault):
+    """f_i of the one-link robot (52) written in the form (1)."""
 
     order = 3
     state_names = ("position", "velocity", "torque")
 
-    def __init__(self, inertia, friction, gravity, inductance, resistance, back_emf, fault_bias, fault_amplitude):
-        self.R_T = friction / inertia
-        self.E_T = gravity / inertia
-        self.Km_W = back_emf / inductance
-        self.Q_W = resistance / inductance
-        self.fault_bias = fault_bias
-        self.fault_amplitude = fault_amplitude
+    def __init__(self, p: dict):
+        super().__init__(p)
+        self.R_T = p["friction"] / p["inertia"]
+        self.E_T = p["gravity"] / p["inertia"]
+        self.Km_W = p["back_emf"] / p["inductance"]
+        self.Q_W = p["resistance"] / p["inductance"]
 
     def drift(self, x: np.ndarray) -> np.ndarray:
         """(f_1(x1), f_2(x1, x2), f_3(x1, x2, x3)) for x of shape (B, 3)."""
@@ -36,12 +47,20 @@ class OneLinkRobot:
         f[:, 2] = -self.Km_W * x2 - self.Q_W * x3 + np.sin(x1 * x2 * x3)
         return f
 
-    def fault(self, x: np.ndarray) -> np.ndarray:
-        """eta(x) = 5 + 0.3 sin(x1 + x2 + x3) in the example; shape (B,)."""
-        return self.fault_bias + self.fault_amplitude * np.sin(x.sum(axis=1))
+
+class IntegratorChain(SineSumFault):
+    """f_i = 0 for any order n: a chain of integrators (general-order tests and demos)."""
+
+    def __init__(self, p: dict):
+        super().__init__(p)
+        self.order = p["order"]
+        self.state_names = tuple(f"x{i}" for i in range(1, self.order + 1))
+
+    def drift(self, x: np.ndarray) -> np.ndarray:
+        return np.zeros_like(x)
 
 
-MODELS = {"one_link_robot": OneLinkRobot}
+MODELS = {"one_link_robot": OneLinkRobot, "integrator_chain": IntegratorChain}
 
 
 @dataclass
@@ -100,9 +119,7 @@ class Plant:
 
     def __init__(self, plant_params: dict, dt: float, scenario: Scenario):
         p = plant_params
-        model_cls = MODELS[p["model"]]
-        self.model = model_cls(p["inertia"], p["friction"], p["gravity"], p["inductance"], p["resistance"],
-                               p["back_emf"], p["fault_bias"], p["fault_amplitude"])
+        self.model = MODELS[p["model"]](p)
         self.dt = dt
         self.scenario = scenario
         self.x = scenario.initial_state.astype(float).copy()
@@ -127,7 +144,10 @@ class Plant:
         d = self.sinusoids(t)
         dx = self.model.drift(x) + d[:, 1:]
         dx[:, :-1] += x[:, 1:]
-        dx[:, -1] += self._u + np.where(self.fault_active(t), self.model.fault(x), 0.0)
+        dx[:, -1] += self._u
+        active = self.fault_active(t)
+        if active.any():
+            dx[:, -1] += np.where(active, self.model.fault(x), 0.0)
         return dx
 
     def step(self, t: float, u: np.ndarray) -> None:

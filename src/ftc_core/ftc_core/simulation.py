@@ -36,6 +36,8 @@ def guard_message(block: str, name: str, value: float, bound: float, t: float, s
 def check_bound(block: str, names, values: np.ndarray, bound: float, t: float, step: int) -> str | None:
     """The guard: a message for the first entry that is non-finite or beyond `bound`, else None."""
     values = np.atleast_1d(values)
+    if np.abs(values).max() <= bound:      # also False for NaN
+        return None
     bad = ~np.isfinite(values) | (np.abs(values) > bound)
     if not bad.any():
         return None
@@ -88,10 +90,11 @@ class SimResult:
             "dt": self.dt,
             "wall_s": round(self.wall_s, 3),
         }
-        if "x" in s and self.steps > 0:
-            t = s["t"][: self.steps]
-            x1 = s["x"][: self.steps, run, 0]
-            u = s["u"][: self.steps, run]
+        samples = len(s["t"]) if "t" in s else 0
+        if "x" in s and samples > 0:
+            t = s["t"]
+            x1 = s["x"][:, run, 0]
+            u = s["u"][:, run]
             last = t >= t[-1] - 10.0 + 0.5 * self.dt
             armed = t >= self.arm_time
             out["rms_x1_last_10s"] = _finite_or_none(np.sqrt(np.mean(x1[last] ** 2)))

@@ -1,0 +1,1 @@
+"""Shared rclpy helpers for ftc_ros."""

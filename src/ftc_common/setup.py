@@ -1,0 +1,33 @@
+"""setuptools script for the ftc_common ament_python package (built by colcon)."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'ftc_common'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*']),
+    data_files=[
+        # marker that makes the package visible in the ament index
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        # the repository's parameter presets (config is a symlink to the repo's config/;
+        # colcon builds from this package dir)
+        ('share/' + package_name + '/config', sorted(glob('config/*.yaml'))),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='ftc_ros developers',
+    maintainer_email='ftc-ros-dev@example.com',
+    description='Shared rclpy helpers for ftc_ros',
+    license='Apache-2.0',
+    extras_require={'test': ['pytest']},
+    entry_points={
+        'console_scripts': [
+            # none: ftc_common is a library
+        ],
+    },
+)

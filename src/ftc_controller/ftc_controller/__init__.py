@@ -1,0 +1,1 @@
+"""DSC backstepping controller node."""

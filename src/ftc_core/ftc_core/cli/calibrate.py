@@ -1,0 +1,48 @@
+"""ftc-calibrate: P_th as the sup of P over randomised fault-free runs after t_arm, in one batch."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+
+import numpy as np
+
+from ..simulation import Divergence, calibrate_threshold
+from .common import EXIT_DIVERGED, load_or_exit, write_json
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="ftc-calibrate", description=__doc__)
+    ap.add_argument("--params", required=True, help="ROS 2 parameter file")
+    ap.add_argument("--runs", type=int, default=40, help="number of randomised fault-free runs")
+    ap.add_argument("--seed", type=int, default=1, help="seed of the draws")
+    ap.add_argument("--duration", type=float, help="run length [s] (default: the file's duration)")
+    ap.add_argument("--margin", type=float, default=0.0, help="P_th = sup * (1 + margin)")
+    ap.add_argument("--batch-size", type=int, default=50, help="runs simulated together")
+    ap.add_argument("--json", help="write the calibration (per-run sups too) as JSON here")
+    args = ap.parse_args(argv)
+    if args.runs < 1:
+        ap.error("--runs must be at least 1")
+    params = load_or_exit(args.params, "ftc-calibrate")
+    print(f"ftc-calibrate: {args.runs} fault-free runs of {args.params}, seed {args.seed}", flush=True)
+    try:
+        cal = calibrate_threshold(params, args.runs, seed=args.seed, duration=args.duration, margin=args.margin,
+                                  batch_size=args.batch_size)
+    except Divergence as exc:
+        print(f"ftc-calibrate: {exc}", file=sys.stderr)
+        return EXIT_DIVERGED
+    sups = np.array(cal["sup_per_run"])
+    command = "ftc-calibrate " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+    cal["command"] = command
+    print(f"  sup P after t_arm per run: min {sups.min():.6g}, median {np.median(sups):.6g}, max {sups.max():.6g}")
+    print(f"  P_th = {cal['threshold']:.6g}   (comparison detector: {cal['raw_threshold']:.6g})")
+    print("  diagnoser parameters:")
+    print(f"    threshold: {cal['threshold']:.6g}          # {command}")
+    print(f"    raw_threshold: {cal['raw_threshold']:.6g}")
+    write_json(args.json, cal)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

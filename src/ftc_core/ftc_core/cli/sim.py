@@ -1,0 +1,90 @@
+"""ftc-sim: the paper's scenario in one process (the same loop the node graph runs in lockstep)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+from ..plant import Scenario
+from ..simulation import simulate
+from .common import EXIT_DIVERGED, load_or_exit, write_json
+from .design import design_report
+
+
+def describe(summary: dict) -> list[str]:
+    """The short human summary of one run."""
+    lines = []
+    if summary["fault_time"] is None:
+        lines.append("  no fault injected")
+    else:
+        lines.append(f"  fault injected at {summary['fault_time']:.3f} s")
+    if summary["detection_time"] is None:
+        lines.append(f"  no detection (P_th = {summary['threshold']:.6g})")
+    else:
+        delay = summary["detection_delay"]
+        lines.append(f"  detected at {summary['detection_time']:.3f} s"
+                     + (f" (delay {delay:.3f} s)" if delay is not None else "")
+                     + f" with P_th = {summary['threshold']:.6g}"
+                     + ("  ** FALSE ALARM **" if summary["false_alarm"] else ""))
+    raw = summary["raw_detection_time"]
+    lines.append(f"  comparison detector on y - xhat1 (P_th = {summary['raw_threshold']:.6g}): "
+                 + ("no alarm" if raw is None else f"alarm at {raw:.3f} s"))
+    if summary["rms_x1_last_10s"] is not None:
+        lines.append(f"  rms x1 over the last 10 s: {summary['rms_x1_last_10s']:.4g}; "
+                     f"max |u| after arming: {summary['max_abs_u_after_arm']}; u(0) = {summary['u0']:.4g}")
+    return lines
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="ftc-sim", description=__doc__)
+    ap.add_argument("--params", required=True, help="ROS 2 parameter file (config/practical.yaml, config/paper.yaml)")
+    ap.add_argument("--duration", type=float, help="scenario length [s] (default: the file's duration)")
+    ap.add_argument("--dt", type=float, help="sampling period [s] (default: the file's dt)")
+    ap.add_argument("--no-fault", action="store_true", help="do not inject the fault")
+    ap.add_argument("--no-ftc", action="store_true", help="keep laws (10)/(30) after detection")
+    ap.add_argument("--seed", type=int, help="randomise noise and disturbance phases/amplitudes and x(0)")
+    ap.add_argument("--threshold", type=float, help="override the diagnoser's P_th")
+    ap.add_argument("--summary-json", help="write the run's summary as JSON here")
+    ap.add_argument("--quiet", action="store_true", help="no design report")
+    args = ap.parse_args(argv)
+
+    overrides = {}
+    if args.dt is not None:
+        overrides["dt"] = args.dt
+    if args.threshold is not None:
+        overrides["threshold"] = args.threshold
+    params = load_or_exit(args.params, "ftc-sim", **overrides)
+    plant_p = params["plant_sim"]
+    fault = plant_p["fault_enabled"] and not args.no_fault
+    if args.seed is None:
+        scenario = Scenario.nominal(plant_p, 1, fault=fault)
+    else:
+        scenario = Scenario.randomized(plant_p, np.random.default_rng(args.seed), 1, fault=fault)
+
+    if not args.quiet:
+        report = design_report(params)
+        print(f"design check of {args.params}:")
+        print(report.format())
+    duration = args.duration if args.duration is not None else plant_p["duration"]
+    dt = params["observer"]["dt"]
+    print(f"ftc-sim: {args.params}, {duration:g} s at dt = {dt:g} s"
+          f"{', no fault' if not fault else ''}{', FTC off' if args.no_ftc else ''}"
+          f"{f', seed {args.seed}' if args.seed is not None else ''}", flush=True)
+    result = simulate(params, duration=duration, scenario=scenario, ftc=False if args.no_ftc else None)
+    summary = result.summary()
+    summary.update(params=args.params, seed=args.seed, ftc=not args.no_ftc)
+    rate = result.steps / result.wall_s if result.wall_s > 0 else 0.0
+    print(f"  {result.steps} steps in {result.wall_s:.2f} s ({rate:,.0f} steps/s)")
+    if result.diverged:
+        print(f"ftc-sim: stopped: {result.divergence}", file=sys.stderr)
+        print("  (the design check above says why; no result figures are reported)")
+    else:
+        print("\n".join(describe(summary)))
+    write_json(args.summary_json, summary)
+    return EXIT_DIVERGED if result.diverged else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Non-fragile NN observer node."""

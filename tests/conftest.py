@@ -1,0 +1,39 @@
+"""Shared fixtures: the repository paths and the presets."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIG = REPO / "config"
+BIN = Path(sys.executable).parent          # the venv's bin (console scripts live there)
+
+try:
+    import ftc_core  # noqa: F401
+except ImportError:                         # running from a checkout without the editable install
+    sys.path.insert(0, str(REPO / "src" / "ftc_core"))
+
+
+@pytest.fixture(scope="session")
+def practical():
+    from ftc_core.params import load_parameter_file
+    return load_parameter_file(CONFIG / "practical.yaml")
+
+
+@pytest.fixture(scope="session")
+def paper():
+    from ftc_core.params import load_parameter_file
+    return load_parameter_file(CONFIG / "paper.yaml")
+
+
+def console_script(name: str) -> str:
+    """Path of an installed console script (ftc-sim, ...), falling back to PATH."""
+    candidate = BIN / name
+    return str(candidate) if candidate.exists() else name
+
+
+os.environ.setdefault("PYTHONHASHSEED", "0")
