@@ -1,0 +1,82 @@
+"""The node graph's topics: names, message types, QoS and the entry names of each named vector.
+
+The nodes, the recorder, the player and the bag readers all take their names from here.
+sensor_msgs/JointState serves as the stamped named vector: `name[i]` labels `position[i]`
+(the command carries u in `effort`, as a joint effort).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .bag import CLOCK_QOS, DIAGNOSTICS_QOS, LATCHED_QOS, QosProfile
+from .observer import Estimate
+
+CLOCK = "/clock"
+PLANT_STATE = "/ftc/plant/state"
+MEASUREMENT = "/ftc/plant/measurement"
+PLANT_FAULT = "/ftc/plant/fault"
+ESTIMATE = "/ftc/observer/estimate"
+OBSERVER_MODE = "/ftc/observer/mode"
+EVALUATION = "/ftc/diagnoser/evaluation"
+FAULT_DETECTED = "/ftc/fault_detected"
+COMMAND = "/ftc/controller/command"
+CONTROLLER_LAW = "/ftc/controller/law"
+DIAGNOSTICS = "/diagnostics"
+
+JOINT_STATE = "sensor_msgs/msg/JointState"
+BOOL = "std_msgs/msg/Bool"
+STRING = "std_msgs/msg/String"
+
+# Lockstep: reliable, deep, and transient_local so that a node (or the recorder) that starts late
+# still receives every step so far: the loop starts whatever order the processes come up in.
+LOCKSTEP_LOOP_QOS = QosProfile(depth=1000, durability="transient_local")
+# Realtime: only fresh samples matter; a restarted node must not be fed old history.
+REALTIME_LOOP_QOS = QosProfile(depth=10)
+
+# Entry names of the evaluation vector (diagnoser output at each step).
+EVALUATION_NAMES = ("P", "P_th", "fault", "P_raw", "P_raw_th", "raw_fault", "e0", "window", "armed")
+MEASUREMENT_NAMES = ("y",)
+COMMAND_NAMES = ("u",)
+
+
+def state_names(order: int) -> list[str]:
+    return [f"x{i}" for i in range(1, order + 1)]
+
+
+def estimate_names(order: int) -> list[str]:
+    return Estimate.names(order)
+
+
+@dataclass(frozen=True)
+class Topic:
+    name: str
+    type: str
+    qos: str          # 'loop', 'latched', 'clock', 'diagnostics'
+    publisher: str    # node that publishes it
+    description: str
+
+
+GRAPH = (
+    Topic(CLOCK, "rosgraph_msgs/msg/Clock", "clock", "plant_sim", "simulated time t_k = k dt"),
+    Topic(PLANT_STATE, JOINT_STATE, "loop", "plant_sim", "true state x1..xn (monitoring only)"),
+    Topic(MEASUREMENT, JOINT_STATE, "loop", "plant_sim", "noisy output y = x1 + d_sigma0"),
+    Topic(PLANT_FAULT, BOOL, "latched", "plant_sim", "ground truth: injected fault active (evaluation only)"),
+    Topic(ESTIMATE, JOINT_STATE, "loop", "observer", "x0, xhat, dhat, network outputs, e0, weight norms"),
+    Topic(OBSERVER_MODE, STRING, "latched", "observer", "active observer: (10) or (44)"),
+    Topic(EVALUATION, JOINT_STATE, "loop", "diagnoser", "P, P_th, decision, comparison detector"),
+    Topic(FAULT_DETECTED, BOOL, "latched", "diagnoser", "the latched fault flag, published on change"),
+    Topic(COMMAND, JOINT_STATE, "loop", "controller", "control input u (effort)"),
+    Topic(CONTROLLER_LAW, STRING, "latched", "controller", "active law: (30) or (51)"),
+    Topic(DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray", "diagnostics", "every node", "node health"),
+)
+LOOP_TOPICS = tuple(t.name for t in GRAPH if t.qos == "loop")
+
+
+def qos_for(kind: str, lockstep: bool) -> QosProfile:
+    return {"loop": LOCKSTEP_LOOP_QOS if lockstep else REALTIME_LOOP_QOS, "latched": LATCHED_QOS,
+            "clock": CLOCK_QOS, "diagnostics": DIAGNOSTICS_QOS}[kind]
+
+
+def topic(name: str) -> Topic:
+    return next(t for t in GRAPH if t.name == name)
