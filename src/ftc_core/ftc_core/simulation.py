@@ -66,41 +66,56 @@ class SimResult:
     def summary(self, run: int = 0) -> dict:
         """The JSON summary of one run (ftc-sim --summary-json); no NaN, nulls instead."""
         s = self.series
-        detection = self.detection_time[run]
-        fault_time = self.fault_time[run]
-        detected = bool(np.isfinite(detection))
-        faulty = bool(np.isfinite(fault_time))
-        out = {
-            "fault_time": float(fault_time) if faulty else None,
-            "detection_time": float(detection) if detected else None,
-            "detection_delay": float(detection - fault_time) if detected and faulty and detection >= fault_time else None,
-            "threshold": float(self.threshold[run]),
-            "false_alarm": bool(detected and (not faulty or detection < fault_time)),
-            "raw_detection_time": float(self.raw_detection_time[run]) if np.isfinite(self.raw_detection_time[run]) else None,
-            "raw_threshold": float(self.raw_threshold[run]),
-            "arm_time": self.arm_time,
-            "sup_P_after_arm": _finite_or_none(self.sup_P_after_arm[run]),
-            "rms_x1_last_10s": None,
-            "max_abs_u_after_arm": None,
-            "u0": None,
-            "diverged": self.diverged,
-            "diverged_at": self.diverged_at,
-            "divergence": self.divergence or None,
-            "steps": self.steps,
-            "dt": self.dt,
-            "wall_s": round(self.wall_s, 3),
-        }
-        samples = len(s["t"]) if "t" in s else 0
-        if "x" in s and samples > 0:
-            t = s["t"]
-            x1 = s["x"][:, run, 0]
-            u = s["u"][:, run]
-            last = t >= t[-1] - 10.0 + 0.5 * self.dt
-            armed = t >= self.arm_time
-            out["rms_x1_last_10s"] = _finite_or_none(np.sqrt(np.mean(x1[last] ** 2)))
-            out["max_abs_u_after_arm"] = _finite_or_none(np.max(np.abs(u[armed]))) if armed.any() else None
-            out["u0"] = _finite_or_none(u[0])
-        return out
+        recorded = "x" in s and len(s["t"]) > 0
+        return summarize(
+            dt=self.dt, steps=self.steps, arm_time=self.arm_time, fault_time=self.fault_time[run],
+            detection_time=self.detection_time[run], threshold=self.threshold[run],
+            raw_detection_time=self.raw_detection_time[run], raw_threshold=self.raw_threshold[run],
+            sup_P_after_arm=self.sup_P_after_arm[run],
+            t=s["t"] if recorded else None, x1=s["x"][:, run, 0] if recorded else None,
+            u=s["u"][:, run] if recorded else None,
+            diverged=self.diverged, diverged_at=self.diverged_at, divergence=self.divergence, wall_s=self.wall_s)
+
+
+def summarize(*, dt, steps, arm_time, fault_time, detection_time, threshold, raw_detection_time, raw_threshold,
+              sup_P_after_arm, t=None, x1=None, u=None, diverged=False, diverged_at=None, divergence="",
+              wall_s=0.0) -> dict:
+    """One run's summary from its detection results and (optionally) its recorded t, x1 and u.
+
+    The offline simulator and the bag readers both report through this, so their keys and
+    definitions agree: rms of x1 over the last 10 s, max |u| from arm_time on, u at t = 0;
+    a false alarm is a detection before the fault, or without one.
+    """
+    detected = bool(np.isfinite(detection_time))
+    faulty = bool(np.isfinite(fault_time))
+    out = {
+        "fault_time": float(fault_time) if faulty else None,
+        "detection_time": float(detection_time) if detected else None,
+        "detection_delay": (float(detection_time - fault_time)
+                            if detected and faulty and detection_time >= fault_time else None),
+        "threshold": float(threshold),
+        "false_alarm": bool(detected and (not faulty or detection_time < fault_time)),
+        "raw_detection_time": float(raw_detection_time) if np.isfinite(raw_detection_time) else None,
+        "raw_threshold": float(raw_threshold),
+        "arm_time": arm_time,
+        "sup_P_after_arm": _finite_or_none(sup_P_after_arm),
+        "rms_x1_last_10s": None,
+        "max_abs_u_after_arm": None,
+        "u0": None,
+        "diverged": bool(diverged),
+        "diverged_at": diverged_at,
+        "divergence": divergence or None,
+        "steps": int(steps),
+        "dt": dt,
+        "wall_s": round(float(wall_s), 3),
+    }
+    if t is not None and len(t) > 0:
+        last = t >= t[-1] - 10.0 + 0.5 * dt
+        armed = t >= arm_time
+        out["rms_x1_last_10s"] = _finite_or_none(np.sqrt(np.mean(x1[last] ** 2)))
+        out["max_abs_u_after_arm"] = _finite_or_none(np.max(np.abs(u[armed]))) if armed.any() else None
+        out["u0"] = _finite_or_none(u[0])
+    return out
 
 
 def _finite_or_none(v) -> float | None:
