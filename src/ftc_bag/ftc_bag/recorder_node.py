@@ -1,0 +1,413 @@
+"""MCAP recorder node (``recorder``): ``ros2 bag record``-like, in simulated time, without rosbag2.
+
+Discovers topics on a wall-clock timer, subscribes to each with a raw (serialized) subscription
+whose QoS is adapted to its publishers the way rosbag2 does it, and writes the CDR bytes as they
+come through :class:`ftc_core.bag.BagWriter` (rosbag2-compatible MCAP). ``log_time`` and
+``publish_time`` are the header stamp read straight from the CDR bytes (or the /clock value);
+messages without a stamp get the newest stamp seen on any topic. Nothing is deserialized.
+
+Metadata: the ``ftc_ros`` record (written first) holds the parameter file text (``parameters``),
+its path, the mode, versions and the command line; a last ``ftc_ros_recorder`` record says what
+ended the recording and how many messages DDS reported lost.
+
+Parameters: see ``_PARAMS``. Exit codes: 0 after the end criterion or SIGINT/SIGTERM (the bag is
+finalized either way), 2 on a bad parameter (one line naming the key).
+
+Stdout, for launchers: ``recorder: t=<sim s> messages=<n> topics=<k>`` every ~2 s of wall time and
+``recorder: wrote <path> (<n> messages, <k> topics)`` once finalized.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import signal
+import socket
+import struct
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import rclpy
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
+                              ParameterUninitializedException)
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+
+from ftc_common.qos import from_rclpy, graph_qos
+from ftc_core import topics as graph
+from ftc_core.bag import BagWriter
+from ftc_core.msgdefs import MsgDefinitionError
+
+try:
+    from ftc_core import __version__ as FTC_CORE_VERSION
+except ImportError:  # pragma: no cover
+    FTC_CORE_VERSION = "unknown"
+
+NODE_NAME = "recorder"
+PROGRESS_PERIOD = 2.0      # s wall
+DIAGNOSTICS_PERIOD = 1.0   # s wall
+FLUSH_PERIOD = 0.5         # s wall
+MIN_DEPTH = 1000           # subscription queue: deep, so that bursts are never dropped
+
+_STAMP_LE = struct.Struct("<iI")
+_STAMP_BE = struct.Struct(">iI")
+# A message is "stamped" when its first field is one of these (JointState, DiagnosticArray, ...:
+# std_msgs/Header; rosgraph_msgs/Clock: builtin_interfaces/Time). Both start with sec:int32,
+# nanosec:uint32 right after the 4-byte encapsulation header.
+_STAMP_FIELDS = ("std_msgs/Header", "builtin_interfaces/Time")
+
+_STRING = ParameterType.PARAMETER_STRING
+_STRINGS = ParameterType.PARAMETER_STRING_ARRAY
+_DOUBLE = ParameterType.PARAMETER_DOUBLE
+
+# name: (default, type, description)
+_PARAMS: dict[str, tuple[Any, int, str]] = {
+    "output": ("", _STRING, "bag directory (rosbag2 layout; must not exist or be empty) or *.mcap file "
+                            "(must not exist); required"),
+    "topics": ([], _STRINGS, "topics to record; empty: every topic discovered (like ros2 bag record -a)"),
+    "exclude": (["/rosout", "/parameter_events"], _STRINGS, "topics never recorded"),
+    "compression": ("zstd", _STRING, "chunk compression: zstd, lz4 or none"),
+    "end_time": (-1.0, _DOUBLE, "simulated time [s]: finalize and exit 0 once every topic in end_topics "
+                                "has recorded a message stamped >= end_time; < 0: off"),
+    "end_topics": ([], _STRINGS, "topics the end_time criterion waits for"),
+    "discovery_period": (0.1, _DOUBLE, "topic discovery period [s of wall time]"),
+    "metadata_file": ("", _STRING, "parameter file whose text is stored in the 'ftc_ros' metadata record; "
+                                   "empty: the --params-file of the command line, if any"),
+}
+
+
+class ParameterProblem(ValueError):
+    """A bad parameter; the message starts with the key."""
+
+
+def _message_class(type_name: str):
+    """'sensor_msgs/msg/JointState' -> sensor_msgs.msg.JointState."""
+    pkg, ns, name = type_name.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{ns}"), name)
+
+
+def _params_file_from_argv(argv: list[str]) -> str:
+    """The last ``--params-file X`` after ``--ros-args`` (how a launcher hands us the preset)."""
+    found = ""
+    for i, arg in enumerate(argv[:-1]):
+        if arg == "--params-file":
+            found = argv[i + 1]
+    return found
+
+
+def _mode_of(text: str) -> str:
+    """'lockstep' / 'realtime' from the shared section of a parameter file ('' if not said)."""
+    try:
+        data = yaml.safe_load(text)
+        lockstep = data["/**"]["ros__parameters"]["lockstep"]
+    except Exception:  # noqa: BLE001 - any file we cannot read that way simply says nothing
+        return ""
+    return "lockstep" if lockstep else "realtime"
+
+
+def _offer_with_depth(topic: str, offered):
+    """DDS discovery carries no history/depth (Fast DDS reports history 'unknown', depth 0). For the
+    ftc_ros graph topics we know what the nodes offer (ftc_core.topics): fill history and depth in
+    from the table entry whose reliability and durability match the discovered offer."""
+    if offered.history != "unknown":
+        return offered
+    try:
+        kind = graph.topic(topic).qos
+    except StopIteration:
+        return offered
+    for lockstep in (True, False):
+        ref = graph.qos_for(kind, lockstep)
+        if (ref.reliability, ref.durability) == (offered.reliability, offered.durability):
+            return dataclasses.replace(offered, history=ref.history, depth=ref.depth)
+    return offered
+
+
+class Recorder(Node):
+    def __init__(self, argv: list[str] | None = None):
+        super().__init__(NODE_NAME)
+        p = self._read_parameters()
+        self._out_path = Path(p["output"])
+        self._topics_wanted = set(p["topics"])
+        self._exclude = set(p["exclude"])
+        self._end_ns = None if p["end_time"] < 0 else int(round(p["end_time"] * 1e9))
+        self._end_pending = set(p["end_topics"]) if self._end_ns is not None else set()
+        self.done = False           # the end criterion was met
+        self._now = 0               # newest stamp seen [ns of sim time]
+        self._subs: dict[str, Any] = {}
+        self._skipped: set[str] = set()
+        self._lost: dict[str, int] = {}   # samples DDS reports lost, per topic
+
+        self._writer = self._open_writer(p, argv if argv is not None else sys.argv)
+
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._diag_pub = self.create_publisher(DiagnosticArray, graph.DIAGNOSTICS,
+                                               graph_qos("diagnostics", True))
+        self.create_timer(p["discovery_period"], self._discover, clock=steady)
+        self.create_timer(FLUSH_PERIOD, self._flush, clock=steady)
+        self.create_timer(PROGRESS_PERIOD, self._progress, clock=steady)
+        self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics, clock=steady)
+        self._discover()
+
+    # -- parameters
+
+    def _read_parameters(self) -> dict[str, Any]:
+        values: dict[str, Any] = {}
+        for name, (default, ptype, description) in _PARAMS.items():
+            # doubles: dynamic typing so that `-p end_time:=5` (an integer) is accepted too
+            descriptor = ParameterDescriptor(description=description, read_only=True,
+                                             type=ptype, dynamic_typing=ptype == _DOUBLE)
+            # an empty list would be declared byte_array: declare string arrays by their type
+            initial = Parameter.Type.STRING_ARRAY if default == [] else default
+            try:
+                value = self.declare_parameter(name, initial, descriptor).value
+            except ParameterUninitializedException:
+                value = None
+            except (InvalidParameterTypeException, InvalidParameterValueException) as e:
+                raise ParameterProblem(f"{name}: {e}") from None
+            if value is None:        # not given (or `-p topics:=[]`, which comes through untyped)
+                value = default
+            values[name] = self._check_type(name, value, ptype)
+        if not values["output"]:
+            raise ParameterProblem("output: required (a bag directory or a .mcap file)")
+        if values["compression"] not in ("zstd", "lz4", "none", ""):
+            raise ParameterProblem(f"compression: {values['compression']!r} is not zstd, lz4 or none")
+        if values["discovery_period"] <= 0:
+            raise ParameterProblem(f"discovery_period: {values['discovery_period']} must be > 0")
+        if values["end_time"] >= 0 and not values["end_topics"]:
+            raise ParameterProblem("end_topics: empty while end_time is set (name the topics to wait for)")
+        for key in ("topics", "exclude", "end_topics"):
+            bad = [t for t in values[key] if not t.startswith("/")]
+            if bad:
+                raise ParameterProblem(f"{key}: {bad} are not absolute topic names")
+        return values
+
+    @staticmethod
+    def _check_type(name: str, value: Any, ptype: int) -> Any:
+        if ptype == _DOUBLE:
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ParameterProblem(f"{name}: expected a number, got {value!r}")
+            return float(value)
+        if ptype == _STRINGS:
+            if value is None or (hasattr(value, "__len__") and len(value) == 0):
+                return []      # an empty default is typed byte_array by rclpy
+            if not all(isinstance(v, str) for v in value):
+                raise ParameterProblem(f"{name}: expected a list of strings, got {value!r}")
+            return list(value)
+        if not isinstance(value, str):
+            raise ParameterProblem(f"{name}: expected a string, got {value!r}")
+        return value
+
+    def _open_writer(self, p: dict[str, Any], argv: list[str]) -> BagWriter:
+        meta = {"node": self.get_fully_qualified_name(), "ftc_core_version": FTC_CORE_VERSION,
+                "host": socket.gethostname(), "command": " ".join(argv),
+                "started_wall": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                "time_base": "simulated time (header stamps / clock), ns",
+                "qos_depth_source": "ftc_core.topics for the graph topics "
+                                    "(DDS discovery reports history unknown, depth 0)"}
+        pfile = p["metadata_file"] or _params_file_from_argv(argv)
+        if pfile:
+            try:
+                text = Path(pfile).read_text(encoding="utf-8")
+            except OSError as e:
+                raise ParameterProblem(f"metadata_file: cannot read {pfile}: {e.strerror}") from None
+            meta.update(parameters=text, parameter_file=str(Path(pfile).resolve()))
+            mode = _mode_of(text)
+            if mode:
+                meta["mode"] = mode
+        if self._end_ns is not None:
+            meta.update(end_time=str(p["end_time"]), end_topics=",".join(p["end_topics"]))
+        path = self._out_path
+        try:
+            if path.suffix == ".mcap":
+                if path.exists():
+                    raise FileExistsError(f"{path} exists")
+                path.parent.mkdir(parents=True, exist_ok=True)
+            compression = p["compression"] or "none"
+            # flush_interval=None: the wall timer below finishes chunks (also when idle)
+            return BagWriter(path, compression=compression, metadata={"ftc_ros": meta},
+                             flush_interval=None)
+        except (OSError, ValueError) as e:
+            raise ParameterProblem(f"output: {e}") from None
+
+    # -- discovery and recording
+
+    def _wanted(self, topic: str) -> bool:
+        if topic in self._exclude:
+            return False
+        return topic in self._topics_wanted if self._topics_wanted else True
+
+    def _discover(self) -> None:
+        if self._writer.closed:
+            return
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._subs or topic in self._skipped or not self._wanted(topic):
+                continue
+            infos = self.get_publishers_info_by_topic(topic)
+            if infos:   # no publisher yet: wait
+                self._subscribe(topic, infos[0].topic_type or types[0], infos)
+
+    def _subscribe(self, topic: str, type_name: str, infos) -> None:
+        try:
+            msg_class = _message_class(type_name)
+        except (ImportError, AttributeError, ValueError):
+            self.get_logger().warning(f"{topic}: type {type_name} is not installed; not recorded")
+            self._skipped.add(topic)
+            return
+        offered = [_offer_with_depth(topic, from_rclpy(i.qos_profile))
+                   for i in infos if i.topic_type == type_name]
+        # rosbag2's adaptation: the strictest policy every publisher offers
+        reliable = all(q.reliability == "reliable" for q in offered)
+        latched = all(q.durability == "transient_local" for q in offered)
+        qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=max([MIN_DEPTH] + [q.depth for q in offered]),
+            reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+        try:
+            self._writer.add_topic(topic, type_name, offered)
+        except MsgDefinitionError as e:   # no .msg text to put in the schema
+            self.get_logger().warning(f"{topic}: {e}; not recorded")
+            self._skipped.add(topic)
+            return
+        first_field = next(iter(msg_class.get_fields_and_field_types().values()), "")
+        callback = self._make_callback(topic, first_field in _STAMP_FIELDS)
+        self._lost.setdefault(topic, 0)
+
+        def on_lost(info, topic=topic):   # a lower bound: reader-queue overflows are not reported
+            self._lost[topic] += info.total_count_change
+
+        events = SubscriptionEventCallbacks(message_lost=on_lost)
+        self._subs[topic] = self.create_subscription(msg_class, topic, callback, qos, raw=True,
+                                                     event_callbacks=events)
+        self.get_logger().info(
+            f"recording {topic} [{type_name}] from {len(offered)} publisher(s): "
+            f"{'reliable' if reliable else 'best_effort'}, "
+            f"{'transient_local' if latched else 'volatile'}, depth {qos.depth}")
+
+    def _make_callback(self, topic: str, stamped: bool):
+        write = self._writer.write
+        end_ns = self._end_ns
+        watch = topic in self._end_pending
+
+        def on_message(data: bytes) -> None:
+            if stamped:
+                sec, nsec = (_STAMP_LE if data[1] & 1 else _STAMP_BE).unpack_from(data, 4)
+                t = sec * 1_000_000_000 + nsec
+                if t > self._now:
+                    self._now = t
+            else:
+                t = self._now
+            write(topic, data, t)
+            if watch and t >= end_ns and topic in self._end_pending:
+                self._end_pending.discard(topic)
+                if not self._end_pending:
+                    self.done = True
+
+        return on_message
+
+    # -- timers
+
+    def _flush(self) -> None:
+        if not self._writer.closed:
+            self._writer.flush()
+
+    def _progress(self) -> None:
+        s = self._writer.stats
+        print(f"recorder: t={self._now / 1e9:.3f} messages={s.messages} topics={len(self._subs)}",
+              flush=True)
+
+    def _publish_diagnostics(self) -> None:
+        s = self._writer.stats
+        values = [KeyValue(key="messages", value=str(s.messages)),
+                  KeyValue(key="topics", value=str(len(self._subs))),
+                  KeyValue(key="sim_time", value=f"{self._now / 1e9:.6f}"),
+                  KeyValue(key="bytes_written", value=str(s.bytes_written))]
+        values += [KeyValue(key=f"messages {t}", value=str(n)) for t, n in s.per_topic.items()]
+        values += [KeyValue(key=f"out_of_order {t}", value=str(n))
+                   for t, n in s.out_of_order.items()]
+        values += [KeyValue(key=f"lost {t}", value=str(n)) for t, n in self._lost.items()]
+        lost = sum(self._lost.values())
+        status = DiagnosticStatus(level=DiagnosticStatus.WARN if lost else DiagnosticStatus.OK,
+                                  name=NODE_NAME,
+                                  message=(f"recording {len(self._subs)} topics"
+                                           + (f"; DDS reported {lost} lost messages" if lost else "")),
+                                  hardware_id=socket.gethostname(), values=values)
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(self._now, 1_000_000_000)
+        self._diag_pub.publish(msg)
+
+    # -- finishing
+
+    def finalize(self, reason: str) -> None:
+        """Close the bag (idempotent) and say where it went. ``reason``: why the recording ended,
+        stored with the lost-message counts in a last ``ftc_ros_recorder`` metadata record."""
+        if self._writer.closed:
+            return
+        lost = sum(self._lost.values())
+        self._writer.add_metadata("ftc_ros_recorder", {
+            "ended_by": reason, "sim_time_end_ns": self._now, "lost_total": lost,
+            **{f"lost {t}": n for t, n in self._lost.items()}})
+        self._writer.close()
+        s = self._writer.stats
+        path = self._writer.bag_dir if self._writer.bag_dir is not None else self._writer.mcap_path
+        if lost:
+            print(f"recorder: DDS reported {lost} lost messages {self._lost}", flush=True)
+        print(f"recorder: wrote {path} ({s.messages} messages, {len(s.per_topic)} topics)", flush=True)
+
+
+def _executor():
+    """rclpy's C++ EventsExecutor when there is one (Jazzy: rclpy.experimental): it delivers
+    ~35k raw messages/s here against ~4k/s for the SingleThreadedExecutor, whose Python wait-set
+    machinery costs ~200 us per message (the 6 kHz of the ftc_ros graph would drop messages)."""
+    try:
+        from rclpy.experimental import EventsExecutor
+    except ImportError:  # pragma: no cover - older rclpy
+        return SingleThreadedExecutor()
+    return EventsExecutor()
+
+
+def main(args: list[str] | None = None) -> int:
+    argv = sys.argv if args is None else args
+    stop: list[int] = []
+
+    def on_signal(signum, _frame):   # no I/O here: the main loop closes the bag
+        stop.append(signum)
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    node = None
+    try:
+        try:
+            node = Recorder(argv)
+        except ParameterProblem as e:
+            print(f"recorder: bad parameter {e}", file=sys.stderr, flush=True)
+            return 2
+        executor = _executor()
+        executor.add_node(node)
+        try:
+            while not stop and not node.done:
+                executor.spin_once(timeout_sec=0.1)
+        finally:
+            reason = ("end_time" if node.done else
+                      signal.Signals(stop[0]).name if stop else "error")
+            node.finalize(reason)
+        return 0
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,199 @@
+"""What the four loop nodes share: parameters, step stamps, named vectors, rejections, diagnostics,
+the divergence stop, and `run_node` (the executable's main)."""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections import Counter
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+try:                        # the C++ events executor: far less overhead per callback than the Python one
+    from rclpy.experimental import EventsExecutor
+except ImportError:         # pragma: no cover - older rclpy
+    EventsExecutor = None
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, String
+
+from ftc_core import topics
+from ftc_core.params import ParameterError
+
+from .parameters import declare_node_parameters, validate_change
+from .qos import graph_qos
+
+EXIT_BAD_PARAMETERS = 2
+EXIT_DIVERGED = 3
+
+OK, WARN, ERROR, STALE = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
+                          DiagnosticStatus.STALE)
+LEVEL_NAMES = {OK: "OK", WARN: "WARN", ERROR: "ERROR", STALE: "STALE"}
+
+
+class NodeStopped(Exception):
+    """How a node ends by itself (divergence, scenario done): the exit code and the reason."""
+
+    def __init__(self, code: int, message: str):
+        super().__init__(message)
+        self.code = code
+
+
+class Rejected(ValueError):
+    """An input message that cannot be used; `kind` counts it (nan, size, names, order, future, ...)."""
+
+    def __init__(self, kind: str, detail: str):
+        super().__init__(detail)
+        self.kind = kind
+
+
+class LoopNode(Node):
+    """Base of the loop nodes. Subclasses set `schema` (their section of the parameter schema)."""
+
+    schema = ""
+    runtime_parameters: tuple[str, ...] = ()
+
+    def __init__(self, node_name: str, argv: list[str]):
+        super().__init__(node_name)
+        self.p = declare_node_parameters(self, self.schema, argv)
+        self.n = self.p["order"]
+        self.dt = self.p["dt"]
+        self.dt_ns = int(round(self.dt * 1e9))
+        self.steps = int(round(self.p["duration"] / self.dt)) if "duration" in self.p else None
+        self.lockstep = self.p["lockstep"]
+        self.loop_qos = graph_qos("loop", self.lockstep)
+        self.latched_qos = graph_qos("latched", self.lockstep)
+        self.stopped: NodeStopped | None = None
+        self.rejections: Counter[str] = Counter()
+        self._last_warning: dict[str, float] = {}
+        self.level, self.message = OK, "starting"
+        self.wall = Clock(clock_type=ClockType.STEADY_TIME)
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
+                                                     graph_qos("diagnostics", self.lockstep))
+        self.create_timer(1.0, self.publish_diagnostics, clock=self.wall)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    # --- parameters -------------------------------------------------------------------------------
+    def _on_set_parameters(self, changes):
+        result, updated = validate_change(self.schema, self.p, changes)
+        if result.successful:
+            applied = {c.name for c in changes} & set(self.runtime_parameters)
+            self.p = updated
+            if applied:
+                self.on_parameters_changed(applied)
+        return result
+
+    def on_parameters_changed(self, names: set[str]) -> None:
+        """Apply run-time changes (at the next step). Only names in `runtime_parameters` arrive here."""
+
+    # --- stamps and vectors ------------------------------------------------------------------------
+    def stamp(self, k: int) -> Time:
+        ns = k * self.dt_ns
+        return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+    def step_of(self, stamp: Time) -> int:
+        """The step index k of a stamp t_k = k dt; a stamp between steps is rejected."""
+        ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+        k, rest = divmod(ns, self.dt_ns)
+        if rest or ns < 0:
+            raise Rejected("stamp", f"stamp {ns} ns is not a multiple of dt = {self.dt_ns} ns")
+        return k
+
+    def vector_message(self, k: int, names, values, field: str = "position") -> JointState:
+        msg = JointState()
+        msg.header.stamp = self.stamp(k)
+        msg.name = list(names)
+        setattr(msg, field, [float(v) for v in values])
+        return msg
+
+    def read_vector(self, msg: JointState, names, field: str = "position") -> np.ndarray:
+        """The values of a named vector, checked: names, length, finite."""
+        if list(msg.name) != list(names):
+            raise Rejected("names", f"expected names {list(names)}, got {list(msg.name)[:8]}")
+        values = np.asarray(getattr(msg, field), float)
+        if values.shape != (len(names),):
+            raise Rejected("size", f"expected {len(names)} values in {field}, got {values.size}")
+        if not np.isfinite(values).all():
+            raise Rejected("nonfinite", f"non-finite value in {field}")
+        return values
+
+    def reject(self, topic: str, exc: Rejected) -> None:
+        """Count a rejected message and warn (once per kind per 5 s); the node's state is untouched."""
+        key = f"{topic}:{exc.kind}"
+        self.rejections[key] += 1
+        now = time.monotonic()
+        if now - self._last_warning.get(key, -math.inf) > 5.0:
+            self._last_warning[key] = now
+            self.get_logger().warning(f"rejected message on {topic} ({exc.kind}): {exc} "
+                                      f"[{self.rejections[key]} so far]")
+
+    # --- health -------------------------------------------------------------------------------------
+    def diagnostic_values(self) -> dict[str, object]:
+        return {}
+
+    def publish_diagnostics(self) -> None:
+        level, message = self.level, self.message
+        if self.rejections and level == OK:
+            level, message = WARN, f"{sum(self.rejections.values())} rejected input message(s)"
+        values = {"mode": "lockstep" if self.lockstep else "realtime", **self.diagnostic_values()}
+        values.update({f"rejected {key}": count for key, count in sorted(self.rejections.items())})
+        status = DiagnosticStatus(level=level, name=self.get_fully_qualified_name().lstrip("/"),
+                                  message=message, hardware_id="ftc_ros")
+        status.values = [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self.diagnostics_pub.publish(array)
+
+    def stop(self, code: int, message: str, level=ERROR) -> None:
+        """End the node after this callback: log, publish the final diagnostics, and let run_node exit.
+
+        (The events executor swallows exceptions raised in callbacks, so the request is recorded.)"""
+        if self.stopped is not None:
+            return
+        self.level, self.message = level, message
+        (self.get_logger().error if level == ERROR else self.get_logger().info)(message)
+        self.publish_diagnostics()
+        self.stopped = NodeStopped(code, message)
+
+    def latched_bool(self, topic: str):
+        return self.create_publisher(Bool, topic, self.latched_qos)
+
+    def latched_string(self, topic: str):
+        return self.create_publisher(String, topic, self.latched_qos)
+
+
+def run_node(node_class, argv: list[str] | None = None) -> int:
+    """main() of a node executable: init, spin, and exit with a meaningful code."""
+    argv = sys.argv if argv is None else argv
+    rclpy.init(args=argv)
+    node = None
+    code = 0
+    try:
+        node = node_class(argv)
+        executor = EventsExecutor() if EventsExecutor is not None else SingleThreadedExecutor()
+        executor.add_node(node)
+        # spin_once in a loop: EventsExecutor.spin() of the PyPI Jazzy wheels never dispatches (seen here)
+        while rclpy.ok() and node.stopped is None:
+            executor.spin_once(timeout_sec=0.1)
+        if node.stopped is not None:
+            raise node.stopped
+    except ParameterError as exc:
+        print(f"{node_class.__name__}: error: {exc}", file=sys.stderr, flush=True)
+        code = EXIT_BAD_PARAMETERS
+    except NodeStopped as exc:
+        code = exc.code
+        time.sleep(0.2)           # let the last messages and diagnostics leave
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = 0
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return code

@@ -1,0 +1,127 @@
+"""controller node: DSC backstepping, law (30) until the fault flag, then the FTC law (51).
+
+For each step k it needs the estimate at t_k and the decision at t_k (the diagnoser's evaluation),
+matched by stamp in lockstep; it publishes u_k and then advances its first-order filters (16).
+Realtime: acts on each estimate with the latest decision; without a fresh estimate for
+`input_timeout` it publishes `safe_command` and reports STALE.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from ftc_common.inbox import StepInbox
+from ftc_common.node import EXIT_DIVERGED, OK, STALE, LoopNode, Rejected, run_node
+from ftc_core import topics
+from ftc_core.backstepping import BacksteppingController
+from ftc_core.observer import Estimate
+from ftc_core.simulation import check_bound
+
+FAULT = topics.EVALUATION_NAMES.index("fault")
+LAWS = {False: "(30)", True: "(51)"}
+
+
+class ControllerNode(LoopNode):
+    schema = "controller"
+
+    def __init__(self, argv):
+        super().__init__("controller", argv)
+        self.controller = BacksteppingController(self.p)
+        self.estimate_names = Estimate.names(self.n)
+        self.inbox = StepInbox(("estimate", "fault"))
+        self.faulty = False
+        self.latest_fault = False
+        self.last_estimate_wall = None
+        self.last_step = -1
+        self.u = 0.0
+        self.command_pub = self.create_publisher(JointState, topics.COMMAND, self.loop_qos)
+        self.law_pub = self.latched_string(topics.CONTROLLER_LAW)
+        self.create_subscription(JointState, topics.ESTIMATE, self.on_estimate, self.loop_qos)
+        self.create_subscription(JointState, topics.EVALUATION, self.on_evaluation, self.loop_qos)
+        self.law_pub.publish(String(data=LAWS[False]))
+        self.level, self.message = OK, f"law {LAWS[False]}"
+        if not self.lockstep:
+            self.create_timer(self.p["input_timeout"] / 2, self.check_stale, clock=self.wall)
+
+    def step(self, k: int, estimate: np.ndarray, fault: bool) -> None:
+        faulty = fault and self.p["ftc_enabled"]
+        if faulty and not self.faulty:
+            self.faulty = True
+            self.law_pub.publish(String(data=LAWS[True]))
+            self.message = f"law {LAWS[True]}"
+            self.get_logger().info(f"fault flag at t = {k * self.dt:.6f} s: switching control law (30) -> (51)")
+        u = self.controller.command(Estimate.from_vector(self.n, estimate), np.array([faulty]))
+        message = check_bound("command", ["u"], u, self.p["command_bound"], k * self.dt, k)
+        if message:
+            self.stop(EXIT_DIVERGED, message)
+            return
+        self.u = float(u[0])
+        self.last_step = k
+        self.command_pub.publish(self.vector_message(k, topics.COMMAND_NAMES, u, "effort"))
+        self.controller.advance()
+
+    def on_estimate(self, msg):
+        try:
+            k = self.step_of(msg.header.stamp)
+            estimate = self.read_vector(msg, self.estimate_names)
+            if self.lockstep:
+                self.inbox.put("estimate", k, estimate)
+            elif k <= self.last_step:
+                raise Rejected("old", f"estimate for step {k} after step {self.last_step}")
+        except Rejected as exc:
+            self.reject(topics.ESTIMATE, exc)
+            return
+        if self.lockstep:
+            self.drain()
+            return
+        self.last_estimate_wall = time.monotonic()
+        if self.level == STALE:
+            self.level, self.message = OK, f"law {LAWS[self.faulty]}"
+            self.get_logger().info(f"estimate stream back at t = {k * self.dt:.3f} s")
+        self.step(k, estimate, self.latest_fault)
+
+    def on_evaluation(self, msg):
+        try:
+            k = self.step_of(msg.header.stamp)
+            fault = bool(self.read_vector(msg, topics.EVALUATION_NAMES)[FAULT] > 0.5)
+            if self.lockstep:
+                self.inbox.put("fault", k, fault)
+        except Rejected as exc:
+            self.reject(topics.EVALUATION, exc)
+            return
+        if self.lockstep:
+            self.drain()
+        else:
+            self.latest_fault = self.latest_fault or fault
+
+    def drain(self) -> None:
+        for k, inputs in self.inbox.ready():
+            if self.stopped:
+                return
+            self.step(k, inputs["estimate"], inputs["fault"])
+
+    def check_stale(self) -> None:
+        """Realtime: without a fresh estimate, publish the safe command (stamped at the next step)."""
+        if self.last_estimate_wall is None or time.monotonic() - self.last_estimate_wall <= self.p["input_timeout"]:
+            return
+        if self.level != STALE:
+            self.level, self.message = STALE, "estimate stale: publishing safe_command"
+            self.get_logger().warning(f"estimate stale after step {self.last_step}: publishing safe_command")
+        self.last_step += 1
+        self.command_pub.publish(self.vector_message(self.last_step, topics.COMMAND_NAMES,
+                                                     [self.p["safe_command"]], "effort"))
+
+    def diagnostic_values(self):
+        return {"step": self.last_step, "active_law": LAWS[self.faulty], "u": f"{self.u:.6g}"}
+
+
+def main(argv=None):
+    raise SystemExit(run_node(ControllerNode, argv))
+
+
+if __name__ == "__main__":
+    main()

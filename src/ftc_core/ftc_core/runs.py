@@ -1,0 +1,553 @@
+"""One recorded run as arrays: read from a bag (:func:`load_run`), from the offline simulator
+(:meth:`RunData.from_sim`), written back to a bag (:func:`write_run_bag`), summarised
+(:func:`summary`, through :func:`ftc_core.simulation.summarize`) and compared (:func:`compare`).
+
+No ROS import: the bag is read with :class:`ftc_core.bag.BagReader`.
+
+Alignment: every loop topic (plant state, measurement, estimate, evaluation, command) is matched on
+its ``header.stamp``; only the steps present on all of them are kept (a run stopped early, or a
+truncated bag, leaves some topics a step or a chunk short), with a warning when steps are dropped.
+
+Time: stamps are integer nanoseconds. When they all lie on the grid of the run's dt (from the
+parameters in the bag, else the gcd of the stamps), ``t = k * dt`` with ``k = stamp // dt_ns``:
+exactly the float the simulator and the nodes compute (``stamp / 1e9`` differs from ``k * dt`` in
+the last bit for about 1 step in 8).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from . import topics as T
+from .bag import (BagReader, BagWriter, TopicNotFoundError, deserialize, deserialize_joint_state, serialize,
+                  serialize_clock, serialize_joint_state)
+from .params import NODES, SCHEMA, SHARED, SHARED_USE, ParameterError, ParameterSet, parse_parameters, parse_yaml
+from .simulation import SimResult, summarize
+
+__all__ = ["RunData", "load_run", "write_run_bag", "summary", "compare", "parameters_text",
+           "METADATA_RECORD", "METADATA_KEY"]
+
+#: The bag metadata record and key holding the run's parameter file text.
+METADATA_RECORD = "ftc_ros"
+METADATA_KEY = "parameters"
+_LEGACY_KEYS = ("params_file",)
+
+#: The loop topics a run needs (each one message per step).
+LOOP = (T.PLANT_STATE, T.MEASUREMENT, T.ESTIMATE, T.EVALUATION, T.COMMAND)
+
+# Arrays of RunData with one row per step (what alignment and compare act on).
+_STEP_ARRAYS = ("t", "stamp_ns", "x", "y", "x0", "xhat", "dhat", "nn", "fault_nn", "e0", "weight_norms",
+                "P", "P_th", "flag", "P_raw", "P_raw_th", "raw_flag", "u", "window", "armed")
+
+
+def _first_time(t: np.ndarray, flag: np.ndarray) -> float:
+    return float(t[int(np.argmax(flag))]) if flag.size and flag.any() else math.nan
+
+
+@dataclass
+class RunData:
+    """One run, K steps. Arrays are float64 unless said; n is the system order.
+
+    ``x0`` is the output-filter state of (6); ``xhat`` is xhat_0..xhat_n; ``weight_norms`` is
+    ||omega_1..n||, ||varpi||; ``P``/``P_th`` the evaluation (40) and the threshold in force at each
+    step, ``flag`` the latched decision; ``P_raw``/``P_raw_th``/``raw_flag`` the comparison detector
+    on y - xhat_1; ``u`` the command. ``fault_time``: first time the plant reports the fault
+    (+inf: none); ``detection_time``/``raw_detection_time``: first t with the flag (NaN: none).
+    """
+
+    t: np.ndarray                  # (K,) s
+    x: np.ndarray                  # (K, n) plant state
+    y: np.ndarray                  # (K,) measurement
+    x0: np.ndarray                 # (K,)
+    xhat: np.ndarray               # (K, n+1)
+    dhat: np.ndarray               # (K, n+1)
+    nn: np.ndarray                 # (K, n)
+    fault_nn: np.ndarray           # (K,)
+    e0: np.ndarray                 # (K,)
+    weight_norms: np.ndarray       # (K, n+1)
+    P: np.ndarray                  # (K,)
+    P_th: np.ndarray               # (K,)
+    flag: np.ndarray               # (K,) bool
+    P_raw: np.ndarray              # (K,)
+    P_raw_th: np.ndarray           # (K,)
+    raw_flag: np.ndarray           # (K,) bool
+    u: np.ndarray                  # (K,)
+    fault_time: float = math.inf
+    detection_time: float = math.nan
+    params: ParameterSet | None = None
+    path: str = ""
+    truncated: bool = False
+    # --- beyond the recorded vectors
+    raw_detection_time: float = math.nan
+    arm_time: float = math.inf     # decision logic armed from here (inf: never armed, unknown)
+    dt: float = math.nan           # sampling period
+    stamp_ns: np.ndarray = field(default_factory=lambda: np.empty(0, np.int64))   # (K,) int64
+    window: np.ndarray = field(default_factory=lambda: np.empty(0))               # (K,) T of (40)
+    armed: np.ndarray = field(default_factory=lambda: np.empty(0, bool))          # (K,) bool
+    diverged: bool = False         # known only from the simulator (a bag does not say)
+    diverged_at: float | None = None
+    divergence: str = ""
+
+    def __post_init__(self) -> None:
+        K = len(self.t)
+        if self.stamp_ns.size != K:
+            self.stamp_ns = np.round(np.asarray(self.t, float) * 1e9).astype(np.int64)
+        if self.window.size != K:
+            self.window = np.full(K, np.nan)
+        if self.armed.size != K:
+            self.armed = np.asarray(self.t) >= self.arm_time
+
+    @property
+    def order(self) -> int:
+        return self.x.shape[1]
+
+    @property
+    def steps(self) -> int:
+        return len(self.t)
+
+    @classmethod
+    def from_sim(cls, result: SimResult, run: int = 0, params: ParameterSet | None = None) -> "RunData":
+        """Run ``run`` of a recorded :func:`ftc_core.simulation.simulate` result."""
+        s = result.series
+        if "x" not in s:
+            raise ValueError("SimResult has no recorded series (simulate(..., record=True))")
+        t = np.asarray(s["t"], float)
+        window = (np.full(len(t), params["diagnoser"]["window"]) if params is not None
+                  else np.full(len(t), np.nan))
+        return cls(
+            t=t.copy(), x=s["x"][:, run].copy(), y=s["y"][:, run].copy(), x0=s["x0"][:, run].copy(),
+            xhat=s["xhat"][:, run].copy(), dhat=s["dhat"][:, run].copy(), nn=s["nn"][:, run].copy(),
+            fault_nn=s["fault_nn"][:, run].copy(), e0=s["e0"][:, run].copy(),
+            weight_norms=s["weight_norms"][:, run].copy(), P=s["P"][:, run].copy(),
+            P_th=np.full(len(t), float(result.threshold[run])), flag=s["flag"][:, run].astype(bool),
+            P_raw=s["P_raw"][:, run].copy(), P_raw_th=np.full(len(t), float(result.raw_threshold[run])),
+            raw_flag=s["raw_flag"][:, run].astype(bool), u=s["u"][:, run].copy(),
+            fault_time=float(result.fault_time[run]), detection_time=float(result.detection_time[run]),
+            params=params, path="", truncated=False,
+            raw_detection_time=float(result.raw_detection_time[run]), arm_time=float(result.arm_time),
+            dt=float(result.dt), window=window, diverged=result.diverged, diverged_at=result.diverged_at,
+            divergence=result.divergence)
+
+    def select(self, index: np.ndarray) -> "RunData":
+        """A copy of the run restricted to the steps ``index`` (a slice, indices or a boolean mask);
+        the scalars (fault, detection, arm time) are kept as they are."""
+        kw = {f.name: getattr(self, f.name) for f in fields(self)}
+        for name in _STEP_ARRAYS:
+            kw[name] = np.array(np.asarray(kw[name])[index])   # a copy, also for slices
+        return RunData(**kw)
+
+
+# ---------------------------------------------------------------------------------------------
+# Parameters <-> text
+
+
+def parameters_text(params: ParameterSet) -> str:
+    """The effective values of ``params`` as a ROS 2 parameter file (``ParameterSet.source`` is the
+    file as loaded, without later overrides). Shared parameters go under ``/**`` when every node
+    that uses them agrees, else into each node's section. ``parse_parameters(parse_yaml(text))``
+    gives the same values back."""
+    doc: dict[str, Any] = {SHARED: {"ros__parameters": {}}}
+    own = {node: {} for node in NODES}
+    for p in SCHEMA[SHARED]:
+        users = [node for node in NODES if p.name in SHARED_USE[node]]
+        values = [params[node][p.name] for node in users]
+        if p.name == "order" or all(v == values[0] for v in values[1:]):
+            doc[SHARED]["ros__parameters"][p.name] = values[0]
+        else:
+            for node, v in zip(users, values):
+                own[node][p.name] = v
+    for node in NODES:
+        for p in SCHEMA[node]:
+            own[node][p.name] = params[node][p.name]
+        doc[node] = {"ros__parameters": own[node]}
+    for name, values in params.extra.items():
+        doc[name] = {"ros__parameters": dict(values)}
+    return ("# effective parameters of the run (ftc_core.runs.parameters_text)\n"
+            + yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=100))
+
+
+def _params_from_metadata(reader: BagReader) -> ParameterSet | None:
+    record = reader.metadata.get(METADATA_RECORD, {})
+    text = next((record[k] for k in (METADATA_KEY, *_LEGACY_KEYS) if record.get(k)), None)
+    if text is None:
+        return None
+    try:
+        return parse_parameters(parse_yaml(text), text, f"{reader.path}#{METADATA_RECORD}.{METADATA_KEY}")
+    except (ParameterError, yaml.YAMLError) as exc:
+        warnings.warn(f"{reader.path}: ignoring the parameters in its metadata: {exc}", stacklevel=3)
+        return None
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading
+
+
+def _columns(path: Path, topic: str, names: list[str], wanted: list[str]) -> list[int]:
+    index = {name: i for i, name in enumerate(names)}
+    missing = [w for w in wanted if w not in index]
+    if missing:
+        raise ValueError(f"{path}: topic {topic!r} lacks the entries {', '.join(missing)} "
+                         f"(has: {', '.join(names) or 'none'})")
+    return [index[w] for w in wanted]
+
+
+def _grid_time(ns: np.ndarray, dt_ns: int | None) -> tuple[np.ndarray, int | None]:
+    """Seconds from integer ns: k * dt on the dt grid when every stamp lies on it."""
+    if dt_ns is None or dt_ns <= 0 or (ns % dt_ns).any():
+        dt_ns = int(np.gcd.reduce(ns)) if ns.size else 0
+    if dt_ns > 1:
+        return (ns // dt_ns) * (dt_ns / 1e9), dt_ns
+    return ns / 1e9, None
+
+
+def _layout(data: bytes) -> tuple[int, int, int, int, int] | None:
+    """Byte offsets of one little-endian CDR JointState: (position offset, count, velocity offset,
+    count, effort offset, count) collapsed to (pos_off, pos_n, eff_off, eff_n, end); None if the
+    velocity array is not empty (not what the ftc_ros topics carry)."""
+    if data[:2] != b"\x00\x01":
+        return None
+    mv = memoryview(data)[4:]
+    u32 = lambda off: int.from_bytes(mv[off:off + 4], "little")   # noqa: E731
+    off = 12 + u32(8)
+    off += -off % 4
+    count = u32(off)
+    off += 4
+    for _ in range(count):
+        off += -off % 4
+        off += 4 + u32(off)
+    found = []
+    for _ in range(3):
+        off += -off % 4
+        count = u32(off)
+        off += 4
+        if count:
+            off += -off % 8
+        found.append((off + 4, count))
+        off += 8 * count
+    if found[1][1]:
+        return None
+    return found[0][0], found[0][1], found[2][0], found[2][1], off + 4
+
+
+def _decode_topic(path: Path, topic: str, messages: list[bytes]
+                  ) -> tuple[np.ndarray, list[str], np.ndarray, np.ndarray]:
+    """(stamp_ns, names, position (N, m), effort (N, m_e)) of one JointState topic. Messages of one
+    topic normally share their layout (same names, same lengths): then the values are read as one
+    strided array; otherwise message by message."""
+    N = len(messages)
+    if N == 0:
+        return np.empty(0, np.int64), [], np.empty((0, 0)), np.empty((0, 0))
+    first = messages[0]
+    _, _, names, position, _, effort = deserialize_joint_state(first)
+    layout = _layout(first)
+    L = len(first)
+    if layout is not None and all(len(m) == L for m in messages):
+        pos_off, pos_n, eff_off, eff_n, end = layout
+        raw = np.frombuffer(b"".join(messages), np.uint8).reshape(N, L)
+        fixed = np.ones(L, bool)           # bytes that must be the same in every message
+        fixed[4:12] = False                 # the stamp
+        fixed[pos_off:pos_off + 8 * pos_n] = False
+        fixed[eff_off:eff_off + 8 * eff_n] = False
+        if end == L and (raw[:, fixed] == raw[0, fixed]).all():
+            sec = raw[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
+            nsec = raw[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
+            pos = raw[:, pos_off:pos_off + 8 * pos_n].copy().view("<f8").astype(np.float64)
+            eff = raw[:, eff_off:eff_off + 8 * eff_n].copy().view("<f8").astype(np.float64)
+            return sec * 1_000_000_000 + nsec, names, pos.reshape(N, pos_n), eff.reshape(N, eff_n)
+    stamps = np.empty(N, np.int64)
+    cols: tuple[list[np.ndarray], list[np.ndarray]] = ([], [])
+    for i, data in enumerate(messages):
+        stamp, _, entry_names, position, _, effort = deserialize_joint_state(data)
+        if entry_names != names:
+            raise ValueError(f"{path}: entry names on {topic!r} change at message {i}")
+        stamps[i] = stamp
+        cols[0].append(position)
+        cols[1].append(effort)
+    arrays = []
+    for label, col in zip(("position", "effort"), cols):
+        width = col[0].size
+        if any(a.size != width for a in col):
+            raise ValueError(f"{path}: {topic!r} {label} changes length between messages")
+        arrays.append(np.array(col, float).reshape(N, width))
+    return stamps, names, arrays[0], arrays[1]
+
+
+def _read(reader: BagReader, fault_topic: str | None
+          ) -> tuple[dict[str, tuple[np.ndarray, list[str], np.ndarray, np.ndarray]], int | None]:
+    """One pass over the file (BagReader.joint_states would decode every chunk once per topic):
+    per loop topic ``(stamp_ns, names, position, effort)``, and the log time of the first True on
+    ``fault_topic`` (None if never)."""
+    for topic in LOOP:
+        if reader.topics[topic][0] != T.JOINT_STATE:
+            raise ValueError(f"topic {topic!r} in {reader.path} is {reader.topics[topic][0]}, "
+                             f"not {T.JOINT_STATE}")
+    raw: dict[str, list[bytes]] = {topic: [] for topic in LOOP}
+    rise = None
+    wanted = list(LOOP) + ([fault_topic] if fault_topic else [])
+    for topic, log_time, data in reader.messages(wanted):
+        if topic == fault_topic:
+            if rise is None and deserialize(T.BOOL, data).data:
+                rise = log_time
+        else:
+            raw[topic].append(data)
+    return {topic: _decode_topic(reader.path, topic, raw[topic]) for topic in LOOP}, rise
+
+
+def load_run(path: str | Path) -> RunData:
+    """Read a recorded run (bag directory or .mcap file) into a :class:`RunData`.
+
+    Raises :class:`ftc_core.bag.TopicNotFoundError` (one line naming the topic and the file) when
+    a loop topic is missing, ValueError when a topic lacks an entry or no step is complete.
+    Warns when steps were dropped (present on some loop topics only) and, through BagReader,
+    when the file is unfinished (``truncated``). ``/ftc/plant/fault`` missing: fault_time = +inf,
+    with a warning.
+    """
+    reader = BagReader(path)
+    params = _params_from_metadata(reader)
+    file = reader.path
+    missing = [topic for topic in LOOP if topic not in reader.topics]
+    if missing:   # the same one-line message as BagReader's
+        raise TopicNotFoundError(f"topic {missing[0]!r} is not in {file} "
+                                 f"(topics: {', '.join(sorted(reader.topics)) or 'none'})")
+    has_fault = T.PLANT_FAULT in reader.topics
+    data, rise = _read(reader, T.PLANT_FAULT if has_fault else None)
+
+    for topic in LOOP:
+        if data[topic][0].size == 0:
+            raise ValueError(f"{file}: topic {topic!r} has no messages")
+        _, names, position, effort = data[topic]
+        field_name, values = ("effort", effort) if topic == T.COMMAND else ("position", position)
+        if values.shape[0] and values.shape[1] != len(names):
+            raise ValueError(f"{file}: topic {topic!r} has {len(names)} names but {values.shape[1]} "
+                             f"{field_name} entries (the values go in {field_name})")
+    # entry names -> columns
+    state_names = data[T.PLANT_STATE][1]
+    n = len(state_names)
+    if n == 0 or state_names != T.state_names(n):
+        raise ValueError(f"{file}: topic {T.PLANT_STATE!r} entries {state_names}: expected x1..xn")
+    est_cols = _columns(file, T.ESTIMATE, data[T.ESTIMATE][1], T.estimate_names(n))
+    eval_cols = _columns(file, T.EVALUATION, data[T.EVALUATION][1], list(T.EVALUATION_NAMES))
+    y_col = _columns(file, T.MEASUREMENT, data[T.MEASUREMENT][1], list(T.MEASUREMENT_NAMES))[0]
+    u_col = _columns(file, T.COMMAND, data[T.COMMAND][1], list(T.COMMAND_NAMES))[0]
+
+    # align on stamps
+    common = None
+    uniq: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    duplicates = []
+    for topic in LOOP:
+        ns = data[topic][0]
+        u_ns, first = np.unique(ns, return_index=True)
+        if u_ns.size != ns.size:
+            duplicates.append(f"{topic}: {ns.size - u_ns.size}")
+        uniq[topic] = (u_ns, first)
+        common = u_ns if common is None else np.intersect1d(common, u_ns, assume_unique=True)
+    if duplicates:
+        warnings.warn(f"{file}: repeated stamps (first message kept): {'; '.join(duplicates)}", stacklevel=2)
+    if common.size == 0:
+        raise ValueError(f"{file}: no step is present on all of {', '.join(LOOP)}")
+    union = np.unique(np.concatenate([uniq[topic][0] for topic in LOOP]))
+    if union.size != common.size:
+        counts = ", ".join(f"{topic} {uniq[topic][0].size}" for topic in LOOP)
+        warnings.warn(f"{file}: dropped {union.size - common.size} steps missing on some loop topic, "
+                      f"kept the {common.size} steps on all of them (steps per topic: {counts})", stacklevel=2)
+
+    def rows(topic: str, which: int) -> np.ndarray:
+        u_ns, first = uniq[topic]
+        return data[topic][which][first[np.searchsorted(u_ns, common)]]
+
+    dt_ns = None
+    if params is not None:
+        dt_ns = int(round(params["observer"]["dt"] * 1e9))
+    t, grid = _grid_time(common, dt_ns)
+    if params is not None and grid == dt_ns:
+        dt = float(params["observer"]["dt"])
+    elif grid is not None:
+        dt = grid / 1e9
+    else:
+        dt = float(np.median(np.diff(t))) if t.size > 1 else math.nan
+
+    x = rows(T.PLANT_STATE, 2)
+    y = rows(T.MEASUREMENT, 2)[:, y_col]
+    est = rows(T.ESTIMATE, 2)[:, est_cols]
+    ev = rows(T.EVALUATION, 2)[:, eval_cols]
+    u = rows(T.COMMAND, 3)[:, u_col]
+    x0 = est[:, 0]
+    xhat = est[:, 1:n + 2]
+    dhat = est[:, n + 2:2 * n + 3]
+    nn = est[:, 2 * n + 3:3 * n + 3]
+    fault_nn, e0 = est[:, 3 * n + 3], est[:, 3 * n + 4]
+    weight_norms = est[:, 3 * n + 5:4 * n + 6]
+    P, P_th, flag, P_raw, P_raw_th, raw_flag, _, window, armed = (ev[:, i] for i in range(ev.shape[1]))
+    flag, raw_flag, armed = flag > 0.5, raw_flag > 0.5, armed > 0.5
+
+    # fault time: first True on the latched /ftc/plant/fault
+    if has_fault:
+        if rise is None:
+            fault_time = math.inf
+        elif grid is not None and rise % grid == 0:
+            fault_time = (rise // grid) * (grid / 1e9)
+        else:
+            fault_time = rise / 1e9
+    else:
+        warnings.warn(f"{file}: no topic {T.PLANT_FAULT!r}: fault time unknown (taken as none)", stacklevel=2)
+        fault_time = math.inf
+
+    # arm time: the parameter when the 'armed' entries agree with it, else the first armed step
+    param_arm = params["diagnoser"]["arm_time"] if params is not None else None
+    if param_arm is not None and np.array_equal(armed, t >= param_arm):
+        arm_time = float(param_arm)
+    elif armed.any():
+        arm_time = float(t[int(np.argmax(armed))])
+    else:
+        arm_time = float(param_arm) if param_arm is not None else math.inf
+
+    return RunData(
+        t=t, x=x, y=y, x0=x0, xhat=xhat, dhat=dhat, nn=nn, fault_nn=fault_nn, e0=e0,
+        weight_norms=weight_norms, P=P, P_th=P_th, flag=flag, P_raw=P_raw, P_raw_th=P_raw_th,
+        raw_flag=raw_flag, u=u, fault_time=fault_time, detection_time=_first_time(t, flag),
+        params=params, path=str(file), truncated=reader.truncated,
+        raw_detection_time=_first_time(t, raw_flag), arm_time=arm_time, dt=dt, stamp_ns=common.copy(),
+        window=window, armed=armed)
+
+
+# ---------------------------------------------------------------------------------------------
+# Writing
+
+
+def write_run_bag(path: str | Path, run: RunData, params_text: str | None = None, *,
+                  chunk_size: int = 1 << 19, compression: str | None = "zstd",
+                  lockstep: bool | None = None) -> Path:
+    """Write ``run`` as the node graph's recorder would (the inverse of :func:`load_run`).
+
+    ``path``: a bag directory or a ``.mcap`` file (see :class:`ftc_core.bag.BagWriter`).
+    ``params_text``: the parameter file stored in the ``ftc_ros`` metadata record under
+    ``parameters``; None: :func:`parameters_text` of ``run.params`` if set; '': none.
+    Topics (names, types, entry names and QoS as in :mod:`ftc_core.topics`): /clock and the five
+    loop topics at every step (log time = stamp); /ftc/plant/fault (False at the first step, True
+    at ``fault_time`` rounded to ns, if finite); /ftc/fault_detected (False, then True at the
+    detection step). Not written: the observer-mode and controller-law strings and /diagnostics
+    (RunData does not hold them). Returns the .mcap file's path.
+    """
+    if params_text is None:
+        params_text = parameters_text(run.params) if run.params is not None else ""
+    if lockstep is None:
+        lockstep = run.params[NODES[0]]["lockstep"] if run.params is not None else True
+    meta = {METADATA_RECORD: {METADATA_KEY: params_text}} if params_text else None
+    n = run.order
+    K = run.steps
+    state_names = T.state_names(n)
+    est_names = T.estimate_names(n)
+    eval_names = list(T.EVALUATION_NAMES)
+    est = np.column_stack([run.x0, run.xhat, run.dhat, run.nn, run.fault_nn, run.e0, run.weight_norms])
+    ev = np.column_stack([run.P, run.P_th, run.flag, run.P_raw, run.P_raw_th, run.raw_flag, run.e0,
+                          run.window, run.armed]).astype(float)
+    stamps = np.asarray(run.stamp_ns, np.int64)
+    fault_ns = int(round(run.fault_time * 1e9)) if math.isfinite(run.fault_time) else None
+    true_msg, false_msg = serialize(T.BOOL, {"data": True}), serialize(T.BOOL, {"data": False})
+
+    with BagWriter(path, metadata=meta, chunk_size=chunk_size, compression=compression,
+                   flush_interval=None) as w:
+        for topic in T.GRAPH:
+            if topic.name in (T.CLOCK, *LOOP, T.PLANT_FAULT, T.FAULT_DETECTED):
+                w.add_topic(topic.name, topic.type, [T.qos_for(topic.qos, lockstep)])
+        if K:
+            w.write(T.PLANT_FAULT, false_msg, int(stamps[0]))
+            w.write(T.FAULT_DETECTED, false_msg, int(stamps[0]))
+        fault_written = fault_ns is None
+        detected = False
+        for k in range(K):
+            ns = int(stamps[k])
+            if not fault_written and fault_ns <= ns:
+                w.write(T.PLANT_FAULT, true_msg, fault_ns)
+                fault_written = True
+            w.write(T.CLOCK, serialize_clock(ns), ns)
+            w.write(T.PLANT_STATE, serialize_joint_state(ns, state_names, run.x[k]), ns)
+            w.write(T.MEASUREMENT, serialize_joint_state(ns, T.MEASUREMENT_NAMES, [run.y[k]]), ns)
+            w.write(T.ESTIMATE, serialize_joint_state(ns, est_names, est[k]), ns)
+            w.write(T.EVALUATION, serialize_joint_state(ns, eval_names, ev[k]), ns)
+            if run.flag[k] and not detected:
+                w.write(T.FAULT_DETECTED, true_msg, ns)
+                detected = True
+            w.write(T.COMMAND, serialize_joint_state(ns, T.COMMAND_NAMES, (), effort=[run.u[k]]), ns)
+        if not fault_written:   # fault after the last step: kept, so that the run reads back the same
+            w.write(T.PLANT_FAULT, true_msg, fault_ns)
+    return w.mcap_path
+
+
+# ---------------------------------------------------------------------------------------------
+# Summary and comparison
+
+
+def _at_detection(values: np.ndarray, flag: np.ndarray, fallback: float) -> float:
+    if values.size == 0:
+        return fallback
+    return float(values[int(np.argmax(flag))] if flag.any() else values[-1])
+
+
+def summary(run: RunData, *, diverged: bool | None = None, diverged_at: float | None = None,
+            divergence: str | None = None, wall_s: float = 0.0) -> dict:
+    """The run's summary, with the same keys and definitions as ``SimResult.summary`` (both call
+    :func:`ftc_core.simulation.summarize`). The thresholds are P_th (P_raw_th) at the detection
+    step, or at the last step without a detection (they may be changed at run time); arm_time as
+    in ``run.arm_time`` (None if never armed). The divergence arguments default to the run's
+    (a bag does not record divergence); ``steps`` counts commands applied, one less than the
+    samples when the run diverged (the simulator keeps the diverging sample)."""
+    diverged = run.diverged if diverged is None else diverged
+    diverged_at = run.diverged_at if diverged_at is None and diverged else diverged_at
+    divergence = (run.divergence if divergence is None else divergence) if diverged else (divergence or "")
+    p = run.params["diagnoser"] if run.params is not None else {}
+    armed = run.t >= run.arm_time
+    out = summarize(
+        dt=run.dt, steps=max(run.steps - (1 if diverged else 0), 0), arm_time=run.arm_time,
+        fault_time=run.fault_time, detection_time=run.detection_time,
+        threshold=_at_detection(run.P_th, run.flag, p.get("threshold", math.nan)),
+        raw_detection_time=run.raw_detection_time,
+        raw_threshold=_at_detection(run.P_raw_th, run.raw_flag, p.get("raw_threshold", math.nan)),
+        sup_P_after_arm=float(np.max(run.P[armed])) if armed.any() else -math.inf,
+        t=run.t, x1=run.x[:, 0], u=run.u,
+        diverged=diverged, diverged_at=diverged_at, divergence=divergence, wall_s=wall_s)
+    for key in ("arm_time", "dt"):
+        if out[key] is not None and not math.isfinite(out[key]):
+            out[key] = None
+    return out
+
+
+def _max_abs_diff(a: np.ndarray, b: np.ndarray) -> float:
+    if a.size == 0:
+        return 0.0
+    d = np.abs(np.asarray(a, float) - np.asarray(b, float))
+    both_nan = np.isnan(a) & np.isnan(b)
+    d[both_nan] = 0.0
+    d[np.isnan(d)] = math.inf
+    return float(d.max())
+
+
+def compare(a: RunData, b: RunData) -> dict:
+    """How far two recordings of a run are apart (node graph vs ftc-sim), on their common stamps.
+
+    Returns ``x``, ``xhat``, ``u``, ``P`` (max abs differences; NaN in both counts as equal, NaN in
+    one as inf), ``max`` (the largest of them), ``steps_a``/``steps_b``/``common_steps``,
+    ``detection_stamp_a``/``_b`` (ns, None without a detection) and ``detection_agrees``, the same
+    for the comparison detector (``raw_...``), and ``same_steps`` (both hold the same stamps).
+    """
+    common, ia, ib = np.intersect1d(a.stamp_ns, b.stamp_ns, assume_unique=True, return_indices=True)
+    out: dict[str, Any] = {"steps_a": a.steps, "steps_b": b.steps, "common_steps": int(common.size),
+                           "same_steps": bool(a.steps == b.steps == common.size)}
+    for name in ("x", "xhat", "u", "P"):
+        out[name] = _max_abs_diff(getattr(a, name)[ia], getattr(b, name)[ib])
+    out["max"] = max(out[name] for name in ("x", "xhat", "u", "P"))
+    for prefix, attr in (("", "flag"), ("raw_", "raw_flag")):
+        stamps = []
+        for run in (a, b):
+            f = getattr(run, attr)
+            stamps.append(int(run.stamp_ns[int(np.argmax(f))]) if f.any() else None)
+        out[f"{prefix}detection_stamp_a"], out[f"{prefix}detection_stamp_b"] = stamps
+        out[f"{prefix}detection_agrees"] = stamps[0] == stamps[1]
+    return out

@@ -1,0 +1,121 @@
+"""diagnoser node: the evaluation function (40) of e_0 against P_th, armed and latched, plus the
+comparison detector on the raw output error y - xhat_1.
+
+For each step k (estimate_k and y_k matched by stamp in lockstep) it publishes the evaluation vector,
+and the latched /ftc/fault_detected when the flag rises. `threshold`, `raw_threshold`, `window` and
+`arm_time` can be changed with `ros2 param set`; they take effect at the next step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
+
+from ftc_common.inbox import StepInbox
+from ftc_common.node import OK, LoopNode, Rejected, run_node
+from ftc_core import topics
+from ftc_core.evaluation import Diagnoser
+from ftc_core.observer import Estimate
+
+
+class DiagnoserNode(LoopNode):
+    schema = "diagnoser"
+    runtime_parameters = ("threshold", "raw_threshold", "window", "arm_time")
+
+    def __init__(self, argv):
+        super().__init__("diagnoser", argv)
+        self.diagnoser = Diagnoser(self.p)
+        self.estimate_names = Estimate.names(self.n)
+        self.inbox = StepInbox(("estimate", "y"))
+        self.latest_y = None
+        self.pending_changes: set[str] = set()
+        self.flag = False
+        self.last = {"P": float("nan"), "P_raw": float("nan")}
+        self.evaluation_pub = self.create_publisher(JointState, topics.EVALUATION, self.loop_qos)
+        self.flag_pub = self.latched_bool(topics.FAULT_DETECTED)
+        self.create_subscription(JointState, topics.ESTIMATE, self.on_estimate, self.loop_qos)
+        self.create_subscription(JointState, topics.MEASUREMENT, self.on_measurement, self.loop_qos)
+        self.flag_pub.publish(Bool(data=False))
+        self.level, self.message = OK, "no fault"
+
+    def on_parameters_changed(self, names):
+        self.pending_changes |= names
+
+    def apply_changes(self) -> None:
+        names, self.pending_changes = self.pending_changes, set()
+        if "window" in names:
+            self.diagnoser.set_window(self.p["window"])
+        if "arm_time" in names:
+            self.diagnoser.set_arm_time(self.p["arm_time"])
+        if "threshold" in names:
+            self.diagnoser.detector.threshold[:] = self.p["threshold"]
+        if "raw_threshold" in names:
+            self.diagnoser.raw_detector.threshold[:] = self.p["raw_threshold"]
+        self.get_logger().info("applied " + ", ".join(f"{n} = {self.p[n]}" for n in sorted(names)))
+
+    def step(self, k: int, estimate: np.ndarray, y: float) -> None:
+        if self.pending_changes:
+            self.apply_changes()
+        t = k * self.dt
+        est = Estimate.from_vector(self.n, estimate)
+        P, P_raw, flag, raw_flag = self.diagnoser.update(t, est.e0, y - est.xhat[:, 1])
+        armed = t >= self.diagnoser.detector.arm_time
+        values = (P[0], self.diagnoser.detector.threshold[0], float(flag[0]), P_raw[0],
+                  self.diagnoser.raw_detector.threshold[0], float(raw_flag[0]), est.e0[0],
+                  self.diagnoser.evaluation.window[0], float(armed))
+        self.evaluation_pub.publish(self.vector_message(k, topics.EVALUATION_NAMES, values))
+        self.last = {"P": P[0], "P_raw": P_raw[0]}
+        if flag[0] and not self.flag:
+            self.flag = True
+            self.flag_pub.publish(Bool(data=True))
+            self.message = f"fault detected at t = {t:.6f} s"
+            self.get_logger().info(f"fault detected at t = {t:.6f} s: P = {P[0]:.6g} > P_th = "
+                                   f"{self.diagnoser.detector.threshold[0]:.6g}")
+
+    def on_estimate(self, msg):
+        try:
+            k = self.step_of(msg.header.stamp)
+            estimate = self.read_vector(msg, self.estimate_names)
+            if self.lockstep:
+                self.inbox.put("estimate", k, estimate)
+            elif self.latest_y is None:
+                raise Rejected("early", "estimate before any measurement")
+        except Rejected as exc:
+            self.reject(topics.ESTIMATE, exc)
+            return
+        if self.lockstep:
+            self.drain()
+        else:
+            self.step(k, estimate, self.latest_y)
+
+    def on_measurement(self, msg):
+        try:
+            k = self.step_of(msg.header.stamp)
+            y = float(self.read_vector(msg, topics.MEASUREMENT_NAMES)[0])
+            if self.lockstep:
+                self.inbox.put("y", k, y)
+        except Rejected as exc:
+            self.reject(topics.MEASUREMENT, exc)
+            return
+        if self.lockstep:
+            self.drain()
+        else:
+            self.latest_y = y
+
+    def drain(self) -> None:
+        for k, inputs in self.inbox.ready():
+            self.step(k, inputs["estimate"], inputs["y"])
+
+    def diagnostic_values(self):
+        return {"P": f"{self.last['P']:.6g}", "P_th": self.p["threshold"], "P_raw": f"{self.last['P_raw']:.6g}",
+                "P_raw_th": self.p["raw_threshold"], "window": self.p["window"], "arm_time": self.p["arm_time"],
+                "fault_detected": self.flag, "next_step": self.inbox.next}
+
+
+def main(argv=None):
+    raise SystemExit(run_node(DiagnoserNode, argv))
+
+
+if __name__ == "__main__":
+    main()
