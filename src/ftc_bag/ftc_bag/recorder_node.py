@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import os
 import signal
 import socket
 import struct
@@ -42,6 +43,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from std_msgs.msg import UInt64
 
 from ftc_common.qos import from_rclpy, graph_qos
 from ftc_core import topics as graph
@@ -55,6 +57,7 @@ except ImportError:  # pragma: no cover
 
 NODE_NAME = "recorder"
 PROGRESS_PERIOD = 2.0      # s wall
+ANNOUNCE_PERIOD = 0.01     # s wall: how often the recorded step count goes to /ftc/recorder/progress
 DIAGNOSTICS_PERIOD = 1.0   # s wall
 FLUSH_PERIOD = 0.5         # s wall
 MIN_DEPTH = 1000           # subscription queue: deep, so that bursts are never dropped
@@ -81,6 +84,8 @@ _PARAMS: dict[str, tuple[Any, int, str]] = {
                                 "has recorded a message stamped >= end_time; < 0: off"),
     "end_topics": ([], _STRINGS, "topics the end_time criterion waits for"),
     "discovery_period": (0.1, _DOUBLE, "topic discovery period [s of wall time]"),
+    "graph_mode": ("", _STRING, "lockstep or realtime: subscribe to every ftc_ros graph topic at start-up "
+                                "with that mode's QoS, before any publisher exists; empty: discovery only"),
     "metadata_file": ("", _STRING, "parameter file whose text is stored in the 'ftc_ros' metadata record; "
                                    "empty: the --params-file of the command line, if any"),
 }
@@ -141,6 +146,9 @@ class Recorder(Node):
         self._exclude = set(p["exclude"])
         self._end_ns = None if p["end_time"] < 0 else int(round(p["end_time"] * 1e9))
         self._end_pending = set(p["end_topics"]) if self._end_ns is not None else set()
+        # back-pressure for a lockstep plant: messages recorded on each end topic (one per step)
+        self._counts = {topic: 0 for topic in p["end_topics"]}
+        self._announced = -1
         self.done = False           # the end criterion was met
         self._now = 0               # newest stamp seen [ns of sim time]
         self._subs: dict[str, Any] = {}
@@ -156,6 +164,10 @@ class Recorder(Node):
         self.create_timer(FLUSH_PERIOD, self._flush, clock=steady)
         self.create_timer(PROGRESS_PERIOD, self._progress, clock=steady)
         self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics, clock=steady)
+        self._progress_pub = self.create_publisher(UInt64, graph.RECORDER_PROGRESS, graph_qos("clock", True))
+        self.create_timer(ANNOUNCE_PERIOD, self._announce, clock=steady)
+        if p["graph_mode"]:
+            self._subscribe_graph(p["graph_mode"])
         self._discover()
 
     # -- parameters
@@ -181,6 +193,8 @@ class Recorder(Node):
             raise ParameterProblem("output: required (a bag directory or a .mcap file)")
         if values["compression"] not in ("zstd", "lz4", "none", ""):
             raise ParameterProblem(f"compression: {values['compression']!r} is not zstd, lz4 or none")
+        if values["graph_mode"] not in ("", "lockstep", "realtime"):
+            raise ParameterProblem(f"graph_mode: {values['graph_mode']!r} is not lockstep or realtime")
         if values["discovery_period"] <= 0:
             raise ParameterProblem(f"discovery_period: {values['discovery_period']} must be > 0")
         if values["end_time"] >= 0 and not values["end_topics"]:
@@ -242,7 +256,7 @@ class Recorder(Node):
     # -- discovery and recording
 
     def _wanted(self, topic: str) -> bool:
-        if topic in self._exclude:
+        if topic in self._exclude or topic == graph.RECORDER_PROGRESS:   # its own flow-control signal
             return False
         return topic in self._topics_wanted if self._topics_wanted else True
 
@@ -254,17 +268,24 @@ class Recorder(Node):
                 continue
             infos = self.get_publishers_info_by_topic(topic)
             if infos:   # no publisher yet: wait
-                self._subscribe(topic, infos[0].topic_type or types[0], infos)
+                type_name = infos[0].topic_type or types[0]
+                self._subscribe(topic, type_name, [_offer_with_depth(topic, from_rclpy(i.qos_profile))
+                                                   for i in infos if i.topic_type == type_name])
 
-    def _subscribe(self, topic: str, type_name: str, infos) -> None:
+    def _subscribe_graph(self, mode: str) -> None:
+        """Subscribe to every topic of the ftc_ros graph at once, with the QoS its publishers offer in
+        this mode: the readers then exist before any writer, and nothing depends on discovery timing."""
+        for t in graph.GRAPH:
+            if self._wanted(t.name):
+                self._subscribe(t.name, t.type, [graph.qos_for(t.qos, mode == "lockstep")])
+
+    def _subscribe(self, topic: str, type_name: str, offered) -> None:
         try:
             msg_class = _message_class(type_name)
         except (ImportError, AttributeError, ValueError):
             self.get_logger().warning(f"{topic}: type {type_name} is not installed; not recorded")
             self._skipped.add(topic)
             return
-        offered = [_offer_with_depth(topic, from_rclpy(i.qos_profile))
-                   for i in infos if i.topic_type == type_name]
         # rosbag2's adaptation: the strictest policy every publisher offers
         reliable = all(q.reliability == "reliable" for q in offered)
         latched = all(q.durability == "transient_local" for q in offered)
@@ -298,6 +319,7 @@ class Recorder(Node):
         write = self._writer.write
         end_ns = self._end_ns
         watch = topic in self._end_pending
+        counts = self._counts if topic in self._counts else None
 
         def on_message(data: bytes) -> None:
             if stamped:
@@ -308,6 +330,8 @@ class Recorder(Node):
             else:
                 t = self._now
             write(topic, data, t)
+            if counts is not None:
+                counts[topic] += 1
             if watch and t >= end_ns and topic in self._end_pending:
                 self._end_pending.discard(topic)
                 if not self._end_pending:
@@ -316,6 +340,15 @@ class Recorder(Node):
         return on_message
 
     # -- timers
+
+    def _announce(self) -> None:
+        """Publish how many steps every end topic has recorded (a lockstep plant stays close to it)."""
+        if not self._counts:
+            return
+        recorded = min(self._counts.values())
+        if recorded > self._announced:
+            self._announced = recorded
+            self._progress_pub.publish(UInt64(data=recorded))
 
     def _flush(self) -> None:
         if not self._writer.closed:
@@ -370,6 +403,8 @@ def _executor():
     ~35k raw messages/s here against ~4k/s for the SingleThreadedExecutor, whose Python wait-set
     machinery costs ~200 us per message (the 6 kHz of the ftc_ros graph would drop messages)."""
     try:
+        if os.environ.get("FTC_RECORDER_EXECUTOR") == "single":
+            raise ImportError
         from rclpy.experimental import EventsExecutor
     except ImportError:  # pragma: no cover - older rclpy
         return SingleThreadedExecutor()

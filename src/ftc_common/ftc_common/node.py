@@ -24,6 +24,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, String
 
 from ftc_core import topics
+from ftc_core.bag import deserialize_joint_state, serialize_joint_state
 from ftc_core.params import ParameterError
 
 from .parameters import declare_node_parameters, validate_change
@@ -92,36 +93,48 @@ class LoopNode(Node):
     def on_parameters_changed(self, names: set[str]) -> None:
         """Apply run-time changes (at the next step). Only names in `runtime_parameters` arrive here."""
 
-    # --- stamps and vectors ------------------------------------------------------------------------
+    # --- stamps and named vectors (serialized directly: no Python message objects on the hot path) ------
     def stamp(self, k: int) -> Time:
         ns = k * self.dt_ns
         return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
-    def step_of(self, stamp: Time) -> int:
+    def step_of(self, stamp_ns: int) -> int:
         """The step index k of a stamp t_k = k dt; a stamp between steps is rejected."""
-        ns = stamp.sec * 1_000_000_000 + stamp.nanosec
-        k, rest = divmod(ns, self.dt_ns)
-        if rest or ns < 0:
-            raise Rejected("stamp", f"stamp {ns} ns is not a multiple of dt = {self.dt_ns} ns")
+        k, rest = divmod(stamp_ns, self.dt_ns)
+        if rest or stamp_ns < 0:
+            raise Rejected("stamp", f"stamp {stamp_ns} ns is not a non-negative multiple of dt = {self.dt_ns} ns")
         return k
 
-    def vector_message(self, k: int, names, values, field: str = "position") -> JointState:
-        msg = JointState()
-        msg.header.stamp = self.stamp(k)
-        msg.name = list(names)
-        setattr(msg, field, [float(v) for v in values])
-        return msg
+    def publish_vector(self, publisher, k: int, names, values, field: str = "position") -> None:
+        """Publish a named vector (sensor_msgs/JointState) stamped t_k, its values in `field`."""
+        data = {field: values}
+        publisher.publish(serialize_joint_state(k * self.dt_ns, names, data.get("position", ()),
+                                                effort=data.get("effort", ())))
 
-    def read_vector(self, msg: JointState, names, field: str = "position") -> np.ndarray:
-        """The values of a named vector, checked: names, length, finite."""
-        if list(msg.name) != list(names):
-            raise Rejected("names", f"expected names {list(names)}, got {list(msg.name)[:8]}")
-        values = np.asarray(getattr(msg, field), float)
-        if values.shape != (len(names),):
-            raise Rejected("size", f"expected {len(names)} values in {field}, got {values.size}")
-        if not np.isfinite(values).all():
-            raise Rejected("nonfinite", f"non-finite value in {field}")
-        return values
+    def subscribe_vector(self, topic: str, names, on_vector, field: str = "position"):
+        """Subscribe to a named vector; `on_vector(k, values)` gets only checked input (names, length,
+        finite, stamp on the step grid); anything else is rejected and counted. `on_vector` may raise
+        Rejected too (old, duplicate, future steps)."""
+        names = list(names)
+
+        def callback(data: bytes) -> None:
+            try:
+                try:
+                    stamp_ns, _, got, position, _, effort = deserialize_joint_state(data)
+                except Exception as exc:
+                    raise Rejected("decode", f"not a JointState: {exc}") from None
+                values = position if field == "position" else effort
+                if got != names:
+                    raise Rejected("names", f"expected names {names[:6]}..., got {got[:6]}")
+                if values.shape != (len(names),):
+                    raise Rejected("size", f"expected {len(names)} values in {field}, got {values.size}")
+                if not np.isfinite(values).all():
+                    raise Rejected("nonfinite", f"non-finite value in {field}")
+                on_vector(self.step_of(stamp_ns), values)
+            except Rejected as exc:
+                self.reject(topic, exc)
+
+        return self.create_subscription(JointState, topic, callback, self.loop_qos, raw=True)
 
     def reject(self, topic: str, exc: Rejected) -> None:
         """Count a rejected message and warn (once per kind per 5 s); the node's state is untouched."""

@@ -40,8 +40,8 @@ class ControllerNode(LoopNode):
         self.u = 0.0
         self.command_pub = self.create_publisher(JointState, topics.COMMAND, self.loop_qos)
         self.law_pub = self.latched_string(topics.CONTROLLER_LAW)
-        self.create_subscription(JointState, topics.ESTIMATE, self.on_estimate, self.loop_qos)
-        self.create_subscription(JointState, topics.EVALUATION, self.on_evaluation, self.loop_qos)
+        self.subscribe_vector(topics.ESTIMATE, self.estimate_names, self.on_estimate)
+        self.subscribe_vector(topics.EVALUATION, topics.EVALUATION_NAMES, self.on_evaluation)
         self.law_pub.publish(String(data=LAWS[False]))
         self.level, self.message = OK, f"law {LAWS[False]}"
         if not self.lockstep:
@@ -61,39 +61,26 @@ class ControllerNode(LoopNode):
             return
         self.u = float(u[0])
         self.last_step = k
-        self.command_pub.publish(self.vector_message(k, topics.COMMAND_NAMES, u, "effort"))
+        self.publish_vector(self.command_pub, k, topics.COMMAND_NAMES, u, "effort")
         self.controller.advance()
 
-    def on_estimate(self, msg):
-        try:
-            k = self.step_of(msg.header.stamp)
-            estimate = self.read_vector(msg, self.estimate_names)
-            if self.lockstep:
-                self.inbox.put("estimate", k, estimate)
-            elif k <= self.last_step:
-                raise Rejected("old", f"estimate for step {k} after step {self.last_step}")
-        except Rejected as exc:
-            self.reject(topics.ESTIMATE, exc)
-            return
+    def on_estimate(self, k: int, estimate) -> None:
         if self.lockstep:
+            self.inbox.put("estimate", k, estimate)
             self.drain()
             return
+        if k <= self.last_step:
+            raise Rejected("old", f"estimate for step {k} after step {self.last_step}")
         self.last_estimate_wall = time.monotonic()
         if self.level == STALE:
             self.level, self.message = OK, f"law {LAWS[self.faulty]}"
             self.get_logger().info(f"estimate stream back at t = {k * self.dt:.3f} s")
         self.step(k, estimate, self.latest_fault)
 
-    def on_evaluation(self, msg):
-        try:
-            k = self.step_of(msg.header.stamp)
-            fault = bool(self.read_vector(msg, topics.EVALUATION_NAMES)[FAULT] > 0.5)
-            if self.lockstep:
-                self.inbox.put("fault", k, fault)
-        except Rejected as exc:
-            self.reject(topics.EVALUATION, exc)
-            return
+    def on_evaluation(self, k: int, values) -> None:
+        fault = bool(values[FAULT] > 0.5)
         if self.lockstep:
+            self.inbox.put("fault", k, fault)
             self.drain()
         else:
             self.latest_fault = self.latest_fault or fault
@@ -112,8 +99,7 @@ class ControllerNode(LoopNode):
             self.level, self.message = STALE, "estimate stale: publishing safe_command"
             self.get_logger().warning(f"estimate stale after step {self.last_step}: publishing safe_command")
         self.last_step += 1
-        self.command_pub.publish(self.vector_message(self.last_step, topics.COMMAND_NAMES,
-                                                     [self.p["safe_command"]], "effort"))
+        self.publish_vector(self.command_pub, self.last_step, topics.COMMAND_NAMES, [self.p["safe_command"]], "effort")
 
     def diagnostic_values(self):
         return {"step": self.last_step, "active_law": LAWS[self.faulty], "u": f"{self.u:.6g}"}

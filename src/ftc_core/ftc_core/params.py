@@ -91,6 +91,7 @@ _PLANT = [
     _p("fault_time", "double", 20.0, "fault time t_x of (3) [s]", min=0.0),
     _p("fault_bias", "double", 5.0, "fault eta = bias + amplitude sin(x1 + ... + xn)"),
     _p("fault_amplitude", "double", 0.3, "fault eta = bias + amplitude sin(x1 + ... + xn)"),
+    _p("wait_for_recorder", "bool", False, "lockstep: start only once a recorder subscribes to every loop topic"),
     _p("command_timeout", "double", 0.05, "realtime: a command older than this is replaced by safe_command [s]", positive=True),
     _p("safe_command", "double", 0.0, "command applied when the controller's command is stale"),
 ]
@@ -142,7 +143,7 @@ SCHEMA: dict[str, list[Param]] = {
 # Which shared parameters each node uses (the others are ignored by it, not errors).
 SHARED_USE = {
     "plant_sim": ("dt", "order", "lockstep", "duration", "state_bound"),
-    "observer": ("dt", "order", "lockstep", "ftc_enabled", "gamma0", "l", "kappa", "faulty_l", "faulty_kappa", "state_bound"),
+    "observer": ("dt", "order", "lockstep", "duration", "ftc_enabled", "gamma0", "l", "kappa", "faulty_l", "faulty_kappa", "state_bound"),
     "diagnoser": ("dt", "order", "lockstep"),
     "controller": ("dt", "order", "lockstep", "ftc_enabled", "gamma0", "l", "kappa", "theta_max", "faulty_l",
                    "faulty_kappa", "state_bound"),

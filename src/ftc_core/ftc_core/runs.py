@@ -153,7 +153,7 @@ def parameters_text(params: ParameterSet) -> str:
     file as loaded, without later overrides). Shared parameters go under ``/**`` when every node
     that uses them agrees, else into each node's section. ``parse_parameters(parse_yaml(text))``
     gives the same values back."""
-    doc: dict[str, Any] = {SHARED: {"ros__parameters": {}}}
+    doc: dict[str, Any] = {SHARED: {"ros__parameters": {"use_sim_time": True}}}   # the graph runs on /clock
     own = {node: {} for node in NODES}
     for p in SCHEMA[SHARED]:
         users = [node for node in NODES if p.name in SHARED_USE[node]]

@@ -23,6 +23,7 @@ FAULT_DETECTED = "/ftc/fault_detected"
 COMMAND = "/ftc/controller/command"
 CONTROLLER_LAW = "/ftc/controller/law"
 DIAGNOSTICS = "/diagnostics"
+RECORDER_PROGRESS = "/ftc/recorder/progress"
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 BOOL = "std_msgs/msg/Bool"
@@ -52,23 +53,28 @@ def estimate_names(order: int) -> list[str]:
 class Topic:
     name: str
     type: str
-    qos: str          # 'loop', 'latched', 'clock', 'diagnostics'
-    publisher: str    # node that publishes it
+    qos: str                  # 'loop', 'latched', 'clock', 'diagnostics'
+    publisher: str            # node that publishes it
     description: str
+    subscribers: tuple = ()   # loop nodes that subscribe to it (the lockstep start waits for them)
 
 
 GRAPH = (
     Topic(CLOCK, "rosgraph_msgs/msg/Clock", "clock", "plant_sim", "simulated time t_k = k dt"),
     Topic(PLANT_STATE, JOINT_STATE, "loop", "plant_sim", "true state x1..xn (monitoring only)"),
-    Topic(MEASUREMENT, JOINT_STATE, "loop", "plant_sim", "noisy output y = x1 + d_sigma0"),
+    Topic(MEASUREMENT, JOINT_STATE, "loop", "plant_sim", "noisy output y = x1 + d_sigma0", ("observer", "diagnoser")),
     Topic(PLANT_FAULT, BOOL, "latched", "plant_sim", "ground truth: injected fault active (evaluation only)"),
-    Topic(ESTIMATE, JOINT_STATE, "loop", "observer", "x0, xhat, dhat, network outputs, e0, weight norms"),
+    Topic(ESTIMATE, JOINT_STATE, "loop", "observer", "x0, xhat, dhat, network outputs, e0, weight norms",
+          ("diagnoser", "controller")),
     Topic(OBSERVER_MODE, STRING, "latched", "observer", "active observer: (10) or (44)"),
-    Topic(EVALUATION, JOINT_STATE, "loop", "diagnoser", "P, P_th, decision, comparison detector"),
+    Topic(EVALUATION, JOINT_STATE, "loop", "diagnoser", "P, P_th, decision, comparison detector",
+          ("observer", "controller")),
     Topic(FAULT_DETECTED, BOOL, "latched", "diagnoser", "the latched fault flag, published on change"),
-    Topic(COMMAND, JOINT_STATE, "loop", "controller", "control input u (effort)"),
+    Topic(COMMAND, JOINT_STATE, "loop", "controller", "control input u (effort)", ("plant_sim", "observer")),
     Topic(CONTROLLER_LAW, STRING, "latched", "controller", "active law: (30) or (51)"),
     Topic(DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray", "diagnostics", "every node", "node health"),
+    Topic(RECORDER_PROGRESS, "std_msgs/msg/UInt64", "clock", "recorder",
+          "steps recorded on the slowest loop topic (lockstep back-pressure)"),
 )
 LOOP_TOPICS = tuple(t.name for t in GRAPH if t.qos == "loop")
 

@@ -34,8 +34,8 @@ class DiagnoserNode(LoopNode):
         self.last = {"P": float("nan"), "P_raw": float("nan")}
         self.evaluation_pub = self.create_publisher(JointState, topics.EVALUATION, self.loop_qos)
         self.flag_pub = self.latched_bool(topics.FAULT_DETECTED)
-        self.create_subscription(JointState, topics.ESTIMATE, self.on_estimate, self.loop_qos)
-        self.create_subscription(JointState, topics.MEASUREMENT, self.on_measurement, self.loop_qos)
+        self.subscribe_vector(topics.ESTIMATE, self.estimate_names, self.on_estimate)
+        self.subscribe_vector(topics.MEASUREMENT, topics.MEASUREMENT_NAMES, self.on_measurement)
         self.flag_pub.publish(Bool(data=False))
         self.level, self.message = OK, "no fault"
 
@@ -64,7 +64,7 @@ class DiagnoserNode(LoopNode):
         values = (P[0], self.diagnoser.detector.threshold[0], float(flag[0]), P_raw[0],
                   self.diagnoser.raw_detector.threshold[0], float(raw_flag[0]), est.e0[0],
                   self.diagnoser.evaluation.window[0], float(armed))
-        self.evaluation_pub.publish(self.vector_message(k, topics.EVALUATION_NAMES, values))
+        self.publish_vector(self.evaluation_pub, k, topics.EVALUATION_NAMES, values)
         self.last = {"P": P[0], "P_raw": P_raw[0]}
         if flag[0] and not self.flag:
             self.flag = True
@@ -73,35 +73,21 @@ class DiagnoserNode(LoopNode):
             self.get_logger().info(f"fault detected at t = {t:.6f} s: P = {P[0]:.6g} > P_th = "
                                    f"{self.diagnoser.detector.threshold[0]:.6g}")
 
-    def on_estimate(self, msg):
-        try:
-            k = self.step_of(msg.header.stamp)
-            estimate = self.read_vector(msg, self.estimate_names)
-            if self.lockstep:
-                self.inbox.put("estimate", k, estimate)
-            elif self.latest_y is None:
+    def on_estimate(self, k: int, estimate) -> None:
+        if not self.lockstep:
+            if self.latest_y is None:
                 raise Rejected("early", "estimate before any measurement")
-        except Rejected as exc:
-            self.reject(topics.ESTIMATE, exc)
-            return
-        if self.lockstep:
-            self.drain()
-        else:
             self.step(k, estimate, self.latest_y)
-
-    def on_measurement(self, msg):
-        try:
-            k = self.step_of(msg.header.stamp)
-            y = float(self.read_vector(msg, topics.MEASUREMENT_NAMES)[0])
-            if self.lockstep:
-                self.inbox.put("y", k, y)
-        except Rejected as exc:
-            self.reject(topics.MEASUREMENT, exc)
             return
-        if self.lockstep:
-            self.drain()
-        else:
-            self.latest_y = y
+        self.inbox.put("estimate", k, estimate)
+        self.drain()
+
+    def on_measurement(self, k: int, values) -> None:
+        if not self.lockstep:
+            self.latest_y = float(values[0])
+            return
+        self.inbox.put("y", k, float(values[0]))
+        self.drain()
 
     def drain(self) -> None:
         for k, inputs in self.inbox.ready():

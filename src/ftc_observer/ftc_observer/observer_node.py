@@ -34,15 +34,16 @@ class ObserverNode(LoopNode):
         self.latest = {"y": None, "u": 0.0, "fault": False}          # realtime holds
         self.estimate_pub = self.create_publisher(JointState, topics.ESTIMATE, self.loop_qos)
         self.mode_pub = self.latched_string(topics.OBSERVER_MODE)
-        self.create_subscription(JointState, topics.MEASUREMENT, self.on_measurement, self.loop_qos)
-        self.create_subscription(JointState, topics.COMMAND, self.on_command, self.loop_qos)
-        self.create_subscription(JointState, topics.EVALUATION, self.on_evaluation, self.loop_qos)
+        self.subscribe_vector(topics.MEASUREMENT, topics.MEASUREMENT_NAMES, lambda k, v: self.receive("y", k, v[0]))
+        self.subscribe_vector(topics.COMMAND, topics.COMMAND_NAMES, lambda k, v: self.receive("u", k, v[0]), "effort")
+        self.subscribe_vector(topics.EVALUATION, topics.EVALUATION_NAMES,
+                              lambda k, v: self.receive("fault", k, bool(v[FAULT] > 0.5)))
         self.mode_pub.publish(String(data=LAWS[False]))
         self.level, self.message = OK, f"observer {LAWS[False]}"
         self.publish_estimate()
 
     def publish_estimate(self) -> None:
-        self.estimate_pub.publish(self.vector_message(self.k, self.names, self.observer.estimate().to_vector()))
+        self.publish_vector(self.estimate_pub, self.k, self.names, self.observer.estimate().to_vector())
 
     def step(self, y: float, u: float, fault: bool) -> None:
         """One RK4 step over [t_k, t_{k+1}] in the mode decided at t_k; then publish the estimate at t_{k+1}."""
@@ -63,22 +64,15 @@ class ObserverNode(LoopNode):
             return                        # the scenario's last step was k - 1: nothing more to publish
         self.publish_estimate()
 
-    def receive(self, topic: str, name: str, msg: JointState, decode) -> None:
-        try:
-            k = self.step_of(msg.header.stamp)
-            value = decode(msg)
-            if self.lockstep:
-                self.inbox.put(name, k, value)
-        except Rejected as exc:
-            self.reject(topic, exc)
-            return
-        if self.lockstep:
-            for _, inputs in self.inbox.ready():
-                if self.stopped:
-                    return
-                self.step(inputs["y"], inputs["u"], inputs["fault"])
-        else:
+    def receive(self, name: str, k: int, value) -> None:
+        if not self.lockstep:
             self.realtime(name, k, value)
+            return
+        self.inbox.put(name, k, value)
+        for _, inputs in self.inbox.ready():
+            if self.stopped:
+                return
+            self.step(inputs["y"], inputs["u"], inputs["fault"])
 
     def realtime(self, name: str, k: int, value) -> None:
         if name != "y":
@@ -90,20 +84,11 @@ class ObserverNode(LoopNode):
             self.k = k                                     # join the running plant at its current step
             self.publish_estimate()
             return
-        if k != previous[0] + 1:
-            self.reject(topics.MEASUREMENT, Rejected("gap", f"measurement step {k} after {previous[0]}"))
+        if k <= previous[0]:
+            self.latest["y"] = previous
+            raise Rejected("old", f"measurement for step {k} after step {previous[0]}")
         self.k = previous[0]
         self.step(previous[1], self.latest["u"], self.latest["fault"])
-
-    def on_measurement(self, msg):
-        self.receive(topics.MEASUREMENT, "y", msg, lambda m: float(self.read_vector(m, topics.MEASUREMENT_NAMES)[0]))
-
-    def on_command(self, msg):
-        self.receive(topics.COMMAND, "u", msg, lambda m: float(self.read_vector(m, topics.COMMAND_NAMES, "effort")[0]))
-
-    def on_evaluation(self, msg):
-        self.receive(topics.EVALUATION, "fault", msg,
-                     lambda m: bool(self.read_vector(m, topics.EVALUATION_NAMES)[FAULT] > 0.5))
 
     def diagnostic_values(self):
         est = self.observer.estimate()

@@ -13,15 +13,17 @@ import time
 import numpy as np
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool
+from std_msgs.msg import Bool, UInt64
 
 from ftc_common.node import EXIT_DIVERGED, OK, STALE, LoopNode, Rejected, run_node
 from ftc_common.qos import graph_qos
 from ftc_core import topics
+from ftc_core.bag import serialize_clock
 from ftc_core.plant import Plant, Scenario
 from ftc_core.simulation import check_bound
 
 LATE_FRACTION = 0.2      # realtime: a step later than 0.2 dt counts as late
+RECORDER_LAG = 500       # lockstep with a recorder: run at most this many steps ahead of what it recorded
 
 
 class PlantSimNode(LoopNode):
@@ -37,31 +39,61 @@ class PlantSimNode(LoopNode):
         self.state_pub = self.create_publisher(JointState, topics.PLANT_STATE, self.loop_qos)
         self.measurement_pub = self.create_publisher(JointState, topics.MEASUREMENT, self.loop_qos)
         self.fault_pub = self.latched_bool(topics.PLANT_FAULT)
-        self.create_subscription(JointState, topics.COMMAND, self.on_command, self.loop_qos)
+        self.subscribe_vector(topics.COMMAND, topics.COMMAND_NAMES, self.on_command, "effort")
         self.latest_command = None           # realtime: (u, wall time of arrival)
+        self.recorded = 0                    # lockstep: steps the recorder has on every loop topic
+        self.held_command = None             # a command waiting for the recorder to catch up
+        if self.lockstep and self.p["wait_for_recorder"]:
+            self.create_subscription(UInt64, topics.RECORDER_PROGRESS, self.on_recorder_progress,
+                                     graph_qos("clock", True))
         self.late_steps = 0
         self.max_lateness = 0.0
         self.stale_steps = 0
         self.level, self.message = OK, "running"
-        self.publish_step()
-        if not self.lockstep:
+        if self.lockstep:
+            # start the loop once everyone subscribes, so that even the volatile /clock of step 0 is recorded
+            self.start_timer = self.create_timer(0.02, self.start_when_matched, clock=self.wall)
+            self.matched_at = None
+            self.waiting_logged = time.monotonic()
+        else:
+            self.publish_step()
             self.lock = threading.Lock()
             self.ticker = threading.Thread(target=self.run_realtime, daemon=True)
             self.ticker.start()
 
+    def missing_subscribers(self) -> list[str]:
+        """Loop topics that do not yet have every subscriber the lockstep loop needs."""
+        extra = 1 if self.p["wait_for_recorder"] else 0
+        return [t.name for t in topics.GRAPH if t.qos == "loop"
+                if self.count_subscribers(t.name) < len(t.subscribers) + extra]
+
+    def start_when_matched(self) -> None:
+        """Lockstep start: once every node (and the recorder, if asked) subscribes to every loop topic,
+        wait 0.2 s for the matching to settle, then publish step 0."""
+        now = time.monotonic()
+        if self.matched_at is None:
+            missing = self.missing_subscribers()
+            if not missing:
+                self.matched_at = now
+            elif now - self.waiting_logged > 5.0:
+                self.waiting_logged = now
+                self.get_logger().info(f"lockstep start: waiting for subscribers on {', '.join(missing)}")
+        elif now - self.matched_at >= 0.2:
+            self.destroy_timer(self.start_timer)
+            self.publish_step()
+
     def publish_step(self) -> None:
         """Publish /clock, the true state, the measurement and (on change) the fault ground truth at t_k."""
         t = self.k * self.dt
-        stamp = self.stamp(self.k)
-        self.clock_pub.publish(ClockMsg(clock=stamp))
+        self.clock_pub.publish(serialize_clock(self.k * self.dt_ns))
         active = bool(self.plant.fault_active(t)[0])
         if active != self.fault_published:
             self.fault_pub.publish(Bool(data=active))
             self.fault_published = active
             if active:
                 self.get_logger().info(f"fault injected at t = {t:.6f} s")
-        self.state_pub.publish(self.vector_message(self.k, self.names, self.plant.x[0]))
-        self.measurement_pub.publish(self.vector_message(self.k, topics.MEASUREMENT_NAMES, self.plant.measure(t)))
+        self.publish_vector(self.state_pub, self.k, self.names, self.plant.x[0])
+        self.publish_vector(self.measurement_pub, self.k, topics.MEASUREMENT_NAMES, self.plant.measure(t))
 
     def advance(self, u: float) -> None:
         """Apply u_k over [t_k, t_{k+1}]; stop on divergence or at the end of the scenario."""
@@ -76,23 +108,26 @@ class PlantSimNode(LoopNode):
         else:
             self.publish_step()
 
-    def on_command(self, msg: JointState) -> None:
-        try:
-            k = self.step_of(msg.header.stamp)
-            u = float(self.read_vector(msg, topics.COMMAND_NAMES, "effort")[0])
-            if self.lockstep:
-                if k != self.k:
-                    raise Rejected("old" if k < self.k else "future", f"command for step {k} at step {self.k}")
-            elif self.latest_command is not None and k <= self.latest_command[2]:
-                raise Rejected("old", f"command for step {k} after step {self.latest_command[2]}")
-        except Rejected as exc:
-            self.reject(topics.COMMAND, exc)
-            return
+    def on_command(self, k: int, values) -> None:
+        u = float(values[0])
         if self.lockstep:
+            if k != self.k:
+                raise Rejected("old" if k < self.k else "future", f"command for step {k} at step {self.k}")
+            if self.p["wait_for_recorder"] and self.k - self.recorded > RECORDER_LAG:
+                self.held_command = u          # the recorder is behind: wait for its progress
+                return
             self.advance(u)
-        else:
-            with self.lock:
-                self.latest_command = (u, time.monotonic(), k)
+            return
+        with self.lock:
+            if self.latest_command is not None and k <= self.latest_command[2]:
+                raise Rejected("old", f"command for step {k} after step {self.latest_command[2]}")
+            self.latest_command = (u, time.monotonic(), k)
+
+    def on_recorder_progress(self, msg: UInt64) -> None:
+        self.recorded = msg.data
+        if self.held_command is not None and self.k - self.recorded <= RECORDER_LAG:
+            u, self.held_command = self.held_command, None
+            self.advance(u)
 
     # --- realtime ------------------------------------------------------------------------------------
     def run_realtime(self) -> None:

@@ -13,6 +13,10 @@ from .common import EXIT_DIVERGED, load_or_exit, write_json
 from .design import design_report
 
 
+def _fmt(value) -> str:
+    return "n/a" if value is None else f"{value:.4g}"
+
+
 def describe(summary: dict) -> list[str]:
     """The short human summary of one run."""
     lines = []
@@ -33,7 +37,7 @@ def describe(summary: dict) -> list[str]:
                  + ("no alarm" if raw is None else f"alarm at {raw:.3f} s"))
     if summary["rms_x1_last_10s"] is not None:
         lines.append(f"  rms x1 over the last 10 s: {summary['rms_x1_last_10s']:.4g}; "
-                     f"max |u| after arming: {summary['max_abs_u_after_arm']}; u(0) = {summary['u0']:.4g}")
+                     f"max |u| after arming: {_fmt(summary['max_abs_u_after_arm'])}; u(0) = {_fmt(summary['u0'])}")
     return lines
 
 

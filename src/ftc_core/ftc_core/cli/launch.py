@@ -1,0 +1,215 @@
+"""ftc-launch: run the scenario through the node graph (four node processes and the recorder), then
+summarise the recording and draw the figures.
+
+Each node is its own process (`ros2 run` when the ROS 2 CLI is installed, the same installed
+executables otherwise), in its own process group; everything is stopped on the end of the scenario,
+on Ctrl-C or SIGTERM, and when any node dies. The run lands in --out (default runs/<stamp>/): the bag,
+the effective parameter file, the node logs, the summary and the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+from datetime import datetime
+from pathlib import Path
+
+from .. import topics
+from ..processes import Child, last_lines, node_command, sourced_environment, start, stop_all
+from ..runs import RunData, load_run, parameters_text, summary
+from .common import EXIT_BAD_INPUT, EXIT_DIVERGED, load_or_exit, write_json
+from .sim import describe
+
+EXIT_NODE_FAILED = 4
+EXIT_INTERRUPTED = 130
+LOOP_NODES = ("observer", "diagnoser", "controller", "plant_sim")    # start order: the plant last
+
+
+class Interrupted(Exception):
+    pass
+
+
+def _interrupt(signum, _frame):
+    raise Interrupted(signal.Signals(signum).name)
+
+
+class Progress:
+    """Reads the recorder's progress lines ('recorder: t=... messages=...') and shows one live line."""
+
+    def __init__(self, child: Child, duration: float, label: str, show: bool):
+        self.child, self.duration, self.label, self.show = child, duration, label, show
+        self.t = 0.0
+        self.started = time.monotonic()
+        self.thread = threading.Thread(target=self._read, daemon=True)
+        self.thread.start()
+
+    def _read(self) -> None:
+        with open(self.child.log_path, "a") as log:
+            for line in self.child.process.stdout:
+                log.write(line)
+                log.flush()
+                if line.startswith("recorder: t="):
+                    try:
+                        self.t = float(line.split("t=", 1)[1].split()[0])
+                    except ValueError:
+                        continue
+                    if self.show:
+                        rate = self.t / max(time.monotonic() - self.started, 1e-9)
+                        print(f"\r  [{self.label}] t = {self.t:7.2f} / {self.duration:g} s  "
+                              f"({rate:.2f}x real time)", end="", flush=True)
+
+    def done(self) -> None:
+        self.thread.join(timeout=2.0)
+        if self.show:
+            print()
+
+
+def failure_reason(child: Child) -> str:
+    lines = last_lines(child.log_path, 3, "ERROR") or last_lines(child.log_path, 3, "error")
+    lines = lines or last_lines(child.log_path, 3)
+    return lines[-1].split("]: ", 1)[-1] if lines else "no output"
+
+
+def run_graph(params, *, label: str, out: Path, env: dict, show_progress: bool = True) -> dict:
+    """One run of the graph; returns {'returncode', 'reason', 'bag', 'wall_s'}."""
+    p = params["plant_sim"]
+    dt, steps = p["dt"], int(round(p["duration"] / p["dt"]))
+    params_path = out / f"{label}_params.yaml"
+    params_path.write_text(parameters_text(params))
+    bag = out / label
+    logs = out / "logs" / label
+    common = ["--params-file", str(params_path)]
+    plant_args = common + ["-p", "wait_for_recorder:=true"]
+    end_topics = "[" + ",".join(topics.LOOP_TOPICS) + "]"
+    mode = "lockstep" if params["plant_sim"]["lockstep"] else "realtime"
+    recorder_args = common + ["-p", f"output:={bag}", "-p", f"graph_mode:={mode}",
+                              "-p", f"end_time:={(steps - 1) * dt!r}",
+                              "-p", f"end_topics:={end_topics}", "-p", f"metadata_file:={params_path}"]
+    children: list[Child] = []
+    started = time.monotonic()
+    returncode, reason = 0, ""
+    try:
+        recorder = start("recorder", node_command("recorder", recorder_args, env), env, logs, pipe=True)
+        children.append(recorder)
+        progress = Progress(recorder, p["duration"], label, show_progress)
+        time.sleep(1.0)                       # let the recorder come up before the loop starts
+        for role in LOOP_NODES:
+            args = plant_args if role == "plant_sim" else common
+            children.append(start(role, node_command(role, args, env), env, logs))
+        plant = children[-1]
+        while True:
+            time.sleep(0.05)
+            dead = [c for c in children[1:] if c.returncode is not None]
+            if plant in dead and plant.returncode == 0:
+                break
+            if dead:
+                failed = next((c for c in dead if c.returncode != 0), dead[0])
+                returncode = EXIT_DIVERGED if failed.returncode == EXIT_DIVERGED else EXIT_NODE_FAILED
+                reason = f"{failed.role} exited with code {failed.returncode}: {failure_reason(failed)}"
+                break
+            if recorder.returncode not in (None, 0):
+                returncode, reason = EXIT_NODE_FAILED, f"recorder failed: {failure_reason(recorder)}"
+                break
+        if returncode == 0:                   # the recorder ends by itself once the last step is recorded
+            try:
+                recorder.process.wait(timeout=30.0)
+            except subprocess.TimeoutExpired:
+                reason = "recorder did not see the last step within 30 s; stopped it"
+    finally:
+        stop_all(children)
+        if children:
+            progress.done()
+    return {"returncode": returncode, "reason": reason, "bag": bag, "wall_s": time.monotonic() - started}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="ftc-launch", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--params", required=True, help="ROS 2 parameter file (config/practical.yaml)")
+    ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    ap.add_argument("--duration", type=float, help="scenario length [s] (default: the file's)")
+    ap.add_argument("--no-ftc", action="store_true", help="keep laws (10)/(30) after detection")
+    ap.add_argument("--compare-no-ftc", action="store_true",
+                    help="also run without FTC (a second run, for the paper's Fig. 5-8)")
+    ap.add_argument("--out", help="run directory (default runs/<stamp>)")
+    ap.add_argument("--summary-json", help="write the summary (same keys as ftc-sim's) here")
+    ap.add_argument("--no-figures", action="store_true")
+    ap.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for the graph (default: the environment's)")
+    ap.add_argument("--quiet", action="store_true", help="no live progress line")
+    args = ap.parse_args(argv)
+
+    base = load_or_exit(args.params, "ftc-launch")
+    duration = args.duration if args.duration is not None else base["plant_sim"]["duration"]
+    out = Path(args.out or Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S"))
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        env = sourced_environment()
+    except (FileNotFoundError, OSError) as exc:
+        print(f"ftc-launch: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if args.domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(args.domain_id)
+    env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+
+    plan = [("ftc", not args.no_ftc)] + ([("no_ftc", False)] if args.compare_no_ftc and not args.no_ftc else [])
+    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, _interrupt)
+    print(f"ftc-launch: {args.params}, {args.mode}, {duration:g} s -> {out}")
+    results, runs = {}, {}
+    try:
+        for label, ftc in plan:
+            params = base.with_overrides(lockstep=args.mode == "lockstep", duration=duration, ftc_enabled=ftc)
+            print(f"  run '{label}': 4 nodes + recorder{'' if ftc else ', FTC off'}", flush=True)
+            outcome = run_graph(params, label=label, out=out, env=env, show_progress=not args.quiet)
+            results[label] = outcome
+            if outcome["reason"]:
+                print(f"  [{label}] {outcome['reason']}", file=sys.stderr if outcome["returncode"] else sys.stdout)
+            if outcome["returncode"]:
+                break
+    except Interrupted as exc:
+        print(f"\nftc-launch: {exc}: stopped every node; the bags so far are kept in {out}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+    for label, outcome in results.items():
+        try:
+            runs[label] = load_run(outcome["bag"])
+        except Exception as exc:            # an empty or unreadable bag after a failure
+            print(f"  [{label}] bag {outcome['bag']} not readable: {exc}", file=sys.stderr)
+    docs = {}
+    for label, run in runs.items():
+        failed = results[label]["returncode"] == EXIT_DIVERGED
+        doc = summary(run, diverged=failed, divergence=results[label]["reason"] if failed else "",
+                      wall_s=results[label]["wall_s"])
+        doc.update(params=args.params, mode=args.mode, ftc=label == "ftc" and not args.no_ftc,
+                   bag=str(results[label]["bag"]))
+        docs[label] = doc
+        print(f"  [{label}] read back {run.steps} steps from {results[label]['bag']} "
+              f"in {results[label]['wall_s']:.1f} s")
+        print("\n".join(describe(doc)))
+    if not args.no_figures and "ftc" in runs and runs["ftc"].steps > 1:
+        paths = write_figures_for(out, runs)
+        print(f"  figures: {', '.join(p.name for p in paths)}")
+    if docs:
+        main_doc = dict(docs.get("ftc") or next(iter(docs.values())))
+        if "no_ftc" in docs:
+            main_doc["no_ftc"] = docs["no_ftc"]
+        (out / "summary.json").write_text(json.dumps(main_doc, indent=2, allow_nan=False) + "\n")
+        write_json(args.summary_json, main_doc)
+    code = next((r["returncode"] for r in results.values() if r["returncode"]), 0)
+    if code:
+        print(f"ftc-launch: run failed: {next(r['reason'] for r in results.values() if r['returncode'])}",
+              file=sys.stderr)
+    return code
+
+
+def write_figures_for(out: Path, runs: dict[str, RunData]):
+    from ..figures import write_figures
+    return write_figures(out, runs["ftc"], runs.get("no_ftc"))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

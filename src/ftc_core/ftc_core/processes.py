@@ -1,0 +1,123 @@
+"""Starting the graph's node executables as separate processes, the way `ros2 run` would.
+
+An executable is found as `ros2 run` finds it: the first prefix in AMENT_PREFIX_PATH whose ament index
+lists the package, then `<prefix>/lib/<package>/<executable>`. When AMENT_PREFIX_PATH does not list our
+packages (the environment was not sourced), the repository's colcon install is sourced for the
+children. With the ROS 2 CLI on PATH, `ros2 run` itself is used. Each child gets its own process
+group, so it and anything it spawned can be signalled together.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+NODE_EXECUTABLES = {
+    "plant_sim": ("ftc_plant_sim", "plant_sim_node"),
+    "observer": ("ftc_observer", "observer_node"),
+    "diagnoser": ("ftc_diagnoser", "diagnoser_node"),
+    "controller": ("ftc_controller", "controller_node"),
+    "recorder": ("ftc_bag", "recorder_node"),
+    "player": ("ftc_bag", "player_node"),
+}
+
+
+def repository_root() -> Path | None:
+    """The checkout this ftc_core was installed from (editable install), if any."""
+    root = Path(__file__).resolve().parents[3]
+    return root if (root / "ros2_ws").is_dir() else None
+
+
+def find_executable(package: str, executable: str, env: dict[str, str]) -> Path | None:
+    for prefix in filter(None, env.get("AMENT_PREFIX_PATH", "").split(os.pathsep)):
+        marker = Path(prefix, "share", "ament_index", "resource_index", "packages", package)
+        candidate = Path(prefix, "lib", package, executable)
+        if marker.exists() and candidate.exists():
+            return candidate
+    return None
+
+
+def sourced_environment(base: dict[str, str] | None = None) -> dict[str, str]:
+    """The environment with the workspace sourced (AMENT_PREFIX_PATH, PYTHONPATH) if it is not already."""
+    env = dict(os.environ if base is None else base)
+    if find_executable("ftc_plant_sim", "plant_sim_node", env):
+        return env
+    root = repository_root()
+    setup = root / "ros2_ws" / "install" / "setup.bash" if root else None
+    if setup is None or not setup.exists():
+        raise FileNotFoundError("the ROS packages are not built: run scripts/setup.sh (colcon build in ros2_ws)")
+    out = subprocess.run(["bash", "-c", f'set +u; source "{setup}" >/dev/null && env -0'], env=env,
+                         capture_output=True, check=True).stdout
+    return dict(item.split("=", 1) for item in out.decode().split("\0") if "=" in item)
+
+
+def node_command(role: str, ros_args: list[str], env: dict[str, str]) -> list[str]:
+    """The command line that starts one of the graph's nodes (`ros2 run` when the CLI is installed)."""
+    package, executable = NODE_EXECUTABLES[role]
+    if shutil.which("ros2", path=env.get("PATH")):
+        return ["ros2", "run", package, executable, "--ros-args", *ros_args]
+    path = find_executable(package, executable, env)
+    if path is None:
+        raise FileNotFoundError(f"{package}/{executable} not found in AMENT_PREFIX_PATH: run scripts/setup.sh")
+    return [str(path), "--ros-args", *ros_args]
+
+
+@dataclass
+class Child:
+    role: str
+    process: subprocess.Popen
+    log_path: Path
+    log: object = field(repr=False, default=None)
+
+    @property
+    def returncode(self) -> int | None:
+        return self.process.poll()
+
+    def signal(self, sig: int) -> None:
+        try:
+            os.killpg(self.process.pid, sig)
+        except ProcessLookupError:
+            pass
+
+
+def start(role: str, command: list[str], env: dict[str, str], log_dir: Path, *, pipe: bool = False) -> Child:
+    """Start one process in its own group, its output in log_dir/<role>.log (or piped, for progress)."""
+    log_dir.mkdir(parents=True, exist_ok=True)
+    log_path = log_dir / f"{role}.log"
+    log = open(log_path, "w")
+    process = subprocess.Popen(command, env=env, stdin=subprocess.DEVNULL,
+                               stdout=subprocess.PIPE if pipe else log, stderr=subprocess.STDOUT if not pipe else log,
+                               start_new_session=True, text=True, bufsize=1)
+    return Child(role, process, log_path, log)
+
+
+def stop_all(children: list[Child], timeout: float = 10.0) -> None:
+    """SIGINT every running child's group, wait, then SIGKILL what is left; no orphans."""
+    for child in children:
+        if child.returncode is None:
+            child.signal(signal.SIGINT)
+    deadline = time.monotonic() + timeout
+    for child in children:
+        remaining = max(0.0, deadline - time.monotonic())
+        try:
+            child.process.wait(remaining)
+        except subprocess.TimeoutExpired:
+            child.signal(signal.SIGKILL)
+            child.process.wait()
+        child.signal(signal.SIGKILL)          # anything the child itself left in its group
+        if child.log is not None:
+            child.log.close()
+
+
+def last_lines(path: Path, count: int = 5, contains: str = "") -> list[str]:
+    try:
+        lines = path.read_text(errors="replace").splitlines()
+    except OSError:
+        return []
+    lines = [line for line in lines if contains in line and "RTPS_TRANSPORT_SHM" not in line]
+    return lines[-count:]

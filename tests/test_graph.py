@@ -1,0 +1,204 @@
+"""The node graph as separate processes over real DDS (localhost only, a domain per test): a short
+scenario that detects, switches and records; equality with ftc-sim; bit-identical repeat runs; the
+recording read back by independent readers; the latched flag for a late subscriber; realtime mode."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import CONFIG, console_script
+from ftc_core import topics
+from ftc_core.bag import BagReader
+from ftc_core.params import load_parameter_file
+from ftc_core.runs import RunData, compare, load_run
+from ftc_core.simulation import simulate
+from rosgraph import domain_id, executable, ros_env, start, stop, wait_for_line
+
+# A short scenario: fault at 2 s, armed at 1.9 s (after the start-up transient), a threshold that
+# detects it within a second. Only for these tests; the presets keep their own values.
+SHORT = """
+/**:
+  ros__parameters:
+    duration: {duration}
+plant_sim:
+  ros__parameters:
+    fault_time: 2.0
+diagnoser:
+  ros__parameters:
+    arm_time: 1.9
+    threshold: 0.005
+    raw_threshold: 0.5
+"""
+
+
+def short_params(tmp_path, duration=3.5):
+    """config/practical.yaml with the short-scenario changes merged, as one file (the launcher's input)."""
+    from ftc_core.runs import parameters_text
+    base = load_parameter_file(CONFIG / "practical.yaml")
+    params = base.with_overrides(duration=duration).with_overrides(node="plant_sim", fault_time=2.0)
+    params = params.with_overrides(node="diagnoser", arm_time=1.9, threshold=0.005, raw_threshold=0.5)
+    path = tmp_path / "short.yaml"
+    path.write_text(parameters_text(params))
+    return path, params
+
+
+def launch(tmp_path, params_path, *extra, name="run", timeout=240):
+    out = tmp_path / name
+    summary = tmp_path / f"{name}.json"
+    proc = subprocess.run([console_script("ftc-launch"), "--params", str(params_path), "--out", str(out),
+                           "--summary-json", str(summary), "--domain-id", str(domain_id(10, 39)), "--quiet",
+                           "--no-figures", *extra], capture_output=True, text=True, timeout=timeout)
+    return proc, out, (json.loads(summary.read_text()) if summary.exists() else None)
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("graph")
+    path, params = short_params(tmp)
+    proc, out, doc = launch(tmp, path)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return out, doc, params, proc
+
+
+def test_short_scenario_detects_switches_and_records(short_run):
+    out, doc, params, proc = short_run
+    assert doc["fault_time"] == 2.0
+    assert doc["detection_time"] is not None and 2.0 < doc["detection_time"] < 3.5
+    assert not doc["false_alarm"]
+    run = load_run(out / "ftc")
+    assert run.steps == 3500
+    # each switching node logged one line with the stamp, and published its active law
+    observer_log = (out / "logs" / "ftc" / "observer.log").read_text()
+    controller_log = (out / "logs" / "ftc" / "controller.log").read_text()
+    stamp = f"t = {doc['detection_time']:.6f} s"
+    assert observer_log.count("switching observer (10) -> (44)") == 1 and stamp in observer_log
+    assert controller_log.count("switching control law (30) -> (51)") == 1 and stamp in controller_log
+    reader = BagReader(out / "ftc")
+    from ftc_core.bag import deserialize
+    laws = [deserialize(topics.STRING, d).data for _, _, d in reader.messages([topics.CONTROLLER_LAW])]
+    modes = [deserialize(topics.STRING, d).data for _, _, d in reader.messages([topics.OBSERVER_MODE])]
+    assert laws == ["(30)", "(51)"] and modes == ["(10)", "(44)"]
+
+
+def test_lockstep_graph_equals_offline_simulator(short_run):
+    out, doc, params, _ = short_run
+    graph = load_run(out / "ftc")
+    offline = RunData.from_sim(simulate(params), params=params)
+    diff = compare(graph, offline)
+    assert diff["same_steps"] and diff["detection_agrees"], diff
+    assert diff["max"] <= 1e-9, diff
+
+
+def test_recording_read_by_independent_readers(short_run):
+    out, _, _, _ = short_run
+    bag = out / "ftc"
+    from rosbags.highlevel import AnyReader
+    counts, types = {}, {}
+    with AnyReader([bag]) as reader:
+        for connection in reader.connections:
+            types[connection.topic] = connection.msgtype
+        for connection, timestamp, raw in reader.messages():
+            msg = reader.deserialize(raw, connection.msgtype)
+            counts[connection.topic] = counts.get(connection.topic, 0) + 1
+            if connection.msgtype == "sensor_msgs/msg/JointState":
+                assert timestamp == msg.header.stamp.sec * 10 ** 9 + msg.header.stamp.nanosec
+        qos = {c.topic: c.ext.offered_qos_profiles for c in reader.connections}
+    for name in topics.LOOP_TOPICS:
+        assert types[name] == "sensor_msgs/msg/JointState" and counts[name] == 3500
+    assert counts[topics.CLOCK] == 3500
+    assert types[topics.FAULT_DETECTED] == "std_msgs/msg/Bool" and counts[topics.FAULT_DETECTED] == 2
+    assert topics.DIAGNOSTICS in types
+    mcap_file = next(bag.glob("*.mcap"))
+    from mcap_ros2.reader import read_ros2_messages
+    seen = {}
+    for m in read_ros2_messages(str(mcap_file), topics=[topics.COMMAND, topics.FAULT_DETECTED]):
+        seen.setdefault(m.channel.topic, []).append(m)
+    assert len(seen[topics.COMMAND]) == 3500
+    assert [m.ros_msg.data for m in seen[topics.FAULT_DETECTED]] == [False, True]
+    command_stamps = [m.ros_msg.header.stamp.sec * 10 ** 9 + m.ros_msg.header.stamp.nanosec for m in seen[topics.COMMAND]]
+    assert command_stamps == [k * 1_000_000 for k in range(3500)]
+    # rosbags parses the QoS metadata itself: the latched flag replays latched
+    latched = qos[topics.FAULT_DETECTED]
+    assert latched and all(q.durability.name == "TRANSIENT_LOCAL" and q.depth == 1 for q in latched)
+    ours = BagReader(bag)
+    loop = ours.topics[topics.COMMAND][1]
+    assert loop and all(q.reliability == "reliable" and q.durability == "transient_local" for q in loop)
+    assert not ours.truncated
+
+
+def test_two_lockstep_runs_are_bit_identical(tmp_path):
+    path, _ = short_params(tmp_path, duration=1.5)
+    recordings = []
+    for name in ("first", "second"):
+        proc, out, _ = launch(tmp_path, path, name=name)
+        assert proc.returncode == 0, proc.stderr
+        reader = BagReader(out / "ftc")
+        per_topic = {}
+        for topic, log_time, data in reader.messages():
+            if topic != topics.DIAGNOSTICS:          # node health carries wall-clock figures
+                per_topic.setdefault(topic, []).append((log_time, data) if topic in topics.LOOP_TOPICS
+                                                       or topic == topics.CLOCK else data)
+        recordings.append(per_topic)
+    assert recordings[0].keys() == recordings[1].keys()
+    for topic in recordings[0]:
+        assert recordings[0][topic] == recordings[1][topic], topic
+
+
+def test_paper_preset_through_the_graph_stops_cleanly(tmp_path):
+    path = tmp_path / "paper_short.yaml"
+    path.write_text((CONFIG / "paper.yaml").read_text())
+    proc, out, doc = launch(tmp_path, path, "--duration", "2")
+    assert proc.returncode == 3, proc.stdout + proc.stderr
+    assert "controller exited with code 3" in proc.stderr and "diverged at t = 0 s" in proc.stderr
+    assert (out / "ftc").is_dir()                      # the bag up to that point is kept
+    assert "nan" not in proc.stdout.lower()
+
+
+def test_latched_flag_reaches_a_late_subscriber(tmp_path):
+    path, _ = short_params(tmp_path, duration=3.0)
+    env = ros_env(domain_id(10, 39))
+    nodes = [start([executable(pkg, exe), "--ros-args", "--params-file", path], env, log=tmp_path / f"{exe}.log")
+             for pkg, exe in (("ftc_observer", "observer_node"), ("ftc_diagnoser", "diagnoser_node"),
+                              ("ftc_controller", "controller_node"))]
+    plant = start([executable("ftc_plant_sim", "plant_sim_node"), "--ros-args", "--params-file", path], env,
+                  log=tmp_path / "plant.log")
+    late = None
+    try:
+        assert plant.wait(timeout=120) == 0
+        assert wait_for_line(tmp_path / "diagnoser_node.log", "fault detected", 5)
+        listener = (
+            "import rclpy, sys\n"
+            "from std_msgs.msg import Bool\n"
+            "from rclpy.qos import QoSProfile, DurabilityPolicy, ReliabilityPolicy\n"
+            "rclpy.init(); n = rclpy.create_node('late_listener'); got = []\n"
+            "q = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL, reliability=ReliabilityPolicy.RELIABLE)\n"
+            "n.create_subscription(Bool, '/ftc/fault_detected', lambda m: got.append(m.data), q)\n"
+            "import time; end = time.time() + 10\n"
+            "while not got and time.time() < end: rclpy.spin_once(n, timeout_sec=0.1)\n"
+            "print('GOT', got, flush=True)\n")
+        late = subprocess.run([sys.executable, "-c", listener], env=env, capture_output=True, text=True, timeout=30)
+        assert "GOT [True]" in late.stdout, late.stdout + late.stderr
+    finally:
+        stop(plant, *nodes)
+
+
+def test_realtime_mode_runs_without_stale_steps(tmp_path):
+    path, _ = short_params(tmp_path, duration=2.0)
+    proc, out, doc = launch(tmp_path, path, "--mode", "realtime", name="rt")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    from ftc_core.bag import deserialize
+    last = None
+    for _, _, data in BagReader(out / "ftc").messages([topics.DIAGNOSTICS]):
+        for status in deserialize("diagnostic_msgs/msg/DiagnosticArray", data).status:
+            if status.name == "plant_sim":
+                last = {kv.key: kv.value for kv in status.values}
+    assert last is not None and last["mode"] == "realtime"
+    assert int(last["stale_steps"]) == 0, last
+    run = load_run(out / "ftc")
+    assert run.steps > 1500                               # the loop kept up with the plant's clock
+    assert np.isfinite(run.u).all()
