@@ -146,6 +146,23 @@ class LoopNode(Node):
             self.get_logger().warning(f"rejected message on {topic} ({exc.kind}): {exc} "
                                       f"[{self.rejections[key]} so far]")
 
+    # --- start-up ----------------------------------------------------------------------------------
+    def wait_for_subscribers(self, publisher, topic: str, timeout: float = 30.0) -> None:
+        """Lockstep: block until `publisher` is matched with every node that reads `topic` (and the
+        recorder, when one is expected). A sample written while a reader is still being matched can
+        be lost even with transient_local (seen here with Fast DDS), so each node holds its first
+        output until then; the DDS matching runs in its own threads, so waiting here is safe."""
+        if not self.lockstep:
+            return
+        expected = len(topics.topic(topic).subscribers) + (1 if self.p["wait_for_recorder"] else 0)
+        start = time.monotonic()
+        while publisher.get_subscription_count() < expected:
+            if time.monotonic() - start > timeout:
+                self.get_logger().warning(f"{topic}: {publisher.get_subscription_count()} of {expected} "
+                                          f"subscribers matched after {timeout:g} s; starting anyway")
+                return
+            time.sleep(0.005)
+
     # --- health -------------------------------------------------------------------------------------
     def diagnostic_values(self) -> dict[str, object]:
         return {}

@@ -42,12 +42,16 @@ class ControllerNode(LoopNode):
         self.law_pub = self.latched_string(topics.CONTROLLER_LAW)
         self.subscribe_vector(topics.ESTIMATE, self.estimate_names, self.on_estimate)
         self.subscribe_vector(topics.EVALUATION, topics.EVALUATION_NAMES, self.on_evaluation)
-        self.law_pub.publish(String(data=LAWS[False]))
         self.level, self.message = OK, f"law {LAWS[False]}"
+        self.started = False
         if not self.lockstep:
             self.create_timer(self.p["input_timeout"] / 2, self.check_stale, clock=self.wall)
 
     def step(self, k: int, estimate: np.ndarray, fault: bool) -> None:
+        if not self.started:               # latched initial value once the loop runs (see the observer)
+            self.started = True
+            self.wait_for_subscribers(self.command_pub, topics.COMMAND)
+            self.law_pub.publish(String(data=LAWS[False]))
         faulty = fault and self.p["ftc_enabled"]
         if faulty and not self.faulty:
             self.faulty = True

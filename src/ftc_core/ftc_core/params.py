@@ -69,6 +69,7 @@ _SHARED = [
     _p("theta_max", "double", 1.1, "bound theta_max of the gain perturbations used in (25), (30)", positive=True),
     _p("faulty_l", "double", -1.0, "high gain l_c of (44); -1 keeps l", min=-1.0),
     _p("faulty_kappa", "double_array", [], "gains kappa_c of (44); empty keeps kappa", length=None, positive=True),
+    _p("wait_for_recorder", "bool", False, "lockstep: publish the first step only once a recorder is matched too"),
     _p("state_bound", "double", 1e6, "divergence guard: |state| beyond this stops the node", positive=True),
 ]
 
@@ -91,7 +92,6 @@ _PLANT = [
     _p("fault_time", "double", 20.0, "fault time t_x of (3) [s]", min=0.0),
     _p("fault_bias", "double", 5.0, "fault eta = bias + amplitude sin(x1 + ... + xn)"),
     _p("fault_amplitude", "double", 0.3, "fault eta = bias + amplitude sin(x1 + ... + xn)"),
-    _p("wait_for_recorder", "bool", False, "lockstep: start only once a recorder subscribes to every loop topic"),
     _p("command_timeout", "double", 0.05, "realtime: a command older than this is replaced by safe_command [s]", positive=True),
     _p("safe_command", "double", 0.0, "command applied when the controller's command is stale"),
 ]
@@ -142,10 +142,10 @@ SCHEMA: dict[str, list[Param]] = {
 
 # Which shared parameters each node uses (the others are ignored by it, not errors).
 SHARED_USE = {
-    "plant_sim": ("dt", "order", "lockstep", "duration", "state_bound"),
-    "observer": ("dt", "order", "lockstep", "duration", "ftc_enabled", "gamma0", "l", "kappa", "faulty_l", "faulty_kappa", "state_bound"),
-    "diagnoser": ("dt", "order", "lockstep"),
-    "controller": ("dt", "order", "lockstep", "ftc_enabled", "gamma0", "l", "kappa", "theta_max", "faulty_l",
+    "plant_sim": ("dt", "order", "lockstep", "duration", "wait_for_recorder", "state_bound"),
+    "observer": ("dt", "order", "lockstep", "duration", "wait_for_recorder", "ftc_enabled", "gamma0", "l", "kappa", "faulty_l", "faulty_kappa", "state_bound"),
+    "diagnoser": ("dt", "order", "lockstep", "wait_for_recorder"),
+    "controller": ("dt", "order", "lockstep", "wait_for_recorder", "ftc_enabled", "gamma0", "l", "kappa", "theta_max", "faulty_l",
                    "faulty_kappa", "state_bound"),
 }
 

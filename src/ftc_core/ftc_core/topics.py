@@ -32,8 +32,9 @@ STRING = "std_msgs/msg/String"
 # Lockstep: reliable, deep, and transient_local so that a node (or the recorder) that starts late
 # still receives every step so far: the loop starts whatever order the processes come up in.
 LOCKSTEP_LOOP_QOS = QosProfile(depth=1000, durability="transient_local")
-# Realtime: only fresh samples matter; a restarted node must not be fed old history.
-REALTIME_LOOP_QOS = QosProfile(depth=10)
+# Realtime: volatile (a restarted node must not be fed old history); 100 deep so that a Python node
+# descheduled for a few tens of milliseconds on a busy machine does not lose samples.
+REALTIME_LOOP_QOS = QosProfile(depth=100)
 
 # Entry names of the evaluation vector (diagnoser output at each step).
 EVALUATION_NAMES = ("P", "P_th", "fault", "P_raw", "P_raw_th", "raw_fault", "e0", "window", "armed")

@@ -36,8 +36,8 @@ class DiagnoserNode(LoopNode):
         self.flag_pub = self.latched_bool(topics.FAULT_DETECTED)
         self.subscribe_vector(topics.ESTIMATE, self.estimate_names, self.on_estimate)
         self.subscribe_vector(topics.MEASUREMENT, topics.MEASUREMENT_NAMES, self.on_measurement)
-        self.flag_pub.publish(Bool(data=False))
         self.level, self.message = OK, "no fault"
+        self.started = False
 
     def on_parameters_changed(self, names):
         self.pending_changes |= names
@@ -55,6 +55,10 @@ class DiagnoserNode(LoopNode):
         self.get_logger().info("applied " + ", ".join(f"{n} = {self.p[n]}" for n in sorted(names)))
 
     def step(self, k: int, estimate: np.ndarray, y: float) -> None:
+        if not self.started:               # latched initial value once the loop runs (see the observer)
+            self.started = True
+            self.wait_for_subscribers(self.evaluation_pub, topics.EVALUATION)
+            self.flag_pub.publish(Bool(data=False))
         if self.pending_changes:
             self.apply_changes()
         t = k * self.dt

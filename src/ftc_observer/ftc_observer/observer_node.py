@@ -38,8 +38,16 @@ class ObserverNode(LoopNode):
         self.subscribe_vector(topics.COMMAND, topics.COMMAND_NAMES, lambda k, v: self.receive("u", k, v[0]), "effort")
         self.subscribe_vector(topics.EVALUATION, topics.EVALUATION_NAMES,
                               lambda k, v: self.receive("fault", k, bool(v[FAULT] > 0.5)))
-        self.mode_pub.publish(String(data=LAWS[False]))
         self.level, self.message = OK, f"observer {LAWS[False]}"
+        self.started = False
+
+    def start(self) -> None:
+        """First outputs, sent when the first measurement shows the loop is running: a sample written
+        while a subscriber is still being matched can be lost even with transient_local (seen here with
+        Fast DDS), and by then every endpoint is matched."""
+        self.started = True
+        self.wait_for_subscribers(self.estimate_pub, topics.ESTIMATE)
+        self.mode_pub.publish(String(data=LAWS[False]))
         self.publish_estimate()
 
     def publish_estimate(self) -> None:
@@ -65,6 +73,10 @@ class ObserverNode(LoopNode):
         self.publish_estimate()
 
     def receive(self, name: str, k: int, value) -> None:
+        if not self.started and name == "y":
+            if not self.lockstep:
+                self.k = k                                 # join the running plant at its current step
+            self.start()
         if not self.lockstep:
             self.realtime(name, k, value)
             return
@@ -81,8 +93,6 @@ class ObserverNode(LoopNode):
         previous = self.latest["y"]
         self.latest["y"] = (k, value)
         if previous is None:
-            self.k = k                                     # join the running plant at its current step
-            self.publish_estimate()
             return
         if k <= previous[0]:
             self.latest["y"] = previous

@@ -53,7 +53,6 @@ class PlantSimNode(LoopNode):
         if self.lockstep:
             # start the loop once everyone subscribes, so that even the volatile /clock of step 0 is recorded
             self.start_timer = self.create_timer(0.02, self.start_when_matched, clock=self.wall)
-            self.matched_at = None
             self.waiting_logged = time.monotonic()
         else:
             self.publish_step()
@@ -61,26 +60,23 @@ class PlantSimNode(LoopNode):
             self.ticker = threading.Thread(target=self.run_realtime, daemon=True)
             self.ticker.start()
 
-    def missing_subscribers(self) -> list[str]:
-        """Loop topics that do not yet have every subscriber the lockstep loop needs."""
-        extra = 1 if self.p["wait_for_recorder"] else 0
-        return [t.name for t in topics.GRAPH if t.qos == "loop"
-                if self.count_subscribers(t.name) < len(t.subscribers) + extra]
-
     def start_when_matched(self) -> None:
-        """Lockstep start: once every node (and the recorder, if asked) subscribes to every loop topic,
-        wait 0.2 s for the matching to settle, then publish step 0."""
+        """Lockstep start: once the controller's command reaches us and our measurement and state
+        publishers are matched with their readers, publish step 0 (the other nodes hold their first
+        outputs the same way; see LoopNode.wait_for_subscribers)."""
+        extra = 1 if self.p["wait_for_recorder"] else 0
+        waiting = [name for name, pub in ((topics.MEASUREMENT, self.measurement_pub), (topics.PLANT_STATE, self.state_pub))
+                   if pub.get_subscription_count() < len(topics.topic(name).subscribers) + extra]
+        if self.count_publishers(topics.COMMAND) == 0:
+            waiting.append(topics.COMMAND)
         now = time.monotonic()
-        if self.matched_at is None:
-            missing = self.missing_subscribers()
-            if not missing:
-                self.matched_at = now
-            elif now - self.waiting_logged > 5.0:
+        if waiting:
+            if now - self.waiting_logged > 5.0:
                 self.waiting_logged = now
-                self.get_logger().info(f"lockstep start: waiting for subscribers on {', '.join(missing)}")
-        elif now - self.matched_at >= 0.2:
-            self.destroy_timer(self.start_timer)
-            self.publish_step()
+                self.get_logger().info(f"lockstep start: waiting for {', '.join(waiting)}")
+            return
+        self.destroy_timer(self.start_timer)
+        self.publish_step()
 
     def publish_step(self) -> None:
         """Publish /clock, the true state, the measurement and (on change) the fault ground truth at t_k."""
@@ -136,11 +132,9 @@ class PlantSimNode(LoopNode):
         try:
             while self.stopped is None:
                 deadline = start + self.k * self.dt
-                now = time.monotonic()
-                if deadline - now > 2e-4:
-                    time.sleep(deadline - now - 2e-4)
-                while time.monotonic() < deadline:
-                    pass
+                delay = deadline - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)       # sleeping releases the GIL for the executor thread
                 lateness = time.monotonic() - deadline
                 self.max_lateness = max(self.max_lateness, lateness)
                 if lateness > LATE_FRACTION * self.dt:
@@ -155,7 +149,8 @@ class PlantSimNode(LoopNode):
                         self.get_logger().info(f"command stream back at t = {self.k * self.dt:.3f} s")
                 else:
                     u = self.p["safe_command"]
-                    self.stale_steps += 1
+                    if latest is not None:          # before the first command the loop is starting up
+                        self.stale_steps += 1
                     if self.level == OK and latest is not None:
                         self.level, self.message = STALE, "command stale: applying safe_command"
                         self.get_logger().warning(f"command stale at t = {self.k * self.dt:.3f} s: "

@@ -84,7 +84,7 @@ def run_graph(params, *, label: str, out: Path, env: dict, show_progress: bool =
     bag = out / label
     logs = out / "logs" / label
     common = ["--params-file", str(params_path)]
-    plant_args = common + ["-p", "wait_for_recorder:=true"]
+    node_args = common + ["-p", "wait_for_recorder:=true"]
     end_topics = "[" + ",".join(topics.LOOP_TOPICS) + "]"
     mode = "lockstep" if params["plant_sim"]["lockstep"] else "realtime"
     recorder_args = common + ["-p", f"output:={bag}", "-p", f"graph_mode:={mode}",
@@ -99,8 +99,7 @@ def run_graph(params, *, label: str, out: Path, env: dict, show_progress: bool =
         progress = Progress(recorder, p["duration"], label, show_progress)
         time.sleep(1.0)                       # let the recorder come up before the loop starts
         for role in LOOP_NODES:
-            args = plant_args if role == "plant_sim" else common
-            children.append(start(role, node_command(role, args, env), env, logs))
+            children.append(start(role, node_command(role, node_args, env), env, logs))
         plant = children[-1]
         while True:
             time.sleep(0.05)

@@ -1,0 +1,642 @@
+"""Offline tuning of the detector (40) from recorded runs: window T, threshold P_th, arming time.
+
+Definitions (readings.md, "The threshold"):
+- a run is *faulty* when its recorded ground truth (/ftc/plant/fault) rises within the recording;
+- P_th of a setting = sup of P over the fault-free runs at t >= t_arm, times (1 + margin);
+- a run *detects* at the first t >= t_arm with P > P_th; before the fault time that is a false alarm,
+  no detection in a faulty run is a miss;
+- leave-one-out: for each fault-free run i, P_th from the other fault-free runs; run i counts when its
+  own sup exceeds it (an estimate of the false-alarm rate on fresh draws).
+
+P is recomputed from the recorded e0 (or the raw residual y - xhat_1 of the comparison detector) with
+:class:`ftc_core.evaluation.TrailingRMS`, every run and every window in one batch. Only the running
+maximum of P after arming is kept, as its records (the steps where it rises): the first step with
+P > P_th is the first record above P_th, so the detection time for any threshold is a search in them.
+
+:func:`replay_observer` reruns :class:`ftc_core.observer.Observer` (the node's code) over the recorded
+y, u and decision, with other observer constants. A detection found offline is exact for the closed
+loop as long as it is not later than the recorded run's own FTC switch (the loop is causal); later
+ones are counted in ``Setting.past_switch``.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import warnings
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Callable, Iterable, Sequence
+
+import numpy as np
+
+from . import topics as T
+from .bag import BagReader, TopicNotFoundError, deserialize
+from .evaluation import TrailingRMS
+from .observer import Observer
+from .params import ParameterSet
+from .runs import METADATA_RECORD, RunData, _columns, _decode_topic, _grid_time, _params_from_metadata
+
+__all__ = ["TuningRun", "Setting", "RunningMaxima", "bag_paths", "load_tuning_run", "load_runs", "running_maxima",
+           "evaluation_series", "sweep", "leave_one_out", "choose", "replay_observer", "reobserve",
+           "reobserved", "diagnoser_snippet"]
+
+Progress = Callable[[int, int], None] | None
+
+#: The topics tuning reads (the plant's true state is not needed).
+NEEDED = (T.MEASUREMENT, T.ESTIMATE, T.EVALUATION, T.COMMAND)
+
+
+@dataclass
+class TuningRun:
+    """What tuning needs of one recorded run, K steps on the grid t_k = k dt."""
+    path: str
+    t: np.ndarray                  # (K,)
+    dt: float
+    e0: np.ndarray                 # (K,) filtered output error of (11)
+    raw_residual: np.ndarray       # (K,) y - xhat_1, the comparison detector's input
+    y: np.ndarray                  # (K,)
+    u: np.ndarray                  # (K,)
+    flag: np.ndarray               # (K,) bool, the recorded decision (the observer mode in a replay)
+    fault_time: float = math.inf   # ground truth; inf: none
+    arm_time: float = math.inf
+    recorded_window: float = math.nan
+    recorded_threshold: float = math.nan
+    recorded_detection: float = math.nan
+    ftc: bool = False              # the recorded run switched to (44)/(51) at its detection
+    params: ParameterSet | None = None
+    truncated: bool = False
+
+    @property
+    def steps(self) -> int:
+        return len(self.t)
+
+    @property
+    def faulty(self) -> bool:
+        """The fault is active within the recording (a fault after its end: fault-free data)."""
+        return bool(self.steps and self.fault_time <= self.t[-1])
+
+    @property
+    def switch_time(self) -> float:
+        """When the recorded run left the fault-free observer (inf: never)."""
+        return self.recorded_detection if self.ftc and math.isfinite(self.recorded_detection) else math.inf
+
+    @classmethod
+    def from_run(cls, run: RunData) -> "TuningRun":
+        ftc = bool(run.params["observer"]["ftc_enabled"]) if run.params is not None else False
+        return cls(path=run.path, t=run.t, dt=run.dt, e0=run.e0, raw_residual=run.y - run.xhat[:, 1], y=run.y,
+                   u=run.u, flag=run.flag, fault_time=run.fault_time, arm_time=run.arm_time,
+                   recorded_window=float(run.window[0]) if run.steps else math.nan,
+                   recorded_threshold=float(run.P_th[-1]) if run.steps else math.nan,
+                   recorded_detection=run.detection_time, ftc=ftc, params=run.params, truncated=run.truncated)
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading
+
+
+def bag_paths(paths: Iterable[str | Path]) -> list[Path]:
+    """Bags from the command line: a .mcap file, a bag directory (one .mcap), or a directory of
+    bags (every .mcap below it, sorted)."""
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir() and not (p / "metadata.yaml").exists() and len(list(p.glob("*.mcap"))) != 1:
+            found = sorted(p.rglob("*.mcap"))
+            if not found:
+                raise FileNotFoundError(f"no bags (.mcap) under {p}")
+            out.extend(found)
+        elif p.exists():
+            out.append(p)
+        else:
+            raise FileNotFoundError(f"no recording at {p}")
+    return out
+
+
+_CHUNK_HEAD = struct.Struct("<QQQI")       # message start/end time, uncompressed size, crc
+_RECORD_HEAD = struct.Struct("<BQ")        # opcode, record length
+_MESSAGE_HEAD = struct.Struct("<HIQ")      # channel id, sequence, log time (then publish time, data)
+_MESSAGE = 0x05
+_DATA = 9 + _MESSAGE_HEAD.size + 8         # message data offset in its record (after the publish time)
+
+
+def _decompress(compression: str, data: bytes, size: int) -> bytes:
+    if compression == "":
+        return data
+    if compression == "zstd":
+        import zstandard
+        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+    if compression == "lz4":
+        import lz4.frame
+        return lz4.frame.decompress(data)
+    raise ValueError(f"compression {compression!r}")
+
+
+def _walk(records: bytes, channels: dict[int, str], out: dict) -> None:
+    """Every message record of an uncompressed chunk, record by record."""
+    pos, end = 0, len(records)
+    record, message = _RECORD_HEAD.unpack_from, _MESSAGE_HEAD.unpack_from
+    while pos < end:
+        opcode, length = record(records, pos)
+        if opcode == _MESSAGE:
+            cid, _, log_time = message(records, pos + 9)
+            if cid in channels:
+                times, datas = out[channels[cid]]
+                times.append(log_time)
+                datas.append(records[pos + _DATA:pos + 9 + length])
+        pos += 9 + length
+
+
+def _indexed(records: bytes, index_bytes: bytes, base: int, offsets: dict[int, int], channels: dict[int, str],
+             out: dict) -> None:
+    """The messages of the wanted channels of a chunk located through its message index records
+    (channel id, then (log time, offset) pairs), without walking the other records."""
+    rec = np.frombuffer(records, np.uint8)
+    for cid, topic in channels.items():
+        if cid not in offsets:
+            continue
+        at = offsets[cid] - base + 9 + 2                              # opcode, length, channel id
+        count = int.from_bytes(index_bytes[at:at + 4], "little") // 16
+        pairs = np.frombuffer(index_bytes, "<u8", count=2 * count, offset=at + 4).reshape(count, 2)
+        starts = pairs[:, 1].astype(np.int64)
+        lengths = rec[(starts + 1)[:, None] + np.arange(8)].copy().view("<u8")[:, 0].astype(np.int64)
+        times, datas = out[topic]
+        times.extend(pairs[:, 0].tolist())
+        datas.extend(records[a:b] for a, b in zip((starts + _DATA).tolist(), (starts + 9 + lengths).tolist()))
+
+
+def _chunked_messages(path: Path, wanted: Sequence[str]) -> dict[str, tuple[list[int], list[bytes]]] | None:
+    """(log times, data) per topic of a finished MCAP file, chunk by chunk from its chunk index and
+    message indexes: much faster than the generic reader, which orders every message through a heap.
+    None when the file has no chunk index (then the generic reader is used)."""
+    from mcap.reader import make_reader
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+        if summary is None or not summary.chunk_indexes:
+            return None
+        channels = {cid: ch.topic for cid, ch in summary.channels.items() if ch.topic in wanted}
+        out: dict[str, tuple[list[int], list[bytes]]] = {topic: ([], []) for topic in wanted}
+        for index in summary.chunk_indexes:
+            f.seek(index.chunk_start_offset)
+            chunk = f.read(index.chunk_length)
+            off = 9 + _CHUNK_HEAD.size                                   # opcode + length, then the head
+            size = _CHUNK_HEAD.unpack_from(chunk, 9)[2]
+            n = int.from_bytes(chunk[off:off + 4], "little")
+            compression = chunk[off + 4:off + 4 + n].decode()
+            off += 4 + n
+            length = int.from_bytes(chunk[off:off + 8], "little")
+            records = _decompress(compression, chunk[off + 8:off + 8 + length], size)
+            offsets = index.message_index_offsets
+            if offsets and index.message_index_length:
+                base = min(offsets.values())
+                f.seek(base)
+                _indexed(records, f.read(index.message_index_length), base, offsets, channels, out)
+            else:
+                _walk(records, channels, out)
+    return out
+
+
+def _messages(reader: BagReader, wanted: Sequence[str]) -> dict[str, tuple[list[int], list[bytes]]]:
+    if not reader.truncated:
+        try:
+            found = _chunked_messages(reader.path, wanted)
+            if found is not None:
+                return found
+        except Exception:  # noqa: BLE001 - anything unusual: the generic reader decides
+            pass
+    out: dict[str, tuple[list[int], list[bytes]]] = {topic: ([], []) for topic in wanted}
+    for topic, log_time, data in reader.messages(list(wanted)):
+        out[topic][0].append(log_time)
+        out[topic][1].append(data)
+    return out
+
+
+_PARAMETERS: dict[str, ParameterSet | None] = {}
+
+
+def _parameters(reader: BagReader) -> ParameterSet | None:
+    """The run's parameters from its metadata, parsed once per distinct text (a Monte Carlo set shares one)."""
+    key = repr(sorted(reader.metadata.get(METADATA_RECORD, {}).items()))
+    if key not in _PARAMETERS:
+        _PARAMETERS[key] = _params_from_metadata(reader)
+    return _PARAMETERS[key]
+
+
+def load_tuning_run(path: str | Path) -> TuningRun:
+    """Read what tuning needs from a bag (the same values as :func:`ftc_core.runs.load_run`).
+
+    An unfinished file (recorder killed) is read up to its last complete chunk, with a warning
+    naming it (``truncated``); a missing loop topic raises :class:`TopicNotFoundError` (one line);
+    steps missing on some topic are dropped with a warning.
+    """
+    reader = BagReader(path)
+    file = reader.path
+    params = _parameters(reader)
+    for topic in NEEDED:
+        if topic not in reader.topics:
+            raise TopicNotFoundError(f"topic {topic!r} is not in {file} "
+                                     f"(topics: {', '.join(sorted(reader.topics)) or 'none'})")
+        if reader.topics[topic][0] != T.JOINT_STATE:
+            raise ValueError(f"topic {topic!r} in {file} is {reader.topics[topic][0]}, not {T.JOINT_STATE}")
+    has_fault = T.PLANT_FAULT in reader.topics
+    raw = _messages(reader, NEEDED + ((T.PLANT_FAULT,) if has_fault else ()))
+    data = {topic: _decode_topic(file, topic, raw[topic][1]) for topic in NEEDED}
+    for topic in NEEDED:
+        if data[topic][0].size == 0:
+            raise ValueError(f"{file}: topic {topic!r} has no messages")
+
+    uniq = {topic: np.unique(data[topic][0], return_index=True) for topic in NEEDED}
+    common = uniq[NEEDED[0]][0]
+    for topic in NEEDED[1:]:
+        common = np.intersect1d(common, uniq[topic][0], assume_unique=True)
+    if common.size == 0:
+        raise ValueError(f"{file}: no step is present on all of {', '.join(NEEDED)}")
+    longest = max(u[0].size for u in uniq.values())
+    if longest != common.size:
+        warnings.warn(f"{file}: dropped steps missing on some loop topic, kept the {common.size} steps "
+                      f"on all of them", stacklevel=2)
+
+    def rows(topic: str, which: int, entries: Sequence[str]) -> np.ndarray:
+        stamps, first = uniq[topic]
+        values = data[topic][which][first[np.searchsorted(stamps, common)]]
+        return values[:, _columns(file, topic, data[topic][1], list(entries))]
+
+    n = (len(data[T.ESTIMATE][1]) - 6) // 4
+    est = rows(T.ESTIMATE, 2, ["x0", "xhat1", "e0"])
+    ev = rows(T.EVALUATION, 2, ["P_th", "fault", "window", "armed"])
+    y = rows(T.MEASUREMENT, 2, T.MEASUREMENT_NAMES)[:, 0]
+    u = rows(T.COMMAND, 3, T.COMMAND_NAMES)[:, 0]
+    if params is not None and params["observer"]["order"] != n:
+        raise ValueError(f"{file}: the estimate has order {n}, the parameters {params['observer']['order']}")
+
+    dt_ns = int(round(params["observer"]["dt"] * 1e9)) if params is not None else None
+    t, grid = _grid_time(common, dt_ns)
+    dt = grid / 1e9 if grid is not None else (float(np.median(np.diff(t))) if t.size > 1 else math.nan)
+    if params is not None and grid == dt_ns:
+        dt = float(params["observer"]["dt"])
+    flag, armed = ev[:, 1] > 0.5, ev[:, 3] > 0.5
+
+    fault_time = math.inf
+    if has_fault:
+        rises = [ns for ns, msg in zip(*raw[T.PLANT_FAULT]) if deserialize(T.BOOL, msg).data]
+        if rises:
+            rise = min(rises)
+            fault_time = (rise // grid) * (grid / 1e9) if grid is not None and rise % grid == 0 else rise / 1e9
+    else:
+        warnings.warn(f"{file}: no topic {T.PLANT_FAULT!r}: fault time unknown (taken as none)", stacklevel=2)
+    # arm time as load_run: the parameter when the recorded 'armed' agrees with it, else the first armed step
+    param_arm = params["diagnoser"]["arm_time"] if params is not None else None
+    if param_arm is not None and np.array_equal(armed, t >= param_arm):
+        arm_time = float(param_arm)
+    elif armed.any():
+        arm_time = float(t[int(np.argmax(armed))])
+    else:
+        arm_time = float(param_arm) if param_arm is not None else math.inf
+    return TuningRun(path=str(file), t=t, dt=dt, e0=est[:, 2], raw_residual=y - est[:, 1], y=y, u=u, flag=flag,
+                     fault_time=fault_time, arm_time=arm_time, recorded_window=float(ev[0, 2]),
+                     recorded_threshold=float(ev[-1, 0]),
+                     recorded_detection=float(t[int(np.argmax(flag))]) if flag.any() else math.nan,
+                     ftc=bool(params["observer"]["ftc_enabled"]) if params is not None else False,
+                     params=params, truncated=reader.truncated)
+
+
+def load_runs(paths: Iterable[str | Path], progress: Progress = None) -> list[TuningRun]:
+    paths = list(paths)
+    runs = []
+    for i, p in enumerate(paths):
+        runs.append(load_tuning_run(p))
+        if progress is not None:
+            progress(i + 1, len(paths))
+    return runs
+
+
+# ---------------------------------------------------------------------------------------------
+# P of (40) over many signals and windows
+
+
+def _common_dt(runs: Sequence[TuningRun]) -> float:
+    dts = {r.dt for r in runs}
+    if len(dts) != 1 or not all(math.isfinite(d) for d in dts):
+        raise ValueError(f"the runs do not share one dt ({', '.join(f'{d:g}' for d in sorted(dts))}): "
+                         "tune them separately")
+    return dts.pop()
+
+
+def _stream(signals: Sequence[np.ndarray], dt: float, windows: np.ndarray, progress: Progress):
+    """(k, P_k) with P_k of shape (S * W,), column s * W + w = signal s with window w (40)."""
+    S, W = len(signals), len(windows)
+    K = max(len(s) for s in signals)
+    E = np.zeros((K, S))
+    for i, s in enumerate(signals):
+        E[:len(s), i] = s
+    rms = TrailingRMS(dt, np.tile(windows, S), float(windows.max()), batch=S * W)
+    with np.errstate(invalid="ignore", over="ignore"):
+        for k in range(K):
+            yield k, rms.update(np.repeat(E[k], W))
+            if progress is not None and (k % 2000 == 0 or k == K - 1):
+                progress(k + 1, K)
+
+
+@dataclass
+class RunningMaxima:
+    """Per column: the records of the running maximum of P over the armed steps (steps, values,
+    both increasing), concatenated column after column; column c is ``bounds[c]:bounds[c+1]``."""
+    steps: np.ndarray
+    values: np.ndarray
+    bounds: np.ndarray
+
+    @property
+    def columns(self) -> int:
+        return self.bounds.size - 1
+
+    def sup(self) -> np.ndarray:
+        """sup of P over the armed steps, per column (-inf: never armed)."""
+        last = self.bounds[1:] - 1
+        have = self.bounds[1:] > self.bounds[:-1]
+        return np.where(have, self.values[np.maximum(last, 0)] if self.values.size else -np.inf, -np.inf)
+
+    def first_steps(self, column: int, thresholds) -> np.ndarray:
+        """First armed step with P > threshold, for each threshold (-1: none)."""
+        lo, hi = self.bounds[column], self.bounds[column + 1]
+        thresholds = np.asarray(thresholds, float)
+        if hi == lo:
+            return np.full(thresholds.shape, -1, np.int64)
+        j = lo + np.searchsorted(self.values[lo:hi], thresholds, side="right")
+        return np.where(j < hi, self.steps[np.minimum(j, hi - 1)], -1)
+
+
+def running_maxima(signals: Sequence[np.ndarray], dt: float, windows, arm_steps: Sequence[int],
+                   progress: Progress = None) -> RunningMaxima:
+    """Recompute P (40) of every signal with every window in one TrailingRMS batch and keep the
+    records of its running maximum from each signal's arm step to its end."""
+    windows = np.asarray(windows, float)
+    W = windows.size
+    lengths = np.repeat([len(s) for s in signals], W)
+    arm = np.repeat(np.asarray(arm_steps, np.int64), W)
+    best = np.full(lengths.size, -np.inf)
+    ks, cs, vs = [], [], []
+    for k, P in _stream(signals, dt, windows, progress):
+        new = (P > best) & (arm <= k) & (k < lengths)
+        if new.any():
+            c = np.flatnonzero(new)
+            best[c] = P[c]
+            ks.append(np.full(c.size, k))
+            cs.append(c)
+            vs.append(P[c])
+    if not ks:
+        return RunningMaxima(np.empty(0, np.int64), np.empty(0), np.zeros(lengths.size + 1, np.int64))
+    ks, cs, vs = np.concatenate(ks), np.concatenate(cs), np.concatenate(vs)
+    order = np.argsort(cs, kind="stable")                         # by column, steps kept in order
+    bounds = np.searchsorted(cs[order], np.arange(lengths.size + 1))
+    return RunningMaxima(ks[order], vs[order], bounds)
+
+
+def evaluation_series(signals: Sequence[np.ndarray], dt: float, window: float) -> list[np.ndarray]:
+    """P(t) of (40) for each signal with one window (for plots)."""
+    K = max(len(s) for s in signals)
+    out = np.empty((K, len(signals)))
+    for k, P in _stream(signals, dt, np.array([float(window)]), None):
+        out[k] = P
+    return [out[:len(s), i] for i, s in enumerate(signals)]
+
+
+# ---------------------------------------------------------------------------------------------
+# The sweep
+
+
+def leave_one_out(sups: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """For each fault-free run i: its sup exceeds (sup over the other runs) * (1 + margin)."""
+    sups = np.asarray(sups, float)
+    if sups.size < 2:
+        return np.zeros(sups.size, bool)
+    top = int(np.argmax(sups))
+    others = np.full(sups.size, sups[top])
+    others[top] = np.max(np.delete(sups, top))
+    return sups > others * (1.0 + margin)
+
+
+def _finite(v) -> float | None:
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+@dataclass
+class Setting:
+    """One detector setting (residual, window) and how the fault-free runs' threshold does on the runs."""
+    detector: str                  # 'e0' (the filtered detector) or 'raw' (y - xhat_1, comparison)
+    window: float
+    threshold: float               # sup * (1 + margin)
+    sup: float                     # sup of P over the fault-free runs after t_arm
+    sup_run: str                   # the fault-free run that sets it
+    margin: float
+    arm_time: float | None         # None: each run's own
+    fault_free: list[str]
+    faulty: list[str]
+    fault_free_sup: np.ndarray     # (F0,)
+    fault_time: np.ndarray         # (F1,)
+    detection_time: np.ndarray     # (F1,) NaN: none
+    loo_alarm: np.ndarray          # (F0,) bool
+    past_switch: int               # detections after the recorded FTC switch (not exact)
+    tradeoff: list[dict] = field(default_factory=list)
+
+    @property
+    def delay(self) -> np.ndarray:
+        """Detection delays of the faulty runs detected at or after their fault (NaN otherwise)."""
+        d = self.detection_time - self.fault_time
+        return np.where(d >= 0, d, np.nan)
+
+    @property
+    def misses(self) -> int:
+        return int(np.isnan(self.detection_time).sum())
+
+    @property
+    def early(self) -> int:
+        """Faulty runs alarming before their fault."""
+        return int((self.detection_time < self.fault_time).sum())
+
+    @property
+    def fault_free_alarms(self) -> int:
+        return int((self.fault_free_sup > self.threshold).sum())
+
+    @property
+    def false_alarms(self) -> int:
+        return self.fault_free_alarms + self.early
+
+    @property
+    def loo_false_alarms(self) -> int:
+        return int(self.loo_alarm.sum())
+
+    def delay_stats(self) -> tuple[float, float, float]:
+        d = self.delay[np.isfinite(self.delay)]
+        return (float(d.min()), float(np.median(d)), float(d.max())) if d.size else (math.nan,) * 3
+
+    def to_dict(self) -> dict:
+        lo, med, hi = self.delay_stats()
+        return {
+            "detector": self.detector, "window": self.window, "threshold": self.threshold, "sup": _finite(self.sup),
+            "sup_run": self.sup_run, "margin": self.margin, "arm_time": self.arm_time,
+            "fault_free_runs": len(self.fault_free), "faulty_runs": len(self.faulty),
+            "delay_min": _finite(lo), "delay_median": _finite(med), "delay_max": _finite(hi),
+            "misses": self.misses, "early_alarms": self.early, "fault_free_alarms": self.fault_free_alarms,
+            "false_alarms": self.false_alarms, "loo_false_alarms": self.loo_false_alarms,
+            "loo_runs": [p for p, a in zip(self.fault_free, self.loo_alarm) if a],
+            "past_switch": self.past_switch,
+            "fault_free_sup": [_finite(v) for v in self.fault_free_sup],
+            "detection_time": [_finite(v) for v in self.detection_time],
+            "delay": [_finite(v) for v in self.delay],
+            "tradeoff": self.tradeoff,
+        }
+
+
+def _tradeoff(thresholds: np.ndarray, sups: np.ndarray, det_t: np.ndarray, fault_time: np.ndarray) -> list[dict]:
+    """Per threshold: false alarms (fault-free runs above it + faulty runs alarming before their
+    fault), their fraction of all runs, and the delays over the faulty runs."""
+    total = sups.size + fault_time.size
+    out = []
+    for j, th in enumerate(thresholds):
+        early = det_t[:, j] < fault_time
+        delay = det_t[:, j] - fault_time
+        delay = delay[np.isfinite(delay) & (delay >= 0)]
+        alarms = int((sups > th).sum() + early.sum())
+        out.append({"threshold": float(th), "false_alarms": alarms, "false_alarm_rate": alarms / total if total else 0.0,
+                    "misses": int(np.isnan(det_t[:, j]).sum()),
+                    "delay_median": _finite(np.median(delay)) if delay.size else None,
+                    "delay_max": _finite(delay.max()) if delay.size else None})
+    return out
+
+
+def sweep(runs: Sequence[TuningRun], windows, *, arm_time: float | None = None, margin: float = 0.0,
+          raw: bool = False, tradeoff_points: int = 25, progress: Progress = None) -> list[Setting]:
+    """Every window (and with ``raw`` the comparison detector too): P_th from the fault-free runs,
+    the detections of the faulty runs, leave-one-out and the trade-off curve. ``arm_time`` None:
+    each run's recorded one."""
+    dt = _common_dt(runs)
+    windows = np.unique(np.asarray(windows, float))
+    effective = np.rint(windows / dt) * dt                          # TrailingRMS's whole segments
+    arms = [r.arm_time if arm_time is None else arm_time for r in runs]
+    arm_steps = [int(np.searchsorted(r.t, a, side="left")) for r, a in zip(runs, arms)]   # t >= t_arm
+    free = [i for i, r in enumerate(runs) if not r.faulty]
+    faulty = [i for i, r in enumerate(runs) if r.faulty]
+    if not free:
+        raise ValueError("no fault-free run: P_th is the sup over fault-free runs (record some without the fault)")
+    detectors = [("e0", [r.e0 for r in runs])] + ([("raw", [r.raw_residual for r in runs])] if raw else [])
+    signals = [s for _, sig in detectors for s in sig]
+    maxima = running_maxima(signals, dt, windows, arm_steps * len(detectors), progress)
+    sup_all = maxima.sup()
+    W, R = windows.size, len(runs)
+    fault_time = np.array([runs[i].fault_time for i in faulty])
+    common_arm = arms[0] if len(set(arms)) == 1 else None
+    settings = []
+    for d, (name, _) in enumerate(detectors):
+        for w in range(W):
+            column = lambda i: (d * R + i) * W + w                 # noqa: E731
+            sups = sup_all[[column(i) for i in free]]
+            if not np.isfinite(sups).any():
+                raise ValueError("no fault-free run reaches t_arm: nothing to set P_th from")
+            top = int(np.nanargmax(sups))
+            threshold = float(sups[top]) * (1.0 + margin)
+            finite = sups[np.isfinite(sups)]
+            grid = np.unique(np.concatenate([np.geomspace(0.5 * finite.min(), 2.0 * finite.max(), tradeoff_points),
+                                             [threshold]]))
+            det_t = np.full((len(faulty), grid.size), np.nan)
+            for row, i in enumerate(faulty):
+                steps = maxima.first_steps(column(i), grid)
+                det_t[row, steps >= 0] = runs[i].t[steps[steps >= 0]]
+            chosen = int(np.searchsorted(grid, threshold))
+            detection = det_t[:, chosen]
+            switch = np.array([runs[i].switch_time for i in faulty])
+            settings.append(Setting(
+                detector=name, window=float(effective[w]), threshold=threshold, sup=float(sups[top]),
+                sup_run=runs[free[top]].path, margin=margin, arm_time=common_arm,
+                fault_free=[runs[i].path for i in free], faulty=[runs[i].path for i in faulty],
+                fault_free_sup=sups, fault_time=fault_time, detection_time=detection,
+                loo_alarm=leave_one_out(sups, margin), past_switch=int((detection > switch).sum()),
+                tradeoff=_tradeoff(grid, sups, det_t, fault_time)))
+    return settings
+
+
+def choose(settings: Sequence[Setting], window: float | None = None) -> Setting:
+    """The filtered detector's setting with ``window``; by default the one with the fewest
+    leave-one-out false alarms, then misses, then the shortest median and maximum delay."""
+    own = [s for s in settings if s.detector == "e0"]
+    if window is not None:
+        match = [s for s in own if abs(s.window - window) < 1e-9]
+        if not match:
+            raise ValueError(f"window {window:g} s is not in the sweep ({', '.join(f'{s.window:g}' for s in own)})")
+        return match[0]
+
+    def key(s: Setting):
+        _, med, hi = s.delay_stats()
+        return (s.false_alarms, s.loo_false_alarms, s.misses, med if math.isfinite(med) else math.inf,
+                hi if math.isfinite(hi) else math.inf, s.window)
+    return min(own, key=key)
+
+
+def _yaml_float(v: float) -> str:
+    """A float as a ROS 2 parameter file needs it (always a '.', repr precision)."""
+    text = repr(float(v))
+    if "e" in text and "." not in text:
+        text = text.replace("e", ".0e")
+    return text if ("." in text or "e" in text or "inf" in text or "nan" in text) else text + ".0"
+
+
+def diagnoser_snippet(setting: Setting, raw: Setting | None = None, *, comment: str = "") -> str:
+    """The diagnoser section for a parameter file, with the chosen window, threshold and arm time."""
+    lines = [f"# {comment}"] if comment else []
+    lines += ["diagnoser:", "  ros__parameters:", f"    window: {_yaml_float(setting.window)}"]
+    if setting.window > 10.0:
+        lines.append(f"    max_window: {_yaml_float(setting.window)}")
+    lines.append(f"    threshold: {_yaml_float(setting.threshold)}")
+    if raw is not None:
+        lines.append(f"    raw_threshold: {_yaml_float(raw.threshold)}")
+    if setting.arm_time is not None:
+        lines.append(f"    arm_time: {_yaml_float(setting.arm_time)}")
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------------------------
+# Replaying the observer
+
+
+def replay_observer(runs: Sequence[TuningRun], params: ParameterSet, progress: Progress = None
+                    ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(e0, y - xhat_1) per run from the Observer of ``params`` (all runs in one batch) driven by the
+    recorded y_k, u_k and the recorded decision at t_k (mode (44) when it is set and ftc_enabled),
+    from the parameters' initial estimate: the calls the observer node makes at each step."""
+    p = params["observer"]
+    dt = p["dt"]
+    for r in runs:
+        if r.steps and (abs(r.dt - dt) > 1e-15 or r.t[0] != 0.0):
+            raise ValueError(f"{r.path}: recorded with dt = {r.dt:g} s from t = {r.t[0]:g} s; the replay needs "
+                             f"dt = {dt:g} s from t = 0")
+    R, K = len(runs), max(r.steps for r in runs)
+    Y, U, F = np.zeros((K, R)), np.zeros((K, R)), np.zeros((K, R), bool)
+    for i, r in enumerate(runs):
+        Y[:r.steps, i], U[:r.steps, i], F[:r.steps, i] = r.y, r.u, r.flag & p["ftc_enabled"]
+    observer = Observer(p, R)
+    e0, residual = np.empty((K, R)), np.empty((K, R))
+    with np.errstate(all="ignore"):                   # a replay with other constants may diverge: NaN, reported
+        for k in range(K):
+            est = observer.estimate()
+            e0[k] = est.e0
+            residual[k] = Y[k] - est.xhat[:, 1]
+            observer.step(k * dt, Y[k], U[k], F[k])
+            if progress is not None and (k % 2000 == 0 or k == K - 1):
+                progress(k + 1, K)
+    return [(e0[:r.steps, i].copy(), residual[:r.steps, i].copy()) for i, r in enumerate(runs)]
+
+
+def reobserve(run: TuningRun, params: ParameterSet) -> np.ndarray:
+    """e0 of one run replayed with the observer constants of ``params``."""
+    return replay_observer([run], params)[0][0]
+
+
+def reobserved(runs: Sequence[TuningRun], params: ParameterSet, progress: Progress = None) -> list[TuningRun]:
+    """The runs with e0 and the raw residual replaced by the replay's (the recorded decision kept)."""
+    out = []
+    for r, (e0, residual) in zip(runs, replay_observer(runs, params, progress)):
+        bad = ~np.isfinite(e0)
+        if bad.any():
+            warnings.warn(f"{r.path}: the replayed observer diverged at t = {r.t[int(np.argmax(bad))]:g} s",
+                          stacklevel=2)
+        out.append(replace(r, e0=e0, raw_residual=residual))
+    return out
