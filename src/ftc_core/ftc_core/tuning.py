@@ -34,11 +34,11 @@ from . import topics as T
 from .bag import BagReader, TopicNotFoundError, deserialize
 from .evaluation import TrailingRMS
 from .observer import Observer
-from .params import ParameterSet
+from .params import SCHEMA, ParameterSet
 from .runs import METADATA_RECORD, RunData, _columns, _decode_topic, _grid_time, _params_from_metadata
 
 __all__ = ["TuningRun", "Setting", "RunningMaxima", "bag_paths", "load_tuning_run", "load_runs", "running_maxima",
-           "evaluation_series", "sweep", "leave_one_out", "choose", "replay_observer", "reobserve",
+           "evaluation_series", "sweep", "detection_times", "leave_one_out", "choose", "replay_observer", "reobserve",
            "reobserved", "diagnoser_snippet"]
 
 Progress = Callable[[int, int], None] | None
@@ -321,14 +321,17 @@ def _common_dt(runs: Sequence[TuningRun]) -> float:
     return dts.pop()
 
 
-def _stream(signals: Sequence[np.ndarray], dt: float, windows: np.ndarray, progress: Progress):
-    """(k, P_k) with P_k of shape (S * W,), column s * W + w = signal s with window w (40)."""
+def _stream(signals: Sequence[np.ndarray], dt: float, windows: np.ndarray, max_window: float | None,
+            progress: Progress):
+    """(k, P_k) with P_k of shape (S * W,), column s * W + w = signal s with window w (40).
+    ``max_window`` as the recording's diagnoser had it: TrailingRMS re-sums its window once per
+    ring turn, so the same ring length gives P bit for bit as the node computed it."""
     S, W = len(signals), len(windows)
     K = max(len(s) for s in signals)
     E = np.zeros((K, S))
     for i, s in enumerate(signals):
         E[:len(s), i] = s
-    rms = TrailingRMS(dt, np.tile(windows, S), float(windows.max()), batch=S * W)
+    rms = TrailingRMS(dt, np.tile(windows, S), max(float(windows.max()), max_window or 0.0), batch=S * W)
     with np.errstate(invalid="ignore", over="ignore"):
         for k in range(K):
             yield k, rms.update(np.repeat(E[k], W))
@@ -364,8 +367,8 @@ class RunningMaxima:
         return np.where(j < hi, self.steps[np.minimum(j, hi - 1)], -1)
 
 
-def running_maxima(signals: Sequence[np.ndarray], dt: float, windows, arm_steps: Sequence[int],
-                   progress: Progress = None) -> RunningMaxima:
+def running_maxima(signals: Sequence[np.ndarray], dt: float, windows, arm_steps: Sequence[int], *,
+                   max_window: float | None = None, progress: Progress = None) -> RunningMaxima:
     """Recompute P (40) of every signal with every window in one TrailingRMS batch and keep the
     records of its running maximum from each signal's arm step to its end."""
     windows = np.asarray(windows, float)
@@ -374,7 +377,7 @@ def running_maxima(signals: Sequence[np.ndarray], dt: float, windows, arm_steps:
     arm = np.repeat(np.asarray(arm_steps, np.int64), W)
     best = np.full(lengths.size, -np.inf)
     ks, cs, vs = [], [], []
-    for k, P in _stream(signals, dt, windows, progress):
+    for k, P in _stream(signals, dt, windows, max_window, progress):
         new = (P > best) & (arm <= k) & (k < lengths)
         if new.any():
             c = np.flatnonzero(new)
@@ -390,11 +393,12 @@ def running_maxima(signals: Sequence[np.ndarray], dt: float, windows, arm_steps:
     return RunningMaxima(ks[order], vs[order], bounds)
 
 
-def evaluation_series(signals: Sequence[np.ndarray], dt: float, window: float) -> list[np.ndarray]:
+def evaluation_series(signals: Sequence[np.ndarray], dt: float, window: float,
+                      max_window: float | None = None) -> list[np.ndarray]:
     """P(t) of (40) for each signal with one window (for plots)."""
     K = max(len(s) for s in signals)
     out = np.empty((K, len(signals)))
-    for k, P in _stream(signals, dt, np.array([float(window)]), None):
+    for k, P in _stream(signals, dt, np.array([float(window)]), max_window, None):
         out[k] = P
     return [out[:len(s), i] for i, s in enumerate(signals)]
 
@@ -504,6 +508,12 @@ def _tradeoff(thresholds: np.ndarray, sups: np.ndarray, det_t: np.ndarray, fault
     return out
 
 
+def recorded_max_window(runs: Sequence[TuningRun]) -> float:
+    """The diagnoser's max_window of the recordings (the default where a bag has no parameters)."""
+    default = next(p.default for p in SCHEMA["diagnoser"] if p.name == "max_window")
+    return max(r.params["diagnoser"]["max_window"] if r.params is not None else default for r in runs)
+
+
 def sweep(runs: Sequence[TuningRun], windows, *, arm_time: float | None = None, margin: float = 0.0,
           raw: bool = False, tradeoff_points: int = 25, progress: Progress = None) -> list[Setting]:
     """Every window (and with ``raw`` the comparison detector too): P_th from the fault-free runs,
@@ -520,7 +530,8 @@ def sweep(runs: Sequence[TuningRun], windows, *, arm_time: float | None = None, 
         raise ValueError("no fault-free run: P_th is the sup over fault-free runs (record some without the fault)")
     detectors = [("e0", [r.e0 for r in runs])] + ([("raw", [r.raw_residual for r in runs])] if raw else [])
     signals = [s for _, sig in detectors for s in sig]
-    maxima = running_maxima(signals, dt, windows, arm_steps * len(detectors), progress)
+    maxima = running_maxima(signals, dt, windows, arm_steps * len(detectors), max_window=recorded_max_window(runs),
+                            progress=progress)
     sup_all = maxima.sup()
     W, R = windows.size, len(runs)
     fault_time = np.array([runs[i].fault_time for i in faulty])
@@ -552,6 +563,20 @@ def sweep(runs: Sequence[TuningRun], windows, *, arm_time: float | None = None, 
                 loo_alarm=leave_one_out(sups, margin), past_switch=int((detection > switch).sum()),
                 tradeoff=_tradeoff(grid, sups, det_t, fault_time)))
     return settings
+
+
+def detection_times(runs: Sequence[TuningRun], window: float, thresholds, *, arm_time: float | None = None,
+                    raw: bool = False) -> np.ndarray:
+    """(runs, thresholds): the first t >= t_arm with P > threshold in each run (NaN: none)."""
+    thresholds = np.atleast_1d(np.asarray(thresholds, float))
+    arm_steps = [int(np.searchsorted(r.t, r.arm_time if arm_time is None else arm_time)) for r in runs]
+    signals = [r.raw_residual if raw else r.e0 for r in runs]
+    maxima = running_maxima(signals, _common_dt(runs), [window], arm_steps, max_window=recorded_max_window(runs))
+    out = np.full((len(runs), thresholds.size), np.nan)
+    for i, r in enumerate(runs):
+        steps = maxima.first_steps(i, thresholds)
+        out[i, steps >= 0] = r.t[steps[steps >= 0]]
+    return out
 
 
 def choose(settings: Sequence[Setting], window: float | None = None) -> Setting:

@@ -80,6 +80,8 @@ class PlantSimNode(LoopNode):
 
     def publish_step(self) -> None:
         """Publish /clock, the true state, the measurement and (on change) the fault ground truth at t_k."""
+        if self.k == 0:
+            self.loop_started = time.monotonic()
         t = self.k * self.dt
         self.clock_pub.publish(serialize_clock(self.k * self.dt_ns))
         active = bool(self.plant.fault_active(t)[0])
@@ -100,7 +102,9 @@ class PlantSimNode(LoopNode):
         if message:
             self.stop(EXIT_DIVERGED, message)
         elif self.k >= self.steps:
-            self.stop(0, f"scenario complete: {self.steps} steps, t = {self.k * self.dt:g} s", level=OK)
+            wall = time.monotonic() - self.loop_started
+            self.stop(0, f"scenario complete: {self.steps} steps, t = {self.k * self.dt:g} s, "
+                         f"{wall:.2f} s wall ({self.steps / wall:.0f} steps/s)", level=OK)
         else:
             self.publish_step()
 

@@ -1,0 +1,117 @@
+"""Node-graph speed (not a test; prints figures, all measured in this one run):
+
+1. bare rclpy rings of separate processes passing a 24-entry JointState: 3 hops (the lockstep loop's
+   critical path: command -> observer -> estimate -> diagnoser -> evaluation -> controller) and
+   4 hops, both the plain rclpy way and the raw + EventsExecutor way the ftc_ros nodes use;
+2. the lockstep graph (four node processes), without and with the recorder, in steps/s, and its
+   ratio to the 3-hop ring (target >= 0.6);
+3. realtime at 1 kHz (and at 200 Hz): the fraction of late plant steps (later than 0.2 dt; target < 1 %).
+
+    python bench/bench_graph.py [--steps 5000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+from rosgraph import domain_id, executable, ros_env, start, stop  # noqa: E402
+
+from ftc_core.bag import BagReader, deserialize  # noqa: E402
+from ftc_core.params import load_parameter_file  # noqa: E402
+from ftc_core.runs import parameters_text  # noqa: E402
+
+NODES = (("ftc_observer", "observer_node"), ("ftc_diagnoser", "diagnoser_node"), ("ftc_controller", "controller_node"))
+
+
+def ring(hops: int, loops: int, style: str) -> float:
+    env = ros_env(domain_id(72, 81))
+    procs = [start([sys.executable, ROOT / "bench" / "ring_node.py", str(i), str(hops), str(loops), style], env)
+             for i in range(1, hops)]
+    try:
+        out = subprocess.run([sys.executable, ROOT / "bench" / "ring_node.py", "0", str(hops), str(loops), style],
+                             env=env, capture_output=True, text=True, timeout=180).stdout
+    finally:
+        stop(*procs)
+    match = re.search(r"([0-9.]+) loops/s", out)
+    return float(match.group(1)) if match else float("nan")
+
+
+def lockstep_graph(steps: int, tmp: Path) -> float:
+    params = load_parameter_file(ROOT / "config" / "practical.yaml").with_overrides(duration=steps * 1e-3)
+    path = tmp / "bench.yaml"
+    path.write_text(parameters_text(params))
+    env = ros_env(domain_id(62, 71))
+    nodes = [start([executable(pkg, exe), "--ros-args", "--params-file", path], env) for pkg, exe in NODES]
+    try:
+        log = tmp / "plant.log"
+        plant = start([executable("ftc_plant_sim", "plant_sim_node"), "--ros-args", "--params-file", path], env, log=log)
+        plant.wait(timeout=600)
+    finally:
+        stop(*nodes)
+    match = re.search(r"\(([0-9.]+) steps/s\)", log.read_text())
+    return float(match.group(1)) if match else float("nan")
+
+
+def launched(steps_or_duration: float, tmp: Path, name: str, *extra: str) -> Path:
+    out = tmp / name
+    subprocess.run([str(Path(sys.executable).parent / "ftc-launch"), "--params", str(ROOT / "config" / "practical.yaml"),
+                    "--duration", str(steps_or_duration), "--out", str(out), "--quiet", "--no-figures",
+                    "--domain-id", str(domain_id(62, 71)), *extra], capture_output=True, text=True, timeout=900)
+    return out
+
+
+def plant_figures(out: Path) -> dict:
+    last = {}
+    for _, _, data in BagReader(out / "ftc").messages(["/diagnostics"]):
+        for status in deserialize("diagnostic_msgs/msg/DiagnosticArray", data).status:
+            if status.name == "plant_sim":
+                last = {kv.key: kv.value for kv in status.values}
+                last["message"] = status.message
+    return last
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--steps", type=int, default=5000)
+    args = ap.parse_args()
+    print(f"machine: {os.cpu_count()} cores")
+    rings = {(h, s): ring(h, 3000, s) for h in (3, 4) for s in ("plain", "fast")}
+    for (hops, style), rate in rings.items():
+        print(f"bare ring, {hops} hops, {style:5s}: {rate:7.0f} loops/s")
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        bare = lockstep_graph(args.steps, tmp)
+        print(f"lockstep graph, 4 nodes, no recorder: {bare:.0f} steps/s; ratio to the 3-hop ring: "
+              f"{bare / rings[(3, 'fast')]:.2f} (fast ring), {bare / rings[(3, 'plain')]:.2f} (plain ring); target >= 0.6")
+        out = launched(args.steps * 1e-3, tmp, "rec")
+        message = plant_figures(out).get("message", "")
+        match = re.search(r"\(([0-9.]+) steps/s\)", message)
+        rate = float(match.group(1)) if match else float("nan")
+        print(f"lockstep graph with the recorder (ftc-launch): {rate:.0f} steps/s "
+              f"(ratio {rate / rings[(3, 'fast')]:.2f} to the fast 3-hop ring)")
+        for dt, label in ((0.001, "1 kHz"), (0.005, "200 Hz")):
+            params = load_parameter_file(ROOT / "config" / "practical.yaml").with_overrides(dt=dt)
+            path = tmp / f"rt_{label.replace(' ', '')}.yaml"
+            path.write_text(parameters_text(params))
+            out = tmp / f"rt{dt}"
+            subprocess.run([str(Path(sys.executable).parent / "ftc-launch"), "--params", str(path), "--duration", "5",
+                            "--mode", "realtime", "--out", str(out), "--quiet", "--no-figures",
+                            "--domain-id", str(domain_id(62, 71))], capture_output=True, text=True, timeout=300)
+            figures = plant_figures(out)
+            steps = int(figures.get("step", 0)) or 1
+            late = int(figures.get("late_steps", 0))
+            print(f"realtime {label}: {late}/{steps} late steps ({100 * late / steps:.1f} %, target < 1 %), "
+                  f"stale {figures.get('stale_steps')}, max lateness {float(figures.get('max_lateness_s', 'nan')) * 1e3:.1f} ms")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,197 @@
+"""ftc-montecarlo: N fault-free and N faulty randomised runs of the offline simulator, written as bags.
+
+Each run draws its noise and disturbance phases (uniform) and amplitudes (nominal x U[0.5, 1.5]), its
+initial state (nominal +- 0.2) and, if faulty, its fault time. The runs are recorded with FTC off by
+default, so that the recorded e0 is the fault-free observer's throughout: a detection the tuner finds
+for any threshold is then exactly the closed loop's (which is the same up to its switch).
+
+Then the point of readings.md: P_th from the nominal run alone against P_th from the set, each tried
+on a fresh set of fault-free draws (another seed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from concurrent.futures import Future, ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from .. import tuning
+from ..plant import Scenario
+from ..runs import RunData, write_run_bag
+from ..simulation import Divergence, calibrate_threshold, simulate
+from .common import EXIT_BAD_INPUT, EXIT_DIVERGED, load_or_exit
+from .tune import DEFAULT_WINDOWS, ProgressBar, one_line_warnings, parse_windows, tune
+
+
+def parse_range(text: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected LO,HI in seconds, got {text!r}") from None
+    if not (0 <= lo <= hi):
+        raise argparse.ArgumentTypeError(f"expected 0 <= LO <= HI, got {text!r}")
+    return lo, hi
+
+
+def simulate_set(params, *, runs: int, fault: bool, rng, fault_time_range, batch_size: int, out: Path | None,
+                 pool, quiet: bool) -> list[tuning.TuningRun]:
+    """`runs` randomised runs in batches; each kept for tuning and (with `out`) written as a bag."""
+    kind = "faulty" if fault else "fault_free"
+    collected: list[tuning.TuningRun] = []
+    pending: list[Future] = []
+    if out is not None:
+        (out / kind).mkdir(parents=True, exist_ok=True)
+    done = 0
+    while done < runs:
+        b = min(batch_size, runs - done)
+        scenario = Scenario.randomized(params["plant_sim"], rng, b, fault=fault,
+                                       fault_time_range=fault_time_range if fault else None)
+        bar = ProgressBar(f"{kind.replace('_', '-')} runs {done + 1}-{done + b} of {runs}", not quiet)
+        result = simulate(params, scenario=scenario, batch=b, progress=bar)
+        bar(result.steps, result.steps)
+        bar.done()
+        if result.diverged:
+            raise Divergence(f"a {kind} run diverged: {result.divergence}")
+        previous, pending = pending, []
+        for i in range(b):
+            run = RunData.from_sim(result, i, params)
+            if out is not None:
+                run.path = str(out / kind / f"run_{done + i:04d}.mcap")
+                if pool is not None:
+                    pending.append(pool.submit(write_run_bag, run.path, run))
+                else:
+                    write_run_bag(run.path, run)
+            collected.append(tuning.TuningRun.from_run(run))
+        for f in previous:                     # at most two batches in memory or on their way to disk
+            f.result()
+        done += b
+    for f in pending:
+        f.result()
+    return collected
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="ftc-montecarlo", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--params", required=True, help="ROS 2 parameter file (config/practical.yaml)")
+    ap.add_argument("--runs", type=int, required=True, help="N: fault-free runs, and as many faulty ones")
+    ap.add_argument("--seed", type=int, default=1, help="seed of the draws (default 1)")
+    ap.add_argument("--duration", type=float, help="run length [s] (default: the file's)")
+    ap.add_argument("--fault-time-range", type=parse_range, metavar="LO,HI",
+                    help="fault time ~ U[LO, HI] [s] (default: the file's fault_time for every run)")
+    ap.add_argument("--out", help="directory for the bags (OUT/fault_free/, OUT/faulty/); omit with --no-bags")
+    ap.add_argument("--no-bags", action="store_true", help="do not write bags (feed the runs to --tune only)")
+    ap.add_argument("--batch-size", type=int, default=20, help="runs simulated together (default 20)")
+    ap.add_argument("--ftc", action="store_true", help="record with FTC on (switching at the preset's P_th)")
+    ap.add_argument("--fresh-runs", type=int, help="fresh fault-free draws for the comparison (default N)")
+    ap.add_argument("--fresh-seed", type=int, help="their seed (default seed + 1000)")
+    ap.add_argument("--tune", action="store_true", help="run ftc-tune on the runs (into OUT/tuning)")
+    ap.add_argument("--windows", type=parse_windows, default=parse_windows(DEFAULT_WINDOWS),
+                    help=f"--tune: windows [s] (default {DEFAULT_WINDOWS})")
+    ap.add_argument("--margin", type=float, default=0.0, help="P_th = sup * (1 + margin)")
+    ap.add_argument("--jobs", type=int, default=1, help="processes writing bags while the next batch runs "
+                                                        "(default 1; 0: write in this process)")
+    ap.add_argument("--quiet", action="store_true", help="no progress bars")
+    args = ap.parse_args(argv)
+    if args.runs < 1 or args.batch_size < 1:
+        ap.error("--runs and --batch-size must be at least 1")
+    if args.out is None and not args.no_bags:
+        ap.error("--out DIR is needed (or --no-bags)")
+    if args.tune and args.out is None:
+        ap.error("--tune writes into OUT/tuning: give --out")
+    one_line_warnings("ftc-montecarlo")
+    overrides = {"ftc_enabled": args.ftc}
+    if args.duration is not None:
+        overrides["duration"] = args.duration
+    params = load_or_exit(args.params, "ftc-montecarlo", **overrides)
+    plant_p, diag_p = params["plant_sim"], params["diagnoser"]
+    duration, window, margin = plant_p["duration"], diag_p["window"], args.margin
+    fresh_runs = args.fresh_runs or args.runs
+    fresh_seed = args.fresh_seed if args.fresh_seed is not None else args.seed + 1000
+    out = Path(args.out) if args.out else None
+    bags = None if args.no_bags else out
+    if args.fault_time_range and args.fault_time_range[1] >= duration:
+        ap.error(f"--fault-time-range must end before the run does ({duration:g} s)")
+    print(f"ftc-montecarlo: {args.runs} fault-free + {args.runs} faulty runs of {args.params}, {duration:g} s, "
+          f"seed {args.seed}, FTC {'on' if args.ftc else 'off'}"
+          + (f", fault at U[{args.fault_time_range[0]:g}, {args.fault_time_range[1]:g}] s" if args.fault_time_range
+             else f", fault at {plant_p['fault_time']:g} s") + (f" -> {out}" if bags else ""), flush=True)
+
+    pool = ProcessPoolExecutor(max_workers=args.jobs) if bags is not None and args.jobs > 0 else None
+    try:
+        sets = {}
+        for kind, fault, stream in (("fault_free", False, 0), ("faulty", True, 1)):
+            sets[kind] = simulate_set(params, runs=args.runs, fault=fault, rng=np.random.default_rng([args.seed, stream]),
+                                      fault_time_range=args.fault_time_range, batch_size=args.batch_size,
+                                      out=bags, pool=pool, quiet=args.quiet)
+        # P_th from the nominal fault-free run alone, and the fresh draws (sup of P after t_arm per run)
+        nominal = simulate(params, scenario=Scenario.nominal(plant_p, 1, fault=False), record=False)
+        print(f"  {fresh_runs} fresh fault-free draws (seed {fresh_seed}) and the nominal run ...", flush=True)
+        fresh = calibrate_threshold(params, fresh_runs, seed=fresh_seed, batch_size=args.batch_size)
+    except Divergence as exc:
+        print(f"ftc-montecarlo: {exc}", file=sys.stderr)
+        return EXIT_DIVERGED
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    if nominal.diverged:
+        print(f"ftc-montecarlo: the nominal run diverged: {nominal.divergence}", file=sys.stderr)
+        return EXIT_DIVERGED
+    runs = sets["fault_free"] + sets["faulty"]
+    if bags is not None:
+        print(f"  wrote {len(runs)} bags: {out / 'fault_free'}/, {out / 'faulty'}/")
+
+    # readings.md: the two thresholds at the file's window, on the set and on the fresh draws
+    settings = tuning.sweep(runs, [window], margin=margin, raw=True)
+    rows = []
+    for detector, name, nominal_sup, fresh_sup in (
+            ("e0", "filtered detector (e0)", nominal.sup_P_after_arm[0], fresh["sup_per_run"]),
+            ("raw", "comparison detector (y - xhat1)", nominal.sup_P_raw_after_arm[0], fresh["raw_sup_per_run"])):
+        setting = next(s for s in settings if s.detector == detector)
+        fresh_sup = np.asarray(fresh_sup)
+        for label, threshold in (("nominal run alone", nominal_sup * (1 + margin)),
+                                 (f"{len(sets['fault_free'])} fault-free runs", setting.threshold)):
+            det = tuning.detection_times(sets["faulty"], window, threshold, raw=detector == "raw")[:, 0]
+            fault_time = np.array([r.fault_time for r in sets["faulty"]])
+            delay = det - fault_time
+            ok = np.isfinite(delay) & (delay >= 0)
+            rows.append({
+                "detector": detector, "name": name, "threshold_from": label, "threshold": float(threshold),
+                "fresh_false_alarms": int((fresh_sup > threshold).sum()), "fresh_runs": int(fresh_sup.size),
+                "set_false_alarms": int((setting.fault_free_sup > threshold).sum() + (det < fault_time).sum()),
+                "set_runs": len(runs),
+                "delay_median": float(np.median(delay[ok])) if ok.any() else None,
+                "delay_max": float(delay[ok].max()) if ok.any() else None,
+                "misses": int(np.isnan(det).sum()), "faulty_runs": int(det.size)})
+    print(f"  P_th at T = {window:g} s from the nominal run alone vs from the set; false alarms on {fresh_runs} "
+          f"fresh fault-free draws (seed {fresh_seed}):")
+    print(f"    {'detector':<33}{'P_th from':<22}{'P_th':<13}{'fresh false alarms':>19}{'in the set':>12}"
+          f"{'delay median / max [s]':>25}{'misses':>8}")
+    for r in rows:
+        delay = f"{r['delay_median']:.3f} / {r['delay_max']:.3f}" if r["delay_median"] is not None else "-"
+        fresh_alarms = f"{r['fresh_false_alarms']}/{r['fresh_runs']}"
+        set_alarms = f"{r['set_false_alarms']}/{r['set_runs']}"
+        print(f"    {r['name']:<33}{r['threshold_from']:<22}{r['threshold']:<13.6g}{fresh_alarms:>19}"
+              f"{set_alarms:>12}{delay:>25}{r['misses']:>5}/{r['faulty_runs']}")
+    doc = {"params": args.params, "runs": args.runs, "seed": args.seed, "duration": duration, "ftc": args.ftc,
+           "fault_time_range": list(args.fault_time_range) if args.fault_time_range else None,
+           "window": window, "margin": margin, "fresh_seed": fresh_seed, "fresh_runs": fresh_runs,
+           "comparison": rows, "bags": str(out) if bags else None}
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "montecarlo.json").write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n")
+        print(f"  JSON: {out / 'montecarlo.json'}")
+    if args.tune:
+        print()
+        windows = sorted(set(args.windows) | {window})
+        tune(runs, windows=windows, arm_time=None, margin=margin, raw=True, choose=None, out=out / "tuning",
+             json_path=None, plots=True, quiet=args.quiet, source=f"ftc-montecarlo seed {args.seed}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
