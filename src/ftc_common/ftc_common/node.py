@@ -10,7 +10,6 @@ from collections import Counter
 
 import numpy as np
 import rclpy
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -25,9 +24,9 @@ from std_msgs.msg import Bool, String
 
 from ftc_core import topics
 from ftc_core.bag import deserialize_joint_state, serialize_joint_state
-from ftc_core.params import ParameterError
+from ftc_core.params import ParameterError, load_parameter_file
 
-from .parameters import declare_node_parameters, validate_change
+from .parameters import declare_node_parameters, params_files, validate_change
 from .qos import graph_qos
 
 EXIT_BAD_PARAMETERS = 2
@@ -94,10 +93,6 @@ class LoopNode(Node):
         """Apply run-time changes (at the next step). Only names in `runtime_parameters` arrive here."""
 
     # --- stamps and named vectors (serialized directly: no Python message objects on the hot path) ------
-    def stamp(self, k: int) -> Time:
-        ns = k * self.dt_ns
-        return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
     def step_of(self, stamp_ns: int) -> int:
         """The step index k of a stamp t_k = k dt; a stamp between steps is rejected."""
         k, rest = divmod(stamp_ns, self.dt_ns)
@@ -198,10 +193,26 @@ class LoopNode(Node):
         return self.create_publisher(String, topic, self.latched_qos)
 
 
+def _parameter_error(node_class, exc) -> None:
+    """One line on stderr (a YAML parser's message spans several)."""
+    print(f"{node_class.__name__}: error: {' '.join(str(exc).split())}", file=sys.stderr, flush=True)
+
+
 def run_node(node_class, argv: list[str] | None = None) -> int:
     """main() of a node executable: init, spin, and exit with a meaningful code."""
     argv = sys.argv if argv is None else argv
-    rclpy.init(args=argv)
+    try:
+        # the files first, with the offline validator: rcl parses them in rclpy.init and answers a
+        # YAML error or a key without a value with a traceback instead of a line naming the key
+        for path in params_files(argv):
+            load_parameter_file(path)
+        rclpy.init(args=argv)
+    except ParameterError as exc:
+        _parameter_error(node_class, exc)
+        return EXIT_BAD_PARAMETERS
+    except Exception as exc:          # rcl refused the command line (a malformed --ros-args, -p ...)
+        _parameter_error(node_class, f"command line refused by rcl: {exc}")
+        return EXIT_BAD_PARAMETERS
     node = None
     code = 0
     try:
@@ -214,7 +225,7 @@ def run_node(node_class, argv: list[str] | None = None) -> int:
         if node.stopped is not None:
             raise node.stopped
     except ParameterError as exc:
-        print(f"{node_class.__name__}: error: {exc}", file=sys.stderr, flush=True)
+        _parameter_error(node_class, exc)
         code = EXIT_BAD_PARAMETERS
     except NodeStopped as exc:
         code = exc.code

@@ -75,6 +75,10 @@ def declare_node_parameters(node, schema_node: str, argv: list[str]) -> dict[str
             else:
                 value = node.declare_parameter(param.name, param.default, descriptor(param)).value
         except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+            given = overrides.get(param.name)       # a -p override: say why in the schema's words
+            if given is not None and given.value is not None:
+                value = list(given.value) if param.type == "double_array" else given.value
+                check_value(param, value, order)
             raise ParameterError(f"parameter '{param.name}': {exc}") from None
         if param.type == "double_array":
             value = list(value)

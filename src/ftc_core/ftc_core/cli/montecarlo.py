@@ -38,6 +38,11 @@ def parse_range(text: str) -> tuple[float, float]:
     return lo, hi
 
 
+def draws(seed: int, fault: bool) -> np.random.Generator:
+    """The random stream of the fault-free (or faulty) runs of a seed."""
+    return np.random.default_rng([seed, int(fault)])
+
+
 def simulate_set(params, *, runs: int, fault: bool, rng, fault_time_range, batch_size: int, out: Path | None,
                  pool, quiet: bool) -> list[tuning.TuningRun]:
     """`runs` randomised runs in batches; each kept for tuning and (with `out`) written as a bag."""
@@ -124,8 +129,8 @@ def main(argv=None) -> int:
     pool = ProcessPoolExecutor(max_workers=args.jobs) if bags is not None and args.jobs > 0 else None
     try:
         sets = {}
-        for kind, fault, stream in (("fault_free", False, 0), ("faulty", True, 1)):
-            sets[kind] = simulate_set(params, runs=args.runs, fault=fault, rng=np.random.default_rng([args.seed, stream]),
+        for kind, fault in (("fault_free", False), ("faulty", True)):
+            sets[kind] = simulate_set(params, runs=args.runs, fault=fault, rng=draws(args.seed, fault),
                                       fault_time_range=args.fault_time_range, batch_size=args.batch_size,
                                       out=bags, pool=pool, quiet=args.quiet)
         # P_th from the nominal fault-free run alone, and the fresh draws (sup of P after t_arm per run)
