@@ -32,6 +32,9 @@ STRING = "std_msgs/msg/String"
 # Lockstep: reliable, deep, and transient_local so that a node (or the recorder) that starts late
 # still receives every step so far: the loop starts whatever order the processes come up in.
 LOCKSTEP_LOOP_QOS = QosProfile(depth=1000, durability="transient_local")
+# /clock, lockstep: as deep as the loop topics, so that a recorder catching up loses none (rclpy's
+# TimeSource subscribes best effort, depth 1, which matches any reliable offer).
+LOCKSTEP_CLOCK_QOS = QosProfile(depth=1000)
 # Realtime: volatile (a restarted node must not be fed old history); 100 deep so that a Python node
 # descheduled for a few tens of milliseconds on a busy machine does not lose samples.
 REALTIME_LOOP_QOS = QosProfile(depth=100)
@@ -82,7 +85,7 @@ LOOP_TOPICS = tuple(t.name for t in GRAPH if t.qos == "loop")
 
 def qos_for(kind: str, lockstep: bool) -> QosProfile:
     return {"loop": LOCKSTEP_LOOP_QOS if lockstep else REALTIME_LOOP_QOS, "latched": LATCHED_QOS,
-            "clock": CLOCK_QOS, "diagnostics": DIAGNOSTICS_QOS}[kind]
+            "clock": LOCKSTEP_CLOCK_QOS if lockstep else CLOCK_QOS, "diagnostics": DIAGNOSTICS_QOS}[kind]
 
 
 def topic(name: str) -> Topic:

@@ -50,20 +50,17 @@ class PlantSimNode(LoopNode):
         self.max_lateness = 0.0
         self.stale_steps = 0
         self.level, self.message = OK, "running"
-        if self.lockstep:
-            # start the loop once everyone subscribes, so that even the volatile /clock of step 0 is recorded
-            self.start_timer = self.create_timer(0.02, self.start_when_matched, clock=self.wall)
-            self.waiting_logged = time.monotonic()
-        else:
-            self.publish_step()
+        # start once the loop is connected (both modes), so that even the volatile /clock of step 0 is
+        # recorded and a realtime run does not tick through its first seconds alone
+        self.start_timer = self.create_timer(0.02, self.start_when_matched, clock=self.wall)
+        self.waiting_logged = time.monotonic()
+        if not self.lockstep:
             self.lock = threading.Lock()
-            self.ticker = threading.Thread(target=self.run_realtime, daemon=True)
-            self.ticker.start()
 
     def start_when_matched(self) -> None:
-        """Lockstep start: once the controller's command reaches us and our measurement and state
-        publishers are matched with their readers, publish step 0 (the other nodes hold their first
-        outputs the same way; see LoopNode.wait_for_subscribers)."""
+        """Start once the controller's command reaches us and our measurement and state publishers are
+        matched with their readers: lockstep publishes step 0 (the other nodes hold their first outputs
+        the same way; see LoopNode.wait_for_subscribers), realtime starts the wall-clock ticker."""
         extra = 1 if self.p["wait_for_recorder"] else 0
         waiting = [name for name, pub in ((topics.MEASUREMENT, self.measurement_pub), (topics.PLANT_STATE, self.state_pub))
                    if pub.get_subscription_count() < len(topics.topic(name).subscribers) + extra]
@@ -73,10 +70,12 @@ class PlantSimNode(LoopNode):
         if waiting:
             if now - self.waiting_logged > 5.0:
                 self.waiting_logged = now
-                self.get_logger().info(f"lockstep start: waiting for {', '.join(waiting)}")
+                self.get_logger().info(f"start: waiting for {', '.join(waiting)}")
             return
         self.destroy_timer(self.start_timer)
         self.publish_step()
+        if not self.lockstep:
+            threading.Thread(target=self.run_realtime, daemon=True).start()
 
     def publish_step(self) -> None:
         """Publish /clock, the true state, the measurement and (on change) the fault ground truth at t_k."""

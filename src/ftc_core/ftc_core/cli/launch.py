@@ -34,8 +34,32 @@ class Interrupted(Exception):
     pass
 
 
+_signals = {"deferred": False, "pending": None}
+
+
 def _interrupt(signum, _frame):
-    raise Interrupted(signal.Signals(signum).name)
+    # only the first signal interrupts: a second Ctrl-C or SIGTERM must not cut the clean-up short
+    # (stop_all escalates to SIGKILL by itself), else a child that ignores SIGINT is left running
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    name = signal.Signals(signum).name
+    if _signals["deferred"]:
+        _signals["pending"] = name
+        return
+    raise Interrupted(name)
+
+
+def _start_child(children: list[Child], *args, **kwargs) -> Child:
+    """start() with a signal held back until the child is in `children` (so stop_all sees it)."""
+    _signals["deferred"] = True
+    try:
+        child = start(*args, **kwargs)
+        children.append(child)
+    finally:
+        _signals["deferred"] = False
+    if _signals["pending"]:
+        raise Interrupted(_signals["pending"])
+    return child
 
 
 class Progress:
@@ -85,21 +109,22 @@ def run_graph(params, *, label: str, out: Path, env: dict, show_progress: bool =
     logs = out / "logs" / label
     common = ["--params-file", str(params_path)]
     node_args = common + ["-p", "wait_for_recorder:=true"]
-    end_topics = "[" + ",".join(topics.LOOP_TOPICS) + "]"
+    end_topics = "[" + ",".join(topics.LOOP_TOPICS + (topics.CLOCK,)) + "]"
     mode = "lockstep" if params["plant_sim"]["lockstep"] else "realtime"
     recorder_args = common + ["-p", f"output:={bag}", "-p", f"graph_mode:={mode}",
                               "-p", f"end_time:={(steps - 1) * dt!r}",
                               "-p", f"end_topics:={end_topics}", "-p", f"metadata_file:={params_path}"]
     children: list[Child] = []
+    progress = None
     started = time.monotonic()
     returncode, reason = 0, ""
     try:
-        recorder = start("recorder", node_command("recorder", recorder_args, env), env, logs, pipe=True)
-        children.append(recorder)
+        recorder = _start_child(children, "recorder", node_command("recorder", recorder_args, env), env, logs,
+                                pipe=True)
         progress = Progress(recorder, p["duration"], label, show_progress)
         time.sleep(1.0)                       # let the recorder come up before the loop starts
         for role in LOOP_NODES:
-            children.append(start(role, node_command(role, node_args, env), env, logs))
+            _start_child(children, role, node_command(role, node_args, env), env, logs)
         plant = children[-1]
         while True:
             time.sleep(0.05)
@@ -121,7 +146,7 @@ def run_graph(params, *, label: str, out: Path, env: dict, show_progress: bool =
                 reason = "recorder did not see the last step within 30 s; stopped it"
     finally:
         stop_all(children)
-        if children:
+        if progress is not None:
             progress.done()
     return {"returncode": returncode, "reason": reason, "bag": bag, "wall_s": time.monotonic() - started}
 
