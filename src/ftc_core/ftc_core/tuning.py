@@ -274,6 +274,9 @@ def load_tuning_run(path: str | Path) -> TuningRun:
     if params is not None and grid == dt_ns:
         dt = float(params["observer"]["dt"])
     flag, armed = ev[:, 1] > 0.5, ev[:, 3] > 0.5
+    if t.size > 1 and math.isfinite(dt) and (np.abs(np.diff(t) - dt) > 0.5 * dt).any():
+        warnings.warn(f"{file}: the recorded steps are not consecutive (a realtime run that skipped some): P is "
+                      "recomputed over the recorded samples as if they were", stacklevel=2)
 
     fault_time = math.inf
     if has_fault:
@@ -501,7 +504,8 @@ def _tradeoff(thresholds: np.ndarray, sups: np.ndarray, det_t: np.ndarray, fault
         delay = det_t[:, j] - fault_time
         delay = delay[np.isfinite(delay) & (delay >= 0)]
         alarms = int((sups > th).sum() + early.sum())
-        out.append({"threshold": float(th), "false_alarms": alarms, "false_alarm_rate": alarms / total if total else 0.0,
+        out.append({"threshold": float(th), "false_alarms": alarms,
+                    "false_alarm_rate": alarms / total if total else 0.0,
                     "misses": int(np.isnan(det_t[:, j]).sum()),
                     "delay_median": _finite(np.median(delay)) if delay.size else None,
                     "delay_max": _finite(delay.max()) if delay.size else None})

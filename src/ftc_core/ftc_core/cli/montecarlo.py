@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
@@ -24,7 +23,7 @@ from .. import tuning
 from ..plant import Scenario
 from ..runs import RunData, write_run_bag
 from ..simulation import Divergence, calibrate_threshold, simulate
-from .common import EXIT_BAD_INPUT, EXIT_DIVERGED, load_or_exit
+from .common import EXIT_DIVERGED, load_or_exit
 from .tune import DEFAULT_WINDOWS, ProgressBar, one_line_warnings, parse_windows, tune
 
 

@@ -54,6 +54,15 @@ def _first_time(t: np.ndarray, mask: np.ndarray) -> float:
     return float(t[int(np.argmax(mask))]) if mask.any() else math.nan
 
 
+def _fraction_below(t: np.ndarray, P: np.ndarray, threshold: float, after: np.ndarray) -> float:
+    """Share of the steps from the first return below the threshold (after detection) on which P <= it."""
+    back = after & (P <= threshold)
+    if not back.any():
+        return math.nan
+    tail = P[int(np.argmax(back)):]
+    return float(np.mean(tail <= threshold))
+
+
 def run_numbers(run: RunData) -> dict:
     """The quantities the summary compares, from one recorded run."""
     t, x1, P = run.t, run.x[:, 0], run.P
@@ -72,12 +81,13 @@ def run_numbers(run: RunData) -> dict:
         "max_P_before_arming": float(P[~armed].max()) if (~armed).any() else math.nan,
         "max_P_after_fault": float(P[t >= run.fault_time].max()) if (t >= run.fault_time).any() else math.nan,
         "P_below_threshold_again": _first_time(t, after & (P <= th)),
+        "fraction_below_after": _fraction_below(t, P, th, after),
         "P_end": float(P[-1]),
         "rms_x1_last_10s": float(np.sqrt(np.mean(x1[last] ** 2))), "mean_x1_last_10s": float(np.mean(x1[last])),
         "max_abs_x1_last_10s": float(np.max(np.abs(x1[last]))),
         "max_abs_u_after_arm": float(np.max(np.abs(run.u[armed]))) if armed.any() else math.nan,
         "u0": float(run.u[0]), "duration": float(t[-1] + run.dt), "dt": run.dt,
-        "rms_noise_in_raw_residual": float(np.sqrt(np.mean((run.y - run.xhat[:, 1])[armed & (t < run.fault_time)] ** 2)))
+        "rms_noise_in_raw_residual": float(np.sqrt(np.mean((run.y - run.xhat[:, 1])[before] ** 2)))
         if before.any() else math.nan,
     }
 
@@ -125,7 +135,8 @@ def comparison_figure(path: Path, run: RunData, noise_free: dict) -> Path:
                label=f"threshold calibrated on noisy runs: {float(run.P_raw_th[-1]):.3g}")
     for when, text, style in ((run.arm_time, "armed", dict(color="0.45", ls="-.")),
                               (run.fault_time, "fault", dict(color="C1", ls=":")),
-                              (noise_free["raw_detection_time"], "alarm, noise-free threshold", dict(color="k", ls=":")),
+                              (noise_free["raw_detection_time"], "alarm, noise-free threshold",
+                               dict(color="k", ls=":")),
                               (run.raw_detection_time, "alarm, noisy-calibrated threshold", dict(color="C2", ls=":"))):
         if math.isfinite(when):
             ax.axvline(when, lw=1.4, label=f"{text}, t = {when:.3f} s", **style)
@@ -145,6 +156,7 @@ def _t(v: float, unit: str = " s", spec: str = ".3f") -> str:
 def markdown(run_dir: Path, doc: dict, ours: dict, no_ftc: dict | None, noise_free: dict, figures: list[Path],
              out: Path, design: dict | None) -> str:
     fault, det = ours["fault_time"], ours["detection_time"]
+    detected = math.isfinite(det)
     ratio = PAPER["threshold"] / ours["threshold"]
     source = doc.get("mode", "recorded run")
     lines = [
@@ -174,16 +186,19 @@ def markdown(run_dir: Path, doc: dict, ours: dict, no_ftc: dict | None, noise_fr
         + (f", {fault - noise_free['raw_detection_time']:.3f} s before the fault"
            if noise_free["raw_detection_time"] < fault else "")
         + f"; threshold calibrated on noisy runs ({ours['raw_threshold']:.3g}): "
-        + (f"alarm at t = {_t(ours['raw_detection_time'])}" if math.isfinite(ours['raw_detection_time']) else "no alarm")
+        + (f"alarm at t = {_t(ours['raw_detection_time'])}" if math.isfinite(ours['raw_detection_time'])
+           else "no alarm")
         + " |",
-        f"| x1 with FTC, last 10 s | back near 0 (Fig. 2) | rms = {ours['rms_x1_last_10s']:.4f} rad, "
+        f"| x1 with FTC, last 10 s | back near 0 (Fig. 2; no number stated) | rms = {ours['rms_x1_last_10s']:.4f} rad, "
         f"max abs {ours['max_abs_x1_last_10s']:.4f} rad |",
     ]
     if no_ftc:
-        lines.append(f"| x1 without FTC, last 10 s | stays off (Fig. 6) | mean = {no_ftc['mean_x1_last_10s']:.3f}"
+        lines.append("| x1 without FTC, last 10 s | stays off (Fig. 6; no number stated) | "
+                     f"mean = {no_ftc['mean_x1_last_10s']:.3f}"
                      f" rad (rms {no_ftc['rms_x1_last_10s']:.3f}), bounded |")
     lines += [
-        f"| control input | bounded (Fig. 12) | max abs u from t_arm on = {ours['max_abs_u_after_arm']:.3g}; "
+        "| control input | bounded (Fig. 12; no number stated) | "
+        f"max abs u from t_arm on = {ours['max_abs_u_after_arm']:.3g}; "
         f"u(0) = {ours['u0']:.3g} |",
         "| method of [31]: states diverge (Fig. 13-15) | shown | not reproduced: its observer is not implemented; "
         "`fig13-15` shows the comparison detector's input instead |",
@@ -233,9 +248,11 @@ def markdown(run_dir: Path, doc: dict, ours: dict, no_ftc: dict | None, noise_fr
         f"{ours['max_P_before_arming'] / ours['threshold']:.0f} times P_th.")
     if math.isfinite(ours["P_below_threshold_again"]):
         lines.append(
-            f"- **Latched flag.** Once FTC has recovered, P falls back below P_th (from t = "
-            f"{_t(ours['P_below_threshold_again'])}; P = {ours['P_end']:.3g} at the end); the flag stays raised, "
-            "as readings.md reads the decision logic.")
+            f"- **Latched flag.** After the switch, P falls back below P_th (first at t = "
+            f"{_t(ours['P_below_threshold_again'])}, below it for {100 * ours['fraction_below_after']:.0f} % of the "
+            f"time from then on; P = {ours['P_end']:.3g} at the end, {ours['P_end'] / ours['threshold']:.2g} times "
+            "P_th): the paper's decision logic read literally would toggle back to fault-free; the flag is latched "
+            "(readings.md).")
     lines.append(
         f"- **The comparison detector.** It is (40) applied to y - xhat_1 of our observer, without the output "
         f"filter (6). That residual carries the measurement noise (its rms before the fault: "
@@ -244,12 +261,20 @@ def markdown(run_dir: Path, doc: dict, ours: dict, no_ftc: dict | None, noise_fr
         + (", the first armed step" if abs(noise_free['raw_detection_time'] - ours['arm_time']) < 0.5 * ours['dt']
            else "")
         + f" — the paper's point (Fig. 16: 2.5 s, before its fault), although our arming at "
-        f"{ours['arm_time']:g} s means it cannot alarm earlier. Our filtered detector with its own noise-free "
+        f"{ours['arm_time']:g} s means it cannot alarm earlier. But our filtered detector with its own noise-free "
         f"threshold ({noise_free['threshold']:.3g}) "
-        + (f"alarms at t = {_t(noise_free['detection_time'])}" if math.isfinite(noise_free['detection_time'])
+        + (f"alarms at t = {_t(noise_free['detection_time'])} too" if math.isfinite(noise_free['detection_time'])
            else "does not alarm")
-        + f". Calibrated on noisy runs, the comparison detector's threshold ({ours['raw_threshold']:.3g}) sits on "
-        "the noise level, so it depends on the noise amplitude of the calibration draws (readings.md).")
+        + ": here neither detector works with a threshold from a noise-free run. What separates them is how much "
+        f"the noise lifts the fault-free level: the thresholds calibrated on noisy runs are "
+        f"{ours['threshold'] / noise_free['threshold']:.2g} times the noise-free sup for e0 and "
+        f"{ours['raw_threshold'] / noise_free['raw_threshold']:.2g} times for y - xhat_1. The comparison "
+        f"detector's threshold ({ours['raw_threshold']:.3g}) therefore sits on the noise level, depends on the "
+        "noise amplitude of the calibration draws (readings.md), and "
+        + (f"detects {ours['raw_detection_time'] - fault:.3f} s after the fault against {ours['delay']:.3f} s for e0."
+           if math.isfinite(ours['raw_detection_time']) and ours['raw_detection_time'] >= fault and detected
+           else "does not detect the fault cleanly here." if not math.isfinite(ours['raw_detection_time'])
+           else f"alarms at t = {ours['raw_detection_time']:.3f} s, before the fault."))
     lines.append(
         "- **Fig. 13-15.** The paper shows the states of the method of [31] diverging. We do not implement that "
         "method, so we do not show diverging states; the figure shows the inputs of the two detectors instead.")

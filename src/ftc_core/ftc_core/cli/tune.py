@@ -126,7 +126,8 @@ def plot_runs(path: Path, runs: Sequence[tuning.TuningRun], setting: tuning.Sett
     detections = dict(zip(setting.faulty, setting.detection_time))
     for run, p in zip(runs, P):
         if run.faulty:
-            bottom.plot(*envelope(run.t - run.fault_time, p), lw=0.6, color="C1", alpha=0.6)
+            armed = run.t >= (run.arm_time if setting.arm_time is None else setting.arm_time)
+            bottom.plot(*envelope(run.t[armed] - run.fault_time, p[armed]), lw=0.6, color="C1", alpha=0.6)
             det = detections[run.path]
             if math.isfinite(det):
                 k = int(np.searchsorted(run.t, det))
@@ -146,7 +147,7 @@ def plot_runs(path: Path, runs: Sequence[tuning.TuningRun], setting: tuning.Sett
                   fontsize=10)
     top.set_xlabel("t [s]")
     lo, med, hi = setting.delay_stats()
-    bottom.set_title(f"{len(setting.faulty)} faulty runs, aligned on their fault: detection delay "
+    bottom.set_title(f"{len(setting.faulty)} faulty runs from t_arm on, aligned on their fault: detection delay "
                      f"{_fmt(lo)} / {_fmt(med)} / {_fmt(hi)} s (min / median / max), {setting.misses} missed",
                      fontsize=10)
     bottom.set_xlabel(r"t - $t_{fault}$ [s]")
@@ -159,7 +160,8 @@ def plot_runs(path: Path, runs: Sequence[tuning.TuningRun], setting: tuning.Sett
 
 def plot_delay_vs_window(path: Path, settings: Sequence[tuning.Setting]) -> Path:
     fig, (ax,) = _figure(height=3.8)
-    for detector, color, label in (("e0", "C0", "filtered detector ($e_0$)"), ("raw", "C3", r"comparison ($y-\hat{x}_1$)")):
+    for detector, color, label in (("e0", "C0", "filtered detector ($e_0$)"),
+                                   ("raw", "C3", r"comparison ($y-\hat{x}_1$)")):
         own = [s for s in settings if s.detector == detector]
         if not own:
             continue
@@ -171,7 +173,10 @@ def plot_delay_vs_window(path: Path, settings: Sequence[tuning.Setting]) -> Path
             if s.misses or s.false_alarms:
                 ax.annotate(f"{s.misses} missed, {s.false_alarms} false", (t, m), fontsize=7,
                             textcoords="offset points", xytext=(4, 4))
+    windows = sorted({s.window for s in settings})
     ax.set_xscale("log")
+    ax.set_xticks(windows, [f"{w:g}" for w in windows])
+    ax.minorticks_off()
     ax.set_xlabel("window T [s]")
     ax.set_ylabel("detection delay [s]")
     ax.legend(loc="best", fontsize=8)
@@ -192,8 +197,8 @@ def plot_tradeoff(path: Path, settings: Sequence[tuning.Setting], chosen: tuning
                 label=f"{s.detector}, T = {s.window:g} s")
         at = next(p for p in s.tradeoff if p["threshold"] == s.threshold)
         if at["delay_median"] is not None:
-            ax.plot(100 * at["false_alarm_rate"], at["delay_median"], "s" if s is chosen else "o", ms=8 if s is chosen else 5,
-                    color=f"C{i % 10}", mfc="none" if s is not chosen else None)
+            ax.plot(100 * at["false_alarm_rate"], at["delay_median"], "s" if s is chosen else "o",
+                    ms=8 if s is chosen else 5, color=f"C{i % 10}", mfc="none" if s is not chosen else None)
     ax.set_xlabel("false alarms [% of runs] (fault-free runs above P_th, faulty runs alarming before the fault)")
     ax.set_ylabel("median detection delay [s]")
     ax.legend(loc="best", fontsize=8, ncol=2)
