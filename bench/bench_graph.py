@@ -93,8 +93,7 @@ def main() -> None:
         print(f"lockstep graph, 4 nodes, no recorder: {bare:.0f} steps/s; ratio to the 3-hop ring: "
               f"{bare / rings[(3, 'fast')]:.2f} (fast ring), {bare / rings[(3, 'plain')]:.2f} (plain ring); target >= 0.6")
         out = launched(args.steps * 1e-3, tmp, "rec")
-        message = plant_figures(out).get("message", "")
-        match = re.search(r"\(([0-9.]+) steps/s\)", message)
+        match = re.search(r"\(([0-9.]+) steps/s\)", (out / "logs" / "ftc" / "plant_sim.log").read_text())
         rate = float(match.group(1)) if match else float("nan")
         print(f"lockstep graph with the recorder (ftc-launch): {rate:.0f} steps/s "
               f"(ratio {rate / rings[(3, 'fast')]:.2f} to the fast 3-hop ring)")
