@@ -192,7 +192,9 @@ def test_realtime_mode_runs_without_stale_steps(tmp_path):
     from ftc_core.runs import parameters_text
     _, params = short_params(tmp_path, duration=3.0)
     path = tmp_path / "rt.yaml"
-    path.write_text(parameters_text(params.with_overrides(dt=0.005)))
+    # a command older than 0.1 s (20 steps) is stale: Python processes on a busy 2-core machine can pause 50 ms
+    params = params.with_overrides(dt=0.005).with_overrides(node="plant_sim", command_timeout=0.1)
+    path.write_text(parameters_text(params))
     proc, out, doc = launch(tmp_path, path, "--mode", "realtime", name="rt")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     from ftc_core.bag import deserialize

@@ -4,7 +4,7 @@ Discovers topics on a wall-clock timer, subscribes to each with a raw (serialize
 whose QoS is adapted to its publishers the way rosbag2 does it, and writes the CDR bytes as they
 come through :class:`ftc_core.bag.BagWriter` (rosbag2-compatible MCAP). ``log_time`` and
 ``publish_time`` are the header stamp read straight from the CDR bytes (or the /clock value);
-messages without a stamp get the newest stamp seen on any topic. Nothing is deserialized.
+messages without a stamp get the last /clock value (before any /clock: the newest stamp seen). Nothing is deserialized.
 
 Metadata: the ``ftc_ros`` record (written first) holds the parameter file text (``parameters``),
 its path, the mode, versions and the command line; a last ``ftc_ros_recorder`` record says what
@@ -150,7 +150,8 @@ class Recorder(Node):
         self._counts = {topic: 0 for topic in p["end_topics"]}
         self._announced = -1
         self.done = False           # the end criterion was met
-        self._now = 0               # newest stamp seen [ns of sim time]
+        self._now = 0               # sim time [ns]: the last /clock, else the newest stamp seen
+        self._clock_seen = False    # once /clock is recorded, only it sets _now (one forged stamp cannot)
         self._subs: dict[str, Any] = {}
         self._skipped: set[str] = set()
         self._lost: dict[str, int] = {}   # samples DDS reports lost, per topic
@@ -320,12 +321,15 @@ class Recorder(Node):
         end_ns = self._end_ns
         watch = topic in self._end_pending
         counts = self._counts if topic in self._counts else None
+        is_clock = topic == graph.CLOCK
 
         def on_message(data: bytes) -> None:
-            if stamped:
+            if stamped and len(data) >= 12:     # a malformed (short) message is recorded as it came
                 sec, nsec = (_STAMP_LE if data[1] & 1 else _STAMP_BE).unpack_from(data, 4)
                 t = sec * 1_000_000_000 + nsec
-                if t > self._now:
+                if is_clock:
+                    self._now, self._clock_seen = t, True
+                elif t > self._now and not self._clock_seen:
                     self._now = t
             else:
                 t = self._now

@@ -2,10 +2,7 @@
 
 from __future__ import annotations
 
-from .node import Rejected
-
-# How far ahead of the step being waited for an input may be (it can arrive early on another path).
-LOOKAHEAD = 64
+from .node import LOOKAHEAD, Rejected      # noqa: F401 - LOOKAHEAD: how far ahead an input may be
 
 
 class StepInbox:

@@ -4,6 +4,7 @@ the divergence stop, and `run_node` (the executable's main)."""
 from __future__ import annotations
 
 import math
+import signal
 import sys
 import time
 from collections import Counter
@@ -19,6 +20,7 @@ try:                        # the C++ events executor: far less overhead per cal
 except ImportError:         # pragma: no cover - older rclpy
     EventsExecutor = None
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, String
 
@@ -31,6 +33,7 @@ from .qos import graph_qos
 
 EXIT_BAD_PARAMETERS = 2
 EXIT_DIVERGED = 3
+LOOKAHEAD = 64        # steps: how far ahead of the step being waited for (or of /clock) an input may be
 
 OK, WARN, ERROR, STALE = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
                           DiagnosticStatus.STALE)
@@ -70,10 +73,13 @@ class LoopNode(Node):
         self.loop_qos = graph_qos("loop", self.lockstep)
         self.latched_qos = graph_qos("latched", self.lockstep)
         self.stopped: NodeStopped | None = None
+        self.closing = False                      # run_node is ending the process (signal or stop)
         self.rejections: Counter[str] = Counter()
         self._last_warning: dict[str, float] = {}
         self.level, self.message = OK, "starting"
         self.wall = Clock(clock_type=ClockType.STEADY_TIME)
+        self._watched: dict[str, list] = {}       # realtime: topic -> [last arrival (monotonic), timeout]
+        self.stale_inputs: dict[str, float] = {}  # realtime: silent inputs -> since when (monotonic)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
                                                      graph_qos("diagnostics", self.lockstep))
         self.create_timer(1.0, self.publish_diagnostics, clock=self.wall)
@@ -120,12 +126,20 @@ class LoopNode(Node):
                     raise Rejected("decode", f"not a JointState: {exc}") from None
                 values = position if field == "position" else effort
                 if got != names:
-                    raise Rejected("names", f"expected names {names[:6]}..., got {got[:6]}")
+                    i = next((i for i, (a, b) in enumerate(zip(got, names)) if a != b), min(len(got), len(names)))
+                    raise Rejected("names", f"expected {len(names)} names, got {len(got)}; entry {i} is "
+                                            f"{got[i] if i < len(got) else None!r}, expected "
+                                            f"{names[i] if i < len(names) else None!r}")
                 if values.shape != (len(names),):
                     raise Rejected("size", f"expected {len(names)} values in {field}, got {values.size}")
                 if not np.isfinite(values).all():
                     raise Rejected("nonfinite", f"non-finite value in {field}")
-                on_vector(self.step_of(stamp_ns), values)
+                k = self.step_of(stamp_ns)
+                if not self.lockstep:
+                    self.check_not_future(k)
+                on_vector(k, values)
+                if topic in self._watched:
+                    self._arrived(topic)
             except Rejected as exc:
                 self.reject(topic, exc)
 
@@ -141,6 +155,60 @@ class LoopNode(Node):
             self.get_logger().warning(f"rejected message on {topic} ({exc.kind}): {exc} "
                                       f"[{self.rejections[key]} so far]")
 
+    # --- realtime: stamps from the future, inputs that stop ---------------------------------------------
+    def current_step(self) -> int | None:
+        """The step the loop is at, from /clock (use_sim_time); None when unknown (no /clock yet)."""
+        if not self.get_parameter("use_sim_time").value:
+            return None
+        now = self.get_clock().now().nanoseconds
+        return now // self.dt_ns if now > 0 else None
+
+    def check_not_future(self, k: int) -> None:
+        """Realtime: a stamp more than LOOKAHEAD steps past the loop's clock is refused (once accepted it
+        would make every genuine message after it look old)."""
+        now = self.current_step()
+        if now is not None and k > now + LOOKAHEAD:
+            raise Rejected("future", f"step {k} while the clock is at step {now}")
+
+    def clock_went_back(self, k: int, last: int) -> bool:
+        """Realtime: an input for step k <= `last` while /clock itself is far behind `last`: the plant was
+        restarted (its scenario begins again at t = 0). The node then restarts from its initial state."""
+        now = self.current_step()
+        restarted = now is not None and k <= now + LOOKAHEAD < last
+        if restarted:
+            self.get_logger().warning(f"/clock went back from step {last} to step {now}: the plant restarted; "
+                                      f"restarting from the initial state")
+        return restarted
+
+    def watch_input(self, topic: str, timeout: float) -> None:
+        """Realtime: report STALE while `topic` (a subscribe_vector input) is silent for > timeout s of
+        wall time, once it has arrived at least once; log when it stops and when it is back."""
+        if self.lockstep:
+            return
+        if not self._watched:
+            self.create_timer(timeout / 4, self._check_inputs, clock=self.wall)
+        self._watched[topic] = [None, timeout]
+
+    def _arrived(self, topic: str) -> None:
+        now = time.monotonic()
+        entry = self._watched[topic]
+        entry[0] = now
+        since = self.stale_inputs.pop(topic, None)
+        if since is not None:
+            self.get_logger().info(f"{topic} back after {now - since + entry[1]:.3f} s without it: resuming")
+            self.publish_diagnostics()
+
+    def _check_inputs(self) -> None:
+        now = time.monotonic()
+        changed = False
+        for topic, (last, timeout) in self._watched.items():
+            if last is not None and topic not in self.stale_inputs and now - last > timeout:
+                self.stale_inputs[topic] = last + timeout
+                self.get_logger().warning(f"{topic} stale: nothing for {now - last:.3f} s (timeout {timeout:g} s)")
+                changed = True
+        if changed:
+            self.publish_diagnostics()
+
     # --- start-up ----------------------------------------------------------------------------------
     def wait_for_subscribers(self, publisher, topic: str, timeout: float = 30.0) -> None:
         """Lockstep: block until `publisher` is matched with every node that reads `topic` (and the
@@ -151,7 +219,7 @@ class LoopNode(Node):
             return
         expected = len(topics.topic(topic).subscribers) + (1 if self.p["wait_for_recorder"] else 0)
         start = time.monotonic()
-        while publisher.get_subscription_count() < expected:
+        while publisher.get_subscription_count() < expected and not self.closing:
             if time.monotonic() - start > timeout:
                 self.get_logger().warning(f"{topic}: {publisher.get_subscription_count()} of {expected} "
                                           f"subscribers matched after {timeout:g} s; starting anyway")
@@ -165,9 +233,13 @@ class LoopNode(Node):
     def publish_diagnostics(self) -> None:
         level, message = self.level, self.message
         if self.rejections and level == OK:
-            level, message = WARN, f"{sum(self.rejections.values())} rejected input message(s)"
+            level, message = WARN, f"{message}; {sum(self.rejections.values())} rejected input message(s)"
+        if self.stale_inputs and level in (OK, WARN):
+            level, message = STALE, f"{message}; stale input: {', '.join(sorted(self.stale_inputs))}"
         values = {"mode": "lockstep" if self.lockstep else "realtime", **self.diagnostic_values()}
         values.update({f"rejected {key}": count for key, count in sorted(self.rejections.items())})
+        now = time.monotonic()
+        values.update({f"stale {topic}": f"{now - since:.3f}" for topic, since in sorted(self.stale_inputs.items())})
         status = DiagnosticStatus(level=level, name=self.get_fully_qualified_name().lstrip("/"),
                                   message=message, hardware_id="ftc_ros")
         status.values = [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]
@@ -185,6 +257,10 @@ class LoopNode(Node):
         (self.get_logger().error if level == ERROR else self.get_logger().info)(message)
         self.publish_diagnostics()
         self.stopped = NodeStopped(code, message)
+
+    def close(self) -> None:
+        """Called by run_node before the node is destroyed: stop any thread of its own."""
+        self.closing = True
 
     def latched_bool(self, topic: str):
         return self.create_publisher(Bool, topic, self.latched_qos)
@@ -206,7 +282,9 @@ def run_node(node_class, argv: list[str] | None = None) -> int:
         # YAML error or a key without a value with a traceback instead of a line naming the key
         for path in params_files(argv):
             load_parameter_file(path)
-        rclpy.init(args=argv)
+        # SIGINT/SIGTERM end the spin loop below; rclpy's own handlers would shut the context down
+        # under a running callback (a traceback in the log, and a realtime plant exiting with 1)
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     except ParameterError as exc:
         _parameter_error(node_class, exc)
         return EXIT_BAD_PARAMETERS
@@ -215,12 +293,21 @@ def run_node(node_class, argv: list[str] | None = None) -> int:
         return EXIT_BAD_PARAMETERS
     node = None
     code = 0
+    ended_by: list[int] = []
+
+    def on_signal(signum, _frame):
+        ended_by.append(signum)
+        if node is None:                      # still constructing
+            raise KeyboardInterrupt
+        node.closing = True                   # ends a wait_for_subscribers and the realtime ticker
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         node = node_class(argv)
         executor = EventsExecutor() if EventsExecutor is not None else SingleThreadedExecutor()
         executor.add_node(node)
         # spin_once in a loop: EventsExecutor.spin() of the PyPI Jazzy wheels never dispatches (seen here)
-        while rclpy.ok() and node.stopped is None:
+        while rclpy.ok() and node.stopped is None and not ended_by:
             executor.spin_once(timeout_sec=0.1)
         if node.stopped is not None:
             raise node.stopped
@@ -234,7 +321,10 @@ def run_node(node_class, argv: list[str] | None = None) -> int:
         code = 0
     finally:
         if node is not None:
+            node.close()
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return code

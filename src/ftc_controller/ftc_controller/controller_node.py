@@ -46,6 +46,7 @@ class ControllerNode(LoopNode):
         self.started = False
         if not self.lockstep:
             self.create_timer(self.p["input_timeout"] / 2, self.check_stale, clock=self.wall)
+        self.watch_input(topics.EVALUATION, self.p["input_timeout"])     # realtime: the decision is held
 
     def step(self, k: int, estimate: np.ndarray, fault: bool) -> None:
         if not self.started:               # latched initial value once the loop runs (see the observer)
@@ -74,11 +75,15 @@ class ControllerNode(LoopNode):
             self.drain()
             return
         if k <= self.last_step:
-            raise Rejected("old", f"estimate for step {k} after step {self.last_step}")
+            if not self.clock_went_back(k, self.last_step):
+                raise Rejected("old", f"estimate for step {k} after step {self.last_step}")
+            self.controller, self.faulty, self.latest_fault = BacksteppingController(self.p), False, False
+            self.law_pub.publish(String(data=LAWS[False]))
         self.last_estimate_wall = time.monotonic()
         if self.level == STALE:
             self.level, self.message = OK, f"law {LAWS[self.faulty]}"
             self.get_logger().info(f"estimate stream back at t = {k * self.dt:.3f} s")
+            self.publish_diagnostics()
         self.step(k, estimate, self.latest_fault)
 
     def on_evaluation(self, k: int, values) -> None:
@@ -96,13 +101,20 @@ class ControllerNode(LoopNode):
             self.step(k, inputs["estimate"], inputs["fault"])
 
     def check_stale(self) -> None:
-        """Realtime: without a fresh estimate, publish the safe command (stamped at the next step)."""
+        """Realtime: without a fresh estimate, publish the safe command, stamped at the plant's current
+        step (from /clock; a count of its own would run ahead of a plant that stalls too, and every
+        genuine estimate after it would look old)."""
         if self.last_estimate_wall is None or time.monotonic() - self.last_estimate_wall <= self.p["input_timeout"]:
             return
         if self.level != STALE:
             self.level, self.message = STALE, "estimate stale: publishing safe_command"
             self.get_logger().warning(f"estimate stale after step {self.last_step}: publishing safe_command")
-        self.last_step += 1
+            self.publish_diagnostics()
+        now = self.current_step()
+        k = self.last_step + 1 if now is None else now
+        if k <= self.last_step:
+            return                            # the clock stands still: the plant is not stepping either
+        self.last_step = k
         self.publish_vector(self.command_pub, self.last_step, topics.COMMAND_NAMES, [self.p["safe_command"]], "effort")
 
     def diagnostic_values(self):

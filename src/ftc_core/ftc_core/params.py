@@ -112,6 +112,7 @@ _OBSERVER = [
        "Gaussian centres c_m (every network uses (c_m, ..., c_m))", length=None),
     _p("rbf_width", "double_array", [0.1, 0.1, 0.1], "Gaussian denominators of phi_1..phi_n", length=N, positive=True),
     _p("fault_rbf_width", "double", 3.0, "Gaussian denominator of the fault network psi of (48)", positive=True),
+    _p("input_timeout", "double", 0.1, "realtime: an input silent for longer than this (wall clock) is reported STALE [s]", positive=True),
 ]
 
 _DIAGNOSER = [
@@ -120,6 +121,7 @@ _DIAGNOSER = [
     _p("arm_time", "double", 5.0, "decision logic armed from this time [s]", min=0.0, read_only=False),
     _p("threshold", "double", 0.04, "P_th: fault when P > P_th", positive=True, read_only=False),
     _p("raw_threshold", "double", 0.04, "threshold of the comparison detector on y - xhat_1", positive=True, read_only=False),
+    _p("input_timeout", "double", 0.1, "realtime: an input silent for longer than this (wall clock) is reported STALE [s]", positive=True),
 ]
 
 _CONTROLLER = [

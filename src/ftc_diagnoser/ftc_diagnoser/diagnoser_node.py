@@ -38,6 +38,9 @@ class DiagnoserNode(LoopNode):
         self.subscribe_vector(topics.MEASUREMENT, topics.MEASUREMENT_NAMES, self.on_measurement)
         self.level, self.message = OK, "no fault"
         self.started = False
+        self.last_step = -1                  # realtime: the last estimate evaluated
+        for topic in (topics.ESTIMATE, topics.MEASUREMENT):                     # realtime only
+            self.watch_input(topic, self.p["input_timeout"])
 
     def on_parameters_changed(self, names):
         self.pending_changes |= names
@@ -81,6 +84,12 @@ class DiagnoserNode(LoopNode):
         if not self.lockstep:
             if self.latest_y is None:
                 raise Rejected("early", "estimate before any measurement")
+            if k <= self.last_step:          # a second evaluation of a step would change P
+                if not self.clock_went_back(k, self.last_step):
+                    raise Rejected("old", f"estimate for step {k} after step {self.last_step}")
+                self.diagnoser, self.flag, self.message = Diagnoser(self.p), False, "no fault"
+                self.flag_pub.publish(Bool(data=False))
+            self.last_step = k
             self.step(k, estimate, self.latest_y)
             return
         self.inbox.put("estimate", k, estimate)

@@ -40,6 +40,8 @@ class ObserverNode(LoopNode):
                               lambda k, v: self.receive("fault", k, bool(v[FAULT] > 0.5)))
         self.level, self.message = OK, f"observer {LAWS[False]}"
         self.started = False
+        for topic in (topics.MEASUREMENT, topics.COMMAND, topics.EVALUATION):   # realtime only
+            self.watch_input(topic, self.p["input_timeout"])
 
     def start(self) -> None:
         """First outputs, sent when the first measurement shows the loop is running: a sample written
@@ -73,14 +75,15 @@ class ObserverNode(LoopNode):
         self.publish_estimate()
 
     def receive(self, name: str, k: int, value) -> None:
-        if not self.started and name == "y":
-            if not self.lockstep:
-                self.k = k                                 # join the running plant at its current step
-            self.start()
         if not self.lockstep:
+            if not self.started and name == "y":
+                self.k = k                                 # join the running plant at its current step
+                self.start()
             self.realtime(name, k, value)
             return
-        self.inbox.put(name, k, value)
+        self.inbox.put(name, k, value)                     # first: a rejected input changes nothing
+        if not self.started and name == "y":
+            self.start()
         for _, inputs in self.inbox.ready():
             if self.stopped:
                 return
@@ -95,6 +98,13 @@ class ObserverNode(LoopNode):
         if previous is None:
             return
         if k <= previous[0]:
+            if self.clock_went_back(k, previous[0]):
+                self.observer, self.faulty, self.k = Observer(self.p), False, k
+                self.latest.update(u=0.0, fault=False)
+                self.message = f"observer {LAWS[False]}"
+                self.mode_pub.publish(String(data=LAWS[False]))
+                self.publish_estimate()
+                return
             self.latest["y"] = previous
             raise Rejected("old", f"measurement for step {k} after step {previous[0]}")
         self.k = previous[0]

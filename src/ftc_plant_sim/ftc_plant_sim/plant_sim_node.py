@@ -75,7 +75,17 @@ class PlantSimNode(LoopNode):
         self.destroy_timer(self.start_timer)
         self.publish_step()
         if not self.lockstep:
-            threading.Thread(target=self.run_realtime, daemon=True).start()
+            self.ticker = threading.Thread(target=self.run_realtime, daemon=True)
+            self.ticker.start()
+
+    def close(self) -> None:
+        super().close()
+        ticker = getattr(self, "ticker", None)
+        if ticker is not None:
+            ticker.join(timeout=1.0)
+
+    def current_step(self) -> int:
+        return self.k                        # the plant is the clock
 
     def publish_step(self) -> None:
         """Publish /clock, the true state, the measurement and (on change) the fault ground truth at t_k."""
@@ -133,7 +143,7 @@ class PlantSimNode(LoopNode):
         """Tick at 1/dt on the monotonic clock; count steps that start later than 0.2 dt."""
         start = time.monotonic()
         try:
-            while self.stopped is None:
+            while self.stopped is None and not self.closing:
                 deadline = start + self.k * self.dt
                 delay = deadline - time.monotonic()
                 if delay > 0:
@@ -150,6 +160,7 @@ class PlantSimNode(LoopNode):
                     if self.level == STALE:
                         self.level, self.message = OK, "running"
                         self.get_logger().info(f"command stream back at t = {self.k * self.dt:.3f} s")
+                        self.publish_diagnostics()
                 else:
                     u = self.p["safe_command"]
                     if latest is not None:          # before the first command the loop is starting up
@@ -158,9 +169,11 @@ class PlantSimNode(LoopNode):
                         self.level, self.message = STALE, "command stale: applying safe_command"
                         self.get_logger().warning(f"command stale at t = {self.k * self.dt:.3f} s: "
                                                   f"applying safe_command {u}")
+                        self.publish_diagnostics()
                 self.advance(u)
         except Exception as exc:
-            self.stop(1, f"realtime loop failed: {exc!r}")
+            if not self.closing:              # else: shutting down (Ctrl-C), not a failure
+                self.stop(1, f"realtime loop failed: {exc!r}")
 
     def diagnostic_values(self):
         return {"step": self.k, "t": f"{self.k * self.dt:.6f}", "late_steps": self.late_steps,

@@ -93,6 +93,16 @@ class Progress:
             print()
 
 
+def exit_text(code: int) -> str:
+    """'code 2', or 'code -9 (SIGKILL)' for a process ended by a signal."""
+    if code < 0:
+        try:
+            return f"code {code} ({signal.Signals(-code).name})"
+        except ValueError:
+            pass
+    return f"code {code}"
+
+
 def failure_reason(child: Child) -> str:
     lines = last_lines(child.log_path, 3, "ERROR") or last_lines(child.log_path, 3, "error")
     lines = lines or last_lines(child.log_path, 3)
@@ -134,10 +144,11 @@ def run_graph(params, *, label: str, out: Path, env: dict, show_progress: bool =
             if dead:
                 failed = next((c for c in dead if c.returncode != 0), dead[0])
                 returncode = EXIT_DIVERGED if failed.returncode == EXIT_DIVERGED else EXIT_NODE_FAILED
-                reason = f"{failed.role} exited with code {failed.returncode}: {failure_reason(failed)}"
+                reason = f"{failed.role} exited with {exit_text(failed.returncode)}: {failure_reason(failed)}"
                 break
             if recorder.returncode not in (None, 0):
-                returncode, reason = EXIT_NODE_FAILED, f"recorder failed: {failure_reason(recorder)}"
+                returncode, reason = EXIT_NODE_FAILED, (f"recorder failed ({exit_text(recorder.returncode)}): "
+                                                        f"{failure_reason(recorder)}")
                 break
         if returncode == 0:                   # the recorder ends by itself once the last step is recorded
             try:
