@@ -187,6 +187,7 @@ def test_latched_flag_reaches_a_late_subscriber(tmp_path):
         stop(plant, *nodes)
 
 
+@pytest.mark.realtime
 def test_realtime_mode_runs_without_stale_steps(tmp_path):
     # at dt = 5 ms: five Python processes on two cores cannot all serve a 1 kHz loop (bench/ measures that)
     from ftc_core.runs import parameters_text

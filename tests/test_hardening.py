@@ -865,6 +865,7 @@ def status_of(g: Graph, role: str, predicate, timeout: float = 5.0, what: str = 
                         what or f"the {role}'s status")
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("silent", list(SILENCED))
 def test_realtime_input_that_stops_is_reported_stale_and_resumes(silent, tmp_path):
     g = realtime_graph(tmp_path, f"stale_{silent}")
@@ -910,6 +911,7 @@ RESTART_LOG = {   # what the restarted node (or, for the plant, the others) log:
 }
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("killed", list(SILENCED))
 def test_realtime_sigkill_and_restart_of_a_node(killed, tmp_path):
     g = realtime_graph(tmp_path, f"kill_{killed}")
@@ -998,6 +1000,7 @@ def test_launcher_stops_the_run_when_a_node_is_killed(role, tmp_path, domain):
     assert not reader.truncated and reader.counts[topics.COMMAND] > 0
 
 
+@pytest.mark.realtime
 def test_realtime_stamp_from_the_future_is_rejected_and_the_loop_goes_on(tmp_path):
     # before: one valid-looking message stamped far ahead made every genuine message after it "old"
     # (the plant then applied safe_command for good, the observer and controller stopped)
