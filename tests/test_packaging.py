@@ -20,7 +20,7 @@ EXECUTABLES = {
     'ftc_observer': ['observer_node'],
     'ftc_diagnoser': ['diagnoser_node'],
     'ftc_controller': ['controller_node'],
-    'ftc_bag': ['recorder_node', 'player_node'],
+    'ftc_bag': ['recorder_node'],
 }
 EXE_PARAMS = [(pkg, exe) for pkg, exes in EXECUTABLES.items() for exe in exes]
 
