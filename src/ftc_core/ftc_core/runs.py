@@ -47,6 +47,17 @@ _STEP_ARRAYS = ("t", "stamp_ns", "x", "y", "x0", "xhat", "dhat", "nn", "fault_nn
                 "P", "P_th", "flag", "P_raw", "P_raw_th", "raw_flag", "u", "window", "armed")
 
 
+def recorded_arm_time(params: ParameterSet | None, t: np.ndarray, armed: np.ndarray) -> float:
+    """The arm time of a recorded run: the parameter when the recorded 'armed' entries agree with it
+    (a run-time `ros2 param set` can make them disagree), else the first armed step."""
+    param_arm = params["diagnoser"]["arm_time"] if params is not None else None
+    if param_arm is not None and np.array_equal(armed, t >= param_arm):
+        return float(param_arm)
+    if armed.any():
+        return float(t[int(np.argmax(armed))])
+    return float(param_arm) if param_arm is not None else math.inf
+
+
 def _first_time(t: np.ndarray, flag: np.ndarray) -> float:
     return float(t[int(np.argmax(flag))]) if flag.size and flag.any() else math.nan
 
@@ -399,14 +410,7 @@ def load_run(path: str | Path) -> RunData:
         warnings.warn(f"{file}: no topic {T.PLANT_FAULT!r}: fault time unknown (taken as none)", stacklevel=2)
         fault_time = math.inf
 
-    # arm time: the parameter when the 'armed' entries agree with it, else the first armed step
-    param_arm = params["diagnoser"]["arm_time"] if params is not None else None
-    if param_arm is not None and np.array_equal(armed, t >= param_arm):
-        arm_time = float(param_arm)
-    elif armed.any():
-        arm_time = float(t[int(np.argmax(armed))])
-    else:
-        arm_time = float(param_arm) if param_arm is not None else math.inf
+    arm_time = recorded_arm_time(params, t, armed)
 
     return RunData(
         t=t, x=x, y=y, x0=x0, xhat=xhat, dhat=dhat, nn=nn, fault_nn=fault_nn, e0=e0,

@@ -35,7 +35,8 @@ from .bag import BagReader, TopicNotFoundError, deserialize
 from .evaluation import TrailingRMS
 from .observer import Observer
 from .params import SCHEMA, ParameterSet
-from .runs import METADATA_RECORD, RunData, _columns, _decode_topic, _grid_time, _params_from_metadata
+from .runs import (METADATA_RECORD, RunData, _columns, _decode_topic, _grid_time, _params_from_metadata,
+                   recorded_arm_time)
 
 __all__ = ["TuningRun", "Setting", "RunningMaxima", "bag_paths", "load_tuning_run", "load_runs", "running_maxima",
            "evaluation_series", "sweep", "detection_times", "leave_one_out", "choose", "replay_observer", "reobserve",
@@ -286,14 +287,7 @@ def load_tuning_run(path: str | Path) -> TuningRun:
             fault_time = (rise // grid) * (grid / 1e9) if grid is not None and rise % grid == 0 else rise / 1e9
     else:
         warnings.warn(f"{file}: no topic {T.PLANT_FAULT!r}: fault time unknown (taken as none)", stacklevel=2)
-    # arm time as load_run: the parameter when the recorded 'armed' agrees with it, else the first armed step
-    param_arm = params["diagnoser"]["arm_time"] if params is not None else None
-    if param_arm is not None and np.array_equal(armed, t >= param_arm):
-        arm_time = float(param_arm)
-    elif armed.any():
-        arm_time = float(t[int(np.argmax(armed))])
-    else:
-        arm_time = float(param_arm) if param_arm is not None else math.inf
+    arm_time = recorded_arm_time(params, t, armed)
     return TuningRun(path=str(file), t=t, dt=dt, e0=est[:, 2], raw_residual=y - est[:, 1], y=y, u=u, flag=flag,
                      fault_time=fault_time, arm_time=arm_time, recorded_window=float(ev[0, 2]),
                      recorded_threshold=float(ev[-1, 0]),
