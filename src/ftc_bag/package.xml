@@ -3,7 +3,7 @@
 <package format="3">
   <name>ftc_bag</name>
   <version>0.1.0</version>
-  <description>MCAP recorder node for the ftc_ros topics (rosbag2-compatible files without the rosbag2 CLI).</description>
+  <description>MCAP recorder and player nodes for the ftc_ros topics (rosbag2-compatible files without the rosbag2 CLI).</description>
   <maintainer email="ftc-ros-dev@example.com">ftc_ros developers</maintainer>
   <license>Apache-2.0</license>
 

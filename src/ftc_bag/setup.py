@@ -17,12 +17,13 @@ setup(
     zip_safe=True,
     maintainer='ftc_ros developers',
     maintainer_email='ftc-ros-dev@example.com',
-    description='MCAP recorder node for the ftc_ros topics (rosbag2-compatible files without the rosbag2 CLI)',
+    description='MCAP recorder and player nodes for the ftc_ros topics (rosbag2-compatible files without the rosbag2 CLI)',
     license='Apache-2.0',
     extras_require={'test': ['pytest']},
     entry_points={
         'console_scripts': [
             'recorder_node = ftc_bag.recorder_node:main',
+            'player_node = ftc_bag.player_node:main',
         ],
     },
 )

@@ -20,11 +20,8 @@ Stdout, for launchers: ``recorder: t=<sim s> messages=<n> topics=<k>`` every ~2 
 from __future__ import annotations
 
 import dataclasses
-import importlib
-import os
 import signal
 import socket
-import struct
 import sys
 import time
 from pathlib import Path
@@ -33,14 +30,9 @@ from typing import Any
 import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
-                              ParameterUninitializedException)
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import UInt64
@@ -49,6 +41,9 @@ from ftc_common.qos import from_rclpy, graph_qos
 from ftc_core import topics as graph
 from ftc_core.bag import BagWriter
 from ftc_core.msgdefs import MsgDefinitionError
+
+from .tools import (DOUBLE, STRING, STRINGS, ParameterProblem, check_topic_names, declare_tool_parameters, executor,
+                    header_stamp_ns, message_class)
 
 try:
     from ftc_core import __version__ as FTC_CORE_VERSION
@@ -62,43 +57,27 @@ DIAGNOSTICS_PERIOD = 1.0   # s wall
 FLUSH_PERIOD = 0.5         # s wall
 MIN_DEPTH = 1000           # subscription queue: deep, so that bursts are never dropped
 
-_STAMP_LE = struct.Struct("<iI")
-_STAMP_BE = struct.Struct(">iI")
 # A message is "stamped" when its first field is one of these (JointState, DiagnosticArray, ...:
 # std_msgs/Header; rosgraph_msgs/Clock: builtin_interfaces/Time). Both start with sec:int32,
 # nanosec:uint32 right after the 4-byte encapsulation header.
 _STAMP_FIELDS = ("std_msgs/Header", "builtin_interfaces/Time")
 
-_STRING = ParameterType.PARAMETER_STRING
-_STRINGS = ParameterType.PARAMETER_STRING_ARRAY
-_DOUBLE = ParameterType.PARAMETER_DOUBLE
-
 # name: (default, type, description)
 _PARAMS: dict[str, tuple[Any, int, str]] = {
-    "output": ("", _STRING, "bag directory (rosbag2 layout; must not exist or be empty) or *.mcap file "
+    "output": ("", STRING, "bag directory (rosbag2 layout; must not exist or be empty) or *.mcap file "
                             "(must not exist); required"),
-    "topics": ([], _STRINGS, "topics to record; empty: every topic discovered (like ros2 bag record -a)"),
-    "exclude": (["/rosout", "/parameter_events"], _STRINGS, "topics never recorded"),
-    "compression": ("zstd", _STRING, "chunk compression: zstd, lz4 or none"),
-    "end_time": (-1.0, _DOUBLE, "simulated time [s]: finalize and exit 0 once every topic in end_topics "
+    "topics": ([], STRINGS, "topics to record; empty: every topic discovered (like ros2 bag record -a)"),
+    "exclude": (["/rosout", "/parameter_events"], STRINGS, "topics never recorded"),
+    "compression": ("zstd", STRING, "chunk compression: zstd, lz4 or none"),
+    "end_time": (-1.0, DOUBLE, "simulated time [s]: finalize and exit 0 once every topic in end_topics "
                                 "has recorded a message stamped >= end_time; < 0: off"),
-    "end_topics": ([], _STRINGS, "topics the end_time criterion waits for"),
-    "discovery_period": (0.1, _DOUBLE, "topic discovery period [s of wall time]"),
-    "graph_mode": ("", _STRING, "lockstep or realtime: subscribe to every ftc_ros graph topic at start-up "
+    "end_topics": ([], STRINGS, "topics the end_time criterion waits for"),
+    "discovery_period": (0.1, DOUBLE, "topic discovery period [s of wall time]"),
+    "graph_mode": ("", STRING, "lockstep or realtime: subscribe to every ftc_ros graph topic at start-up "
                                 "with that mode's QoS, before any publisher exists; empty: discovery only"),
-    "metadata_file": ("", _STRING, "parameter file whose text is stored in the 'ftc_ros' metadata record; "
+    "metadata_file": ("", STRING, "parameter file whose text is stored in the 'ftc_ros' metadata record; "
                                    "empty: the --params-file of the command line, if any"),
 }
-
-
-class ParameterProblem(ValueError):
-    """A bad parameter; the message starts with the key."""
-
-
-def _message_class(type_name: str):
-    """'sensor_msgs/msg/JointState' -> sensor_msgs.msg.JointState."""
-    pkg, ns, name = type_name.split("/")
-    return getattr(importlib.import_module(f"{pkg}.{ns}"), name)
 
 
 def _params_file_from_argv(argv: list[str]) -> str:
@@ -174,22 +153,7 @@ class Recorder(Node):
     # -- parameters
 
     def _read_parameters(self) -> dict[str, Any]:
-        values: dict[str, Any] = {}
-        for name, (default, ptype, description) in _PARAMS.items():
-            # doubles: dynamic typing so that `-p end_time:=5` (an integer) is accepted too
-            descriptor = ParameterDescriptor(description=description, read_only=True,
-                                             type=ptype, dynamic_typing=ptype == _DOUBLE)
-            # an empty list would be declared byte_array: declare string arrays by their type
-            initial = Parameter.Type.STRING_ARRAY if default == [] else default
-            try:
-                value = self.declare_parameter(name, initial, descriptor).value
-            except ParameterUninitializedException:
-                value = None
-            except (InvalidParameterTypeException, InvalidParameterValueException) as e:
-                raise ParameterProblem(f"{name}: {e}") from None
-            if value is None:        # not given (or `-p topics:=[]`, which comes through untyped)
-                value = default
-            values[name] = self._check_type(name, value, ptype)
+        values = declare_tool_parameters(self, _PARAMS)
         if not values["output"]:
             raise ParameterProblem("output: required (a bag directory or a .mcap file)")
         if values["compression"] not in ("zstd", "lz4", "none", ""):
@@ -200,27 +164,8 @@ class Recorder(Node):
             raise ParameterProblem(f"discovery_period: {values['discovery_period']} must be > 0")
         if values["end_time"] >= 0 and not values["end_topics"]:
             raise ParameterProblem("end_topics: empty while end_time is set (name the topics to wait for)")
-        for key in ("topics", "exclude", "end_topics"):
-            bad = [t for t in values[key] if not t.startswith("/")]
-            if bad:
-                raise ParameterProblem(f"{key}: {bad} are not absolute topic names")
+        check_topic_names(values, "topics", "exclude", "end_topics")
         return values
-
-    @staticmethod
-    def _check_type(name: str, value: Any, ptype: int) -> Any:
-        if ptype == _DOUBLE:
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ParameterProblem(f"{name}: expected a number, got {value!r}")
-            return float(value)
-        if ptype == _STRINGS:
-            if value is None or (hasattr(value, "__len__") and len(value) == 0):
-                return []      # an empty default is typed byte_array by rclpy
-            if not all(isinstance(v, str) for v in value):
-                raise ParameterProblem(f"{name}: expected a list of strings, got {value!r}")
-            return list(value)
-        if not isinstance(value, str):
-            raise ParameterProblem(f"{name}: expected a string, got {value!r}")
-        return value
 
     def _open_writer(self, p: dict[str, Any], argv: list[str]) -> BagWriter:
         meta = {"node": self.get_fully_qualified_name(), "ftc_core_version": FTC_CORE_VERSION,
@@ -282,7 +227,7 @@ class Recorder(Node):
 
     def _subscribe(self, topic: str, type_name: str, offered) -> None:
         try:
-            msg_class = _message_class(type_name)
+            msg_class = message_class(type_name)
         except (ImportError, AttributeError, ValueError):
             self.get_logger().warning(f"{topic}: type {type_name} is not installed; not recorded")
             self._skipped.add(topic)
@@ -324,9 +269,9 @@ class Recorder(Node):
         is_clock = topic == graph.CLOCK
 
         def on_message(data: bytes) -> None:
-            if stamped and len(data) >= 12:     # a malformed (short) message is recorded as it came
-                sec, nsec = (_STAMP_LE if data[1] & 1 else _STAMP_BE).unpack_from(data, 4)
-                t = sec * 1_000_000_000 + nsec
+            stamp = header_stamp_ns(data) if stamped else None   # a malformed (short) one: None
+            if stamp is not None:
+                t = stamp
                 if is_clock:
                     self._now, self._clock_seen = t, True
                 elif t > self._now and not self._clock_seen:
@@ -402,19 +347,6 @@ class Recorder(Node):
         print(f"recorder: wrote {path} ({s.messages} messages, {len(s.per_topic)} topics)", flush=True)
 
 
-def _executor():
-    """rclpy's C++ EventsExecutor when there is one (Jazzy: rclpy.experimental): it delivers
-    ~35k raw messages/s here against ~4k/s for the SingleThreadedExecutor, whose Python wait-set
-    machinery costs ~200 us per message (the 6 kHz of the ftc_ros graph would drop messages)."""
-    try:
-        if os.environ.get("FTC_RECORDER_EXECUTOR") == "single":
-            raise ImportError
-        from rclpy.experimental import EventsExecutor
-    except ImportError:  # pragma: no cover - older rclpy
-        return SingleThreadedExecutor()
-    return EventsExecutor()
-
-
 def main(args: list[str] | None = None) -> int:
     argv = sys.argv if args is None else args
     stop: list[int] = []
@@ -432,11 +364,11 @@ def main(args: list[str] | None = None) -> int:
         except ParameterProblem as e:
             print(f"recorder: bad parameter {e}", file=sys.stderr, flush=True)
             return 2
-        executor = _executor()
-        executor.add_node(node)
+        spinner = executor()
+        spinner.add_node(node)
         try:
             while not stop and not node.done:
-                executor.spin_once(timeout_sec=0.1)
+                spinner.spin_once(timeout_sec=0.1)
         finally:
             reason = ("end_time" if node.done else
                       signal.Signals(stop[0]).name if stop else "error")

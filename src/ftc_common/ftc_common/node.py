@@ -210,6 +210,12 @@ class LoopNode(Node):
             self.publish_diagnostics()
 
     # --- start-up ----------------------------------------------------------------------------------
+    def expected_readers(self, topic: str) -> int:
+        """How many subscriptions `topic` has once the graph is up: the loop nodes of `loop_nodes` that
+        read it, and the recorder when one is expected."""
+        readers = [name for name in topics.topic(topic).subscribers if name in self.p["loop_nodes"]]
+        return len(readers) + (1 if self.p["wait_for_recorder"] else 0)
+
     def wait_for_subscribers(self, publisher, topic: str, timeout: float = 30.0) -> None:
         """Lockstep: block until `publisher` is matched with every node that reads `topic` (and the
         recorder, when one is expected). A sample written while a reader is still being matched can
@@ -217,7 +223,7 @@ class LoopNode(Node):
         output until then; the DDS matching runs in its own threads, so waiting here is safe."""
         if not self.lockstep:
             return
-        expected = len(topics.topic(topic).subscribers) + (1 if self.p["wait_for_recorder"] else 0)
+        expected = self.expected_readers(topic)
         start = time.monotonic()
         while publisher.get_subscription_count() < expected and not self.closing:
             if time.monotonic() - start > timeout:

@@ -23,7 +23,9 @@ _TYPES = {
     "bool": (ParameterType.PARAMETER_BOOL, Parameter.Type.BOOL),
     "string": (ParameterType.PARAMETER_STRING, Parameter.Type.STRING),
     "double_array": (ParameterType.PARAMETER_DOUBLE_ARRAY, Parameter.Type.DOUBLE_ARRAY),
+    "string_array": (ParameterType.PARAMETER_STRING_ARRAY, Parameter.Type.STRING_ARRAY),
 }
+_ARRAYS = ("double_array", "string_array")
 
 
 def params_files(argv: list[str]) -> list[str]:
@@ -51,6 +53,8 @@ def descriptor(param: Param) -> ParameterDescriptor:
                                         to_value=int(param.max if param.max is not None else 2 ** 62), step=1)]
     if param.type == "string" and param.choices:
         d.additional_constraints = "one of: " + ", ".join(param.choices)
+    if param.type == "string_array" and param.choices:
+        d.additional_constraints = "entries among: " + ", ".join(param.choices)
     return d
 
 
@@ -77,10 +81,10 @@ def declare_node_parameters(node, schema_node: str, argv: list[str]) -> dict[str
         except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
             given = overrides.get(param.name)       # a -p override: say why in the schema's words
             if given is not None and given.value is not None:
-                value = list(given.value) if param.type == "double_array" else given.value
+                value = list(given.value) if param.type in _ARRAYS else given.value
                 check_value(param, value, order)
             raise ParameterError(f"parameter '{param.name}': {exc}") from None
-        if param.type == "double_array":
+        if param.type in _ARRAYS:
             value = list(value)
         values[param.name] = check_value(param, value, order)
         if param.name == "order":
@@ -102,7 +106,7 @@ def validate_change(schema_node: str, values: dict[str, Any], changes: list[Para
                 continue
             return SetParametersResult(successful=False, reason=f"unknown parameter '{change.name}'"), {}
         value = change.value
-        if param.type == "double_array" and value is not None:
+        if param.type in _ARRAYS and value is not None:
             value = list(value)
         try:
             updated[change.name] = check_value(param, value, values["order"])

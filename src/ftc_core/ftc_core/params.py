@@ -39,13 +39,13 @@ class ParameterError(ValueError):
 @dataclass(frozen=True)
 class Param:
     name: str
-    type: str                      # 'double', 'integer', 'bool', 'string', 'double_array'
+    type: str                      # 'double', 'integer', 'bool', 'string', 'double_array', 'string_array'
     default: Any
     description: str
     min: float | None = None       # inclusive bounds; for arrays, bounds of every entry
     max: float | None = None
     length: str | None = None      # N, N1 or None (free) for arrays
-    choices: tuple[str, ...] = ()  # for strings
+    choices: tuple[str, ...] = ()  # for strings (every entry, for string arrays)
     read_only: bool = True         # False: may be changed at run time with `ros2 param set`
     positive: bool = False         # strictly > 0 (every entry, for arrays)
 
@@ -70,6 +70,8 @@ _SHARED = [
     _p("faulty_l", "double", -1.0, "high gain l_c of (44); -1 keeps l", min=-1.0),
     _p("faulty_kappa", "double_array", [], "gains kappa_c of (44); empty keeps kappa", length=None, positive=True),
     _p("wait_for_recorder", "bool", False, "lockstep: publish the first step only once a recorder is matched too"),
+    _p("loop_nodes", "string_array", list(NODES), "lockstep: the loop nodes running in this graph (a replay runs "
+       "some of them); a node holds its first output until those that read it are matched", choices=NODES),
     _p("state_bound", "double", 1e6, "divergence guard: |state| beyond this stops the node", positive=True),
 ]
 
@@ -144,10 +146,10 @@ SCHEMA: dict[str, list[Param]] = {
 
 # Which shared parameters each node uses (the others are ignored by it, not errors).
 SHARED_USE = {
-    "plant_sim": ("dt", "order", "lockstep", "duration", "wait_for_recorder", "state_bound"),
-    "observer": ("dt", "order", "lockstep", "duration", "wait_for_recorder", "ftc_enabled", "gamma0", "l", "kappa", "faulty_l", "faulty_kappa", "state_bound"),
-    "diagnoser": ("dt", "order", "lockstep", "wait_for_recorder"),
-    "controller": ("dt", "order", "lockstep", "wait_for_recorder", "ftc_enabled", "gamma0", "l", "kappa", "theta_max", "faulty_l",
+    "plant_sim": ("dt", "order", "lockstep", "loop_nodes", "duration", "wait_for_recorder", "state_bound"),
+    "observer": ("dt", "order", "lockstep", "loop_nodes", "duration", "wait_for_recorder", "ftc_enabled", "gamma0", "l", "kappa", "faulty_l", "faulty_kappa", "state_bound"),
+    "diagnoser": ("dt", "order", "lockstep", "loop_nodes", "wait_for_recorder"),
+    "controller": ("dt", "order", "lockstep", "loop_nodes", "wait_for_recorder", "ftc_enabled", "gamma0", "l", "kappa", "theta_max", "faulty_l",
                    "faulty_kappa", "state_bound"),
 }
 
@@ -201,6 +203,13 @@ def check_value(param: Param, value: Any, order: int, where: str = "") -> Any:
         return number(value)
     if param.type == "double":
         return number(value)
+    if param.type == "string_array":
+        if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+            fail(f"expected a list of strings, got {value!r}")
+        bad = [v for v in value if param.choices and v not in param.choices]
+        if bad:
+            fail(f"entries must be among {', '.join(param.choices)}, got {bad[0]!r}")
+        return list(value)
     if param.type == "double_array":
         if not isinstance(value, (list, tuple)):
             fail(f"expected a list of doubles, got {value!r}")

@@ -23,6 +23,7 @@ NODE_EXECUTABLES = {
     "diagnoser": ("ftc_diagnoser", "diagnoser_node"),
     "controller": ("ftc_controller", "controller_node"),
     "recorder": ("ftc_bag", "recorder_node"),
+    "player": ("ftc_bag", "player_node"),
 }
 
 

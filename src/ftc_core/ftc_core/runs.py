@@ -184,7 +184,7 @@ def parameters_text(params: ParameterSet) -> str:
             + yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=100))
 
 
-def _params_from_metadata(reader: BagReader) -> ParameterSet | None:
+def recorded_parameters(reader: BagReader) -> ParameterSet | None:
     record = reader.metadata.get(METADATA_RECORD, {})
     text = next((record[k] for k in (METADATA_KEY, *_LEGACY_KEYS) if record.get(k)), None)
     if text is None:
@@ -200,7 +200,7 @@ def _params_from_metadata(reader: BagReader) -> ParameterSet | None:
 # Reading
 
 
-def _columns(path: Path, topic: str, names: list[str], wanted: list[str]) -> list[int]:
+def entry_columns(path: Path, topic: str, names: list[str], wanted: list[str]) -> list[int]:
     index = {name: i for i, name in enumerate(names)}
     missing = [w for w in wanted if w not in index]
     if missing:
@@ -209,7 +209,7 @@ def _columns(path: Path, topic: str, names: list[str], wanted: list[str]) -> lis
     return [index[w] for w in wanted]
 
 
-def _grid_time(ns: np.ndarray, dt_ns: int | None) -> tuple[np.ndarray, int | None]:
+def grid_time(ns: np.ndarray, dt_ns: int | None) -> tuple[np.ndarray, int | None]:
     """Seconds from integer ns: k * dt on the dt grid when every stamp lies on it."""
     if dt_ns is None or dt_ns <= 0 or (ns % dt_ns).any():
         dt_ns = int(np.gcd.reduce(ns)) if ns.size else 0
@@ -247,7 +247,7 @@ def _layout(data: bytes) -> tuple[int, int, int, int, int] | None:
     return found[0][0], found[0][1], found[2][0], found[2][1], off + 4
 
 
-def _decode_topic(path: Path, topic: str, messages: list[bytes]
+def decode_joint_states(path: Path, topic: str, messages: list[bytes]
                   ) -> tuple[np.ndarray, list[str], np.ndarray, np.ndarray]:
     """(stamp_ns, names, position (N, m), effort (N, m_e)) of one JointState topic. Messages of one
     topic normally share their layout (same names, same lengths): then the values are read as one
@@ -308,7 +308,7 @@ def _read(reader: BagReader, fault_topic: str | None
                 rise = log_time
         else:
             raw[topic].append(data)
-    return {topic: _decode_topic(reader.path, topic, raw[topic]) for topic in LOOP}, rise
+    return {topic: decode_joint_states(reader.path, topic, raw[topic]) for topic in LOOP}, rise
 
 
 def load_run(path: str | Path) -> RunData:
@@ -321,7 +321,7 @@ def load_run(path: str | Path) -> RunData:
     with a warning.
     """
     reader = BagReader(path)
-    params = _params_from_metadata(reader)
+    params = recorded_parameters(reader)
     file = reader.path
     missing = [topic for topic in LOOP if topic not in reader.topics]
     if missing:   # the same one-line message as BagReader's
@@ -343,10 +343,10 @@ def load_run(path: str | Path) -> RunData:
     n = len(state_names)
     if n == 0 or state_names != T.state_names(n):
         raise ValueError(f"{file}: topic {T.PLANT_STATE!r} entries {state_names}: expected x1..xn")
-    est_cols = _columns(file, T.ESTIMATE, data[T.ESTIMATE][1], T.estimate_names(n))
-    eval_cols = _columns(file, T.EVALUATION, data[T.EVALUATION][1], list(T.EVALUATION_NAMES))
-    y_col = _columns(file, T.MEASUREMENT, data[T.MEASUREMENT][1], list(T.MEASUREMENT_NAMES))[0]
-    u_col = _columns(file, T.COMMAND, data[T.COMMAND][1], list(T.COMMAND_NAMES))[0]
+    est_cols = entry_columns(file, T.ESTIMATE, data[T.ESTIMATE][1], T.estimate_names(n))
+    eval_cols = entry_columns(file, T.EVALUATION, data[T.EVALUATION][1], list(T.EVALUATION_NAMES))
+    y_col = entry_columns(file, T.MEASUREMENT, data[T.MEASUREMENT][1], list(T.MEASUREMENT_NAMES))[0]
+    u_col = entry_columns(file, T.COMMAND, data[T.COMMAND][1], list(T.COMMAND_NAMES))[0]
 
     # align on stamps
     common = None
@@ -376,7 +376,7 @@ def load_run(path: str | Path) -> RunData:
     dt_ns = None
     if params is not None:
         dt_ns = int(round(params["observer"]["dt"] * 1e9))
-    t, grid = _grid_time(common, dt_ns)
+    t, grid = grid_time(common, dt_ns)
     if params is not None and grid == dt_ns:
         dt = float(params["observer"]["dt"])
     elif grid is not None:

@@ -35,7 +35,7 @@ from .bag import BagReader, TopicNotFoundError, deserialize
 from .evaluation import TrailingRMS
 from .observer import Observer
 from .params import SCHEMA, ParameterSet
-from .runs import (METADATA_RECORD, RunData, _columns, _decode_topic, _grid_time, _params_from_metadata,
+from .runs import (METADATA_RECORD, RunData, entry_columns, decode_joint_states, grid_time, recorded_parameters,
                    recorded_arm_time)
 
 __all__ = ["TuningRun", "Setting", "RunningMaxima", "bag_paths", "load_tuning_run", "load_runs", "running_maxima",
@@ -218,7 +218,7 @@ def _parameters(reader: BagReader) -> ParameterSet | None:
     """The run's parameters from its metadata, parsed once per distinct text (a Monte Carlo set shares one)."""
     key = repr(sorted(reader.metadata.get(METADATA_RECORD, {}).items()))
     if key not in _PARAMETERS:
-        _PARAMETERS[key] = _params_from_metadata(reader)
+        _PARAMETERS[key] = recorded_parameters(reader)
     return _PARAMETERS[key]
 
 
@@ -240,7 +240,7 @@ def load_tuning_run(path: str | Path) -> TuningRun:
             raise ValueError(f"topic {topic!r} in {file} is {reader.topics[topic][0]}, not {T.JOINT_STATE}")
     has_fault = T.PLANT_FAULT in reader.topics
     raw = _messages(reader, NEEDED + ((T.PLANT_FAULT,) if has_fault else ()))
-    data = {topic: _decode_topic(file, topic, raw[topic][1]) for topic in NEEDED}
+    data = {topic: decode_joint_states(file, topic, raw[topic][1]) for topic in NEEDED}
     for topic in NEEDED:
         if data[topic][0].size == 0:
             raise ValueError(f"{file}: topic {topic!r} has no messages")
@@ -259,7 +259,7 @@ def load_tuning_run(path: str | Path) -> TuningRun:
     def rows(topic: str, which: int, entries: Sequence[str]) -> np.ndarray:
         stamps, first = uniq[topic]
         values = data[topic][which][first[np.searchsorted(stamps, common)]]
-        return values[:, _columns(file, topic, data[topic][1], list(entries))]
+        return values[:, entry_columns(file, topic, data[topic][1], list(entries))]
 
     n = (len(data[T.ESTIMATE][1]) - 6) // 4
     est = rows(T.ESTIMATE, 2, ["x0", "xhat1", "e0"])
@@ -270,7 +270,7 @@ def load_tuning_run(path: str | Path) -> TuningRun:
         raise ValueError(f"{file}: the estimate has order {n}, the parameters {params['observer']['order']}")
 
     dt_ns = int(round(params["observer"]["dt"] * 1e9)) if params is not None else None
-    t, grid = _grid_time(common, dt_ns)
+    t, grid = grid_time(common, dt_ns)
     dt = grid / 1e9 if grid is not None else (float(np.median(np.diff(t))) if t.size > 1 else math.nan)
     if params is not None and grid == dt_ns:
         dt = float(params["observer"]["dt"])

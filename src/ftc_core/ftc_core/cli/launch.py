@@ -115,31 +115,46 @@ def run_graph(params, *, label: str, out: Path, env: dict, show_progress: bool =
     dt, steps = p["dt"], int(round(p["duration"] / p["dt"]))
     params_path = out / f"{label}_params.yaml"
     params_path.write_text(parameters_text(params))
-    bag = out / label
-    logs = out / "logs" / label
     common = ["--params-file", str(params_path)]
     node_args = common + ["-p", "wait_for_recorder:=true"]
-    end_topics = "[" + ",".join(topics.LOOP_TOPICS + (topics.CLOCK,)) + "]"
-    mode = "lockstep" if params["plant_sim"]["lockstep"] else "realtime"
-    recorder_args = common + ["-p", f"output:={bag}", "-p", f"graph_mode:={mode}",
-                              "-p", f"end_time:={(steps - 1) * dt!r}",
-                              "-p", f"end_topics:={end_topics}", "-p", f"metadata_file:={params_path}"]
+    mode = "lockstep" if p["lockstep"] else "realtime"
+    recorder_args = common + recorder_end_args(topics.LOOP_TOPICS + (topics.CLOCK,), (steps - 1) * dt) + [
+        "-p", f"graph_mode:={mode}", "-p", f"metadata_file:={params_path}"]
+    return run_processes(label=label, out=out, env=env, recorder_args=recorder_args,
+                         nodes=[(role, node_args) for role in LOOP_NODES], duration=p["duration"],
+                         show_progress=show_progress)
+
+
+def recorder_end_args(end_topics, end_time: float) -> list[str]:
+    """Recorder arguments: finish once every one of `end_topics` has a message stamped >= end_time."""
+    return ["-p", f"end_time:={end_time!r}", "-p", f"end_topics:=[{','.join(end_topics)}]"]
+
+
+def run_processes(*, label: str, out: Path, env: dict, recorder_args: list[str], nodes: list[tuple[str, list[str]]],
+                  duration: float, show_progress: bool = True, recorder_ends_itself: bool = True) -> dict:
+    """Start the recorder (its bag: out/label), then `nodes` in order, each `(role, ros args)`; the last
+    one drives the run, and its exit 0 ends it. Any other exit ends it too, as a failure. Then the
+    recorder finishes (by its end criterion, or by SIGINT when `recorder_ends_itself` is False) and
+    everything is stopped. Returns {'returncode', 'reason', 'bag', 'wall_s'}."""
+    bag = out / label
+    logs = out / "logs" / label
     children: list[Child] = []
     progress = None
     started = time.monotonic()
     returncode, reason = 0, ""
     try:
-        recorder = _start_child(children, "recorder", node_command("recorder", recorder_args, env), env, logs,
+        recorder = _start_child(children, "recorder",
+                                node_command("recorder", [*recorder_args, "-p", f"output:={bag}"], env), env, logs,
                                 pipe=True)
-        progress = Progress(recorder, p["duration"], label, show_progress)
+        progress = Progress(recorder, duration, label, show_progress)
         time.sleep(1.0)                       # let the recorder come up before the loop starts
-        for role in LOOP_NODES:
-            _start_child(children, role, node_command(role, node_args, env), env, logs)
-        plant = children[-1]
+        for role, args in nodes:
+            _start_child(children, role, node_command(role, args, env), env, logs)
+        driver = children[-1]
         while True:
             time.sleep(0.05)
             dead = [c for c in children[1:] if c.returncode is not None]
-            if plant in dead and plant.returncode == 0:
+            if driver in dead and driver.returncode == 0:
                 break
             if dead:
                 failed = next((c for c in dead if c.returncode != 0), dead[0])
@@ -150,7 +165,7 @@ def run_graph(params, *, label: str, out: Path, env: dict, show_progress: bool =
                 returncode, reason = EXIT_NODE_FAILED, (f"recorder failed ({exit_text(recorder.returncode)}): "
                                                         f"{failure_reason(recorder)}")
                 break
-        if returncode == 0:                   # the recorder ends by itself once the last step is recorded
+        if returncode == 0 and recorder_ends_itself:    # the recorder ends once the last step is recorded
             try:
                 recorder.process.wait(timeout=30.0)
             except subprocess.TimeoutExpired:

@@ -21,9 +21,9 @@ from typing import Sequence
 import numpy as np
 
 from ..bag import TopicNotFoundError
-from ..params import ParameterError, ParameterSet, parse_yaml
+from ..params import ParameterError
 from .. import tuning
-from .common import EXIT_BAD_INPUT, load_or_exit
+from .common import EXIT_BAD_INPUT, apply_settings, load_or_exit
 
 DEFAULT_WINDOWS = "0.25,0.5,1,2"
 
@@ -69,17 +69,6 @@ def parse_windows(text: str) -> list[float]:
     if not windows or any(not (w > 0 and math.isfinite(w)) for w in windows):
         raise argparse.ArgumentTypeError(f"--windows: positive window lengths in seconds, got {text!r}")
     return windows
-
-
-def apply_settings(params: ParameterSet, assignments: Sequence[str]) -> ParameterSet:
-    """--set NAME=VALUE (or NODE.NAME=VALUE), the value in YAML (kappa=[16.7, 4.9, 2.8, 0.15])."""
-    for item in assignments:
-        name, sep, value = item.partition("=")
-        if not sep:
-            raise ParameterError(f"--set {item!r}: expected NAME=VALUE")
-        node, _, name = name.strip().rpartition(".")
-        params = params.with_overrides(node or None, **{name: parse_yaml(value)})
-    return params
 
 
 def _fmt(v: float, spec: str = ".3f") -> str:

@@ -1,0 +1,194 @@
+"""ftc-replay: run live nodes on a recorded run, with the same or other parameters, and record what they
+decide.
+
+The player publishes the recording's inputs of the live nodes (observer and diagnoser: the measurement
+and the command; the diagnoser alone: the estimate and the measurement) with /clock; the live nodes
+are the ones `ros2 run` starts, with the recording's own parameter file (or --params), changed by
+--set; the recorder writes their outputs to a new bag. Lockstep (the default) plays as fast as the
+nodes follow, and gives exactly what an offline rerun gives; --rate R plays on the wall clock to
+nodes in realtime mode. During the playback the diagnoser's threshold, window and arming time can be
+changed with `ros2 param set /diagnoser ...`.
+
+A replay with the observer is exact for the closed loop up to the recorded run's own FTC switch:
+after it the recorded command came from law (51).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+
+from .. import topics
+from ..bag import BagReader, TopicNotFoundError
+from ..params import ParameterError
+from ..playback import Playback, PlaybackError
+from ..processes import sourced_environment
+from ..runs import parameters_text, recorded_parameters
+from .common import EXIT_BAD_INPUT, apply_settings, load_or_exit, write_json
+from .launch import Interrupted, _interrupt, recorder_end_args, run_processes
+
+EXIT_INTERRUPTED = 130
+LIVE = {   # the live nodes -> (the topics the player plays, the topics recorded from them)
+    "observer": ((topics.MEASUREMENT, topics.COMMAND),
+                 (topics.ESTIMATE, topics.EVALUATION, topics.OBSERVER_MODE, topics.FAULT_DETECTED)),
+    "diagnoser": ((topics.ESTIMATE, topics.MEASUREMENT), (topics.EVALUATION, topics.FAULT_DETECTED)),
+}
+FAULT = topics.EVALUATION_NAMES.index("fault")
+P = topics.EVALUATION_NAMES.index("P")
+P_TH = topics.EVALUATION_NAMES.index("P_th")
+
+
+def evaluation(bag: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(stamps [ns], evaluation vectors) of a bag's /ftc/diagnoser/evaluation."""
+    t, names, values, _, _ = BagReader(bag).joint_states(topics.EVALUATION)
+    if tuple(names) != topics.EVALUATION_NAMES:
+        raise ValueError(f"{bag}: {topics.EVALUATION} has the entries {names}, expected {topics.EVALUATION_NAMES}")
+    return t, values
+
+
+def detection(t: np.ndarray, values: np.ndarray) -> tuple[float | None, float | None]:
+    """(detection time [s], P_th then): the first step whose decision is 'fault'."""
+    hits = np.flatnonzero(values[:, FAULT] > 0.5)
+    if hits.size == 0:
+        return None, None
+    return t[hits[0]] / 1e9, float(values[hits[0], P_TH])
+
+
+def comparison(recorded: Path, replayed: Path) -> dict:
+    """The replay's decisions beside the recording's, over the steps both have."""
+    t_rec, rec = evaluation(recorded)
+    t_new, new = evaluation(replayed)
+    common, i_rec, i_new = np.intersect1d(t_rec, t_new, return_indices=True)
+    rec_t, rec_th = detection(t_rec, rec)
+    new_t, new_th = detection(t_new, new)
+    diff = np.abs(rec[i_rec] - new[i_new])
+    return {"steps_recorded": int(t_rec.size), "steps_replayed": int(t_new.size), "steps_compared": int(common.size),
+            "recorded_detection_time": rec_t, "recorded_threshold": rec_th if rec_th is not None else float(rec[-1, P_TH]),
+            "detection_time": new_t, "threshold": new_th if new_th is not None else float(new[-1, P_TH]),
+            "max_abs_diff_P": float(diff[:, P].max()) if common.size else None,
+            "decisions_differ": int((diff[:, FAULT] != 0).sum())}
+
+
+def describe(doc: dict) -> list[str]:
+    def when(t):
+        return "no detection" if t is None else f"detected at {t:.3f} s"
+    lines = [f"  recording: {when(doc['recorded_detection_time'])} with P_th = {doc['recorded_threshold']:.6g}",
+             f"  replay:    {when(doc['detection_time'])} with P_th = {doc['threshold']:.6g} "
+             f"({doc['steps_replayed']} of {doc['steps_recorded']} steps)"]
+    if doc["max_abs_diff_P"] is not None:
+        differ = doc["decisions_differ"]
+        decisions = (f"the decision differs at {differ} of" if differ else "the same decision at all")
+        lines.append(f"  max |P replay - P recorded| = {doc['max_abs_diff_P']:.3g}; {decisions} "
+                     f"{doc['steps_compared']} steps")
+    if doc.get("recorded_switch_time") is not None and "observer" in doc["live"]:
+        lines.append(f"  (exact for the closed loop up to the recorded FTC switch at "
+                     f"{doc['recorded_switch_time']:.3f} s)")
+    return lines
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="ftc-replay", description=__doc__.split("\n\n")[0])
+    ap.add_argument("bag", help="a recorded run (bag directory or .mcap), e.g. runs/<stamp>/ftc")
+    ap.add_argument("--params", help="parameter file for the live nodes (default: the one recorded in the bag)")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="override a value, e.g. --set diagnoser.threshold=0.0015 --set gamma0=0.8")
+    ap.add_argument("--live", choices=("observer", "diagnoser"), default="observer",
+                    help="observer: observer and diagnoser live on the recorded y and u (default); "
+                         "diagnoser: only the diagnoser, on the recorded estimate")
+    ap.add_argument("--rate", type=float, help="play on the wall clock at this factor to realtime nodes "
+                                               "(default: lockstep, as fast as the nodes follow)")
+    ap.add_argument("--out", help="run directory (default runs/<stamp>-replay)")
+    ap.add_argument("--summary-json", help="write the comparison here too")
+    ap.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: the environment's)")
+    ap.add_argument("--quiet", action="store_true", help="no live progress line")
+    args = ap.parse_args(argv)
+    if args.rate is not None and not (args.rate > 0 and math.isfinite(args.rate)):
+        ap.error(f"--rate: must be > 0, got {args.rate}")
+
+    played, recorded_topics = LIVE[args.live]
+    try:
+        reader = BagReader(args.bag)
+        schedule = Playback.from_bag(args.bag, played)
+        base = load_or_exit(args.params, "ftc-replay") if args.params else recorded_parameters(reader)
+        if base is None:
+            raise ParameterError(f"{args.bag} holds no parameter file: give one with --params")
+        changed = apply_settings(base, args.set)
+    except (PlaybackError, TopicNotFoundError, ParameterError, OSError, ValueError) as exc:
+        print(f"ftc-replay: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    live = ["observer", "diagnoser"] if args.live == "observer" else ["diagnoser"]
+    lockstep = args.rate is None
+    dt = changed["diagnoser"]["dt"]
+    last = schedule.times[-1] / 1e9
+    params = changed.with_overrides(lockstep=lockstep, duration=round(last / dt + 1) * dt, loop_nodes=live)
+    out = Path(args.out or Path("runs") / (datetime.now().strftime("%Y%m%d-%H%M%S") + "-replay"))
+    out.mkdir(parents=True, exist_ok=True)
+    params_path = out / "replay_params.yaml"
+    params_path.write_text(parameters_text(params))
+    try:
+        env = sourced_environment()
+    except (FileNotFoundError, OSError) as exc:
+        print(f"ftc-replay: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if args.domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(args.domain_id)
+    env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+
+    common = ["--params-file", str(params_path)]
+    node_args = common + ["-p", "wait_for_recorder:=true"]
+    outputs = recorded_topics + (topics.CLOCK,)
+    recorder_args = common + ["-p", f"topics:=[{','.join(outputs)}]", "-p", f"metadata_file:={params_path}",
+                              "-p", f"graph_mode:={'lockstep' if lockstep else 'realtime'}"]
+    player_args = ["-p", f"bag:={Path(args.bag).resolve()}", "-p", f"topics:=[{','.join(played)}]",
+                   "-p", "wait_for_recorder:=true"]
+    if lockstep:
+        end_topics = [t for t in recorded_topics if t in topics.LOOP_TOPICS]
+        recorder_args += recorder_end_args(end_topics, last)
+        player_args += ["-p", f"follow:={topics.EVALUATION}"]
+    else:   # realtime nodes do not hold their first outputs: give DDS time to match them with the recorder
+        player_args += ["-p", f"rate:={args.rate!r}", "-p", "delay:=2.0"]
+    pace = "lockstep" if lockstep else f"rate {args.rate:g}"
+    print(f"ftc-replay: {args.bag} -> {out}: {len(schedule)} steps, live {' + '.join(live)}, {pace}"
+          + (f", {', '.join(args.set)}" if args.set else ""))
+    if schedule.truncated:
+        print(f"  {reader.path} is unfinished (recorder killed?): replaying its {len(schedule)} complete steps")
+
+    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        outcome = run_processes(label="replay", out=out, env=env, recorder_args=recorder_args,
+                                nodes=[*((role, node_args) for role in live), ("player", player_args)],
+                                duration=last, show_progress=not args.quiet, recorder_ends_itself=lockstep)
+    except Interrupted as exc:
+        print(f"\nftc-replay: {exc}: stopped every node; the bag so far is kept in {out}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if outcome["reason"]:
+        print(f"  {outcome['reason']}", file=sys.stderr if outcome["returncode"] else sys.stdout)
+    try:
+        doc = comparison(Path(args.bag), outcome["bag"])
+    except Exception as exc:                 # an empty or unreadable bag after a failure
+        print(f"ftc-replay: the replay's bag {outcome['bag']} is not readable: {exc}", file=sys.stderr)
+        return outcome["returncode"] or EXIT_BAD_INPUT
+    recorded = recorded_parameters(reader)
+    switched = recorded is not None and recorded["observer"]["ftc_enabled"]
+    doc.update(bag=str(args.bag), replay_bag=str(outcome["bag"]), live=live, mode="lockstep" if lockstep else "realtime",
+               rate=args.rate, settings=list(args.set), wall_s=outcome["wall_s"],
+               recorded_switch_time=doc["recorded_detection_time"] if switched else None)
+    print("\n".join(describe(doc)))
+    print(f"  replayed in {outcome['wall_s']:.1f} s; bag {outcome['bag']}")
+    (out / "summary.json").write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    write_json(args.summary_json, doc)
+    if outcome["returncode"]:
+        print(f"ftc-replay: replay failed: {outcome['reason']}", file=sys.stderr)
+    return outcome["returncode"]
+
+
+if __name__ == "__main__":
+    sys.exit(main())
