@@ -12,7 +12,6 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import threading
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -30,13 +29,8 @@ from ftc_core.params import load_parameter_file
 from ftc_core.runs import parameters_text
 
 rclpy = pytest.importorskip("rclpy")
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
-from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.parameter import Parameter, parameter_value_to_python  # noqa: E402
-from sensor_msgs.msg import JointState  # noqa: E402
-
 from ftc_common.qos import graph_qos  # noqa: E402
+from probe import LEVEL, Probe  # noqa: E402
 
 try:
     NODES = {role: executable(f"ftc_{role}", f"{role}_node")
@@ -47,8 +41,6 @@ except FileNotFoundError as exc:  # pragma: no cover
 
 DOMAINS = (90, 101)
 DT_NS = 1_000_000
-LEVEL = {DiagnosticStatus.OK: "OK", DiagnosticStatus.WARN: "WARN", DiagnosticStatus.ERROR: "ERROR",
-         DiagnosticStatus.STALE: "STALE"}
 EST_NAMES = Estimate.names(3)
 
 
@@ -96,126 +88,6 @@ def kill_pids(pids) -> None:
             os.kill(pid, signal.SIGKILL)
         except ProcessLookupError:
             pass
-
-
-class Probe:
-    """The test's own rclpy node (own context and domain, spun in a thread)."""
-
-    def __init__(self, domain: int, lockstep: bool = True):
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain)
-        self.node = rclpy.create_node("hardening_probe", context=self.context)
-        self.lockstep = lockstep
-        self.dt_ns = DT_NS                       # for the step numbers of vectors()
-        self.loop_qos = graph_qos("loop", lockstep)
-        self.lock = threading.Lock()
-        self.raw: dict[str, list[bytes]] = defaultdict(list)
-        self.diagnostics: dict[str, list[tuple[str, str, dict]]] = defaultdict(list)
-        self.pubs = {}
-        self.subs = []
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.running = True
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self) -> None:
-        while self.running:
-            try:
-                self.executor.spin_once(timeout_sec=0.05)
-            except Exception:  # noqa: BLE001 - shutting down
-                if not self.running:
-                    return
-                raise
-
-    def close(self) -> None:
-        self.running = False
-        self.thread.join(timeout=2.0)
-        self.node.destroy_node()
-        rclpy.shutdown(context=self.context)
-
-    # publishing and recording
-    def publisher(self, topic: str):
-        if topic not in self.pubs:
-            self.pubs[topic] = self.node.create_publisher(JointState, topic, self.loop_qos)
-        return self.pubs[topic]
-
-    def publish(self, topic: str, data: bytes) -> None:
-        self.publisher(topic).publish(data)
-
-    def record(self, topic: str, copies: int = 1) -> None:
-        """Record the raw messages of `topic` (deep queue). `copies` > 1 adds more subscriptions (a
-        lockstep node waits for as many subscribers as the graph has readers of its output)."""
-        qos = graph_qos("loop", self.lockstep)
-        qos.depth = 100_000
-
-        def keep(data: bytes) -> None:
-            with self.lock:
-                self.raw[topic].append(data)
-
-        self.subs.append(self.node.create_subscription(JointState, topic, keep, qos, raw=True))
-        for _ in range(copies - 1):
-            self.subs.append(self.node.create_subscription(JointState, topic, lambda _d: None, qos, raw=True))
-
-    def messages(self, topic: str) -> list[bytes]:
-        with self.lock:
-            return list(self.raw[topic])
-
-    def vectors(self, topic: str) -> list[tuple[int, np.ndarray]]:
-        """(step, values) of each recorded message (position, or effort for the command)."""
-        out = []
-        for data in self.messages(topic):
-            stamp, _, _, position, _, effort = deserialize_joint_state(data)
-            out.append((stamp // self.dt_ns, effort if topic == topics.COMMAND else position))
-        return out
-
-    def watch_diagnostics(self) -> None:
-        def keep(msg: DiagnosticArray) -> None:
-            with self.lock:
-                for s in msg.status:
-                    self.diagnostics[s.name].append((LEVEL[s.level], s.message,
-                                                     {kv.key: kv.value for kv in s.values}))
-
-        self.subs.append(self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, keep,
-                                                       graph_qos("diagnostics", True)))
-
-    def status(self, name: str):
-        with self.lock:
-            return list(self.diagnostics[name])
-
-    def wait(self, predicate, timeout: float, what: str, procs=()):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            value = predicate()
-            if value:
-                return value
-            for p in procs:
-                assert p.poll() is None, f"a node exited (code {p.returncode}) while waiting for {what}"
-            time.sleep(0.02)
-        raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-
-    def matched(self, topic: str, count: int = 1) -> bool:
-        return self.publisher(topic).get_subscription_count() >= count
-
-    # parameters
-    def _call(self, node: str, service: str, srv_type, request, timeout: float = 10.0):
-        client = self.node.create_client(srv_type, f"/{node}/{service}")
-        try:
-            assert client.wait_for_service(timeout_sec=timeout), f"/{node}/{service} not available"
-            future = client.call_async(request)
-            self.wait(future.done, timeout, f"/{node}/{service}")
-            return future.result()
-        finally:
-            self.node.destroy_client(client)
-
-    def set_parameters(self, node: str, **values):
-        request = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
-                                                    for k, v in values.items()])
-        return self._call(node, "set_parameters", SetParameters, request).results
-
-    def get_parameter(self, node: str, name: str):
-        response = self._call(node, "get_parameters", GetParameters, GetParameters.Request(names=[name]))
-        return parameter_value_to_python(response.values[0])
 
 
 @pytest.fixture

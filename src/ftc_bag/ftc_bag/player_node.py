@@ -92,7 +92,8 @@ class Player(Node):
             self.outputs[topic] = self.create_publisher(
                 message_class(pb.types[topic]), topic, self._qos(topic), event_callbacks=events)
         follow = bool(self.p["follow"])
-        self.clock_pub = (self.create_publisher(ClockMsg, graph.CLOCK, graph_qos("clock", follow))
+        # /clock as deep as the loop topics (reliable, 1000), so that a recorder never loses a step of it
+        self.clock_pub = (self.create_publisher(ClockMsg, graph.CLOCK, graph_qos("clock", True))
                           if self.p["clock"] else None)
         self.followed_ns: int | None = None
         self.recorded: int | None = None     # wait_for_recorder: steps the recorder has (None: not yet heard)

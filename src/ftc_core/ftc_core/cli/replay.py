@@ -30,7 +30,7 @@ from ..bag import BagReader, TopicNotFoundError
 from ..params import ParameterError
 from ..playback import Playback, PlaybackError
 from ..processes import sourced_environment
-from ..runs import parameters_text, recorded_parameters
+from ..runs import grid_time, parameters_text, recorded_parameters
 from .common import EXIT_BAD_INPUT, apply_settings, load_or_exit, write_json
 from .launch import Interrupted, _interrupt, recorder_end_args, run_processes
 
@@ -54,11 +54,12 @@ def evaluation(bag: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def detection(t: np.ndarray, values: np.ndarray) -> tuple[float | None, float | None]:
-    """(detection time [s], P_th then): the first step whose decision is 'fault'."""
+    """(detection time [s], P_th then): the first step whose decision is 'fault'. The time is k dt, as
+    in the summaries of ftc-sim and ftc-launch."""
     hits = np.flatnonzero(values[:, FAULT] > 0.5)
     if hits.size == 0:
         return None, None
-    return t[hits[0]] / 1e9, float(values[hits[0], P_TH])
+    return float(grid_time(t, None)[0][hits[0]]), float(values[hits[0], P_TH])
 
 
 def comparison(recorded: Path, replayed: Path) -> dict:
