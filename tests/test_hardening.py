@@ -878,6 +878,9 @@ def test_realtime_stamp_from_the_future_is_rejected_and_the_loop_goes_on(tmp_pat
     # (the plant then applied safe_command for good, the observer and controller stopped)
     g = realtime_graph(tmp_path, "future")
     try:
+        for topic, readers in LOOP_READERS.items():      # a sample written while matching can be lost
+            g.probe.publisher(topic)
+            g.probe.wait(lambda: g.probe.matched(topic, len(readers)), 10, f"the probe's {topic} matched")
         wait_running(g, "controller", steps=400)
         k = g.probe.vectors(topics.COMMAND)[-1][0]
         stamp = (k + 10 ** 6) * 5_000_000

@@ -131,3 +131,21 @@ def test_ftc_calibrate_threshold_is_the_sup(tmp_path):
     assert len(cal["sup_per_run"]) == 3
     assert cal["threshold"] == max(cal["sup_per_run"])
     assert f"threshold: {cal['threshold']:.6g}" in proc.stdout
+
+
+def test_practical_loop_tolerates_about_5_ms_of_command_latency(practical):
+    """How late a command may be applied (a realtime loop's latency) before the practical preset's loop
+    degrades: README, realtime mode. Fault-free, 6 s."""
+    def run(dt, delay):
+        params = practical.with_overrides(dt=dt)
+        scenario = Scenario.nominal(params["plant_sim"], 1, fault=False)
+        return simulate(params, duration=6.0, scenario=scenario, command_delay=delay)
+
+    for delay in (0, 5):                                    # at dt = 1 ms: 5 ms late is still fine
+        result = run(0.001, delay)
+        after = result.series["t"] >= 3.0
+        assert not result.diverged and np.abs(result.series["u"][after]).max() < 10.0, delay
+        assert np.isnan(result.detection_time[0]), delay                     # no alarm
+    late = run(0.001, 12)                                   # 12 ms: the loop is lost, and the guard says so
+    assert late.diverged and "command u = " in late.divergence
+    assert not run(0.005, 1).diverged and run(0.005, 2).diverged   # dt = 5 ms: one step of latency, not two

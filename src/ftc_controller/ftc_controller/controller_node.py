@@ -3,7 +3,8 @@
 For each step k it needs the estimate at t_k and the decision at t_k (the diagnoser's evaluation),
 matched by stamp in lockstep; it publishes u_k and then advances its first-order filters (16).
 Realtime: acts on each estimate with the latest decision; without a fresh estimate for
-`input_timeout` it publishes `safe_command` and reports STALE.
+`input_timeout` it publishes `safe_command` and reports STALE; when estimates come back, its filters
+restart from the current virtual controls (their held states are stale).
 """
 
 from __future__ import annotations
@@ -82,7 +83,9 @@ class ControllerNode(LoopNode):
         self.last_estimate_wall = time.monotonic()
         if self.level == STALE:
             self.level, self.message = OK, f"law {LAWS[self.faulty]}"
-            self.get_logger().info(f"estimate stream back at t = {k * self.dt:.3f} s")
+            self.controller.restart_filters()
+            self.get_logger().info(f"estimate stream back at t = {k * self.dt:.3f} s: filters (16) restart "
+                                   f"from the current virtual controls")
             self.publish_diagnostics()
         self.step(k, estimate, self.latest_fault)
 

@@ -9,6 +9,7 @@ run exactly these calls, so a lockstep graph reproduces this loop to round-off.
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -125,8 +126,11 @@ def _finite_or_none(v) -> float | None:
 
 def simulate(params: ParameterSet, *, duration: float | None = None, scenario: Scenario | None = None,
              batch: int = 1, ftc: bool | None = None, record: bool = True, threshold=None, raw_threshold=None,
-             progress=None) -> SimResult:
+             command_delay: int = 0, progress=None) -> SimResult:
     """Run the loop for duration/dt steps. `scenario` sets the per-run draws (default: nominal, B = batch).
+
+    `command_delay` d: the plant and the observer get u_{k-d} (0 for k < d) instead of u_k, as a loop
+    with d steps of latency would (realtime mode on a slow machine); the recorded u is the controller's.
 
     Divergence (any state non-finite or beyond state_bound, or |u| beyond command_bound) stops the run
     at that step and is reported in the result, never as NaN figures.
@@ -161,6 +165,9 @@ def simulate(params: ParameterSet, *, duration: float | None = None, scenario: S
     result = SimResult(dt, 0, scenario.fault_time.copy(), diagnoser.detector.detection_time,
                        diagnoser.raw_detector.detection_time, diagnoser.detector.threshold,
                        diagnoser.raw_detector.threshold, arm_time, sup_P, sup_P_raw, series=series)
+    if command_delay < 0:
+        raise ValueError(f"command_delay: {command_delay} must be >= 0")
+    pending = deque(np.zeros(B) for _ in range(command_delay))     # commands not yet applied
     start = time.perf_counter()
     for k in range(steps):
         t = k * dt
@@ -184,8 +191,12 @@ def simulate(params: ParameterSet, *, duration: float | None = None, scenario: S
         if message:
             result.diverged, result.diverged_at, result.divergence = True, t, message
             break
-        plant.step(t, u)
-        observer.step(t, y, u, faulty)
+        applied = u
+        if command_delay:
+            pending.append(u)
+            applied = pending.popleft()
+        plant.step(t, applied)
+        observer.step(t, y, applied, faulty)
         controller.advance()
         result.steps = k + 1
         if progress is not None and k % 1000 == 0:

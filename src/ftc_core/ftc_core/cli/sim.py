@@ -50,9 +50,13 @@ def main(argv=None) -> int:
     ap.add_argument("--no-ftc", action="store_true", help="keep laws (10)/(30) after detection")
     ap.add_argument("--seed", type=int, help="randomise noise and disturbance phases/amplitudes and x(0)")
     ap.add_argument("--threshold", type=float, help="override the diagnoser's P_th")
+    ap.add_argument("--command-delay", type=int, default=0, metavar="STEPS",
+                    help="apply each command STEPS steps late (the loop latency a realtime run may have)")
     ap.add_argument("--summary-json", help="write the run's summary as JSON here")
     ap.add_argument("--quiet", action="store_true", help="no design report")
     args = ap.parse_args(argv)
+    if args.command_delay < 0:
+        ap.error(f"--command-delay: must be >= 0, got {args.command_delay}")
 
     overrides = {}
     if args.dt is not None:
@@ -75,10 +79,12 @@ def main(argv=None) -> int:
     dt = params["observer"]["dt"]
     print(f"ftc-sim: {args.params}, {duration:g} s at dt = {dt:g} s"
           f"{', no fault' if not fault else ''}{', FTC off' if args.no_ftc else ''}"
-          f"{f', seed {args.seed}' if args.seed is not None else ''}", flush=True)
-    result = simulate(params, duration=duration, scenario=scenario, ftc=False if args.no_ftc else None)
+          f"{f', seed {args.seed}' if args.seed is not None else ''}"
+          f"{f', commands {args.command_delay} steps late' if args.command_delay else ''}", flush=True)
+    result = simulate(params, duration=duration, scenario=scenario, ftc=False if args.no_ftc else None,
+                      command_delay=args.command_delay)
     summary = result.summary()
-    summary.update(params=args.params, seed=args.seed, ftc=not args.no_ftc)
+    summary.update(params=args.params, seed=args.seed, ftc=not args.no_ftc, command_delay=args.command_delay)
     rate = result.steps / result.wall_s if result.wall_s > 0 else 0.0
     print(f"  {result.steps} steps in {result.wall_s:.2f} s ({rate:,.0f} steps/s)")
     if result.diverged:
