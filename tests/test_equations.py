@@ -167,6 +167,22 @@ def test_controller_initialises_filters_from_virtual_controls(practical):
     np.testing.assert_array_equal(ctrl.filter_state, before)
 
 
+def test_controller_filters_restart_from_the_current_virtual_controls(practical):
+    # after a gap in the estimates (realtime STALE): the next command is that of a fresh controller
+    est = lambda x0: Estimate(np.array([x0]), np.array([[x0, 0.1, -0.3, 0.4]]), np.zeros((1, 4)),  # noqa: E731
+                              np.zeros((1, 3)), np.zeros(1), np.zeros((1, 4)))
+    ctrl = BacksteppingController(practical["controller"])
+    for x0 in (0.2, 0.3, 0.5):
+        ctrl.command(est(x0), [False])
+        ctrl.advance()
+    held = ctrl.command(est(1.5), [False])
+    ctrl.restart_filters()
+    restarted = ctrl.command(est(1.5), [False])
+    fresh = BacksteppingController(practical["controller"]).command(est(1.5), [False])
+    np.testing.assert_array_equal(restarted, fresh)
+    assert held[0] != restarted[0]
+
+
 def test_observer_converges_on_noise_free_exact_model(practical):
     """Chain of integrators (f = 0), no noise or disturbance, network learning off: the model is exact,
     so the estimation error must decay from its initial value."""
