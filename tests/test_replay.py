@@ -248,3 +248,27 @@ def test_player_gives_up_when_the_followed_topic_stalls(recording, tmp_path):
     text = log.read_text()
     assert "playing anyway" in text and "stalled at nothing" in text
     assert "played 16 steps" in text       # the lead, and not one step more
+
+
+def test_player_warns_when_a_subscriber_cannot_match_the_recorded_qos(tmp_path, practical):
+    """A realtime recording (volatile) played to a lockstep node (transient_local): DDS matches nothing,
+    and the player says why instead of playing into the void in silence."""
+    params = practical.with_overrides(duration=0.05, lockstep=False)
+    run = RunData.from_sim(simulate(params), params=params)
+    bag = write_run_bag(tmp_path / "realtime.mcap", run, lockstep=False)
+    assert BagReader(bag).topics[topics.MEASUREMENT][1][0].durability == "volatile"
+    lockstep_file = tmp_path / "lockstep.yaml"
+    lockstep_file.write_text(parameters_text(practical.with_overrides(loop_nodes=["diagnoser"])))
+    env = ros_env(domain_id(*DOMAINS))
+    diagnoser = start([executable("ftc_diagnoser", "diagnoser_node"), "--ros-args", "--params-file", lockstep_file],
+                      env, log=tmp_path / "diagnoser.log")
+    log = tmp_path / "player.log"
+    player = start([executable("ftc_bag", "player_node"), "--ros-args", "-p", f"bag:={bag}",
+                    "-p", f"topics:=[{topics.MEASUREMENT}]", "-p", "wait_timeout:=3.0", "-p", "rate:=10.0"], env, log=log)
+    try:
+        assert player.wait(timeout=60) == 0
+    finally:
+        stop(player, diagnoser)
+    text = log.read_text()
+    assert f"{topics.MEASUREMENT}: a subscriber's QoS is incompatible" in text and "DURABILITY" in text, text
+    assert "playing anyway" in text
