@@ -284,3 +284,35 @@ def test_bad_parameters_exit_2(graph, tmp_path, params, key):
     lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("recorder:")]  # not DDS noise
     assert len(lines) == 1 and lines[0].startswith(f"recorder: bad parameter {key}:"), proc.stderr
     assert not (tmp_path / "bag").exists()
+
+
+def test_progress_is_announced_once_every_end_topic_has_a_publisher(tmp_path, monkeypatch):
+    """A realtime plant starts on the recorder's first /ftc/recorder/progress message, so that message
+    must mean "connected to every loop topic"; it is repeated while nothing changes."""
+    pytest.importorskip("rclpy")
+    from std_msgs.msg import UInt64
+
+    from ftc_common.qos import graph_qos
+    from probe import Probe
+    domain = domain_id(60, 89)
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")    # read by rclpy.init of the probe
+    monkeypatch.delenv("ROS_LOCALHOST_ONLY", raising=False)
+    recorder = start([executable("ftc_bag", "recorder_node"), "--ros-args", "-p", f"output:={tmp_path / 'bag'}",
+                      "-p", "graph_mode:=realtime", "-p", "end_time:=10.0",
+                      "-p", f"end_topics:=[{topics.MEASUREMENT},{topics.COMMAND}]"],
+                     ros_env(domain), log=tmp_path / "recorder.log")
+    probe = Probe(domain, lockstep=False)
+    heard: list[int] = []
+    try:
+        probe.node.create_subscription(UInt64, topics.RECORDER_PROGRESS, lambda m: heard.append(m.data),
+                                       graph_qos("clock", True))
+        probe.publisher(topics.MEASUREMENT)                 # one of the two end topics has a publisher
+        probe.wait(lambda: probe.node.count_subscribers(topics.MEASUREMENT) > 0, 20, "the recorder")
+        time.sleep(1.5)
+        assert heard == []
+        probe.publisher(topics.COMMAND)                     # now both
+        probe.wait(lambda: len(heard) >= 3, 10, "three progress messages")
+        assert set(heard) == {0}
+    finally:
+        probe.close()
+        stop(recorder)

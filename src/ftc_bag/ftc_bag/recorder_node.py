@@ -53,6 +53,7 @@ except ImportError:  # pragma: no cover
 NODE_NAME = "recorder"
 PROGRESS_PERIOD = 2.0      # s wall
 ANNOUNCE_PERIOD = 0.01     # s wall: how often the recorded step count goes to /ftc/recorder/progress
+REANNOUNCE_PERIOD = 0.5    # s wall: ... and how often when it has not changed
 DIAGNOSTICS_PERIOD = 1.0   # s wall
 FLUSH_PERIOD = 0.5         # s wall
 MIN_DEPTH = 1000           # subscription queue: deep, so that bursts are never dropped
@@ -128,6 +129,7 @@ class Recorder(Node):
         # back-pressure for a lockstep plant: messages recorded on each end topic (one per step)
         self._counts = {topic: 0 for topic in p["end_topics"]}
         self._announced = -1
+        self._announced_at = 0.0
         self.done = False           # the end criterion was met
         self._now = 0               # sim time [ns]: the last /clock, else the newest stamp seen
         self._clock_seen = False    # once /clock is recorded, only it sets _now (one forged stamp cannot)
@@ -291,12 +293,19 @@ class Recorder(Node):
     # -- timers
 
     def _announce(self) -> None:
-        """Publish how many steps every end topic has recorded (a lockstep plant stays close to it)."""
+        """Publish how many steps every end topic has recorded (a lockstep plant stays close to it).
+        Nothing until each end topic has a matched publisher: the first message also says that the
+        recorder is connected to the whole loop (a realtime plant starts only then)."""
         if not self._counts:
             return
+        if self._announced < 0 and not all(t in self._subs and self._subs[t].get_publisher_count() > 0
+                                           for t in self._counts):
+            return
         recorded = min(self._counts.values())
-        if recorded > self._announced:
-            self._announced = recorded
+        now = time.monotonic()
+        # unchanged counts again every REANNOUNCE_PERIOD: a plant that missed the first one still starts
+        if recorded > self._announced or now - self._announced_at > REANNOUNCE_PERIOD:
+            self._announced, self._announced_at = recorded, now
             self._progress_pub.publish(UInt64(data=recorded))
 
     def _flush(self) -> None:

@@ -42,8 +42,9 @@ class PlantSimNode(LoopNode):
         self.subscribe_vector(topics.COMMAND, topics.COMMAND_NAMES, self.on_command, "effort")
         self.latest_command = None           # realtime: (u, wall time of arrival)
         self.recorded = 0                    # lockstep: steps the recorder has on every loop topic
+        self.recorder_ready = False          # its first progress message: it reads every loop topic
         self.held_command = None             # a command waiting for the recorder to catch up
-        if self.lockstep and self.p["wait_for_recorder"]:
+        if self.p["wait_for_recorder"]:
             self.create_subscription(UInt64, topics.RECORDER_PROGRESS, self.on_recorder_progress,
                                      graph_qos("clock", True))
         self.late_steps = 0
@@ -65,6 +66,8 @@ class PlantSimNode(LoopNode):
                    if pub.get_subscription_count() < self.expected_readers(name)]
         if "controller" in self.p["loop_nodes"] and self.count_publishers(topics.COMMAND) == 0:
             waiting.append(topics.COMMAND)
+        if not self.lockstep and self.p["wait_for_recorder"] and not self.recorder_ready:
+            waiting.append("the recorder (matched with every loop topic)")   # realtime outputs are volatile
         now = time.monotonic()
         if waiting:
             if now - self.waiting_logged > 5.0:
@@ -135,7 +138,7 @@ class PlantSimNode(LoopNode):
             self.latest_command = (u, time.monotonic(), k)
 
     def on_recorder_progress(self, msg: UInt64) -> None:
-        self.recorded = msg.data
+        self.recorded, self.recorder_ready = msg.data, True
         if self.held_command is not None and self.k - self.recorded <= RECORDER_LAG:
             u, self.held_command = self.held_command, None
             self.advance(u)
