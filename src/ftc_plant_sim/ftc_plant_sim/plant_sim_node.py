@@ -90,14 +90,10 @@ class PlantSimNode(LoopNode):
         return self.k                        # the plant is the clock
 
     def publish_step(self) -> None:
-        """Publish the measurement, /clock, (on change) the fault ground truth and the true state at t_k.
-
-        The measurement first: the loop waits for it. /clock before the unstamped fault flag, which a
-        recorder stamps with the last /clock."""
+        """Publish /clock, the true state, the measurement and (on change) the fault ground truth at t_k."""
         if self.k == 0:
             self.loop_started = time.monotonic()
         t = self.k * self.dt
-        self.publish_vector(self.measurement_pub, self.k, topics.MEASUREMENT_NAMES, self.plant.measure(t))
         self.clock_pub.publish(serialize_clock(self.k * self.dt_ns))
         active = bool(self.plant.fault_active(t)[0])
         if active != self.fault_published:
@@ -106,6 +102,7 @@ class PlantSimNode(LoopNode):
             if active:
                 self.get_logger().info(f"fault injected at t = {t:.6f} s")
         self.publish_vector(self.state_pub, self.k, self.names, self.plant.x[0])
+        self.publish_vector(self.measurement_pub, self.k, topics.MEASUREMENT_NAMES, self.plant.measure(t))
 
     def advance(self, u: float) -> None:
         """Apply u_k over [t_k, t_{k+1}]; stop on divergence or at the end of the scenario."""
