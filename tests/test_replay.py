@@ -142,8 +142,9 @@ def test_replay_with_another_threshold_detects_where_the_recorded_P_crosses_it(r
 
 
 def test_threshold_set_during_playback_takes_effect_at_the_next_step(recording, tmp_path, monkeypatch):
-    """Player (at the recorded speed) -> a lockstep diagnoser -> recorder, and `ros2 param set`'s
-    service call from a probe node while it plays."""
+    """Player (following the diagnoser) -> a lockstep diagnoser -> recorder, and `ros2 param set`'s
+    service call from a probe node while it plays. (Paced by `rate` instead, a lockstep node that falls
+    64 steps behind refuses the steps further ahead: rate is for realtime nodes.)"""
     pytest.importorskip("rclpy")
     from probe import Probe
     bag, doc, params = recording
@@ -156,13 +157,14 @@ def test_threshold_set_during_playback_takes_effect_at_the_next_step(recording, 
     params_file.write_text(parameters_text(live))
     out = tmp_path / "bag"
     recorder = start([executable("ftc_bag", "recorder_node"), "--ros-args", "--params-file", params_file,
-                      "-p", f"output:={out}", "-p", "graph_mode:=lockstep",
+                      "-p", f"output:={out}", "-p", "graph_mode:=lockstep", "-p", "end_time:=3.499",
+                      "-p", f"end_topics:=[{topics.EVALUATION}]",        # it reports progress on those
                       "-p", f"topics:=[{topics.EVALUATION},{topics.CLOCK}]"], env, log=tmp_path / "recorder.log")
     diagnoser = start([executable("ftc_diagnoser", "diagnoser_node"), "--ros-args", "--params-file", params_file,
                        "-p", "wait_for_recorder:=true"], env, log=tmp_path / "diagnoser.log")
     player = start([executable("ftc_bag", "player_node"), "--ros-args", "-p", f"bag:={bag}",
-                    "-p", f"topics:=[{topics.ESTIMATE},{topics.MEASUREMENT}]", "-p", "wait_for_recorder:=true"],
-                   env, log=tmp_path / "player.log")
+                    "-p", f"topics:=[{topics.ESTIMATE},{topics.MEASUREMENT}]", "-p", "wait_for_recorder:=true",
+                    "-p", f"follow:={topics.EVALUATION}"], env, log=tmp_path / "player.log")
     probe = Probe(domain)
     try:
         probe.record(topics.EVALUATION)
@@ -172,6 +174,7 @@ def test_threshold_set_during_playback_takes_effect_at_the_next_step(recording, 
         (result,) = probe.set_parameters("diagnoser", threshold=0.004)
         assert result.successful, result.reason
         assert player.wait(timeout=60) == 0
+        assert recorder.wait(timeout=30) == 0                  # it saw the last step and finalized
     finally:
         probe.close()
         stop(player, diagnoser, recorder)

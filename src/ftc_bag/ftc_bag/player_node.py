@@ -66,7 +66,8 @@ _PARAMS: dict[str, tuple[Any, int, str]] = {
     "lead": (16, INTEGER, f"steps the player may run ahead of `follow` (1..{LOOKAHEAD - 1}: a lockstep node "
                           f"refuses inputs {LOOKAHEAD} steps ahead)"),
     "wait_for_recorder": (False, BOOL, f"start once a recorder ({graph.RECORDER_PROGRESS}) reads /clock too; follow: "
-                                       f"stay at most {RECORDER_LAG} steps ahead of what it has recorded"),
+                                       f"stay at most {RECORDER_LAG} steps ahead of what it has recorded on its "
+                                       f"end_topics (a recorder without end_topics reports nothing)"),
     "clock": (True, BOOL, "publish /clock at each recorded step"),
     "delay": (0.5, DOUBLE, "wall seconds between the subscribers being matched and the first step"),
     "wait_timeout": (30.0, DOUBLE, "wall seconds to wait for subscribers before playing anyway, and for "
