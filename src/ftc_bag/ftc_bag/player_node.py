@@ -24,7 +24,6 @@ Stdout: ``player: t=<sim s> steps=<i>/<n>`` every ~2 s of wall time and ``player
 
 from __future__ import annotations
 
-import signal
 import sys
 import threading
 import time
@@ -36,7 +35,6 @@ from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import UInt64
 
@@ -47,7 +45,7 @@ from ftc_core.bag import QosProfile as BagQos, serialize_clock
 from ftc_core.playback import DEFAULT_TOPICS, Playback, PlaybackError
 
 from .tools import (BOOL, DOUBLE, INTEGER, STRING, STRINGS, ParameterProblem, check_topic_names,
-                    declare_tool_parameters, executor, header_stamp_ns, message_class)
+                    declare_tool_parameters, executor, header_stamp_ns, init_with_signals, message_class)
 
 NODE_NAME = "player"
 EXIT_BAD_INPUT = 2
@@ -276,14 +274,7 @@ class Player(Node):
 
 def main(args: list[str] | None = None) -> int:
     argv = sys.argv if args is None else args
-    stop: list[int] = []
-
-    def on_signal(signum, _frame):
-        stop.append(signum)
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    stop = init_with_signals(argv)
     node = None
     try:
         try:

@@ -34,7 +34,6 @@ from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import UInt64
 
 from ftc_common.qos import from_rclpy, graph_qos
@@ -43,7 +42,7 @@ from ftc_core.bag import BagWriter
 from ftc_core.msgdefs import MsgDefinitionError
 
 from .tools import (DOUBLE, STRING, STRINGS, ParameterProblem, check_topic_names, declare_tool_parameters, executor,
-                    header_stamp_ns, message_class)
+                    header_stamp_ns, init_with_signals, message_class)
 
 try:
     from ftc_core import __version__ as FTC_CORE_VERSION
@@ -358,14 +357,7 @@ class Recorder(Node):
 
 def main(args: list[str] | None = None) -> int:
     argv = sys.argv if args is None else args
-    stop: list[int] = []
-
-    def on_signal(signum, _frame):   # no I/O here: the main loop closes the bag
-        stop.append(signum)
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    stop = init_with_signals(argv)
     node = None
     try:
         try:

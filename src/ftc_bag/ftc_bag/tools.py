@@ -6,14 +6,18 @@ from __future__ import annotations
 
 import importlib
 import os
+import signal
 import struct
 from typing import Any
+
+import rclpy
 
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                               ParameterUninitializedException)
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
 
 STRING = ParameterType.PARAMETER_STRING
 STRINGS = ParameterType.PARAMETER_STRING_ARRAY
@@ -110,3 +114,17 @@ def executor():
     except ImportError:  # pragma: no cover - older rclpy
         return SingleThreadedExecutor()
     return EventsExecutor()
+
+
+def init_with_signals(argv: list[str]) -> list[int]:
+    """rclpy.init without rclpy's signal handlers: SIGINT/SIGTERM are appended to the returned list
+    (no I/O in the handler), and the tool's main loop ends on them and closes cleanly."""
+    stop: list[int] = []
+
+    def on_signal(signum, _frame):
+        stop.append(signum)
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    return stop

@@ -56,6 +56,16 @@ def sourced_environment(base: dict[str, str] | None = None) -> dict[str, str]:
     return dict(item.split("=", 1) for item in out.decode().split("\0") if "=" in item)
 
 
+def graph_environment(domain_id: int | None = None) -> dict[str, str]:
+    """The children's environment: the workspace sourced, `domain_id` (if given) as ROS_DOMAIN_ID, and
+    Fast DDS unless an RMW is chosen. Raises FileNotFoundError when the packages are not built."""
+    env = sourced_environment()
+    if domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(domain_id)
+    env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    return env
+
+
 def node_command(role: str, ros_args: list[str], env: dict[str, str]) -> list[str]:
     """The command line that starts one of the graph's nodes (`ros2 run` when the CLI is installed)."""
     package, executable = NODE_EXECUTABLES[role]

@@ -20,7 +20,7 @@ from datetime import datetime
 from pathlib import Path
 
 from .. import topics
-from ..processes import Child, last_lines, node_command, sourced_environment, start, stop_all
+from ..processes import Child, graph_environment, last_lines, node_command, start, stop_all
 from ..runs import RunData, load_run, parameters_text, summary
 from .common import EXIT_BAD_INPUT, EXIT_DIVERGED, load_or_exit, write_json
 from .sim import describe
@@ -197,13 +197,10 @@ def main(argv=None) -> int:
     out = Path(args.out or Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S"))
     out.mkdir(parents=True, exist_ok=True)
     try:
-        env = sourced_environment()
+        env = graph_environment(args.domain_id)
     except (FileNotFoundError, OSError) as exc:
         print(f"ftc-launch: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    if args.domain_id is not None:
-        env["ROS_DOMAIN_ID"] = str(args.domain_id)
-    env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
 
     plan = [("ftc", not args.no_ftc)] + ([("no_ftc", False)] if args.compare_no_ftc and not args.no_ftc else [])
     signal.signal(signal.SIGINT, _interrupt)

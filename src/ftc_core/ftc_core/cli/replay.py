@@ -29,7 +29,7 @@ from .. import topics
 from ..bag import BagReader, TopicNotFoundError
 from ..params import ParameterError
 from ..playback import Playback, PlaybackError
-from ..processes import sourced_environment
+from ..processes import graph_environment
 from ..runs import grid_time, parameters_text, recorded_parameters
 from .common import EXIT_BAD_INPUT, apply_settings, load_or_exit, write_json
 from .launch import Interrupted, _interrupt, recorder_end_args, run_processes
@@ -134,13 +134,10 @@ def main(argv=None) -> int:
     params_path = out / "replay_params.yaml"
     params_path.write_text(parameters_text(params))
     try:
-        env = sourced_environment()
+        env = graph_environment(args.domain_id)
     except (FileNotFoundError, OSError) as exc:
         print(f"ftc-replay: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    if args.domain_id is not None:
-        env["ROS_DOMAIN_ID"] = str(args.domain_id)
-    env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
 
     common = ["--params-file", str(params_path)]
     node_args = common + ["-p", "wait_for_recorder:=true"]
