@@ -316,3 +316,34 @@ def test_progress_is_announced_once_every_end_topic_has_a_publisher(tmp_path, mo
     finally:
         probe.close()
         stop(recorder)
+
+
+def test_graph_mode_a_forged_stamp_before_clock_does_not_move_unstamped_messages(tmp_path, monkeypatch):
+    """In graph mode /clock always comes: before it, an unstamped message is logged at 0, whatever
+    stamp a (forged) stamped message carried."""
+    pytest.importorskip("rclpy")
+    from std_msgs.msg import Bool
+
+    from ftc_common.qos import graph_qos
+    from probe import Probe
+    domain = domain_id(60, 89)
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")    # read by rclpy.init of the probe
+    monkeypatch.delenv("ROS_LOCALHOST_ONLY", raising=False)
+    out = tmp_path / "bag"
+    recorder = start([executable("ftc_bag", "recorder_node"), "--ros-args", "-p", f"output:={out}",
+                      "-p", "graph_mode:=lockstep"], ros_env(domain), log=tmp_path / "recorder.log")
+    probe = Probe(domain)
+    try:
+        flag = probe.node.create_publisher(Bool, topics.FAULT_DETECTED, graph_qos("latched", True))
+        probe.wait(lambda: probe.matched(topics.MEASUREMENT) and flag.get_subscription_count() > 0, 20,
+                   "the recorder")
+        probe.publish(topics.MEASUREMENT, bag.serialize_joint_state(10 ** 15, ["y"], [0.25]))
+        time.sleep(0.3)
+        flag.publish(Bool(data=True))
+        time.sleep(0.5)
+    finally:
+        probe.close()
+        stop(recorder)
+    reader = BagReader(out)
+    assert [t for _, t, _ in reader.messages([topics.MEASUREMENT])] == [10 ** 15]    # its own stamp
+    assert [t for _, t, _ in reader.messages([topics.FAULT_DETECTED])] == [0]

@@ -4,7 +4,8 @@ Discovers topics on a wall-clock timer, subscribes to each with a raw (serialize
 whose QoS is adapted to its publishers the way rosbag2 does it, and writes the CDR bytes as they
 come through :class:`ftc_core.bag.BagWriter` (rosbag2-compatible MCAP). ``log_time`` and
 ``publish_time`` are the header stamp read straight from the CDR bytes (or the /clock value);
-messages without a stamp get the last /clock value (before any /clock: the newest stamp seen). Nothing is deserialized.
+messages without a stamp get the last /clock value (before any /clock: the newest stamp seen, or 0 with
+``graph_mode``, where /clock always comes). Nothing is deserialized.
 
 Metadata: the ``ftc_ros`` record (written first) holds the parameter file text (``parameters``),
 its path, the mode, versions and the command line; a last ``ftc_ros_recorder`` record says what
@@ -132,6 +133,8 @@ class Recorder(Node):
         self.done = False           # the end criterion was met
         self._now = 0               # sim time [ns]: the last /clock, else the newest stamp seen
         self._clock_seen = False    # once /clock is recorded, only it sets _now (one forged stamp cannot)
+        # an ftc_ros graph always has /clock: there, only /clock sets _now, even before its first message
+        self._stamps_set_time = not p["graph_mode"]
         self._subs: dict[str, Any] = {}
         self._skipped: set[str] = set()
         self._lost: dict[str, int] = {}   # samples DDS reports lost, per topic
@@ -275,7 +278,7 @@ class Recorder(Node):
                 t = stamp
                 if is_clock:
                     self._now, self._clock_seen = t, True
-                elif t > self._now and not self._clock_seen:
+                elif t > self._now and not self._clock_seen and self._stamps_set_time:
                     self._now = t
             else:
                 t = self._now
