@@ -162,14 +162,17 @@ def test_threshold_set_during_playback_takes_effect_at_the_next_step(recording, 
                       "-p", f"topics:=[{topics.EVALUATION},{topics.CLOCK}]"], env, log=tmp_path / "recorder.log")
     diagnoser = start([executable("ftc_diagnoser", "diagnoser_node"), "--ros-args", "--params-file", params_file,
                        "-p", "wait_for_recorder:=true"], env, log=tmp_path / "diagnoser.log")
-    player = start([executable("ftc_bag", "player_node"), "--ros-args", "-p", f"bag:={bag}",
-                    "-p", f"topics:=[{topics.ESTIMATE},{topics.MEASUREMENT}]", "-p", "wait_for_recorder:=true",
-                    "-p", f"follow:={topics.EVALUATION}"], env, log=tmp_path / "player.log")
     probe = Probe(domain)
+    player = None
     try:
-        probe.record(topics.EVALUATION)
+        probe.record(topics.EVALUATION)          # matched with the diagnoser before the playback starts
+        probe.wait(lambda: probe.subs[-1].get_publisher_count() > 0, 30, "the diagnoser's evaluation")
+        player = start([executable("ftc_bag", "player_node"), "--ros-args", "-p", f"bag:={bag}",
+                        "-p", f"topics:=[{topics.ESTIMATE},{topics.MEASUREMENT}]", "-p", "wait_for_recorder:=true",
+                        "-p", f"follow:={topics.EVALUATION}"], env, log=tmp_path / "player.log")
         steps = lambda: len(probe.messages(topics.EVALUATION))   # noqa: E731
-        probe.wait(lambda: steps() >= 500, 60, "half a second of playback", procs=(diagnoser, player))
+        # well before arming (step 1900), so that the change shows in the decision
+        probe.wait(lambda: steps() >= 200, 60, "0.2 s of playback", procs=(diagnoser, player))
         before = steps()                     # evaluated before the call: with the old threshold
         (result,) = probe.set_parameters("diagnoser", threshold=0.004)
         assert result.successful, result.reason
@@ -177,7 +180,7 @@ def test_threshold_set_during_playback_takes_effect_at_the_next_step(recording, 
         assert recorder.wait(timeout=30) == 0                  # it saw the last step and finalized
     finally:
         probe.close()
-        stop(player, diagnoser, recorder)
+        stop(*(p for p in (player, diagnoser, recorder) if p is not None))
     t, rec = joint_states(bag, topics.EVALUATION)
     t_new, new = joint_states(out, topics.EVALUATION)
     assert (t_new == t).all() and (new[:, P] == rec[:, P]).all()
