@@ -49,6 +49,12 @@ def _interrupt(signum, _frame):
     raise Interrupted(name)
 
 
+def catch_interrupts() -> None:
+    """From now on, the first SIGINT or SIGTERM raises Interrupted (the children are then stopped)."""
+    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, _interrupt)
+
+
 def _start_child(children: list[Child], *args, **kwargs) -> Child:
     """start() with a signal held back until the child is in `children` (so stop_all sees it)."""
     _signals["deferred"] = True
@@ -203,8 +209,7 @@ def main(argv=None) -> int:
         return EXIT_BAD_INPUT
 
     plan = [("ftc", not args.no_ftc)] + ([("no_ftc", False)] if args.compare_no_ftc and not args.no_ftc else [])
-    signal.signal(signal.SIGINT, _interrupt)
-    signal.signal(signal.SIGTERM, _interrupt)
+    catch_interrupts()
     print(f"ftc-launch: {args.params}, {args.mode}, {duration:g} s -> {out}")
     results, runs = {}, {}
     try:

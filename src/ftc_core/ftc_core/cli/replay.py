@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import signal
 import sys
 from datetime import datetime
 from pathlib import Path
@@ -32,9 +31,8 @@ from ..playback import Playback, PlaybackError
 from ..processes import graph_environment
 from ..runs import grid_time, parameters_text, recorded_parameters
 from .common import EXIT_BAD_INPUT, apply_settings, load_or_exit, write_json
-from .launch import Interrupted, _interrupt, recorder_end_args, run_processes
+from .launch import EXIT_INTERRUPTED, Interrupted, catch_interrupts, recorder_end_args, run_processes
 
-EXIT_INTERRUPTED = 130
 LIVE = {   # the live nodes -> (the topics the player plays, the topics recorded from them)
     "observer": ((topics.MEASUREMENT, topics.COMMAND),
                  (topics.ESTIMATE, topics.EVALUATION, topics.OBSERVER_MODE, topics.FAULT_DETECTED)),
@@ -158,8 +156,7 @@ def main(argv=None) -> int:
     if schedule.truncated:
         print(f"  {reader.path} is unfinished (recorder killed?): replaying its {len(schedule)} complete steps")
 
-    signal.signal(signal.SIGINT, _interrupt)
-    signal.signal(signal.SIGTERM, _interrupt)
+    catch_interrupts()
     try:
         outcome = run_processes(label="replay", out=out, env=env, recorder_args=recorder_args,
                                 nodes=[*((role, node_args) for role in live), ("player", player_args)],
