@@ -193,8 +193,9 @@ def test_realtime_mode_runs_without_stale_steps(tmp_path):
     from ftc_core.runs import parameters_text
     _, params = short_params(tmp_path, duration=3.0)
     path = tmp_path / "rt.yaml"
-    # a command older than 0.1 s (20 steps) is stale: Python processes on a busy 2-core machine can pause 50 ms
-    params = params.with_overrides(dt=0.005).with_overrides(node="plant_sim", command_timeout=0.1)
+    # a command older than 0.2 s (40 steps) is stale, as in the hardening tests: with 0.1 s, two of the
+    # nodes were once seen to pause together for 0.15 s here while the plant ticked on (5 stale steps)
+    params = params.with_overrides(dt=0.005).with_overrides(node="plant_sim", command_timeout=0.2)
     path.write_text(parameters_text(params))
     proc, out, doc = launch(tmp_path, path, "--mode", "realtime", name="rt")
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -206,6 +207,7 @@ def test_realtime_mode_runs_without_stale_steps(tmp_path):
                 last = {kv.key: kv.value for kv in status.values}
     assert last is not None and last["mode"] == "realtime"
     assert int(last["stale_steps"]) == 0, last
+    assert float(last["real_time_factor"]) > 0.8, last     # stalls skip periods: simulated time lags the wall
     run = load_run(out / "ftc")
     assert run.steps > 0.9 * 600                          # the loop kept up with the plant's clock
     assert np.isfinite(run.u).all() and np.isfinite(run.xhat).all()

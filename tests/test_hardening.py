@@ -759,6 +759,10 @@ def test_realtime_input_that_stops_is_reported_stale_and_resumes(silent, tmp_pat
             assert commands and commands[-1][1][0] == 0.0, commands[-3:]
         if silent == "diagnoser":                            # the loop went on with the last decision
             assert len(commands) > 40 and commands[-1][1][0] != 0.0
+        if silent == "plant_sim":       # like an rcl timer, the stopped ticker skips the periods it missed
+            skipped = status_of(g, "plant_sim", lambda s: int(s[2]["skipped_periods"]) >= 80, timeout=5,
+                                what="the plant counting the 0.5 s it missed as skipped periods")
+            assert float(skipped[2]["real_time_factor"]) < 1.0, skipped
         for role, (words, back) in SILENCED[silent].items():
             g.probe.wait(lambda: any(s[0] == "STALE" and words in s[1] for s in g.probe.status(role)[seen[role]:]),
                          5, f"{role} reporting STALE: {words}")

@@ -2,7 +2,9 @@
 
 Lockstep: publishes step k (y_k, x_k, /clock t_k) and advances only when command u_k has arrived.
 Realtime: advances on a wall-clock timer at 1/dt with the latest command held; a command older than
-`command_timeout` is replaced by `safe_command` and the node reports STALE.
+`command_timeout` is replaced by `safe_command` and the node reports STALE. Like an rcl timer, the ticker
+skips the periods it missed instead of making them up in a burst, so simulated time falls behind the wall
+clock after a stall (counted, with the real-time factor) and the loop never sees a catch-up burst.
 """
 
 from __future__ import annotations
@@ -48,6 +50,8 @@ class PlantSimNode(LoopNode):
             self.create_subscription(UInt64, topics.RECORDER_PROGRESS, self.on_recorder_progress,
                                      graph_qos("clock", True))
         self.late_steps = 0
+        self.skipped_periods = 0             # realtime: wall-clock periods without a step (stalls)
+        self.real_time_factor = 1.0          # realtime: simulated time / wall time since the start
         self.max_lateness = 0.0
         self.stale_steps = 0
         self.level, self.message = OK, "running"
@@ -142,18 +146,24 @@ class PlantSimNode(LoopNode):
 
     # --- realtime ------------------------------------------------------------------------------------
     def run_realtime(self) -> None:
-        """Tick at 1/dt on the monotonic clock; count steps that start later than 0.2 dt."""
-        start = time.monotonic()
+        """Tick at 1/dt on the monotonic clock; count ticks that start later than 0.2 dt, and skip the
+        periods missed by a stall (an rcl timer does the same): a burst of catch-up steps would reach
+        the other nodes faster than they can follow and add its length to the loop's latency."""
+        start = tick = time.monotonic()
         try:
             while self.stopped is None and not self.closing:
-                deadline = start + self.k * self.dt
-                delay = deadline - time.monotonic()
+                delay = tick - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)       # sleeping releases the GIL for the executor thread
-                lateness = time.monotonic() - deadline
+                now = time.monotonic()
+                lateness = now - tick
                 self.max_lateness = max(self.max_lateness, lateness)
                 if lateness > LATE_FRACTION * self.dt:
                     self.late_steps += 1
+                missed = int(lateness // self.dt)
+                self.skipped_periods += missed
+                tick += (missed + 1) * self.dt
+                self.real_time_factor = self.k * self.dt / (now - start) if now > start else 1.0
                 with self.lock:
                     latest = self.latest_command
                 fresh = latest is not None and time.monotonic() - latest[1] <= self.p["command_timeout"]
@@ -179,7 +189,8 @@ class PlantSimNode(LoopNode):
 
     def diagnostic_values(self):
         return {"step": self.k, "t": f"{self.k * self.dt:.6f}", "late_steps": self.late_steps,
-                "max_lateness_s": f"{self.max_lateness:.6f}", "stale_steps": self.stale_steps}
+                "max_lateness_s": f"{self.max_lateness:.6f}", "skipped_periods": self.skipped_periods,
+                "real_time_factor": f"{self.real_time_factor:.4f}", "stale_steps": self.stale_steps}
 
 
 def main(argv=None):
