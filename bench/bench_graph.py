@@ -2,10 +2,12 @@
 
 1. bare rclpy rings of separate processes passing a 24-entry JointState: 3 hops (the lockstep loop's
    critical path: command -> observer -> estimate -> diagnoser -> evaluation -> controller) and
-   4 hops, both the plain rclpy way and the raw + EventsExecutor way the ftc_ros nodes use;
-2. the lockstep graph (four node processes), without and with the recorder, in steps/s, and its
-   ratio to the 3-hop ring (target >= 0.6);
-3. realtime at 1 kHz (and at 200 Hz): the fraction of late plant steps (later than 0.2 dt; target < 1 %).
+   4 hops (one per node), both the plain rclpy way and the raw + EventsExecutor way the ftc_ros nodes use;
+2. the lockstep graph (four node processes), without and with the recorder, in steps/s, its ratios to
+   the rings (target >= 0.6), and the CPU time each node process spends per step;
+3. realtime at 1 kHz and 200 Hz: the fraction of late plant steps (later than 0.2 dt; target < 1 %),
+   beside the same figure for a bare Python loop sleeping to the same deadlines with no ROS at all (what
+   this machine's scheduler allows), and the periods the plant skipped after stalls.
 
     python bench/bench_graph.py [--steps 5000]
 """
@@ -45,20 +47,45 @@ def ring(hops: int, loops: int, style: str) -> float:
     return float(match.group(1)) if match else float("nan")
 
 
-def lockstep_graph(steps: int, tmp: Path) -> float:
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a live process (/proc/<pid>/stat)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def lockstep_graph(steps: int, tmp: Path) -> tuple[float, dict[str, float]]:
+    """steps/s of the four nodes without a recorder, and the CPU seconds per step of the three that
+    wait for the plant (measured from the plant's start to its end)."""
     params = load_parameter_file(ROOT / "config" / "practical.yaml").with_overrides(duration=steps * 1e-3)
     path = tmp / "bench.yaml"
     path.write_text(parameters_text(params))
     env = ros_env(domain_id(62, 71))
-    nodes = [start([executable(pkg, exe), "--ros-args", "--params-file", path], env) for pkg, exe in NODES]
+    nodes = {exe: start([executable(pkg, exe), "--ros-args", "--params-file", path], env) for pkg, exe in NODES}
     try:
+        time.sleep(3.0)                                   # past their start-up (imports, DDS discovery)
+        before = {exe: cpu_seconds(proc.pid) for exe, proc in nodes.items()}
         log = tmp / "plant.log"
         plant = start([executable("ftc_plant_sim", "plant_sim_node"), "--ros-args", "--params-file", path], env, log=log)
         plant.wait(timeout=600)
+        cpu = {exe: (cpu_seconds(proc.pid) - before[exe]) / steps for exe, proc in nodes.items()}
     finally:
-        stop(*nodes)
+        stop(*nodes.values())
     match = re.search(r"\(([0-9.]+) steps/s\)", log.read_text())
-    return float(match.group(1)) if match else float("nan")
+    return (float(match.group(1)) if match else float("nan")), cpu
+
+
+def bare_timer_loop(dt: float, seconds: float) -> float:
+    """The fraction of ticks later than 0.2 dt of a Python thread sleeping to absolute deadlines, no ROS."""
+    late = 0
+    ticks = int(seconds / dt)
+    tick = time.monotonic()
+    for _ in range(ticks):
+        tick += dt
+        time.sleep(max(0.0, tick - time.monotonic()))
+        lateness = time.monotonic() - tick
+        late += lateness > 0.2 * dt
+        tick += int(lateness // dt) * dt                  # skip missed periods, as the plant does
+    return late / ticks
 
 
 def launched(steps_or_duration: float, tmp: Path, name: str, *extra: str) -> Path:
@@ -89,28 +116,35 @@ def main() -> None:
         print(f"bare ring, {hops} hops, {style:5s}: {rate:7.0f} loops/s")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        bare = lockstep_graph(args.steps, tmp)
-        print(f"lockstep graph, 4 nodes, no recorder: {bare:.0f} steps/s; ratio to the 3-hop ring: "
-              f"{bare / rings[(3, 'fast')]:.2f} (fast ring), {bare / rings[(3, 'plain')]:.2f} (plain ring); target >= 0.6")
+        bare, cpu = lockstep_graph(args.steps, tmp)
+        print(f"lockstep graph, 4 nodes, no recorder: {bare:.0f} steps/s; target >= 0.6 of a ring:")
+        for (hops, style), rate in rings.items():
+            print(f"    ratio to the {hops}-hop {style} ring: {bare / rate:.2f}")
+        print("    CPU per step (observer, diagnoser, controller): "
+              + ", ".join(f"{exe.split('_')[0]} {seconds * 1e3:.2f} ms" for exe, seconds in cpu.items()))
         out = launched(args.steps * 1e-3, tmp, "rec")
         match = re.search(r"\(([0-9.]+) steps/s\)", (out / "logs" / "ftc" / "plant_sim.log").read_text())
         rate = float(match.group(1)) if match else float("nan")
         print(f"lockstep graph with the recorder (ftc-launch): {rate:.0f} steps/s "
-              f"(ratio {rate / rings[(3, 'fast')]:.2f} to the fast 3-hop ring)")
+              f"(ratio {rate / rings[(4, 'fast')]:.2f} to the fast 4-hop ring)")
         for dt, label in ((0.001, "1 kHz"), (0.005, "200 Hz")):
             params = load_parameter_file(ROOT / "config" / "practical.yaml").with_overrides(dt=dt)
             path = tmp / f"rt_{label.replace(' ', '')}.yaml"
             path.write_text(parameters_text(params))
             out = tmp / f"rt{dt}"
-            subprocess.run([str(Path(sys.executable).parent / "ftc-launch"), "--params", str(path), "--duration", "5",
-                            "--mode", "realtime", "--out", str(out), "--quiet", "--no-figures",
-                            "--domain-id", str(domain_id(62, 71))], capture_output=True, text=True, timeout=300)
+            run = subprocess.run([str(Path(sys.executable).parent / "ftc-launch"), "--params", str(path),
+                                  "--duration", "5", "--mode", "realtime", "--out", str(out), "--quiet",
+                                  "--no-figures", "--domain-id", str(domain_id(62, 71))],
+                                 capture_output=True, text=True, timeout=300)
             figures = plant_figures(out)
             steps = int(figures.get("step", 0)) or 1
             late = int(figures.get("late_steps", 0))
-            print(f"realtime {label}: {late}/{steps} late steps ({100 * late / steps:.1f} %, target < 1 %), "
-                  f"stale {figures.get('stale_steps')}, max lateness {float(figures.get('max_lateness_s', 'nan')) * 1e3:.1f} ms")
-
+            floor = bare_timer_loop(dt, 5.0)
+            print(f"realtime {label}: {late}/{steps} late steps ({100 * late / steps:.1f} %, target < 1 %; "
+                  f"a bare Python timer loop here: {100 * floor:.1f} %), skipped periods "
+                  f"{figures.get('skipped_periods')}, real-time factor {figures.get('real_time_factor')}, "
+                  f"stale {figures.get('stale_steps')}, max lateness "
+                  f"{float(figures.get('max_lateness_s', 'nan')) * 1e3:.1f} ms, ftc-launch exit {run.returncode}")
 
 if __name__ == "__main__":
     main()
