@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -159,7 +160,7 @@ def test_paper_preset_through_the_graph_stops_cleanly(tmp_path):
     assert "nan" not in proc.stdout.lower()
 
 
-def test_latched_flag_reaches_a_late_subscriber(tmp_path):
+def test_latched_topics_reach_a_late_topic_echo(tmp_path):
     path, _ = short_params(tmp_path, duration=3.0)
     env = ros_env(domain_id(10, 39))
     nodes = [start([executable(pkg, exe), "--ros-args", "--params-file", path], env, log=tmp_path / f"{exe}.log")
@@ -167,22 +168,16 @@ def test_latched_flag_reaches_a_late_subscriber(tmp_path):
                               ("ftc_controller", "controller_node"))]
     plant = start([executable("ftc_plant_sim", "plant_sim_node"), "--ros-args", "--params-file", path], env,
                   log=tmp_path / "plant.log")
-    late = None
     try:
         assert plant.wait(timeout=120) == 0
         assert wait_for_line(tmp_path / "diagnoser_node.log", "fault detected", 5)
-        listener = (
-            "import rclpy, sys\n"
-            "from std_msgs.msg import Bool\n"
-            "from rclpy.qos import QoSProfile, DurabilityPolicy, ReliabilityPolicy\n"
-            "rclpy.init(); n = rclpy.create_node('late_listener'); got = []\n"
-            "q = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL, reliability=ReliabilityPolicy.RELIABLE)\n"
-            "n.create_subscription(Bool, '/ftc/fault_detected', lambda m: got.append(m.data), q)\n"
-            "import time; end = time.time() + 10\n"
-            "while not got and time.time() < end: rclpy.spin_once(n, timeout_sec=0.1)\n"
-            "print('GOT', got, flush=True)\n")
-        late = subprocess.run([sys.executable, "-c", listener], env=env, capture_output=True, text=True, timeout=30)
-        assert "GOT [True]" in late.stdout, late.stdout + late.stderr
+        # what `ros2 topic echo TOPIC --once` prints, by a stand-in that picks its QoS the same way
+        echo = Path(__file__).parent / "topic_echo.py"
+        for topic, printed in ((topics.FAULT_DETECTED, "data: true\n---"), (topics.CONTROLLER_LAW, "data: (51)\n---"),
+                               (topics.OBSERVER_MODE, "data: (44)\n---")):
+            late = subprocess.run([sys.executable, str(echo), topic], env=env, capture_output=True, text=True,
+                                  timeout=30)
+            assert late.returncode == 0 and late.stdout.strip() == printed, (topic, late.stdout + late.stderr)
     finally:
         stop(plant, *nodes)
 
