@@ -37,3 +37,9 @@ def console_script(name: str) -> str:
 
 
 os.environ.setdefault("PYTHONHASHSEED", "0")
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """The tests SIGKILL nodes on purpose; remove the shared-memory segments those left behind."""
+    from ftc_core.processes import remove_stale_shared_memory
+    remove_stale_shared_memory()

@@ -853,6 +853,37 @@ def test_sigkill_of_the_recorder_leaves_a_readable_truncated_bag(tmp_path, domai
     assert "unfinished MCAP file" in output
 
 
+def shared_memory_locked_by(pid: int) -> list[Path]:
+    """The Fast DDS participant segments (and their lock files) of a live process, from /proc/locks."""
+    inodes = {int(f.split()[5].rsplit(":", 1)[1]) for f in Path("/proc/locks").read_text().splitlines()
+              if f.split()[1] == "FLOCK" and f.split()[4] == str(pid)}
+    found = []
+    for lock in Path("/dev/shm").glob("fastrtps_*_el"):
+        try:
+            if lock.stat().st_ino in inodes and not lock.name.startswith("fastrtps_port"):
+                found += [lock, lock.with_name(lock.name[: -len("_el")])]
+        except FileNotFoundError:
+            continue
+    return found
+
+
+def test_stale_shared_memory_segments_are_removed_and_live_ones_kept(tmp_path):
+    import fcntl
+
+    from ftc_core.processes import remove_stale_shared_memory
+    for name in ("fastrtps_00000000000000aa", "fastrtps_00000000000000bb", "fastrtps_port7000"):
+        (tmp_path / name).write_bytes(b"\0" * 64)
+        (tmp_path / f"{name}_el").touch()
+    live = os.open(tmp_path / "fastrtps_00000000000000bb_el", os.O_RDWR)
+    fcntl.flock(live, fcntl.LOCK_EX)                   # as a running participant holds it
+    try:
+        assert remove_stale_shared_memory(tmp_path) == 1
+    finally:
+        os.close(live)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "fastrtps_00000000000000bb", "fastrtps_00000000000000bb_el", "fastrtps_port7000", "fastrtps_port7000_el"]
+
+
 @pytest.mark.parametrize("role", ["observer", "plant_sim"])
 def test_launcher_stops_the_run_when_a_node_is_killed(role, tmp_path, domain):
     params = write_params(tmp_path / "long.yaml", duration=30.0)
@@ -864,11 +895,14 @@ def test_launcher_stops_the_run_when_a_node_is_killed(role, tmp_path, domain):
             assert time.monotonic() < deadline and proc.poll() is None, "the run did not start"
             time.sleep(0.1)
         (pid,) = [pid for pid, cmd in processes_mentioning(str(out)) if f"{role}_node" in cmd]
+        segments = shared_memory_locked_by(pid)
+        assert segments, "the node's shared-memory segment was not found"
         os.kill(pid, signal.SIGKILL)
         assert proc.wait(60) == 4
         output = (tmp_path / f"{out.name}.log").read_text()
         assert f"ftc-launch: run failed: {role} exited with code -9 (SIGKILL)" in output, output
         assert processes_mentioning(str(out)) == []
+        assert not any(p.exists() for p in segments), segments      # the launcher removed what it left
     finally:
         kill_pids(processes_mentioning(str(out)))
         stop(proc)

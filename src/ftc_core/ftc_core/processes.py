@@ -9,6 +9,7 @@ group, so it and anything it spawned can be signalled together.
 
 from __future__ import annotations
 
+import fcntl
 import os
 import shutil
 import signal
@@ -107,11 +108,13 @@ def start(role: str, command: list[str], env: dict[str, str], log_dir: Path, *, 
 
 
 def stop_all(children: list[Child], timeout: float = 10.0) -> None:
-    """SIGINT every running child's group, wait, then SIGKILL what is left; no orphans."""
+    """SIGINT every running child's group, wait, then SIGKILL what is left; no orphans, and no
+    shared-memory segments left behind by a child that had to be killed (or died that way)."""
     for child in children:
         if child.returncode is None:
             child.signal(signal.SIGINT)
     deadline = time.monotonic() + timeout
+    killed = False
     for child in children:
         remaining = max(0.0, deadline - time.monotonic())
         try:
@@ -120,8 +123,11 @@ def stop_all(children: list[Child], timeout: float = 10.0) -> None:
             child.signal(signal.SIGKILL)
             child.process.wait()
         child.signal(signal.SIGKILL)          # anything the child itself left in its group
+        killed = killed or child.process.returncode == -signal.SIGKILL
         if child.log is not None:
             child.log.close()
+    if killed:
+        remove_stale_shared_memory()
 
 
 def last_lines(path: Path, count: int = 5, contains: str = "") -> list[str]:
@@ -131,3 +137,32 @@ def last_lines(path: Path, count: int = 5, contains: str = "") -> list[str]:
         return []
     lines = [line for line in lines if contains in line and "RTPS_TRANSPORT_SHM" not in line]
     return lines[-count:]
+
+
+def remove_stale_shared_memory(directory: Path = Path("/dev/shm")) -> int:
+    """Remove the Fast DDS shared-memory segments of participants whose process is gone; the count.
+
+    A participant holds an flock on `fastrtps_<id>_el` while it lives; a process killed with SIGKILL
+    leaves its segment (about 0.5 MB) behind. Only participant segments whose lock nobody holds are
+    removed, so live graphs (ours or anyone's) are not touched; the shared port segments are left to
+    Fast DDS."""
+    removed = 0
+    for lock_path in directory.glob("fastrtps_*_el"):
+        segment = lock_path.with_name(lock_path.name[: -len("_el")])
+        if segment.name.startswith("fastrtps_port"):
+            continue
+        try:
+            fd = os.open(lock_path, os.O_RDWR)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            continue                           # its participant is alive
+        else:
+            segment.unlink(missing_ok=True)
+            lock_path.unlink(missing_ok=True)
+            removed += 1
+        finally:
+            os.close(fd)
+    return removed
