@@ -75,7 +75,7 @@ def lockstep_graph(steps: int, tmp: Path) -> tuple[float, dict[str, float]]:
 
 
 def bare_timer_loop(dt: float, seconds: float) -> float:
-    """The fraction of ticks later than 0.2 dt of a Python thread sleeping to absolute deadlines, no ROS."""
+    """The fraction of ticks later than 0.2 dt of a bare Python loop sleeping to absolute deadlines (no ROS)."""
     late = 0
     ticks = int(seconds / dt)
     tick = time.monotonic()
@@ -145,6 +145,7 @@ def main() -> None:
                   f"{figures.get('skipped_periods')}, real-time factor {figures.get('real_time_factor')}, "
                   f"stale {figures.get('stale_steps')}, max lateness "
                   f"{float(figures.get('max_lateness_s', 'nan')) * 1e3:.1f} ms, ftc-launch exit {run.returncode}")
+
 
 if __name__ == "__main__":
     main()
