@@ -57,11 +57,11 @@ STALE_WORDS = {               # (role, silent input) -> (words of its STALE mess
 PLANT_RESTARTED = "the plant restarted; restarting from the initial state"
 
 
-def node_params(path: Path, role: str) -> Path:
+def node_params(path: Path, role: str, duration: float = 600.0) -> Path:
     # the plant starts once its measurement has a reader (the probe, standing in for the observer)
     loop_nodes = [role, "observer"] if role == "plant_sim" else [role]
     params = load_parameter_file(CONFIG / "practical.yaml").with_overrides(
-        dt=DT, lockstep=False, duration=600.0, loop_nodes=loop_nodes)
+        dt=DT, lockstep=False, duration=duration, loop_nodes=loop_nodes)
     params = params.with_overrides(node="plant_sim", command_timeout=TIMEOUT)
     params = params.with_overrides(node="diagnoser", arm_time=1000.0)       # no decision: not what is tested
     for node in ("observer", "diagnoser", "controller"):
@@ -71,12 +71,14 @@ def node_params(path: Path, role: str) -> Path:
 
 
 class Feeder:
-    """The rest of the loop at 1/dt: /clock and the role's inputs stamped t_k, from a thread. For the
-    plant, a command for each new measurement, stamped like it (as the controller does)."""
+    """The rest of the loop at 1/dt: /clock and the role's inputs stamped t_k, from a thread, up to
+    the scenario's last step. For the plant, a command for each new measurement, stamped like it (as
+    the controller does)."""
 
     def __init__(self, probe: Probe, role: str, params: Path):
         self.probe, self.role = probe, role
         p = load_parameter_file(params)
+        self.last_step = int(round(p["plant_sim"]["duration"] / DT)) - 1
         estimate = Observer(p["observer"]).estimate().to_vector()
         evaluation = [0.0, p["diagnoser"]["threshold"], 0.0, 0.0, p["diagnoser"]["raw_threshold"], 0.0, 0.0, 1.0, 0.0]
         self.payloads = {
@@ -107,6 +109,8 @@ class Feeder:
                     answered = stamp
                     self.probe.publish(topics.COMMAND, self.payloads[topics.COMMAND](stamp))
                 continue
+            if self.k >= self.last_step:
+                continue                        # the scenario is over: the plant has stopped
             self.k += 1
             self.clock_pub.publish(serialize_clock(self.k * DT_NS))
             for topic in INPUTS[self.role]:
@@ -119,10 +123,10 @@ class Feeder:
 
 
 class Rig:
-    def __init__(self, tmp_path: Path, role: str):
+    def __init__(self, tmp_path: Path, role: str, duration: float = 600.0):
         self.role = role
         self.dir = tmp_path
-        self.params = node_params(tmp_path / f"{role}.yaml", role)
+        self.params = node_params(tmp_path / f"{role}.yaml", role, duration)
         self.env = ros_env(domain_id(*DOMAINS))
         self.probe = Probe(int(self.env["ROS_DOMAIN_ID"]), lockstep=False)
         self.probe.dt_ns = DT_NS
@@ -252,3 +256,17 @@ def test_realtime_node_stops_cleanly_on_sigint(rig):
     signal_group(rig.proc, signal.SIGINT)
     assert rig.proc.wait(10) == 0, rig.log()
     assert "Traceback" not in rig.log(), rig.log()
+
+
+@pytest.mark.parametrize("role", ["observer", "diagnoser", "controller"])
+def test_realtime_node_takes_the_end_of_the_scenario_for_its_end_not_for_stale_inputs(role, tmp_path):
+    rig = Rig(tmp_path, role, duration=2.0)             # the inputs stop after step 399
+    try:
+        last = rig.probe.wait(lambda: (out := rig.outputs()) and out[-1][0] >= 399 and out[-1][0], 30,
+                              "the last step", [rig.proc])
+        time.sleep(3 * TIMEOUT)
+        assert rig.outputs()[-1][0] == last == 399               # no safe command after the end
+        assert all(s[0] != "STALE" for s in rig.statuses()), rig.statuses()[-1]
+        assert "stale" not in rig.log(), rig.log()
+    finally:
+        rig.close()

@@ -78,7 +78,7 @@ class LoopNode(Node):
         self._last_warning: dict[str, float] = {}
         self.level, self.message = OK, "starting"
         self.wall = Clock(clock_type=ClockType.STEADY_TIME)
-        self._watched: dict[str, list] = {}       # realtime: topic -> [last arrival (monotonic), timeout]
+        self._watched: dict[str, list] = {}       # realtime: topic -> [last arrival (monotonic), timeout, step]
         self.stale_inputs: dict[str, float] = {}  # realtime: silent inputs -> since when (monotonic)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
                                                      graph_qos("diagnostics", self.lockstep))
@@ -139,7 +139,7 @@ class LoopNode(Node):
                     self.check_not_future(k)
                 on_vector(k, values)
                 if topic in self._watched:
-                    self._arrived(topic)
+                    self._arrived(topic, k)
             except Rejected as exc:
                 self.reject(topic, exc)
 
@@ -170,6 +170,10 @@ class LoopNode(Node):
         if now is not None and k > now + LOOKAHEAD:
             raise Rejected("future", f"step {k} while the clock is at step {now}")
 
+    def scenario_over(self, k: int) -> bool:
+        """Step k is the scenario's last (`duration` / dt - 1): the streams end there."""
+        return self.steps is not None and k >= self.steps - 1
+
     def clock_went_back(self, k: int, last: int) -> bool:
         """Realtime: an input for step k <= `last` while /clock itself is far behind `last`: the plant was
         restarted (its scenario begins again at t = 0). The node then restarts from its initial state."""
@@ -182,17 +186,18 @@ class LoopNode(Node):
 
     def watch_input(self, topic: str, timeout: float) -> None:
         """Realtime: report STALE while `topic` (a subscribe_vector input) is silent for > timeout s of
-        wall time, once it has arrived at least once; log when it stops and when it is back."""
+        wall time, once it has arrived at least once; log when it stops and when it is back. Silence
+        after the scenario's last step is its end, not a stale input."""
         if self.lockstep:
             return
         if not self._watched:
             self.create_timer(timeout / 4, self._check_inputs, clock=self.wall)
-        self._watched[topic] = [None, timeout]
+        self._watched[topic] = [None, timeout, -1]
 
-    def _arrived(self, topic: str) -> None:
+    def _arrived(self, topic: str, k: int) -> None:
         now = time.monotonic()
         entry = self._watched[topic]
-        entry[0] = now
+        entry[0], entry[2] = now, k
         since = self.stale_inputs.pop(topic, None)
         if since is not None:
             self.get_logger().info(f"{topic} back after {now - since + entry[1]:.3f} s without it: resuming")
@@ -201,7 +206,9 @@ class LoopNode(Node):
     def _check_inputs(self) -> None:
         now = time.monotonic()
         changed = False
-        for topic, (last, timeout) in self._watched.items():
+        for topic, (last, timeout, step) in self._watched.items():
+            if self.scenario_over(step):
+                continue
             if last is not None and topic not in self.stale_inputs and now - last > timeout:
                 self.stale_inputs[topic] = last + timeout
                 self.get_logger().warning(f"{topic} stale: nothing for {now - last:.3f} s (timeout {timeout:g} s)")

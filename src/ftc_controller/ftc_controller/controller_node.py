@@ -109,6 +109,8 @@ class ControllerNode(LoopNode):
         genuine estimate after it would look old)."""
         if self.last_estimate_wall is None or time.monotonic() - self.last_estimate_wall <= self.p["input_timeout"]:
             return
+        if self.scenario_over(self.last_step):
+            return                            # the plant has stopped: no more commands to give
         if self.level != STALE:
             self.level, self.message = STALE, "estimate stale: publishing safe_command"
             self.get_logger().warning(f"estimate stale after step {self.last_step}: publishing safe_command")

@@ -148,8 +148,8 @@ SCHEMA: dict[str, list[Param]] = {
 SHARED_USE = {
     "plant_sim": ("dt", "order", "lockstep", "loop_nodes", "duration", "wait_for_recorder", "state_bound"),
     "observer": ("dt", "order", "lockstep", "loop_nodes", "duration", "wait_for_recorder", "ftc_enabled", "gamma0", "l", "kappa", "faulty_l", "faulty_kappa", "state_bound"),
-    "diagnoser": ("dt", "order", "lockstep", "loop_nodes", "wait_for_recorder"),
-    "controller": ("dt", "order", "lockstep", "loop_nodes", "wait_for_recorder", "ftc_enabled", "gamma0", "l", "kappa", "theta_max", "faulty_l",
+    "diagnoser": ("dt", "order", "lockstep", "loop_nodes", "duration", "wait_for_recorder"),
+    "controller": ("dt", "order", "lockstep", "loop_nodes", "duration", "wait_for_recorder", "ftc_enabled", "gamma0", "l", "kappa", "theta_max", "faulty_l",
                    "faulty_kappa", "state_bound"),
 }
 
