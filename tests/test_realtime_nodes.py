@@ -134,8 +134,12 @@ class Rig:
         self.probe.record(OUTPUT[role])
         self.proc = None
         self.feeder = None
-        self.start()
-        self.feeder = Feeder(self.probe, role, self.params)
+        try:
+            self.start()
+            self.feeder = Feeder(self.probe, role, self.params)
+        except BaseException:
+            self.close()
+            raise
 
     def start(self, log_suffix: str = "") -> None:
         self.log_path = self.dir / f"{self.role}{log_suffix}.log"
@@ -168,7 +172,8 @@ class Rig:
                 self.feeder.close()
             self.probe.close()
         finally:
-            stop(self.proc)
+            if self.proc is not None:
+                stop(self.proc)
 
 
 @pytest.fixture
