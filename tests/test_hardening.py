@@ -9,6 +9,7 @@ Needs the colcon workspace (scripts/setup.sh).
 
 from __future__ import annotations
 
+import fcntl
 import os
 import signal
 import subprocess
@@ -26,6 +27,7 @@ from ftc_core import topics
 from ftc_core.bag import BagReader, deserialize, deserialize_joint_state, serialize_joint_state
 from ftc_core.observer import Estimate
 from ftc_core.params import load_parameter_file
+from ftc_core.processes import participant_segments, remove_stale_shared_memory
 from ftc_core.runs import parameters_text
 
 rclpy = pytest.importorskip("rclpy")
@@ -858,19 +860,16 @@ def shared_memory_locked_by(pid: int) -> list[Path]:
     inodes = {int(f.split()[5].rsplit(":", 1)[1]) for f in Path("/proc/locks").read_text().splitlines()
               if f.split()[1] == "FLOCK" and f.split()[4] == str(pid)}
     found = []
-    for lock in Path("/dev/shm").glob("fastrtps_*_el"):
+    for lock, segment in participant_segments():
         try:
-            if lock.stat().st_ino in inodes and not lock.name.startswith("fastrtps_port"):
-                found += [lock, lock.with_name(lock.name[: -len("_el")])]
+            if lock.stat().st_ino in inodes:
+                found += [lock, segment]
         except FileNotFoundError:
             continue
     return found
 
 
 def test_stale_shared_memory_segments_are_removed_and_live_ones_kept(tmp_path):
-    import fcntl
-
-    from ftc_core.processes import remove_stale_shared_memory
     for name in ("fastrtps_00000000000000aa", "fastrtps_00000000000000bb", "fastrtps_port7000"):
         (tmp_path / name).write_bytes(b"\0" * 64)
         (tmp_path / f"{name}_el").touch()

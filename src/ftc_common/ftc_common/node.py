@@ -8,6 +8,7 @@ import signal
 import sys
 import time
 from collections import Counter
+from dataclasses import dataclass
 
 import numpy as np
 import rclpy
@@ -56,6 +57,14 @@ class Rejected(ValueError):
         self.kind = kind
 
 
+@dataclass
+class WatchedInput:
+    """Realtime: an input that is reported STALE when silent for longer than `timeout` s (wall)."""
+    timeout: float
+    last_arrival: float | None = None     # time.monotonic()
+    last_step: int = -1
+
+
 class LoopNode(Node):
     """Base of the loop nodes. Subclasses set `schema` (their section of the parameter schema)."""
 
@@ -78,7 +87,7 @@ class LoopNode(Node):
         self._last_warning: dict[str, float] = {}
         self.level, self.message = OK, "starting"
         self.wall = Clock(clock_type=ClockType.STEADY_TIME)
-        self._watched: dict[str, list] = {}       # realtime: topic -> [last arrival (monotonic), timeout, step]
+        self._watched: dict[str, WatchedInput] = {}   # realtime: the inputs reported STALE when silent
         self.stale_inputs: dict[str, float] = {}  # realtime: silent inputs -> since when (monotonic)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
                                                      graph_qos("diagnostics", self.lockstep))
@@ -192,22 +201,23 @@ class LoopNode(Node):
             return
         if not self._watched:
             self.create_timer(timeout / 4, self._check_inputs, clock=self.wall)
-        self._watched[topic] = [None, timeout, -1]
+        self._watched[topic] = WatchedInput(timeout)
 
     def _arrived(self, topic: str, k: int) -> None:
         now = time.monotonic()
-        entry = self._watched[topic]
-        entry[0], entry[2] = now, k
+        watched = self._watched[topic]
+        watched.last_arrival, watched.last_step = now, k
         since = self.stale_inputs.pop(topic, None)
         if since is not None:
-            self.get_logger().info(f"{topic} back after {now - since + entry[1]:.3f} s without it: resuming")
+            self.get_logger().info(f"{topic} back after {now - since + watched.timeout:.3f} s without it: resuming")
             self.publish_diagnostics()
 
     def _check_inputs(self) -> None:
         now = time.monotonic()
         changed = False
-        for topic, (last, timeout, step) in self._watched.items():
-            if self.scenario_over(step):
+        for topic, watched in self._watched.items():
+            last, timeout = watched.last_arrival, watched.timeout
+            if self.scenario_over(watched.last_step):
                 continue
             if last is not None and topic not in self.stale_inputs and now - last > timeout:
                 self.stale_inputs[topic] = last + timeout

@@ -139,18 +139,23 @@ def last_lines(path: Path, count: int = 5, contains: str = "") -> list[str]:
     return lines[-count:]
 
 
+def participant_segments(directory: Path = Path("/dev/shm")):
+    """(lock file, segment) of each Fast DDS participant's shared-memory segment: a participant holds
+    an flock on `fastrtps_<id>_el` while it lives. The shared port segments are not among them."""
+    for lock_path in directory.glob("fastrtps_*_el"):
+        segment = lock_path.with_name(lock_path.name[: -len("_el")])
+        if not segment.name.startswith("fastrtps_port"):
+            yield lock_path, segment
+
+
 def remove_stale_shared_memory(directory: Path = Path("/dev/shm")) -> int:
     """Remove the Fast DDS shared-memory segments of participants whose process is gone; the count.
 
-    A participant holds an flock on `fastrtps_<id>_el` while it lives; a process killed with SIGKILL
-    leaves its segment (about 0.5 MB) behind. Only participant segments whose lock nobody holds are
-    removed, so live graphs (ours or anyone's) are not touched; the shared port segments are left to
-    Fast DDS."""
+    A process killed with SIGKILL leaves its segment (about 0.5 MB) behind. Only segments whose lock
+    nobody holds are removed, so live graphs (ours or anyone's) are not touched; the shared port
+    segments are left to Fast DDS."""
     removed = 0
-    for lock_path in directory.glob("fastrtps_*_el"):
-        segment = lock_path.with_name(lock_path.name[: -len("_el")])
-        if segment.name.startswith("fastrtps_port"):
-            continue
+    for lock_path, segment in participant_segments(directory):
         try:
             fd = os.open(lock_path, os.O_RDWR)
         except OSError:

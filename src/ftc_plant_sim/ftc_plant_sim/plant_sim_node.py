@@ -51,7 +51,7 @@ class PlantSimNode(LoopNode):
                                      graph_qos("clock", True))
         self.late_steps = 0
         self.skipped_periods = 0             # realtime: wall-clock periods without a step (stalls)
-        self.real_time_factor = 1.0          # realtime: simulated time / wall time since the start
+        self.ticker_started = None           # realtime: time.monotonic() of the first tick
         self.max_lateness = 0.0
         self.stale_steps = 0
         self.level, self.message = OK, "running"
@@ -149,21 +149,19 @@ class PlantSimNode(LoopNode):
         """Tick at 1/dt on the monotonic clock; count ticks that start later than 0.2 dt, and skip the
         periods missed by a stall (an rcl timer does the same): a burst of catch-up steps would reach
         the other nodes faster than they can follow and add its length to the loop's latency."""
-        start = tick = time.monotonic()
+        self.ticker_started = tick = time.monotonic()
         try:
             while self.stopped is None and not self.closing:
                 delay = tick - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)       # sleeping releases the GIL for the executor thread
-                now = time.monotonic()
-                lateness = now - tick
+                lateness = time.monotonic() - tick
                 self.max_lateness = max(self.max_lateness, lateness)
                 if lateness > LATE_FRACTION * self.dt:
                     self.late_steps += 1
                 missed = int(lateness // self.dt)
                 self.skipped_periods += missed
                 tick += (missed + 1) * self.dt
-                self.real_time_factor = self.k * self.dt / (now - start) if now > start else 1.0
                 with self.lock:
                     latest = self.latest_command
                 fresh = latest is not None and time.monotonic() - latest[1] <= self.p["command_timeout"]
@@ -188,9 +186,11 @@ class PlantSimNode(LoopNode):
                 self.stop(1, f"realtime loop failed: {exc!r}")
 
     def diagnostic_values(self):
+        elapsed = time.monotonic() - self.ticker_started if self.ticker_started is not None else 0.0
+        real_time_factor = self.k * self.dt / elapsed if elapsed > 0 else 1.0   # simulated / wall time
         return {"step": self.k, "t": f"{self.k * self.dt:.6f}", "late_steps": self.late_steps,
                 "max_lateness_s": f"{self.max_lateness:.6f}", "skipped_periods": self.skipped_periods,
-                "real_time_factor": f"{self.real_time_factor:.4f}", "stale_steps": self.stale_steps}
+                "real_time_factor": f"{real_time_factor:.4f}", "stale_steps": self.stale_steps}
 
 
 def main(argv=None):
