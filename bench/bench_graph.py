@@ -27,9 +27,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 from rosgraph import domain_id, executable, ros_env, start, stop  # noqa: E402
 
-from ftc_core.bag import BagReader, deserialize  # noqa: E402
-from ftc_core.params import load_parameter_file  # noqa: E402
-from ftc_core.runs import parameters_text  # noqa: E402
+from ftc_core.parameters.schema import load_parameter_file  # noqa: E402
+from ftc_core.recording.codec import deserialize
+from ftc_core.recording.reader import BagReader  # noqa: E402
+from ftc_core.recording.runs import parameters_text  # noqa: E402
 
 NODES = (("ftc_observer", "observer_node"), ("ftc_diagnoser", "diagnoser_node"), ("ftc_controller", "controller_node"))
 

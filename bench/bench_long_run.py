@@ -24,14 +24,14 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
+import numpy as np  # noqa: E402
 from rosgraph import domain_id, executable, ros_env, signal_group, start, stop  # noqa: E402
 
-import numpy as np  # noqa: E402
-
-from ftc_core import topics  # noqa: E402
-from ftc_core.bag import BagReader, deserialize_joint_state  # noqa: E402
-from ftc_core.params import load_parameter_file  # noqa: E402
-from ftc_core.runs import parameters_text  # noqa: E402
+from ftc_core.graph import topics  # noqa: E402
+from ftc_core.graph.cdr import deserialize_joint_state
+from ftc_core.parameters.schema import load_parameter_file  # noqa: E402
+from ftc_core.recording.reader import BagReader  # noqa: E402
+from ftc_core.recording.runs import parameters_text  # noqa: E402
 
 ROLES = {"recorder": ("ftc_bag", "recorder_node"), "observer": ("ftc_observer", "observer_node"),
          "diagnoser": ("ftc_diagnoser", "diagnoser_node"), "controller": ("ftc_controller", "controller_node"),

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ftc_core.params import load_parameter_file
-from ftc_core.plant import Scenario
-from ftc_core.simulation import simulate
+from ftc_core.parameters.schema import load_parameter_file
+from ftc_core.scheme.plant import Scenario
+from ftc_core.scheme.simulation import simulate
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "practical.yaml"
 

@@ -27,7 +27,7 @@ def main() -> int:
     ap.add_argument("--runs", type=int, default=50, help="fault-free runs, and as many faulty (default 50)")
     ap.add_argument("--duration", type=float, default=10.0)
     args = ap.parse_args()
-    from ftc_core import tuning
+    from ftc_core.analysis import tuning
 
     tmp = None
     if args.bags is None:

@@ -20,13 +20,13 @@ except ImportError:                         # running from a checkout without th
 
 @pytest.fixture(scope="session")
 def practical():
-    from ftc_core.params import load_parameter_file
+    from ftc_core.parameters.schema import load_parameter_file
     return load_parameter_file(CONFIG / "practical.yaml")
 
 
 @pytest.fixture(scope="session")
 def paper():
-    from ftc_core.params import load_parameter_file
+    from ftc_core.parameters.schema import load_parameter_file
     return load_parameter_file(CONFIG / "paper.yaml")
 
 
@@ -41,5 +41,5 @@ os.environ.setdefault("PYTHONHASHSEED", "0")
 
 def pytest_sessionfinish(session, exitstatus):
     """The tests SIGKILL nodes on purpose; remove the shared-memory segments those left behind."""
-    from ftc_core.processes import remove_stale_shared_memory
+    from ftc_core.cli.processes import remove_stale_shared_memory
     remove_stale_shared_memory()

@@ -17,8 +17,8 @@ from rclpy.parameter import Parameter, parameter_value_to_python
 from sensor_msgs.msg import JointState
 
 from ftc_common.qos import graph_qos
-from ftc_core import topics
-from ftc_core.bag import deserialize_joint_state
+from ftc_core.graph import topics
+from ftc_core.graph.cdr import deserialize_joint_state
 
 DT_NS = 1_000_000
 LEVEL = {DiagnosticStatus.OK: "OK", DiagnosticStatus.WARN: "WARN", DiagnosticStatus.ERROR: "ERROR",

@@ -16,10 +16,19 @@ import numpy as np
 import pytest
 import yaml
 
-from ftc_core import bag
-from ftc_core.bag import (CLOCK_QOS, DIAGNOSTICS_QOS, INFINITE, LATCHED_QOS, LOOP_QOS, BagReader,
-                          BagWriter, QosProfile, TopicNotFoundError)
-from ftc_core.msgdefs import message_definition, msg_file
+from ftc_core.graph import cdr, qos
+from ftc_core.graph.qos import (
+    CLOCK_QOS,
+    DIAGNOSTICS_QOS,
+    INFINITE,
+    LATCHED_QOS,
+    LOOP_QOS,
+    QosProfile,
+)
+from ftc_core.recording import codec, offered_qos, writer
+from ftc_core.recording.msgdefs import message_definition, msg_file
+from ftc_core.recording.reader import BagReader, TopicNotFoundError
+from ftc_core.recording.writer import BagWriter
 
 JS, BOOL, CLOCK, DIAG = ("sensor_msgs/msg/JointState", "std_msgs/msg/Bool",
                          "rosgraph_msgs/msg/Clock", "diagnostic_msgs/msg/DiagnosticArray")
@@ -50,18 +59,18 @@ def sample_bag(tmp_path: Path) -> Path:
         w.add_topic("/ftc/plant/state", JS, [LOOP_QOS])
         w.add_topic("/ftc/fault_detected", BOOL, [LATCHED_QOS])
         w.add_topic("/diagnostics", DIAG, [DIAGNOSTICS_QOS])
-        w.write("/ftc/fault_detected", bag.serialize(BOOL, {"data": False}), 0)
+        w.write("/ftc/fault_detected", codec.serialize(BOOL, {"data": False}), 0)
         for k in range(N_STEPS):
             t = k * DT_NS
-            w.write("/clock", bag.serialize_clock(t), t)
+            w.write("/clock", cdr.serialize_clock(t), t)
             x = _state(k)
             w.write("/ftc/plant/state",
-                    bag.serialize_joint_state(t, NAMES, x, velocity=2 * x, effort=[k]),
+                    cdr.serialize_joint_state(t, NAMES, x, velocity=2 * x, effort=[k]),
                     t, publish_time_ns=t + 7)
             if k == 30:
-                w.write("/ftc/fault_detected", bag.serialize(BOOL, {"data": True}), t)
+                w.write("/ftc/fault_detected", codec.serialize(BOOL, {"data": True}), t)
             if k % 10 == 0:
-                w.write("/diagnostics", bag.serialize(DIAG, _diag(t)), t)
+                w.write("/diagnostics", codec.serialize(DIAG, _diag(t)), t)
     return path
 
 
@@ -91,9 +100,9 @@ def test_bagreader_roundtrip(sample_bag: Path) -> None:
     msgs = list(r.messages())
     assert len(msgs) == sum(r.counts.values())
     assert [m[1] for m in msgs] == sorted(m[1] for m in msgs)  # log-time order
-    flags = [(lt, bag.deserialize(BOOL, d).data) for _, lt, d in r.messages("/ftc/fault_detected")]
+    flags = [(lt, codec.deserialize(BOOL, d).data) for _, lt, d in r.messages("/ftc/fault_detected")]
     assert flags == [(0, False), (30 * DT_NS, True)]
-    diag = [bag.deserialize(DIAG, d) for _, _, d in r.messages(["/diagnostics"])]
+    diag = [codec.deserialize(DIAG, d) for _, _, d in r.messages(["/diagnostics"])]
     assert diag[1].status[0].values[0].key == "e0" and diag[1].status[0].level == 1
     assert diag[2].header.stamp.nanosec == 20 * DT_NS
 
@@ -128,7 +137,7 @@ def test_mcap_records_follow_rosbag2(sample_bag: Path) -> None:
             assert ch.metadata["topic_type_hash"].startswith("RIHS01_")
         by_topic = {c.topic: c for c in summary.channels.values()}
         assert by_topic["/ftc/fault_detected"].metadata["offered_qos_profiles"] == \
-            bag.offered_qos_yaml([LATCHED_QOS])
+            offered_qos.offered_qos_yaml([LATCHED_QOS])
         msgs = [(c.topic, m) for _, c, m in reader.iter_messages(topics=["/ftc/plant/state"])]
         assert [m.sequence for _, m in msgs] == list(range(1, N_STEPS + 1))
         assert all(m.publish_time == m.log_time + 7 for _, m in msgs)
@@ -190,7 +199,7 @@ def test_single_file_and_errors(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="'/nope'"):
         w.write("/nope", b"", 0)
     for t in (5, 3, 4, 2, 9):  # two steps back in time: accepted, counted
-        w.write("/a", bag.serialize(BOOL, {"data": True}), t)
+        w.write("/a", codec.serialize(BOOL, {"data": True}), t)
     assert w.stats.out_of_order == {"/a": 2} and w.stats.messages == 5
     w.close()
     w.close()  # idempotent
@@ -213,7 +222,7 @@ def test_single_file_and_errors(tmp_path: Path) -> None:
     with BagWriter(tmp_path / "eager.mcap", flush_interval=0.0) as w:
         w.add_topic("/c", CLOCK, CLOCK_QOS)
         for k in range(3):
-            w.write("/c", bag.serialize_clock(k), k)
+            w.write("/c", cdr.serialize_clock(k), k)
             assert w.stats.bytes_written > 0
     from mcap.reader import make_reader
     with open(tmp_path / "eager.mcap", "rb") as f:
@@ -235,16 +244,17 @@ def test_single_file_and_errors(tmp_path: Path) -> None:
 
 _KILLED_WRITER = textwrap.dedent("""
     import sys, time
-    from ftc_core import bag
+    from ftc_core.graph import cdr, qos
+    from ftc_core.recording import codec, offered_qos, reader, writer
     path, n = sys.argv[1], int(sys.argv[2])
-    w = bag.BagWriter(path, chunk_size=4096, flush_interval=None)
-    w.add_topic('/js', 'sensor_msgs/msg/JointState', bag.LOOP_QOS)
-    w.add_topic('/clock', 'rosgraph_msgs/msg/Clock', bag.CLOCK_QOS)
+    w = writer.BagWriter(path, chunk_size=4096, flush_interval=None)
+    w.add_topic('/js', 'sensor_msgs/msg/JointState', qos.LOOP_QOS)
+    w.add_topic('/clock', 'rosgraph_msgs/msg/Clock', qos.CLOCK_QOS)
     for k in range(n):
-        w.write('/js', bag.serialize_joint_state(k, ['a', 'b'], [k, -k]), k)
+        w.write('/js', cdr.serialize_joint_state(k, ['a', 'b'], [k, -k]), k)
     w.flush()
     for k in range(n, n + 10):  # stays in the open chunk: lost with the process
-        w.write('/clock', bag.serialize('rosgraph_msgs/msg/Clock', {}), k)
+        w.write('/clock', codec.serialize('rosgraph_msgs/msg/Clock', {}), k)
     print('flushed', n, flush=True)
     time.sleep(60)
 """)
@@ -253,7 +263,7 @@ _KILLED_WRITER = textwrap.dedent("""
 def test_sigkilled_writer_leaves_readable_chunks(tmp_path: Path) -> None:
     path = tmp_path / "killed"
     n = 2000
-    src = Path(bag.__file__).resolve().parents[1]
+    src = Path(writer.__file__).resolve().parents[1]
     env = {**os.environ,
            "PYTHONPATH": os.pathsep.join([str(src), os.environ.get("PYTHONPATH", "")])}
     proc = subprocess.Popen([sys.executable, "-c", _KILLED_WRITER, str(path), str(n)],
@@ -304,7 +314,7 @@ def test_truncated_file_with_garbage(tmp_path: Path) -> None:
     with BagWriter(whole, chunk_size=2048) as w:
         w.add_topic("/js", JS, LOOP_QOS)
         for k in range(500):
-            w.write("/js", bag.serialize_joint_state(k * DT_NS, NAMES, _state(k)), k * DT_NS)
+            w.write("/js", cdr.serialize_joint_state(k * DT_NS, NAMES, _state(k)), k * DT_NS)
     ends = _chunk_ends(whole)
     assert len(ends) > 5
     data = whole.read_bytes()
@@ -374,8 +384,8 @@ def test_message_definition_syntax(tmp_path: Path, monkeypatch: pytest.MonkeyPat
                      "MSG: builtin_interfaces/Time", "MSG: std_msgs/Header"]
     assert text.startswith((msg_dir / "Sample.msg").read_text() + f"\n{SEP}\n")
     # decodable by the dynamic serializer
-    data = bag.serialize("ftc_probe_msgs/Sample", {"parts": [{"x": 1.5}], "label": "hi"})
-    back = bag.deserialize("ftc_probe_msgs/Sample", data)
+    data = codec.serialize("ftc_probe_msgs/Sample", {"parts": [{"x": 1.5}], "label": "hi"})
+    back = codec.deserialize("ftc_probe_msgs/Sample", data)
     assert back.parts[0].x == 1.5 and back.pair[1].x == 0.5 and back.label == "hi"
     # a bare (ROS 1 style) Header means std_msgs/Header when the package has no Header.msg
     (msg_dir / "Legacy.msg").write_text("Header header\nPart p\nwstring w\n")
@@ -388,20 +398,20 @@ def test_message_definition_syntax(tmp_path: Path, monkeypatch: pytest.MonkeyPat
 
 
 def test_offered_qos_yaml_text_and_parse() -> None:
-    assert bag.offered_qos_yaml([LATCHED_QOS]) == (
+    assert offered_qos.offered_qos_yaml([LATCHED_QOS]) == (
         "- history: keep_last\n  depth: 1\n  reliability: reliable\n  durability: transient_local\n"
         "  deadline:\n    sec: 9223372036\n    nsec: 854775807\n"
         "  lifespan:\n    sec: 9223372036\n    nsec: 854775807\n"
         "  liveliness: automatic\n"
         "  liveliness_lease_duration:\n    sec: 9223372036\n    nsec: 854775807\n"
         "  avoid_ros_namespace_conventions: false")
-    assert bag.offered_qos_yaml([]) == "[]" and bag.parse_offered_qos("[]") == []
-    assert bag.parse_offered_qos("") == []
-    profiles = [LOOP_QOS, LATCHED_QOS, CLOCK_QOS, DIAGNOSTICS_QOS, bag.CLOCK_SUBSCRIPTION_QOS,
+    assert offered_qos.offered_qos_yaml([]) == "[]" and offered_qos.parse_offered_qos("[]") == []
+    assert offered_qos.parse_offered_qos("") == []
+    profiles = [LOOP_QOS, LATCHED_QOS, CLOCK_QOS, DIAGNOSTICS_QOS, qos.CLOCK_SUBSCRIPTION_QOS,
                 QosProfile(history="keep_all", depth=0, deadline=0, lifespan=1_500_000_000,
                            liveliness="manual_by_topic", avoid_ros_namespace_conventions=True)]
-    text = bag.offered_qos_yaml(profiles)
-    assert bag.parse_offered_qos(text) == profiles
+    text = offered_qos.offered_qos_yaml(profiles)
+    assert offered_qos.parse_offered_qos(text) == profiles
     assert "lifespan:\n    sec: 1\n    nsec: 500000000" in text
     # metadata <= v8 (integers; Foxy's Fast DDS "infinity")
     v8 = ("- history: 3\n  depth: 0\n  reliability: 2\n  durability: 1\n"
@@ -409,7 +419,7 @@ def test_offered_qos_yaml_text_and_parse() -> None:
           "  lifespan:\n    sec: 0\n    nsec: 0\n  liveliness: 1\n"
           "  liveliness_lease_duration:\n    sec: 9223372036\n    nsec: 854775807\n"
           "  avoid_ros_namespace_conventions: false")
-    assert bag.parse_offered_qos(v8) == [QosProfile(
+    assert offered_qos.parse_offered_qos(v8) == [QosProfile(
         history="unknown", depth=0, reliability="best_effort", durability="transient_local",
         deadline=INFINITE, lifespan=0)]
     with pytest.raises(ValueError, match="durability"):
@@ -485,14 +495,14 @@ def _assert_same_cdr(ours: bytes, theirs: bytes) -> None:
 def test_cdr_matches_rclpy() -> None:
     serialization = pytest.importorskip("rclpy.serialization")
     for type_name, msg, as_dict in _rclpy_cases():
-        ours = bag.serialize(type_name, as_dict)
+        ours = codec.serialize(type_name, as_dict)
         if type_name == CLOCK:
             c = as_dict["clock"]
-            assert bag.serialize_clock(c["sec"] * 10**9 + c["nanosec"]) == ours
+            assert cdr.serialize_clock(c["sec"] * 10**9 + c["nanosec"]) == ours
         _assert_same_cdr(ours, serialization.serialize_message(msg))
         assert serialization.deserialize_message(ours, type(msg)) == msg
-        ours_back = bag.deserialize(type_name, serialization.serialize_message(msg))
-        assert bag.serialize(type_name, ours_back) == ours
+        ours_back = codec.deserialize(type_name, serialization.serialize_message(msg))
+        assert codec.serialize(type_name, ours_back) == ours
 
 
 def test_fast_joint_state_serializer() -> None:
@@ -500,9 +510,9 @@ def test_fast_joint_state_serializer() -> None:
     from sensor_msgs.msg import JointState
 
     for stamp, names, pos, vel, eff, frame in _joint_state_shapes():
-        fast = bag.serialize_joint_state(stamp, names, pos, vel, eff, frame_id=frame)
+        fast = cdr.serialize_joint_state(stamp, names, pos, vel, eff, frame_id=frame)
         sec, nsec = divmod(stamp, 10**9)
-        generic = bag.serialize(JS, {"header": {"stamp": {"sec": sec, "nanosec": nsec},
+        generic = codec.serialize(JS, {"header": {"stamp": {"sec": sec, "nanosec": nsec},
                                                 "frame_id": frame},
                                      "name": names, "position": pos, "velocity": vel,
                                      "effort": eff})
@@ -510,7 +520,7 @@ def test_fast_joint_state_serializer() -> None:
         msg = _to_rclpy_joint_state(stamp, names, pos, vel, eff, frame)
         _assert_same_cdr(fast, serialization.serialize_message(msg))
         assert serialization.deserialize_message(fast, JointState) == msg
-        got = bag.deserialize_joint_state(serialization.serialize_message(msg))
+        got = cdr.deserialize_joint_state(serialization.serialize_message(msg))
         assert got[:3] == (stamp, frame, list(names))
         for a, b in zip(got[3:], (pos, vel, eff)):
             np.testing.assert_array_equal(a, np.asarray(b, dtype=float))
@@ -522,8 +532,8 @@ def test_cdr_equals_fast_dds_wire_bytes() -> None:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import DurabilityPolicy, QoSProfile
 
-    cases = [(t, m, bag.serialize(t, d)) for t, m, d in _rclpy_cases()]
-    cases += [(JS, _to_rclpy_joint_state(*s), bag.serialize_joint_state(*s[:5], frame_id=s[5]))
+    cases = [(t, m, codec.serialize(t, d)) for t, m, d in _rclpy_cases()]
+    cases += [(JS, _to_rclpy_joint_state(*s), cdr.serialize_joint_state(*s[:5], frame_id=s[5]))
               for s in _joint_state_shapes()]
     old = os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE")
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -559,10 +569,10 @@ def test_cdr_equals_fast_dds_wire_bytes() -> None:
 
 
 def test_bag_module_does_not_import_rclpy() -> None:
-    code = ("import sys, ftc_core.bag as b\n"
+    code = ("import sys, ftc_core.recording.codec as b\n"
             "b.deserialize('std_msgs/Bool', b.serialize('std_msgs/Bool', {'data': True}))\n"
             "assert 'rclpy' not in sys.modules, 'rclpy imported'\n")
-    src = Path(bag.__file__).resolve().parents[1]
+    src = Path(writer.__file__).resolve().parents[1]
     env = {**os.environ,
            "PYTHONPATH": os.pathsep.join([str(src), os.environ.get("PYTHONPATH", "")])}
     subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=60)

@@ -1,4 +1,4 @@
-"""Tests of ftc_core.design: the design-condition check (Lemma 2.3, (6), (18), (34)-(38), gains)."""
+"""Tests of ftc_core.scheme.design: the design-condition check (Lemma 2.3, (6), (18), (34)-(38), gains)."""
 import json
 import math
 import time
@@ -6,8 +6,13 @@ import time
 import numpy as np
 import pytest
 
-from ftc_core.design import (check_design, common_lyapunov, observer_matrix, rbf_norm_bound,
-                             theta_corners)
+from ftc_core.scheme.design import (
+    check_design,
+    common_lyapunov,
+    observer_matrix,
+    rbf_norm_bound,
+    theta_corners,
+)
 
 PAPER = dict(order=3, l=5, kappa=[5, 8, 10, 15], gamma0=1, theta_amplitude=[0.1, 0.1, 0.05],
              theta_max=1.1, lambda_1=[2 / 3] * 3, lambda_2=[3] * 3, lambda_3=[1] * 4,

@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from ftc_core.backstepping import BacksteppingController
-from ftc_core.filter import output_filter_rate
-from ftc_core.integrate import rk4_step
-from ftc_core.observer import Estimate, Observer
-from ftc_core.plant import Plant, Scenario
-from ftc_core.rbf import GaussianNetworks
+from ftc_core.scheme.backstepping import BacksteppingController
+from ftc_core.scheme.filter import output_filter_rate
+from ftc_core.scheme.integrate import rk4_step
+from ftc_core.scheme.observer import Estimate, Observer
+from ftc_core.scheme.plant import Plant, Scenario
+from ftc_core.scheme.rbf import GaussianNetworks
 
 
 def test_rk4_is_fourth_order():

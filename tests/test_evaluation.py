@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ftc_core.evaluation import LatchedDetector, TrailingRMS
+from ftc_core.scheme.evaluation import LatchedDetector, TrailingRMS
 
 
 def brute_force_P(e: np.ndarray, k: int, dt: float, window: float) -> float:

@@ -11,14 +11,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import CONFIG, console_script
-from ftc_core import topics
-from ftc_core.bag import BagReader
-from ftc_core.params import load_parameter_file
-from ftc_core.runs import RunData, compare, load_run
-from ftc_core.simulation import simulate
 from rosgraph import domain_id, executable, ros_env, start, stop, wait_for_line
+
+from ftc_core.graph import topics
+from ftc_core.parameters.schema import load_parameter_file
+from ftc_core.recording.reader import BagReader
+from ftc_core.recording.runs import RunData, compare, load_run
+from ftc_core.scheme.simulation import simulate
 
 # A short scenario: fault at 2 s, armed at 1.9 s (after the start-up transient), a threshold that
 # detects it within a second. Only for these tests; the presets keep their own values.
@@ -39,7 +39,7 @@ diagnoser:
 
 def short_params(tmp_path, duration=3.5):
     """config/practical.yaml with the short-scenario changes merged, as one file (the launcher's input)."""
-    from ftc_core.runs import parameters_text
+    from ftc_core.recording.runs import parameters_text
     base = load_parameter_file(CONFIG / "practical.yaml")
     params = base.with_overrides(duration=duration).with_overrides(node="plant_sim", fault_time=2.0)
     params = params.with_overrides(node="diagnoser", arm_time=1.9, threshold=0.005, raw_threshold=0.5)
@@ -80,7 +80,7 @@ def test_short_scenario_detects_switches_and_records(short_run):
     assert observer_log.count("switching observer (10) -> (44)") == 1 and stamp in observer_log
     assert controller_log.count("switching control law (30) -> (51)") == 1 and stamp in controller_log
     reader = BagReader(out / "ftc")
-    from ftc_core.bag import deserialize
+    from ftc_core.recording.codec import deserialize
     laws = [deserialize(topics.STRING, d).data for _, _, d in reader.messages([topics.CONTROLLER_LAW])]
     modes = [deserialize(topics.STRING, d).data for _, _, d in reader.messages([topics.OBSERVER_MODE])]
     assert laws == ["(30)", "(51)"] and modes == ["(10)", "(44)"]
@@ -185,7 +185,7 @@ def test_latched_topics_reach_a_late_topic_echo(tmp_path):
 @pytest.mark.realtime
 def test_realtime_mode_runs_without_stale_steps(tmp_path):
     # at dt = 5 ms: five Python processes on two cores cannot all serve a 1 kHz loop (bench/ measures that)
-    from ftc_core.runs import parameters_text
+    from ftc_core.recording.runs import parameters_text
     _, params = short_params(tmp_path, duration=3.0)
     path = tmp_path / "rt.yaml"
     # a command older than 0.2 s (40 steps) is stale, as in the hardening tests: with 0.1 s, two of the
@@ -194,7 +194,7 @@ def test_realtime_mode_runs_without_stale_steps(tmp_path):
     path.write_text(parameters_text(params))
     proc, out, doc = launch(tmp_path, path, "--mode", "realtime", name="rt")
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    from ftc_core.bag import deserialize
+    from ftc_core.recording.codec import deserialize
     last = None
     for _, _, data in BagReader(out / "ftc").messages([topics.DIAGNOSTICS]):
         for status in deserialize("diagnostic_msgs/msg/DiagnosticArray", data).status:

@@ -19,20 +19,30 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import CONFIG, console_script
-from rosgraph import domain_id, executable, ros_env, signal_group, start, stop, wait_for_line
+from rosgraph import (
+    domain_id,
+    executable,
+    ros_env,
+    signal_group,
+    start,
+    stop,
+    wait_for_line,
+)
 
-from ftc_core import topics
-from ftc_core.bag import BagReader, deserialize, deserialize_joint_state, serialize_joint_state
-from ftc_core.observer import Estimate
-from ftc_core.params import load_parameter_file
-from ftc_core.processes import participant_segments, remove_stale_shared_memory
-from ftc_core.runs import parameters_text
+from ftc_core.cli.processes import participant_segments, remove_stale_shared_memory
+from ftc_core.graph import topics
+from ftc_core.graph.cdr import deserialize_joint_state, serialize_joint_state
+from ftc_core.parameters.schema import load_parameter_file
+from ftc_core.recording.codec import deserialize
+from ftc_core.recording.reader import BagReader
+from ftc_core.recording.runs import parameters_text
+from ftc_core.scheme.observer import Estimate
 
 rclpy = pytest.importorskip("rclpy")
-from ftc_common.qos import graph_qos  # noqa: E402
 from probe import LEVEL, Probe  # noqa: E402
+
+from ftc_common.qos import graph_qos  # noqa: E402
 
 try:
     NODES = {role: executable(f"ftc_{role}", f"{role}_node")

@@ -8,11 +8,11 @@ import subprocess
 
 import numpy as np
 import pytest
-
 from conftest import CONFIG, console_script
+
 from ftc_core.cli.design import design_report
-from ftc_core.plant import Scenario
-from ftc_core.simulation import simulate
+from ftc_core.scheme.plant import Scenario
+from ftc_core.scheme.simulation import simulate
 
 FRESH_SEED = 20261212        # differs from the seed that calibrated the shipped threshold (1)
 

@@ -15,21 +15,32 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import CONFIG
-from rosgraph import domain_id, executable, ros_env, signal_group, start, stop, wait_for_line
+from rosgraph import (
+    domain_id,
+    executable,
+    ros_env,
+    signal_group,
+    start,
+    stop,
+    wait_for_line,
+)
 
-from ftc_core import topics
-from ftc_core.bag import deserialize_joint_state, serialize_clock, serialize_joint_state
-from ftc_core.observer import Estimate, Observer
-from ftc_core.params import load_parameter_file
-from ftc_core.runs import parameters_text
+from ftc_core.graph import topics
+from ftc_core.graph.cdr import (
+    deserialize_joint_state,
+    serialize_clock,
+    serialize_joint_state,
+)
+from ftc_core.parameters.schema import load_parameter_file
+from ftc_core.recording.runs import parameters_text
+from ftc_core.scheme.observer import Estimate, Observer
 
 rclpy = pytest.importorskip("rclpy")
+from probe import Probe  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 
 from ftc_common.qos import graph_qos  # noqa: E402
-from probe import Probe  # noqa: E402
 
 DOMAINS = (90, 101)           # shared with test_hardening (ids are claimed with a lock)
 DT = 0.005

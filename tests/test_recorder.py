@@ -15,11 +15,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rosgraph import (
+    domain_id,
+    executable,
+    ros_env,
+    signal_group,
+    start,
+    stop,
+    wait_for_line,
+)
 
-from rosgraph import domain_id, executable, ros_env, signal_group, start, stop, wait_for_line
-
-from ftc_core import bag, topics
-from ftc_core.bag import BagReader
+from ftc_core.graph import cdr, qos, topics
+from ftc_core.recording import codec
+from ftc_core.recording.reader import BagReader
 
 try:
     RECORDER = executable("ftc_bag", "recorder_node")
@@ -46,8 +54,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from ftc_common.qos import to_rclpy
-from ftc_core import topics
-from ftc_core.bag import CLOCK_QOS, DIAGNOSTICS_QOS, LATCHED_QOS
+from ftc_core.graph import topics
+from ftc_core.graph.qos import CLOCK_QOS, DIAGNOSTICS_QOS, LATCHED_QOS
 
 steps, period, dt_ns = int(sys.argv[1]), float(sys.argv[2]), int(sys.argv[3])
 wait_for = sys.argv[4].split(",")
@@ -128,16 +136,16 @@ def _check_complete(reader: BagReader, steps: int, *, diagnostics: bool = True) 
     np.testing.assert_array_equal(t_log, expected)
     assert names == NAMES
     np.testing.assert_allclose(pos[:, 2], 1.0 + np.arange(steps))
-    clock = [(t, bag.deserialize(topics.topic(CLOCK).type, data).clock)
+    clock = [(t, codec.deserialize(topics.topic(CLOCK).type, data).clock)
              for _, t, data in reader.messages(CLOCK)]
     assert [t for t, _ in clock] == expected.tolist()
     assert [c.sec * 10**9 + c.nanosec for _, c in clock] == expected.tolist()
-    fault = [bag.deserialize(topics.BOOL, data).data for _, _, data in reader.messages(FAULT)]
+    fault = [codec.deserialize(topics.BOOL, data).data for _, _, data in reader.messages(FAULT)]
     assert fault == [False, True]
     if diagnostics:
         ours = []
         for _, t, data in reader.messages(DIAG):
-            msg = bag.deserialize("diagnostic_msgs/msg/DiagnosticArray", data)
+            msg = codec.deserialize("diagnostic_msgs/msg/DiagnosticArray", data)
             assert t == _stamp_ns(msg)
             if msg.status[0].name == "test_pub":
                 ours.append(int(msg.status[0].values[0].value))
@@ -150,7 +158,7 @@ def _check_qos(reader: BagReader) -> None:
     assert (state_type, fault_type) == (topics.JOINT_STATE, topics.BOOL)
     assert len(state_qos) == 1 and len(fault_qos) == 1
     assert state_qos[0] == topics.LOCKSTEP_LOOP_QOS        # depth 1000, transient_local, reliable
-    assert fault_qos[0] == bag.LATCHED_QOS                 # transient_local, depth 1
+    assert fault_qos[0] == qos.LATCHED_QOS                 # transient_local, depth 1
     assert reader.topics[CLOCK][1][0].durability == "volatile"
 
 
@@ -258,7 +266,7 @@ def test_sigkill_leaves_readable_prefix(graph, tmp_path):
     assert reader.topics[FAULT][1][0].durability == "transient_local"
     # the recorder's own health report (1 Hz wall), recorded like any /diagnostics message
     ours = [s for _, _, data in reader.messages(DIAG)
-            for s in bag.deserialize("diagnostic_msgs/msg/DiagnosticArray", data).status
+            for s in codec.deserialize("diagnostic_msgs/msg/DiagnosticArray", data).status
             if s.name == "recorder"]
     assert ours, "no recorder diagnostics in the bag"
     values = {kv.key: kv.value for kv in ours[-1].values}
@@ -290,10 +298,10 @@ def test_progress_is_announced_once_every_end_topic_has_a_publisher(tmp_path, mo
     """A realtime plant starts on the recorder's first /ftc/recorder/progress message, so that message
     must mean "connected to every loop topic"; it is repeated while nothing changes."""
     pytest.importorskip("rclpy")
+    from probe import Probe
     from std_msgs.msg import UInt64
 
     from ftc_common.qos import graph_qos
-    from probe import Probe
     domain = domain_id(60, 89)
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")    # read by rclpy.init of the probe
     monkeypatch.delenv("ROS_LOCALHOST_ONLY", raising=False)
@@ -322,10 +330,10 @@ def test_graph_mode_a_forged_stamp_before_clock_does_not_move_unstamped_messages
     """In graph mode /clock always comes: before it, an unstamped message is logged at 0, whatever
     stamp a (forged) stamped message carried."""
     pytest.importorskip("rclpy")
+    from probe import Probe
     from std_msgs.msg import Bool
 
     from ftc_common.qos import graph_qos
-    from probe import Probe
     domain = domain_id(60, 89)
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")    # read by rclpy.init of the probe
     monkeypatch.delenv("ROS_LOCALHOST_ONLY", raising=False)
@@ -337,7 +345,7 @@ def test_graph_mode_a_forged_stamp_before_clock_does_not_move_unstamped_messages
         flag = probe.node.create_publisher(Bool, topics.FAULT_DETECTED, graph_qos("latched", True))
         probe.wait(lambda: probe.matched(topics.MEASUREMENT) and flag.get_subscription_count() > 0, 20,
                    "the recorder")
-        probe.publish(topics.MEASUREMENT, bag.serialize_joint_state(10 ** 15, ["y"], [0.25]))
+        probe.publish(topics.MEASUREMENT, cdr.serialize_joint_state(10 ** 15, ["y"], [0.25]))
         time.sleep(0.3)
         flag.publish(Bool(data=True))
         time.sleep(0.5)

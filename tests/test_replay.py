@@ -9,16 +9,16 @@ import subprocess
 
 import numpy as np
 import pytest
-
 from conftest import console_script
-from ftc_core import topics
-from ftc_core.bag import BagReader
-from ftc_core.params import ParameterError
-from ftc_core.playback import Playback, PlaybackError
-from ftc_core.runs import RunData, parameters_text, write_run_bag
-from ftc_core.simulation import simulate
 from rosgraph import domain_id, executable, ros_env, start, stop
 from test_graph import launch, short_params
+
+from ftc_core.graph import topics
+from ftc_core.parameters.schema import ParameterError
+from ftc_core.recording.playback import Playback, PlaybackError
+from ftc_core.recording.reader import BagReader
+from ftc_core.recording.runs import RunData, parameters_text, write_run_bag
+from ftc_core.scheme.simulation import simulate
 
 DOMAINS = (40, 59)         # shared with the tuning tests (ids are claimed with a lock)
 FAULT, P, P_TH, ARMED = (topics.EVALUATION_NAMES.index(n) for n in ("fault", "P", "P_th", "armed"))

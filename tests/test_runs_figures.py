@@ -1,4 +1,4 @@
-"""ftc_core.runs (bag <-> arrays, summary, compare) and ftc_core.figures, on real simulator data."""
+"""ftc_core.recording.runs (bag <-> arrays, summary, compare) and ftc_core.analysis.figures, on real simulator data."""
 
 from __future__ import annotations
 
@@ -9,13 +9,23 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-
 from conftest import CONFIG
-from ftc_core import topics as T
-from ftc_core.bag import BagReader, BagWriter, TopicNotFoundError, serialize, serialize_clock, serialize_joint_state
-from ftc_core.params import parse_parameters, parse_yaml
-from ftc_core.runs import RunData, compare, load_run, parameters_text, summary, write_run_bag
-from ftc_core.simulation import simulate
+
+from ftc_core.graph import topics as T
+from ftc_core.graph.cdr import serialize_clock, serialize_joint_state
+from ftc_core.parameters.schema import parse_parameters, parse_yaml
+from ftc_core.recording.codec import serialize
+from ftc_core.recording.reader import BagReader, TopicNotFoundError
+from ftc_core.recording.runs import (
+    RunData,
+    compare,
+    load_run,
+    parameters_text,
+    summary,
+    write_run_bag,
+)
+from ftc_core.recording.writer import BagWriter
+from ftc_core.scheme.simulation import simulate
 
 # A short scenario that detects: the fault at 2 s, armed at 1.9 s (after the start-up transient of
 # P), thresholds low enough for the 3.5 s run (detection at 2.808 s, comparison alarm at 3.247 s).
@@ -53,7 +63,7 @@ def run_no_ftc(scenario):
 def write_by_hand(path: Path, run: RunData, params_text: str | None, *, omit=(), short: dict | None = None,
                   chunk_size: int = 1 << 19) -> Path:
     """A recording written straight with BagWriter, independently of runs.write_run_bag: the topics,
-    types and entry names of ftc_core.topics, stamps = t, the parameters in the ftc_ros record.
+    types and entry names of ftc_core.graph.topics, stamps = t, the parameters in the ftc_ros record.
     ``omit``: topics not written; ``short``: {topic: steps} written only for the first steps."""
     short = short or {}
     n = run.order
@@ -208,7 +218,7 @@ def test_compare_reports_differences(run):
 # --- figures --------------------------------------------------------------------------------------
 
 def test_write_figures(tmp_path, run, run_no_ftc):
-    from ftc_core.figures import write_figures
+    from ftc_core.analysis.figures import write_figures
     paths = write_figures(tmp_path / "figs", run, run_no_ftc)
     names = [p.name for p in paths]
     assert names == ["fig01-04_states_ftc.png", "fig05-08_states_no_ftc.png", "fig09_evaluation.png",
@@ -220,7 +230,7 @@ def test_write_figures(tmp_path, run, run_no_ftc):
 
 
 def test_envelope_keeps_the_extremes():
-    from ftc_core.figures import envelope
+    from ftc_core.analysis.figures import envelope
     t = np.arange(40_000) * 1e-3
     y = np.sin(500 * t) + 0.01 * t
     y[12_345] = 7.0

@@ -1,4 +1,4 @@
-"""Offline tuning (ftc_core.tuning, ftc-tune), Monte Carlo bags (ftc-montecarlo) and the report
+"""Offline tuning (ftc_core.analysis.tuning, ftc-tune), Monte Carlo bags (ftc-montecarlo) and the report
 (ftc-report), on bags made here by the offline simulator and by a short graph run."""
 
 from __future__ import annotations
@@ -10,17 +10,18 @@ import warnings
 
 import numpy as np
 import pytest
-
 from conftest import CONFIG, console_script
-from ftc_core import topics as T
-from ftc_core import tuning
-from ftc_core.bag import BagWriter, serialize_joint_state
-from ftc_core.cli.montecarlo import draws
-from ftc_core.params import load_parameter_file, parse_parameters, parse_yaml
-from ftc_core.plant import Scenario
-from ftc_core.runs import RunData, load_run, parameters_text, write_run_bag
-from ftc_core.simulation import simulate
 from rosgraph import domain_id
+
+from ftc_core.analysis import tuning
+from ftc_core.cli.montecarlo import draws
+from ftc_core.graph import topics as T
+from ftc_core.graph.cdr import serialize_joint_state
+from ftc_core.parameters.schema import load_parameter_file, parse_parameters, parse_yaml
+from ftc_core.recording.runs import RunData, load_run, parameters_text, write_run_bag
+from ftc_core.recording.writer import BagWriter
+from ftc_core.scheme.plant import Scenario
+from ftc_core.scheme.simulation import simulate
 
 # Short runs: the start-up transient of P is over by 3.5 s (armed there), faults in [4, 4.5] s.
 RUNS, SEED, FAULTS = 5, 7, (4.0, 4.5)

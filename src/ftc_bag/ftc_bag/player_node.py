@@ -3,7 +3,7 @@
 Publishes the recorded CDR bytes of the chosen topics (by default the measurement and the command,
 which is what a live observer and diagnoser need), each with the QoS its publisher offered in the
 recording (a latched topic replays latched), and ``/clock`` at every recorded step, so that nodes
-with ``use_sim_time`` run on the recording's time. The schedule is :mod:`ftc_core.playback`.
+with ``use_sim_time`` run on the recording's time. The schedule is :mod:`ftc_core.recording.playback`.
 
 Pacing:
 - ``follow`` empty: at ``rate`` times the recorded speed on the wall clock (realtime nodes).
@@ -40,12 +40,25 @@ from std_msgs.msg import UInt64
 
 from ftc_common.node import LOOKAHEAD
 from ftc_common.qos import graph_qos, to_rclpy
-from ftc_core import topics as graph
-from ftc_core.bag import QosProfile as BagQos, serialize_clock
-from ftc_core.playback import DEFAULT_TOPICS, Playback, PlaybackError
+from ftc_core.graph import topics as graph
+from ftc_core.graph.cdr import serialize_clock
+from ftc_core.graph.qos import QosProfile as BagQos
+from ftc_core.recording.playback import DEFAULT_TOPICS, Playback, PlaybackError
 
-from .tools import (BOOL, DOUBLE, INTEGER, STRING, STRINGS, ParameterProblem, check_topic_names,
-                    declare_tool_parameters, executor, header_stamp_ns, init_with_signals, message_class)
+from .tools import (
+    BOOL,
+    DOUBLE,
+    INTEGER,
+    STRING,
+    STRINGS,
+    ParameterProblem,
+    check_topic_names,
+    declare_tool_parameters,
+    executor,
+    header_stamp_ns,
+    init_with_signals,
+    message_class,
+)
 
 NODE_NAME = "player"
 EXIT_BAD_INPUT = 2

@@ -2,7 +2,7 @@
 
 Discovers topics on a wall-clock timer, subscribes to each with a raw (serialized) subscription
 whose QoS is adapted to its publishers the way rosbag2 does it, and writes the CDR bytes as they
-come through :class:`ftc_core.bag.BagWriter` (rosbag2-compatible MCAP). ``log_time`` and
+come through :class:`ftc_core.recording.writer.BagWriter` (rosbag2-compatible MCAP). ``log_time`` and
 ``publish_time`` are the header stamp read straight from the CDR bytes (or the /clock value);
 messages without a stamp get the last /clock value (before any /clock: the newest stamp seen, or 0 with
 ``graph_mode``, where /clock always comes). Nothing is deserialized.
@@ -38,12 +38,22 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_msgs.msg import UInt64
 
 from ftc_common.qos import from_rclpy, graph_qos
-from ftc_core import topics as graph
-from ftc_core.bag import BagWriter
-from ftc_core.msgdefs import MsgDefinitionError
+from ftc_core.graph import topics as graph
+from ftc_core.recording.msgdefs import MsgDefinitionError
+from ftc_core.recording.writer import BagWriter
 
-from .tools import (DOUBLE, STRING, STRINGS, ParameterProblem, check_topic_names, declare_tool_parameters, executor,
-                    header_stamp_ns, init_with_signals, message_class)
+from .tools import (
+    DOUBLE,
+    STRING,
+    STRINGS,
+    ParameterProblem,
+    check_topic_names,
+    declare_tool_parameters,
+    executor,
+    header_stamp_ns,
+    init_with_signals,
+    message_class,
+)
 
 try:
     from ftc_core import __version__ as FTC_CORE_VERSION
@@ -102,7 +112,7 @@ def _mode_of(text: str) -> str:
 
 def _offer_with_depth(topic: str, offered):
     """DDS discovery carries no history/depth (Fast DDS reports history 'unknown', depth 0). For the
-    ftc_ros graph topics we know what the nodes offer (ftc_core.topics): fill history and depth in
+    ftc_ros graph topics we know what the nodes offer (ftc_core.graph.topics): fill history and depth in
     from the table entry whose reliability and durability match the discovered offer."""
     if offered.history != "unknown":
         return offered
@@ -176,7 +186,7 @@ class Recorder(Node):
                 "host": socket.gethostname(), "command": " ".join(argv),
                 "started_wall": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                 "time_base": "simulated time (header stamps / clock), ns",
-                "qos_depth_source": "ftc_core.topics for the graph topics "
+                "qos_depth_source": "ftc_core.graph.topics for the graph topics "
                                     "(DDS discovery reports history unknown, depth 0)"}
         pfile = p["metadata_file"] or _params_file_from_argv(argv)
         if pfile:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .node import LOOKAHEAD, Rejected      # noqa: F401 - LOOKAHEAD: how far ahead an input may be
+from .node import LOOKAHEAD, Rejected  # noqa: F401 - LOOKAHEAD: how far ahead an input may be
 
 
 class StepInbox:

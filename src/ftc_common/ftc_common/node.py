@@ -25,9 +25,9 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, String
 
-from ftc_core import topics
-from ftc_core.bag import deserialize_joint_state, serialize_joint_state
-from ftc_core.params import ParameterError, load_parameter_file
+from ftc_core.graph import topics
+from ftc_core.graph.cdr import deserialize_joint_state, serialize_joint_state
+from ftc_core.parameters.schema import ParameterError, load_parameter_file
 
 from .parameters import declare_node_parameters, params_files, validate_change
 from .qos import graph_qos

@@ -9,13 +9,29 @@ from __future__ import annotations
 
 from typing import Any
 
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, \
-    SetParametersResult
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    ParameterType,
+    SetParametersResult,
+)
+from rclpy.exceptions import (
+    InvalidParameterTypeException,
+    InvalidParameterValueException,
+)
 from rclpy.parameter import Parameter
 
-from ftc_core.params import SCHEMA, SHARED, Param, ParameterError, check_consistency, check_value, \
-    load_parameter_file, node_params
+from ftc_core.parameters.schema import (
+    SCHEMA,
+    SHARED,
+    Param,
+    ParameterError,
+    check_consistency,
+    check_value,
+    load_parameter_file,
+    node_params,
+)
 
 _TYPES = {
     "double": (ParameterType.PARAMETER_DOUBLE, Parameter.Type.DOUBLE),

@@ -3,10 +3,17 @@
 from __future__ import annotations
 
 from rclpy.duration import Duration
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy)
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    LivelinessPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+)
 
-from ftc_core.bag import INFINITE, QosProfile as BagQos
-from ftc_core.topics import qos_for
+from ftc_core.graph.qos import INFINITE
+from ftc_core.graph.qos import QosProfile as BagQos
+from ftc_core.graph.topics import qos_for
 
 _HISTORY = {"keep_last": HistoryPolicy.KEEP_LAST, "keep_all": HistoryPolicy.KEEP_ALL,
             "system_default": HistoryPolicy.SYSTEM_DEFAULT}

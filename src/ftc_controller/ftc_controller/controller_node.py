@@ -17,10 +17,10 @@ from std_msgs.msg import String
 
 from ftc_common.inbox import StepInbox
 from ftc_common.node import EXIT_DIVERGED, OK, STALE, LoopNode, Rejected, run_node
-from ftc_core import topics
-from ftc_core.backstepping import BacksteppingController
-from ftc_core.observer import Estimate
-from ftc_core.simulation import check_bound
+from ftc_core.graph import topics
+from ftc_core.scheme.backstepping import BacksteppingController
+from ftc_core.scheme.guard import check_bound
+from ftc_core.scheme.observer import Estimate
 
 FAULT = topics.EVALUATION_NAMES.index("fault")
 LAWS = {False: "(30)", True: "(51)"}

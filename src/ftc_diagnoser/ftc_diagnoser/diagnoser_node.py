@@ -14,9 +14,9 @@ from std_msgs.msg import Bool
 
 from ftc_common.inbox import StepInbox
 from ftc_common.node import OK, LoopNode, Rejected, run_node
-from ftc_core import topics
-from ftc_core.evaluation import Diagnoser
-from ftc_core.observer import Estimate
+from ftc_core.graph import topics
+from ftc_core.scheme.evaluation import Diagnoser
+from ftc_core.scheme.observer import Estimate
 
 
 class DiagnoserNode(LoopNode):

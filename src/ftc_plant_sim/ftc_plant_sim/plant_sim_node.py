@@ -19,10 +19,10 @@ from std_msgs.msg import Bool, UInt64
 
 from ftc_common.node import EXIT_DIVERGED, OK, STALE, LoopNode, Rejected, run_node
 from ftc_common.qos import graph_qos
-from ftc_core import topics
-from ftc_core.bag import serialize_clock
-from ftc_core.plant import Plant, Scenario
-from ftc_core.simulation import check_bound
+from ftc_core.graph import topics
+from ftc_core.graph.cdr import serialize_clock
+from ftc_core.scheme.guard import check_bound
+from ftc_core.scheme.plant import Plant, Scenario
 
 LATE_FRACTION = 0.2      # realtime: a step later than 0.2 dt counts as late
 RECORDER_LAG = 500       # lockstep with a recorder: run at most this many steps ahead of what it recorded

@@ -8,8 +8,9 @@ import sys
 
 import numpy as np
 
-from ..simulation import Divergence, calibrate_threshold
-from .common import EXIT_DIVERGED, load_or_exit, write_json
+from ftc_core.cli.common import EXIT_DIVERGED, load_or_exit, write_json
+from ftc_core.scheme.guard import Divergence
+from ftc_core.scheme.simulation import calibrate_threshold
 
 
 def main(argv=None) -> int:

@@ -8,7 +8,12 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from ..params import ParameterError, ParameterSet, load_parameter_file, parse_yaml
+from ftc_core.parameters.schema import (
+    ParameterError,
+    ParameterSet,
+    load_parameter_file,
+    parse_yaml,
+)
 
 EXIT_BAD_INPUT = 2
 EXIT_DIVERGED = 3

@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ..design import DesignReport, check_design
-from ..params import ParameterSet
-from .common import load_or_exit, write_json
+from ftc_core.cli.common import load_or_exit, write_json
+from ftc_core.parameters.schema import ParameterSet
+from ftc_core.scheme.design import DesignReport, check_design
 
 
 def design_report(params: ParameterSet) -> DesignReport:

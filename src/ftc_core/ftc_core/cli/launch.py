@@ -19,11 +19,18 @@ import time
 from datetime import datetime
 from pathlib import Path
 
-from .. import topics
-from ..processes import Child, graph_environment, last_lines, node_command, start, stop_all
-from ..runs import RunData, load_run, parameters_text, summary
-from .common import EXIT_BAD_INPUT, EXIT_DIVERGED, load_or_exit, write_json
-from .sim import describe
+from ftc_core.cli.common import EXIT_BAD_INPUT, EXIT_DIVERGED, load_or_exit, write_json
+from ftc_core.cli.processes import (
+    Child,
+    graph_environment,
+    last_lines,
+    node_command,
+    start,
+    stop_all,
+)
+from ftc_core.cli.sim import describe
+from ftc_core.graph import topics
+from ftc_core.recording.runs import RunData, load_run, parameters_text, summary
 
 EXIT_NODE_FAILED = 4
 EXIT_INTERRUPTED = 130
@@ -259,7 +266,7 @@ def main(argv=None) -> int:
 
 
 def write_figures_for(out: Path, runs: dict[str, RunData]):
-    from ..figures import write_figures
+    from ftc_core.analysis.figures import write_figures
     return write_figures(out, runs["ftc"], runs.get("no_ftc"))
 
 

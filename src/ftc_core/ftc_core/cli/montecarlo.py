@@ -19,12 +19,19 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import tuning
-from ..plant import Scenario
-from ..runs import RunData, write_run_bag
-from ..simulation import Divergence, calibrate_threshold, simulate
-from .common import EXIT_DIVERGED, load_or_exit
-from .tune import DEFAULT_WINDOWS, ProgressBar, one_line_warnings, parse_windows, tune
+from ftc_core.analysis import tuning
+from ftc_core.cli.common import EXIT_DIVERGED, load_or_exit
+from ftc_core.cli.tune import (
+    DEFAULT_WINDOWS,
+    ProgressBar,
+    one_line_warnings,
+    parse_windows,
+    tune,
+)
+from ftc_core.recording.runs import RunData, write_run_bag
+from ftc_core.scheme.guard import Divergence
+from ftc_core.scheme.plant import Scenario
+from ftc_core.scheme.simulation import calibrate_threshold, simulate
 
 
 def parse_range(text: str) -> tuple[float, float]:

@@ -24,14 +24,20 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import topics
-from ..bag import BagReader, TopicNotFoundError
-from ..params import ParameterError
-from ..playback import Playback, PlaybackError
-from ..processes import graph_environment
-from ..runs import grid_time, parameters_text, recorded_parameters
-from .common import EXIT_BAD_INPUT, apply_settings, load_or_exit, write_json
-from .launch import EXIT_INTERRUPTED, Interrupted, catch_interrupts, recorder_end_args, run_processes
+from ftc_core.cli.common import EXIT_BAD_INPUT, apply_settings, load_or_exit, write_json
+from ftc_core.cli.launch import (
+    EXIT_INTERRUPTED,
+    Interrupted,
+    catch_interrupts,
+    recorder_end_args,
+    run_processes,
+)
+from ftc_core.cli.processes import graph_environment
+from ftc_core.graph import topics
+from ftc_core.parameters.schema import ParameterError
+from ftc_core.recording.playback import Playback, PlaybackError
+from ftc_core.recording.reader import BagReader, TopicNotFoundError
+from ftc_core.recording.runs import grid_time, parameters_text, recorded_parameters
 
 LIVE = {   # the live nodes -> (the topics the player plays, the topics recorded from them)
     "observer": ((topics.MEASUREMENT, topics.COMMAND),

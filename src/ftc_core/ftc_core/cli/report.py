@@ -17,13 +17,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import tuning
-from ..figures import envelope, write_figures
-from ..params import ParameterError, load_parameter_file
-from ..runs import RunData, load_run, summary, write_run_bag
-from ..simulation import simulate
-from .common import EXIT_BAD_INPUT, EXIT_DIVERGED, load_or_exit
-from .tune import one_line_warnings
+from ftc_core.analysis import tuning
+from ftc_core.analysis.figures import envelope, write_figures
+from ftc_core.cli.common import EXIT_BAD_INPUT, EXIT_DIVERGED, load_or_exit
+from ftc_core.cli.tune import one_line_warnings
+from ftc_core.parameters.schema import ParameterError, load_parameter_file
+from ftc_core.recording.runs import RunData, load_run, summary, write_run_bag
+from ftc_core.scheme.simulation import simulate
 
 # What the paper states (Sec. 4): fault at 20 s, detected "at around 22s with the threshold P_th = 0.04"
 # (Fig. 9); the method of [31] "detected for the fault" at 2.5 s (Fig. 16), its states divergent (Fig. 13-15).
@@ -294,7 +294,7 @@ def _json_safe(v):
 def _design_numbers(path: Path | None) -> dict | None:
     if path is None or not path.exists():
         return None
-    from .design import design_report
+    from ftc_core.cli.design import design_report
     try:
         report = design_report(load_parameter_file(path))
     except ParameterError:

@@ -7,10 +7,10 @@ import sys
 
 import numpy as np
 
-from ..plant import Scenario
-from ..simulation import simulate
-from .common import EXIT_DIVERGED, load_or_exit, write_json
-from .design import design_report
+from ftc_core.cli.common import EXIT_DIVERGED, load_or_exit, write_json
+from ftc_core.cli.design import design_report
+from ftc_core.scheme.plant import Scenario
+from ftc_core.scheme.simulation import simulate
 
 
 def _fmt(value) -> str:

@@ -20,10 +20,10 @@ from typing import Sequence
 
 import numpy as np
 
-from ..bag import TopicNotFoundError
-from ..params import ParameterError
-from .. import tuning
-from .common import EXIT_BAD_INPUT, apply_settings, load_or_exit
+from ftc_core.analysis import tuning
+from ftc_core.cli.common import EXIT_BAD_INPUT, apply_settings, load_or_exit
+from ftc_core.parameters.schema import ParameterError
+from ftc_core.recording.reader import TopicNotFoundError
 
 DEFAULT_WINDOWS = "0.25,0.5,1,2"
 
@@ -109,7 +109,7 @@ def _figure(rows: int = 1, height: float = 3.8, width: float = 9.0, sharex: bool
 
 def plot_runs(path: Path, runs: Sequence[tuning.TuningRun], setting: tuning.Setting, signals) -> Path:
     """P(t) of every run against the threshold: fault-free runs over t, faulty runs over t - t_fault."""
-    from ..figures import envelope
+    from ftc_core.analysis.figures import envelope
     P = tuning.evaluation_series(signals, runs[0].dt, setting.window, tuning.recorded_max_window(runs))
     fig, (top, bottom) = _figure(2, height=7.0)
     detections = dict(zip(setting.faulty, setting.detection_time))

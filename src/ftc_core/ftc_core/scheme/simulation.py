@@ -14,36 +14,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .backstepping import BacksteppingController
-from .evaluation import Diagnoser
-from .observer import Observer
-from .params import ParameterSet
-from .plant import Plant, Scenario
+from ftc_core.parameters.schema import ParameterSet
+from ftc_core.scheme.backstepping import BacksteppingController
+from ftc_core.scheme.evaluation import Diagnoser
+from ftc_core.scheme.guard import Divergence, check_bound
+from ftc_core.scheme.observer import Observer
+from ftc_core.scheme.plant import Plant, Scenario
 
 # The series a full recording keeps (name -> width); calibration keeps none.
 SERIES = ("t", "x", "y", "x0", "xhat", "dhat", "nn", "fault_nn", "weight_norms", "e0", "P", "P_raw", "flag",
           "raw_flag", "u")
-
-
-class Divergence(RuntimeError):
-    """A state left its bound or went non-finite; the message says what, where and when."""
-
-
-def guard_message(block: str, name: str, value: float, bound: float, t: float, step: int) -> str:
-    return (f"diverged at t = {t:.6g} s (step {step}): {block} {name} = {value:.3g} is "
-            f"{'not finite' if not np.isfinite(value) else f'outside |.| <= {bound:g}'}")
-
-
-def check_bound(block: str, names, values: np.ndarray, bound: float, t: float, step: int) -> str | None:
-    """The guard: a message for the first entry that is non-finite or beyond `bound`, else None."""
-    values = np.atleast_1d(values)
-    if np.abs(values).max() <= bound:      # also False for NaN
-        return None
-    bad = ~np.isfinite(values) | (np.abs(values) > bound)
-    if not bad.any():
-        return None
-    i = int(np.flatnonzero(bad)[0])
-    return guard_message(block, names[i] if i < len(names) else f"[{i}]", float(values[i]), bound, t, step)
 
 
 @dataclass

@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .integrate import rk4_step
-from .observer import Estimate, faulty_constants
+from ftc_core.scheme.integrate import rk4_step
+from ftc_core.scheme.observer import Estimate, faulty_constants
 
 
 @dataclass(frozen=True)

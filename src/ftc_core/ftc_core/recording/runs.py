@@ -1,8 +1,8 @@
 """One recorded run as arrays: read from a bag (:func:`load_run`), from the offline simulator
 (:meth:`RunData.from_sim`), written back to a bag (:func:`write_run_bag`), summarised
-(:func:`summary`, through :func:`ftc_core.simulation.summarize`) and compared (:func:`compare`).
+(:func:`summary`, through :func:`ftc_core.scheme.simulation.summarize`) and compared (:func:`compare`).
 
-No ROS import: the bag is read with :class:`ftc_core.bag.BagReader`.
+No ROS import: the bag is read with :class:`ftc_core.recording.reader.BagReader`.
 
 Alignment: every loop topic (plant state, measurement, estimate, evaluation, command) is matched on
 its ``header.stamp``; only the steps present on all of them are kept (a run stopped early, or a
@@ -25,11 +25,26 @@ from typing import Any
 import numpy as np
 import yaml
 
-from . import topics as T
-from .bag import (BagReader, BagWriter, TopicNotFoundError, deserialize, deserialize_joint_state, serialize,
-                  serialize_clock, serialize_joint_state)
-from .params import NODES, SCHEMA, SHARED, SHARED_USE, ParameterError, ParameterSet, parse_parameters, parse_yaml
-from .simulation import SimResult, summarize
+from ftc_core.graph import topics as T
+from ftc_core.graph.cdr import (
+    deserialize_joint_state,
+    serialize_clock,
+    serialize_joint_state,
+)
+from ftc_core.parameters.schema import (
+    NODES,
+    SCHEMA,
+    SHARED,
+    SHARED_USE,
+    ParameterError,
+    ParameterSet,
+    parse_parameters,
+    parse_yaml,
+)
+from ftc_core.recording.codec import deserialize, serialize
+from ftc_core.recording.reader import BagReader, TopicNotFoundError
+from ftc_core.recording.writer import BagWriter
+from ftc_core.scheme.simulation import SimResult, summarize
 
 __all__ = ["RunData", "load_run", "write_run_bag", "summary", "compare", "parameters_text",
            "METADATA_RECORD", "METADATA_KEY"]
@@ -125,7 +140,7 @@ class RunData:
 
     @classmethod
     def from_sim(cls, result: SimResult, run: int = 0, params: ParameterSet | None = None) -> "RunData":
-        """Run ``run`` of a recorded :func:`ftc_core.simulation.simulate` result."""
+        """Run ``run`` of a recorded :func:`ftc_core.scheme.simulation.simulate` result."""
         s = result.series
         if "x" not in s:
             raise ValueError("SimResult has no recorded series (simulate(..., record=True))")
@@ -180,7 +195,7 @@ def parameters_text(params: ParameterSet) -> str:
         doc[node] = {"ros__parameters": own[node]}
     for name, values in params.extra.items():
         doc[name] = {"ros__parameters": dict(values)}
-    return ("# effective parameters of the run (ftc_core.runs.parameters_text)\n"
+    return ("# effective parameters of the run (ftc_core.recording.runs.parameters_text)\n"
             + yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=100))
 
 
@@ -314,7 +329,7 @@ def _read(reader: BagReader, fault_topic: str | None
 def load_run(path: str | Path) -> RunData:
     """Read a recorded run (bag directory or .mcap file) into a :class:`RunData`.
 
-    Raises :class:`ftc_core.bag.TopicNotFoundError` (one line naming the topic and the file) when
+    Raises :class:`ftc_core.recording.reader.TopicNotFoundError` (one line naming the topic and the file) when
     a loop topic is missing, ValueError when a topic lacks an entry or no step is complete.
     Warns when steps were dropped (present on some loop topics only) and, through BagReader,
     when the file is unfinished (``truncated``). ``/ftc/plant/fault`` missing: fault_time = +inf,
@@ -430,10 +445,10 @@ def write_run_bag(path: str | Path, run: RunData, params_text: str | None = None
                   lockstep: bool | None = None) -> Path:
     """Write ``run`` as the node graph's recorder would (the inverse of :func:`load_run`).
 
-    ``path``: a bag directory or a ``.mcap`` file (see :class:`ftc_core.bag.BagWriter`).
+    ``path``: a bag directory or a ``.mcap`` file (see :class:`ftc_core.recording.writer.BagWriter`).
     ``params_text``: the parameter file stored in the ``ftc_ros`` metadata record under
     ``parameters``; None: :func:`parameters_text` of ``run.params`` if set; '': none.
-    Topics (names, types, entry names and QoS as in :mod:`ftc_core.topics`): /clock and the five
+    Topics (names, types, entry names and QoS as in :mod:`ftc_core.graph.topics`): /clock and the five
     loop topics at every step (log time = stamp); /ftc/plant/fault (False at the first step, True
     at ``fault_time`` rounded to ns, if finite); /ftc/fault_detected (False, then True at the
     detection step). Not written: the observer-mode and controller-law strings and /diagnostics
@@ -498,7 +513,7 @@ def _at_detection(values: np.ndarray, flag: np.ndarray, fallback: float) -> floa
 def summary(run: RunData, *, diverged: bool | None = None, diverged_at: float | None = None,
             divergence: str | None = None, wall_s: float = 0.0) -> dict:
     """The run's summary, with the same keys and definitions as ``SimResult.summary`` (both call
-    :func:`ftc_core.simulation.summarize`). The thresholds are P_th (P_raw_th) at the detection
+    :func:`ftc_core.scheme.simulation.summarize`). The thresholds are P_th (P_raw_th) at the detection
     step, or at the last step without a detection (they may be changed at run time); arm_time as
     in ``run.arm_time`` (None if never armed). The divergence arguments default to the run's
     (a bag does not record divergence); ``steps`` counts commands applied, one less than the

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .bag import CLOCK_QOS, DIAGNOSTICS_QOS, LATCHED_QOS, QosProfile
-from .observer import Estimate
+from ftc_core.graph.qos import CLOCK_QOS, DIAGNOSTICS_QOS, LATCHED_QOS, QosProfile
+from ftc_core.scheme.observer import Estimate
 
 CLOCK = "/clock"
 PLANT_STATE = "/ftc/plant/state"

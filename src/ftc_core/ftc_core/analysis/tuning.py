@@ -9,11 +9,11 @@ Definitions (readings.md, "The threshold"):
   own sup exceeds it (an estimate of the false-alarm rate on fresh draws).
 
 P is recomputed from the recorded e0 (or the raw residual y - xhat_1 of the comparison detector) with
-:class:`ftc_core.evaluation.TrailingRMS`, every run and every window in one batch. Only the running
+:class:`ftc_core.scheme.evaluation.TrailingRMS`, every run and every window in one batch. Only the running
 maximum of P after arming is kept, as its records (the steps where it rises): the first step with
 P > P_th is the first record above P_th, so the detection time for any threshold is a search in them.
 
-:func:`replay_observer` reruns :class:`ftc_core.observer.Observer` (the node's code) over the recorded
+:func:`replay_observer` reruns :class:`ftc_core.scheme.observer.Observer` (the node's code) over the recorded
 y, u and decision, with other observer constants. A detection found offline is exact for the closed
 loop as long as it is not later than the recorded run's own FTC switch (the loop is causal); later
 ones are counted in ``Setting.past_switch``.
@@ -30,13 +30,21 @@ from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
-from . import topics as T
-from .bag import BagReader, TopicNotFoundError, deserialize
-from .evaluation import TrailingRMS
-from .observer import Observer
-from .params import SCHEMA, ParameterSet
-from .runs import (METADATA_RECORD, RunData, entry_columns, decode_joint_states, grid_time, recorded_parameters,
-                   recorded_arm_time)
+from ftc_core.graph import topics as T
+from ftc_core.parameters.schema import SCHEMA, ParameterSet
+from ftc_core.recording.codec import deserialize
+from ftc_core.recording.reader import BagReader, TopicNotFoundError
+from ftc_core.recording.runs import (
+    METADATA_RECORD,
+    RunData,
+    decode_joint_states,
+    entry_columns,
+    grid_time,
+    recorded_arm_time,
+    recorded_parameters,
+)
+from ftc_core.scheme.evaluation import TrailingRMS
+from ftc_core.scheme.observer import Observer
 
 __all__ = ["TuningRun", "Setting", "RunningMaxima", "bag_paths", "load_tuning_run", "load_runs", "running_maxima",
            "evaluation_series", "sweep", "detection_times", "leave_one_out", "choose", "replay_observer", "reobserve",
@@ -223,7 +231,7 @@ def _parameters(reader: BagReader) -> ParameterSet | None:
 
 
 def load_tuning_run(path: str | Path) -> TuningRun:
-    """Read what tuning needs from a bag (the same values as :func:`ftc_core.runs.load_run`).
+    """Read what tuning needs from a bag (the same values as :func:`ftc_core.recording.runs.load_run`).
 
     An unfinished file (recorder killed) is read up to its last complete chunk, with a warning
     naming it (``truncated``); a missing loop topic raises :class:`TopicNotFoundError` (one line);

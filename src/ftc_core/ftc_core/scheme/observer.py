@@ -12,9 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .filter import output_filter_rate
-from .integrate import rk4_step
-from .rbf import GaussianNetworks
+from ftc_core.scheme.filter import output_filter_rate
+from ftc_core.scheme.integrate import rk4_step
+from ftc_core.scheme.rbf import GaussianNetworks
 
 
 def observer_gains(l: float, kappa) -> np.ndarray:

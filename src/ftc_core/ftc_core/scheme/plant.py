@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .integrate import rk4_step
+from ftc_core.scheme.integrate import rk4_step
 
 
 class SineSumFault:

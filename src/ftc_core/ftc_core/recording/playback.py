@@ -14,8 +14,8 @@ from __future__ import annotations
 import bisect
 from dataclasses import dataclass, field
 
-from .bag import BagReader
-from .topics import CLOCK
+from ftc_core.graph.topics import CLOCK
+from ftc_core.recording.reader import BagReader
 
 DEFAULT_TOPICS = ("/ftc/plant/measurement", "/ftc/controller/command")
 

@@ -1,0 +1,96 @@
+"""The CDR wire format of the loop's messages, encoded and decoded by hand (no rclpy): the nodes
+publish and read sensor_msgs/JointState and rosgraph_msgs/Clock as raw bytes on their hot path."""
+
+from __future__ import annotations
+
+import functools
+import struct
+from typing import Any, Sequence
+
+import numpy as np
+
+_CDR_LE = b"\x00\x01\x00\x00"
+_U32 = struct.Struct("<I")
+_STAMP = struct.Struct("<iI")
+
+
+def _cdr_string(s: str, offset: int) -> tuple[bytes, int]:
+    """A CDR string starting at body offset ``offset`` (4-aligned): length incl. NUL, bytes, NUL."""
+    b = s.encode("utf-8")
+    return _U32.pack(len(b) + 1) + b + b"\x00", offset + 5 + len(b)
+
+
+@functools.lru_cache(maxsize=1024)
+def _joint_state_head(frame_id: str, names: tuple[str, ...]) -> tuple[bytes, int]:
+    """Bytes after the stamp (frame_id and name[]) and the body offset where they end."""
+    parts = []
+    chunk, off = _cdr_string(frame_id, 8)
+    parts.append(chunk)
+    pad = -off % 4
+    parts.append(b"\x00" * pad + _U32.pack(len(names)))
+    off += pad + 4
+    for n in names:
+        pad = -off % 4
+        chunk, off = _cdr_string(n, off + pad)
+        parts.append(b"\x00" * pad + chunk)
+    return b"".join(parts), off
+
+
+def serialize_joint_state(stamp_ns: int, names: Sequence[str], position: Any,
+                          velocity: Any = (), effort: Any = (), frame_id: str = "") -> bytes:
+    """Fast path for sensor_msgs/msg/JointState: equal to ``serialize('sensor_msgs/msg/JointState',
+    ...)`` and to the bytes a Fast DDS publisher sends; header.stamp = divmod(stamp_ns, 1e9)."""
+    head, off = _joint_state_head(frame_id, tuple(names))
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    parts = [_CDR_LE, _STAMP.pack(sec, nsec), head]
+    for values in (position, velocity, effort):
+        a = np.asarray(values, dtype="<f8").reshape(-1)
+        pad = -off % 4
+        parts.append(b"\x00" * pad + _U32.pack(a.size))
+        off += pad + 4
+        if a.size:
+            pad = -off % 8
+            parts.append(b"\x00" * pad + a.tobytes())
+            off += pad + 8 * a.size
+    return b"".join(parts)
+
+
+def serialize_clock(stamp_ns: int) -> bytes:
+    """Fast path for rosgraph_msgs/msg/Clock (= ``serialize('rosgraph_msgs/msg/Clock', ...)``)."""
+    return _CDR_LE + _STAMP.pack(*divmod(int(stamp_ns), 1_000_000_000))
+
+
+def deserialize_joint_state(data: bytes) -> tuple[int, str, list[str], np.ndarray, np.ndarray,
+                                                  np.ndarray]:
+    """Fast decoder of a sensor_msgs/msg/JointState (CDR little endian):
+    ``(stamp_ns, frame_id, names, position, velocity, effort)``; arrays are float64 copies."""
+    if data[:2] != b"\x00\x01":
+        raise ValueError("JointState: only little-endian plain CDR is supported")
+    mv = memoryview(data)[4:]
+    sec, nsec = _STAMP.unpack_from(mv, 0)
+    (n,) = _U32.unpack_from(mv, 8)
+    frame_id = bytes(mv[12:11 + n]).decode("utf-8")
+    off = 12 + n
+    off += -off % 4
+    (count,) = _U32.unpack_from(mv, off)
+    off += 4
+    names = []
+    for _ in range(count):
+        off += -off % 4
+        (n,) = _U32.unpack_from(mv, off)
+        names.append(bytes(mv[off + 4:off + 3 + n]).decode("utf-8"))
+        off += 4 + n
+    arrays = []
+    for _ in range(3):
+        off += -off % 4
+        (count,) = _U32.unpack_from(mv, off)
+        off += 4
+        if count:
+            off += -off % 8
+            arrays.append(np.frombuffer(mv, "<f8", count, off).astype(np.float64))
+            off += 8 * count
+        else:
+            arrays.append(np.empty(0))
+    return sec * 1_000_000_000 + nsec, frame_id, names, arrays[0], arrays[1], arrays[2]
+
+

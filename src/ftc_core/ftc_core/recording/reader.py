@@ -1,0 +1,245 @@
+"""Reading rosbag2 MCAP recordings (see ftc_core.recording.writer), also unfinished ones."""
+
+from __future__ import annotations
+
+import io
+import os
+import struct
+import warnings
+from pathlib import Path
+from typing import Any, Iterable, Iterator, Mapping
+
+import numpy as np
+import yaml
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+
+from ftc_core.graph.cdr import deserialize_joint_state
+from ftc_core.graph.qos import QosProfile
+from ftc_core.recording.offered_qos import parse_offered_qos
+
+
+class TopicNotFoundError(KeyError):
+    """A requested topic is not in the recording."""
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0])
+
+
+class _Bounded(io.RawIOBase):
+    """The first ``limit`` bytes of a binary file (the complete records of a truncated MCAP)."""
+
+    def __init__(self, f: Any, limit: int):
+        self._f, self._left = f, limit
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, b: Any) -> int:
+        n = min(len(b), self._left)
+        data = self._f.read(n)
+        b[:len(data)] = data
+        self._left -= len(data)
+        return len(data)
+
+
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def _complete_prefix(f: Any, size: int) -> int:
+    """Offset just after the last record whose declared length fits in the file."""
+    pos = 8
+    while pos + 9 <= size:
+        f.seek(pos)
+        _, length = struct.unpack("<BQ", f.read(9))
+        if pos + 9 + length > size:
+            break
+        pos += 9 + length
+    return pos
+
+
+class BagReader:
+    """Read a recording written by :class:`BagWriter` or by ``ros2 bag record -s mcap``.
+
+    ``path``: a bag directory (its single .mcap file, from metadata.yaml if present) or a .mcap
+    file. A finished file is read through its summary; an unfinished one (no footer, e.g. the
+    recorder was SIGKILLed) is read record by record up to the last complete chunk, with
+    ``truncated = True`` and one warning.
+
+    ``topics``: {topic: (type_name, [QosProfile])}; ``metadata``: {record name: {key: value}};
+    ``counts``: {topic: number of messages}.
+    """
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = self._mcap_file(Path(path))
+        self.topics: dict[str, tuple[str, list[QosProfile]]] = {}
+        self.metadata: dict[str, dict[str, str]] = {}
+        self.counts: dict[str, int] = {}
+        self.truncated = False
+        self._recovered: list[tuple[int, str, bytes]] | None = None
+        with open(self.path, "rb") as f:
+            summary = None
+            try:
+                summary = make_reader(f).get_summary()
+            except (McapError, struct.error, EOFError, OSError, ValueError):
+                pass  # no valid footer: unfinished
+            if summary is not None:
+                self._read_summary(f, summary)
+            else:
+                self._recover(f)
+
+    @staticmethod
+    def _mcap_file(path: Path) -> Path:
+        if not path.is_dir():
+            if not path.exists():
+                raise FileNotFoundError(f"no recording at {path}")
+            return path
+        meta = path / "metadata.yaml"
+        files: list[Path] = []
+        if meta.exists():
+            info = yaml.safe_load(meta.read_text(encoding="utf-8"))["rosbag2_bagfile_information"]
+            files = [path / Path(p).name for p in info.get("relative_file_paths", [])]
+        if not files:
+            files = sorted(path.glob("*.mcap"))
+        if len(files) != 1:
+            raise ValueError(f"{path}: expected one .mcap file, found {[str(p) for p in files]}")
+        return files[0]
+
+    def _add_channel(self, channel: Channel, schemas: Mapping[int, Schema]) -> None:
+        schema = schemas.get(channel.schema_id)
+        qos = parse_offered_qos(channel.metadata.get("offered_qos_profiles", ""))
+        self.topics[channel.topic] = (schema.name if schema else "", qos)
+        self.counts.setdefault(channel.topic, 0)
+
+    def _read_summary(self, f: Any, summary: Any) -> None:
+        for channel in summary.channels.values():
+            self._add_channel(channel, summary.schemas)
+        if summary.statistics is not None:
+            for cid, n in summary.statistics.channel_message_counts.items():
+                self.counts[summary.channels[cid].topic] = n
+        f.seek(0)
+        for record in make_reader(f).iter_metadata():
+            self.metadata[record.name] = dict(record.metadata)
+
+    def _recover(self, f: Any) -> None:
+        """Stream the complete records of an unfinished file; keep the messages of whole chunks."""
+        size = os.fstat(f.fileno()).st_size
+        f.seek(0)
+        if f.read(8) != _MCAP_MAGIC:
+            raise ValueError(f"{self.path} is not an MCAP file")
+        end = _complete_prefix(f, size)
+        f.seek(0)
+        schemas: dict[int, Schema] = {}
+        channels: dict[int, Channel] = {}
+        messages: list[tuple[int, str, bytes]] = []
+        chunks = 0
+        finished = False
+
+        def take(record: Any) -> bool:
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+                self._add_channel(record, schemas)
+            elif isinstance(record, Message):
+                channel = channels.get(record.channel_id)
+                if channel is None:
+                    return False
+                messages.append((record.log_time, channel.topic, record.data))
+                self.counts[channel.topic] += 1
+            return True
+
+        try:
+            for record in StreamReader(_Bounded(f, end), emit_chunks=True).records:
+                if isinstance(record, Chunk):
+                    inner = breakup_chunk(record, validate_crc=True)  # raises on a damaged chunk
+                    if not all(take(r) for r in inner):
+                        break
+                    chunks += 1
+                elif isinstance(record, Metadata):
+                    self.metadata[record.name] = dict(record.metadata)
+                elif isinstance(record, Footer):
+                    finished = True
+                    break
+                elif not take(record):
+                    break
+        except Exception:  # noqa: BLE001 - anything after the last good record is garbage
+            pass
+        messages.sort(key=lambda m: m[0])  # stable: file order among equal log times
+        self._recovered = messages
+        self.truncated = not finished
+        if finished:  # complete, merely without a summary section
+            return
+        warnings.warn(f"{self.path}: unfinished MCAP file (no summary/footer); recovered "
+                      f"{len(messages)} messages from {chunks} complete chunks", stacklevel=3)
+
+    def _check_topics(self, topics: Iterable[str] | str | None) -> list[str] | None:
+        if topics is None:
+            return None
+        topics = [topics] if isinstance(topics, str) else list(topics)
+        for t in topics:
+            if t not in self.topics:
+                raise TopicNotFoundError(f"topic {t!r} is not in {self.path} "
+                                         f"(topics: {', '.join(sorted(self.topics)) or 'none'})")
+        return topics
+
+    def messages(self, topics: Iterable[str] | str | None = None
+                 ) -> Iterator[tuple[str, int, bytes]]:
+        """``(topic, log_time_ns, cdr_bytes)`` in log-time order (ties in file order)."""
+        wanted = self._check_topics(topics)
+        if self._recovered is not None:
+            keep = None if wanted is None else set(wanted)
+            for log_time, topic, data in self._recovered:
+                if keep is None or topic in keep:
+                    yield topic, log_time, data
+            return
+        with open(self.path, "rb") as f:
+            for _, channel, message in make_reader(f).iter_messages(topics=wanted,
+                                                                    log_time_order=True):
+                yield channel.topic, message.log_time, message.data
+
+    def joint_states(self, topic: str, *, clock: str = "stamp"
+                     ) -> tuple[np.ndarray, list[str], np.ndarray, np.ndarray, np.ndarray]:
+        """All messages of a sensor_msgs/msg/JointState topic as arrays:
+        ``(t_ns (N,) int64, names, position (N, m), velocity (N, m_v), effort (N, m_e))``.
+        ``clock``: 'stamp' (header.stamp) or 'log' (log time). The names must not change; each
+        array must have the same length in every message, or be empty in some (rows of NaN)."""
+        self._check_topics([topic])
+        type_name = self.topics[topic][0]
+        if type_name != "sensor_msgs/msg/JointState":
+            raise ValueError(f"topic {topic!r} in {self.path} is {type_name}, not JointState")
+        if clock not in ("stamp", "log"):
+            raise ValueError(f"clock={clock!r}: expected 'stamp' or 'log'")
+        ts: list[int] = []
+        cols: list[list[np.ndarray]] = [[], [], []]
+        names: list[str] | None = None
+        for _, log_time, data in self.messages([topic]):
+            stamp, _, n, *arrays = deserialize_joint_state(data)
+            if names is None:
+                names = n
+            elif n != names:
+                raise ValueError(f"{self.path}: joint names on {topic!r} change at t={log_time} ns")
+            ts.append(stamp if clock == "stamp" else log_time)
+            for col, a in zip(cols, arrays):
+                col.append(a)
+        out = []
+        for label, col in zip(("position", "velocity", "effort"), cols):
+            width = max((a.size for a in col), default=0)
+            m = np.full((len(col), width), np.nan)
+            for i, a in enumerate(col):
+                if a.size == width:
+                    m[i] = a
+                elif a.size:
+                    raise ValueError(f"{self.path}: {topic!r} {label} has {a.size} entries in "
+                                     f"message {i}, {width} elsewhere")
+            out.append(m)
+        return np.asarray(ts, dtype=np.int64), names or [], out[0], out[1], out[2]
+
+    def __enter__(self) -> "BagReader":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        pass
+

@@ -1,0 +1,27 @@
+"""The divergence guard: a state, an estimate or a command that leaves its bound or goes non-finite
+stops the run with one line saying what, where and when (the nodes, the simulator and the tools share it)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class Divergence(RuntimeError):
+    """A state left its bound or went non-finite; the message says what, where and when."""
+
+
+def guard_message(block: str, name: str, value: float, bound: float, t: float, step: int) -> str:
+    return (f"diverged at t = {t:.6g} s (step {step}): {block} {name} = {value:.3g} is "
+            f"{'not finite' if not np.isfinite(value) else f'outside |.| <= {bound:g}'}")
+
+
+def check_bound(block: str, names, values: np.ndarray, bound: float, t: float, step: int) -> str | None:
+    """The guard: a message for the first entry that is non-finite or beyond `bound`, else None."""
+    values = np.atleast_1d(values)
+    if np.abs(values).max() <= bound:      # also False for NaN
+        return None
+    bad = ~np.isfinite(values) | (np.abs(values) > bound)
+    if not bad.any():
+        return None
+    i = int(np.flatnonzero(bad)[0])
+    return guard_message(block, names[i] if i < len(names) else f"[{i}]", float(values[i]), bound, t, step)
