@@ -22,12 +22,13 @@ setup(
     zip_safe=True,
     maintainer='ftc_ros developers',
     maintainer_email='ftc-ros-dev@example.com',
-    description='Shared rclpy helpers for ftc_ros',
+    description='Shared rclpy code of the ftc_ros nodes, and the container that hosts several in one process',
     license='Apache-2.0',
     extras_require={'test': ['pytest']},
     entry_points={
         'console_scripts': [
-            # none: ftc_common is a library
+            # several nodes of the graph in one process (see ftc_common/container.py)
+            'container = ftc_common.container:main',
         ],
     },
 )

@@ -29,7 +29,6 @@ import threading
 import time
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks
@@ -38,10 +37,13 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import UInt64
 
-from ftc_common.node import LOOKAHEAD
+from ftc_common import process
+from ftc_common.process import Hosted
 from ftc_common.qos import graph_qos, to_rclpy
 from ftc_core.graph import topics as graph
 from ftc_core.graph.cdr import serialize_clock
+from ftc_core.graph.exit_codes import EXIT_RUN_FAILED
+from ftc_core.graph.lockstep import LOOKAHEAD, RECORDER_LAG
 from ftc_core.graph.qos import QosProfile as BagQos
 from ftc_core.recording.playback import DEFAULT_TOPICS, Playback, PlaybackError
 
@@ -54,18 +56,13 @@ from .tools import (
     ParameterProblem,
     check_topic_names,
     declare_tool_parameters,
-    executor,
     header_stamp_ns,
-    init_with_signals,
     message_class,
 )
 
 NODE_NAME = "player"
-EXIT_BAD_INPUT = 2
-EXIT_STALLED = 4
 PROGRESS_PERIOD = 2.0     # s wall
 LINGER = 0.5              # s wall after the last step: let reliable samples reach slow readers
-RECORDER_LAG = 500        # steps: as the lockstep plant (a recorder further behind loses samples)
 
 # name: (default, type, description)
 _PARAMS: dict[str, tuple[Any, int, str]] = {
@@ -86,8 +83,10 @@ _PARAMS: dict[str, tuple[Any, int, str]] = {
 }
 
 
-class Player(Node):
-    def __init__(self):
+class Player(Hosted, Node):
+    error_prefix = "player: error: "
+
+    def __init__(self, argv: list[str] | None = None):
         super().__init__(NODE_NAME)
         self.p = self._read_parameters()
         try:
@@ -118,8 +117,7 @@ class Player(Node):
         self.sent = 0                    # steps published
         self.messages = 0
         self.state = "waiting"           # waiting -> playing -> done
-        self.exit_code: int | None = None
-        self.closing = False
+        self.result: int | None = None   # the exit code once done or stalled
         self.started_wall = None
         self.waiting_since = time.monotonic()
         self.matched_at = None
@@ -252,12 +250,27 @@ class Player(Node):
             at = "nothing" if self.followed_ns is None else f"t = {self.followed_ns / 1e9:.6f} s"
             self.get_logger().error(f"{self.p['follow']} stalled at {at} for {self.p['wait_timeout']:g} s "
                                     f"({self.sent} of {len(self.playback)} steps played); giving up")
-            self._finish(EXIT_STALLED)
+            self._finish(EXIT_RUN_FAILED)
 
     def _finish(self, code: int) -> None:
-        if self.exit_code is None:
+        if self.result is None:
             self.state = "done" if code == 0 else "stalled"
-            self.exit_code = code
+            self.result = code
+
+    # -- the process (ftc_common.process.run)
+
+    def exit_code(self) -> int | None:
+        return self.result
+
+    def on_spin(self) -> None:
+        self.check_stall()
+
+    def finish(self, signal_name: str | None) -> None:
+        self.closing = True
+        self._publish_diagnostics()
+        if self.result == 0 and self.p["follow"]:
+            time.sleep(LINGER)
+        print(self.summary(), flush=True)
 
     # -- reporting
 
@@ -286,30 +299,7 @@ class Player(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    argv = sys.argv if args is None else args
-    stop = init_with_signals(argv)
-    node = None
-    try:
-        try:
-            node = Player()
-        except ParameterProblem as e:
-            print(f"player: error: {e}", file=sys.stderr, flush=True)
-            return EXIT_BAD_INPUT
-        spinner = executor()
-        spinner.add_node(node)
-        while not stop and node.exit_code is None:
-            spinner.spin_once(timeout_sec=0.1)
-            node.check_stall()
-        node.closing = True
-        node._publish_diagnostics()
-        if node.exit_code == 0 and node.p["follow"]:
-            time.sleep(LINGER)
-        print(node.summary(), flush=True)
-        return node.exit_code or 0
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    return process.run([Player], args)
 
 
 if __name__ == "__main__":

@@ -21,14 +21,12 @@ Stdout, for launchers: ``recorder: t=<sim s> messages=<n> topics=<k>`` every ~2 
 from __future__ import annotations
 
 import dataclasses
-import signal
 import socket
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
-import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
@@ -37,6 +35,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import UInt64
 
+from ftc_common import process
+from ftc_common.process import Hosted
 from ftc_common.qos import from_rclpy, graph_qos
 from ftc_core.graph import topics as graph
 from ftc_core.recording.msgdefs import MsgDefinitionError
@@ -49,9 +49,7 @@ from .tools import (
     ParameterProblem,
     check_topic_names,
     declare_tool_parameters,
-    executor,
     header_stamp_ns,
-    init_with_signals,
     message_class,
 )
 
@@ -127,7 +125,9 @@ def _offer_with_depth(topic: str, offered):
     return offered
 
 
-class Recorder(Node):
+class Recorder(Hosted, Node):
+    error_prefix = "recorder: bad parameter "
+
     def __init__(self, argv: list[str] | None = None):
         super().__init__(NODE_NAME)
         p = self._read_parameters()
@@ -351,6 +351,12 @@ class Recorder(Node):
 
     # -- finishing
 
+    def exit_code(self) -> int | None:
+        return 0 if self.done else None
+
+    def finish(self, signal_name: str | None) -> None:
+        self.finalize("end_time" if self.done else signal_name or "error")
+
     def finalize(self, reason: str) -> None:
         """Close the bag (idempotent) and say where it went. ``reason``: why the recording ended,
         stored with the lost-message counts in a last ``ftc_ros_recorder`` metadata record."""
@@ -369,29 +375,7 @@ class Recorder(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    argv = sys.argv if args is None else args
-    stop = init_with_signals(argv)
-    node = None
-    try:
-        try:
-            node = Recorder(argv)
-        except ParameterProblem as e:
-            print(f"recorder: bad parameter {e}", file=sys.stderr, flush=True)
-            return 2
-        spinner = executor()
-        spinner.add_node(node)
-        try:
-            while not stop and not node.done:
-                spinner.spin_once(timeout_sec=0.1)
-        finally:
-            reason = ("end_time" if node.done else
-                      signal.Signals(stop[0]).name if stop else "error")
-            node.finalize(reason)
-        return 0
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    return process.run([Recorder], args)
 
 
 if __name__ == "__main__":

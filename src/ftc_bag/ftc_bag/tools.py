@@ -1,25 +1,22 @@
 """What the bag tools (recorder, player) share: their parameters (a table of (default, type,
 description), declared read-only and checked so that a bad value stops the tool with one line naming
-the key), header stamps read from CDR bytes, message classes by name, and the executor."""
+the key), header stamps read from CDR bytes and message classes by name."""
 
 from __future__ import annotations
 
 import importlib
-import os
-import signal
 import struct
 from typing import Any
 
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.exceptions import (
     InvalidParameterTypeException,
     InvalidParameterValueException,
     ParameterUninitializedException,
 )
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
-from rclpy.signals import SignalHandlerOptions
+
+from ftc_core.parameters.schema import ParameterError
 
 STRING = ParameterType.PARAMETER_STRING
 STRINGS = ParameterType.PARAMETER_STRING_ARRAY
@@ -31,7 +28,7 @@ _STAMP_LE = struct.Struct("<iI")
 _STAMP_BE = struct.Struct(">iI")
 
 
-class ParameterProblem(ValueError):
+class ParameterProblem(ParameterError):
     """A bad parameter; the message starts with the key."""
 
 
@@ -103,30 +100,3 @@ def message_class(type_name: str):
     """'sensor_msgs/msg/JointState' -> sensor_msgs.msg.JointState."""
     pkg, ns, name = type_name.split("/")
     return getattr(importlib.import_module(f"{pkg}.{ns}"), name)
-
-
-def executor():
-    """rclpy's C++ EventsExecutor when there is one (Jazzy: rclpy.experimental): it delivers
-    ~35k raw messages/s here against ~4k/s for the SingleThreadedExecutor, whose Python wait-set
-    machinery costs ~200 us per message (the 6 kHz of the ftc_ros graph would drop messages)."""
-    try:
-        if os.environ.get("FTC_RECORDER_EXECUTOR") == "single":
-            raise ImportError
-        from rclpy.experimental import EventsExecutor
-    except ImportError:  # pragma: no cover - older rclpy
-        return SingleThreadedExecutor()
-    return EventsExecutor()
-
-
-def init_with_signals(argv: list[str]) -> list[int]:
-    """rclpy.init without rclpy's signal handlers: SIGINT/SIGTERM are appended to the returned list
-    (no I/O in the handler), and the tool's main loop ends on them and closes cleanly."""
-    stop: list[int] = []
-
-    def on_signal(signum, _frame):
-        stop.append(signum)
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    return stop

@@ -1,40 +1,28 @@
 """What the four loop nodes share: parameters, step stamps, named vectors, rejections, diagnostics,
-the divergence stop, and `run_node` (the executable's main)."""
+the divergence stop, and what ftc_common.process.run needs of a hosted node."""
 
 from __future__ import annotations
 
 import math
-import signal
-import sys
 import time
 from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-
-try:                        # the C++ events executor: far less overhead per callback than the Python one
-    from rclpy.experimental import EventsExecutor
-except ImportError:         # pragma: no cover - older rclpy
-    EventsExecutor = None
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, String
 
 from ftc_core.graph import topics
 from ftc_core.graph.cdr import deserialize_joint_state, serialize_joint_state
-from ftc_core.parameters.schema import ParameterError, load_parameter_file
+from ftc_core.graph.lockstep import LOOKAHEAD
+from ftc_core.parameters.schema import load_parameter_file
 
 from .parameters import declare_node_parameters, params_files, validate_change
+from .process import Hosted
 from .qos import graph_qos
-
-EXIT_BAD_PARAMETERS = 2
-EXIT_DIVERGED = 3
-LOOKAHEAD = 64        # steps: how far ahead of the step being waited for (or of /clock) an input may be
 
 OK, WARN, ERROR, STALE = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
                           DiagnosticStatus.STALE)
@@ -65,7 +53,7 @@ class WatchedInput:
     last_step: int = -1
 
 
-class LoopNode(Node):
+class LoopNode(Hosted, Node):
     """Base of the loop nodes. Subclasses set `schema` (their section of the parameter schema)."""
 
     schema = ""
@@ -82,7 +70,7 @@ class LoopNode(Node):
         self.loop_qos = graph_qos("loop", self.lockstep)
         self.latched_qos = graph_qos("latched", self.lockstep)
         self.stopped: NodeStopped | None = None
-        self.closing = False                      # run_node is ending the process (signal or stop)
+        self.closing = False                      # the process is ending (signal or stop)
         self.rejections: Counter[str] = Counter()
         self._last_warning: dict[str, float] = {}
         self.level, self.message = OK, "starting"
@@ -271,7 +259,7 @@ class LoopNode(Node):
         self.diagnostics_pub.publish(array)
 
     def stop(self, code: int, message: str, level=ERROR) -> None:
-        """End the node after this callback: log, publish the final diagnostics, and let run_node exit.
+        """End the node after this callback: log, publish the final diagnostics, and let the process exit.
 
         (The events executor swallows exceptions raised in callbacks, so the request is recorded.)"""
         if self.stopped is not None:
@@ -281,8 +269,26 @@ class LoopNode(Node):
         self.publish_diagnostics()
         self.stopped = NodeStopped(code, message)
 
+    # --- the process (ftc_common.process.run) ----------------------------------------------------------
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        cls.error_prefix = f"{cls.__name__}: error: "
+
+    @classmethod
+    def check_command_line(cls, argv: list[str]) -> None:
+        """The parameter files, with the offline validator: rcl parses them in rclpy.init and answers a
+        YAML error or a key without a value with a traceback instead of a line naming the key."""
+        for path in params_files(argv):
+            load_parameter_file(path)
+
+    def exit_code(self) -> int | None:
+        return None if self.stopped is None else self.stopped.code
+
+    def finish(self, signal_name: str | None) -> None:
+        self.close()
+
     def close(self) -> None:
-        """Called by run_node before the node is destroyed: stop any thread of its own."""
+        """Stop any thread of its own before the node is destroyed."""
         self.closing = True
 
     def latched_bool(self, topic: str):
@@ -290,64 +296,3 @@ class LoopNode(Node):
 
     def latched_string(self, topic: str):
         return self.create_publisher(String, topic, self.latched_qos)
-
-
-def _parameter_error(node_class, exc) -> None:
-    """One line on stderr (a YAML parser's message spans several)."""
-    print(f"{node_class.__name__}: error: {' '.join(str(exc).split())}", file=sys.stderr, flush=True)
-
-
-def run_node(node_class, argv: list[str] | None = None) -> int:
-    """main() of a node executable: init, spin, and exit with a meaningful code."""
-    argv = sys.argv if argv is None else argv
-    try:
-        # the files first, with the offline validator: rcl parses them in rclpy.init and answers a
-        # YAML error or a key without a value with a traceback instead of a line naming the key
-        for path in params_files(argv):
-            load_parameter_file(path)
-        # SIGINT/SIGTERM end the spin loop below; rclpy's own handlers would shut the context down
-        # under a running callback (a traceback in the log, and a realtime plant exiting with 1)
-        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    except ParameterError as exc:
-        _parameter_error(node_class, exc)
-        return EXIT_BAD_PARAMETERS
-    except Exception as exc:          # rcl refused the command line (a malformed --ros-args, -p ...)
-        _parameter_error(node_class, f"command line refused by rcl: {exc}")
-        return EXIT_BAD_PARAMETERS
-    node = None
-    code = 0
-    ended_by: list[int] = []
-
-    def on_signal(signum, _frame):
-        ended_by.append(signum)
-        if node is None:                      # still constructing
-            raise KeyboardInterrupt
-        node.closing = True                   # ends a wait_for_subscribers and the realtime ticker
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        node = node_class(argv)
-        executor = EventsExecutor() if EventsExecutor is not None else SingleThreadedExecutor()
-        executor.add_node(node)
-        # spin_once in a loop: EventsExecutor.spin() of the PyPI Jazzy wheels never dispatches (seen here)
-        while rclpy.ok() and node.stopped is None and not ended_by:
-            executor.spin_once(timeout_sec=0.1)
-        if node.stopped is not None:
-            raise node.stopped
-    except ParameterError as exc:
-        _parameter_error(node_class, exc)
-        code = EXIT_BAD_PARAMETERS
-    except NodeStopped as exc:
-        code = exc.code
-        time.sleep(0.2)           # let the last messages and diagnostics leave
-    except (KeyboardInterrupt, ExternalShutdownException):
-        code = 0
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-    return code

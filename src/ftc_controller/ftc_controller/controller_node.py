@@ -15,9 +15,11 @@ import numpy as np
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
+from ftc_common import process
 from ftc_common.inbox import StepInbox
-from ftc_common.node import EXIT_DIVERGED, OK, STALE, LoopNode, Rejected, run_node
+from ftc_common.node import OK, STALE, LoopNode, Rejected
 from ftc_core.graph import topics
+from ftc_core.graph.exit_codes import EXIT_DIVERGED
 from ftc_core.scheme.backstepping import BacksteppingController
 from ftc_core.scheme.guard import check_bound
 from ftc_core.scheme.observer import Estimate
@@ -127,7 +129,7 @@ class ControllerNode(LoopNode):
 
 
 def main(argv=None):
-    raise SystemExit(run_node(ControllerNode, argv))
+    raise SystemExit(process.run([ControllerNode], argv))
 
 
 if __name__ == "__main__":

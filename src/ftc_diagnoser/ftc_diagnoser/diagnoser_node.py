@@ -12,8 +12,9 @@ import numpy as np
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
+from ftc_common import process
 from ftc_common.inbox import StepInbox
-from ftc_common.node import OK, LoopNode, Rejected, run_node
+from ftc_common.node import OK, LoopNode, Rejected
 from ftc_core.graph import topics
 from ftc_core.scheme.evaluation import Diagnoser
 from ftc_core.scheme.observer import Estimate
@@ -113,7 +114,7 @@ class DiagnoserNode(LoopNode):
 
 
 def main(argv=None):
-    raise SystemExit(run_node(DiagnoserNode, argv))
+    raise SystemExit(process.run([DiagnoserNode], argv))
 
 
 if __name__ == "__main__":

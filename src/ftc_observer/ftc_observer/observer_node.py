@@ -11,9 +11,11 @@ import numpy as np
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
+from ftc_common import process
 from ftc_common.inbox import StepInbox
-from ftc_common.node import EXIT_DIVERGED, OK, LoopNode, Rejected, run_node
+from ftc_common.node import OK, LoopNode, Rejected
 from ftc_core.graph import topics
+from ftc_core.graph.exit_codes import EXIT_DIVERGED
 from ftc_core.scheme.guard import check_bound
 from ftc_core.scheme.observer import Estimate, Observer
 
@@ -117,7 +119,7 @@ class ObserverNode(LoopNode):
 
 
 def main(argv=None):
-    raise SystemExit(run_node(ObserverNode, argv))
+    raise SystemExit(process.run([ObserverNode], argv))
 
 
 if __name__ == "__main__":

@@ -17,15 +17,17 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, UInt64
 
-from ftc_common.node import EXIT_DIVERGED, OK, STALE, LoopNode, Rejected, run_node
+from ftc_common import process
+from ftc_common.node import OK, STALE, LoopNode, Rejected
 from ftc_common.qos import graph_qos
 from ftc_core.graph import topics
 from ftc_core.graph.cdr import serialize_clock
+from ftc_core.graph.exit_codes import EXIT_DIVERGED
+from ftc_core.graph.lockstep import RECORDER_LAG
 from ftc_core.scheme.guard import check_bound
 from ftc_core.scheme.plant import Plant, Scenario
 
 LATE_FRACTION = 0.2      # realtime: a step later than 0.2 dt counts as late
-RECORDER_LAG = 500       # lockstep with a recorder: run at most this many steps ahead of what it recorded
 
 
 class PlantSimNode(LoopNode):
@@ -194,7 +196,7 @@ class PlantSimNode(LoopNode):
 
 
 def main(argv=None):
-    raise SystemExit(run_node(PlantSimNode, argv))
+    raise SystemExit(process.run([PlantSimNode], argv))
 
 
 if __name__ == "__main__":

@@ -8,7 +8,8 @@ import sys
 
 import numpy as np
 
-from ftc_core.cli.common import EXIT_DIVERGED, load_or_exit, write_json
+from ftc_core.cli.common import load_or_exit, write_json
+from ftc_core.graph.exit_codes import EXIT_DIVERGED
 from ftc_core.scheme.guard import Divergence
 from ftc_core.scheme.simulation import calibrate_threshold
 

@@ -8,15 +8,13 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
+from ftc_core.graph.exit_codes import EXIT_BAD_INPUT
 from ftc_core.parameters.schema import (
     ParameterError,
     ParameterSet,
     load_parameter_file,
     parse_yaml,
 )
-
-EXIT_BAD_INPUT = 2
-EXIT_DIVERGED = 3
 
 
 def load_or_exit(path: str, prog: str, **overrides) -> ParameterSet:

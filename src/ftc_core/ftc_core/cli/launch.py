@@ -19,10 +19,12 @@ import time
 from datetime import datetime
 from pathlib import Path
 
-from ftc_core.cli.common import EXIT_BAD_INPUT, EXIT_DIVERGED, load_or_exit, write_json
+from ftc_core.cli.common import load_or_exit, write_json
 from ftc_core.cli.processes import (
+    PROCESS_LAYOUTS,
     Child,
     graph_environment,
+    group_name,
     last_lines,
     node_command,
     start,
@@ -30,11 +32,8 @@ from ftc_core.cli.processes import (
 )
 from ftc_core.cli.sim import describe
 from ftc_core.graph import topics
+from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_INTERRUPTED, EXIT_RUN_FAILED
 from ftc_core.recording.runs import RunData, load_run, parameters_text, summary
-
-EXIT_NODE_FAILED = 4
-EXIT_INTERRUPTED = 130
-LOOP_NODES = ("observer", "diagnoser", "controller", "plant_sim")    # start order: the plant last
 
 
 class Interrupted(Exception):
@@ -122,7 +121,8 @@ def failure_reason(child: Child) -> str:
     return lines[-1].split("]: ", 1)[-1] if lines else "no output"
 
 
-def run_graph(params, *, label: str, out: Path, env: dict, show_progress: bool = True) -> dict:
+def run_graph(params, *, label: str, out: Path, env: dict, show_progress: bool = True,
+              layout: str = "separate") -> dict:
     """One run of the graph; returns {'returncode', 'reason', 'bag', 'wall_s'}."""
     p = params["plant_sim"]
     dt, steps = p["dt"], int(round(p["duration"] / p["dt"]))
@@ -134,7 +134,8 @@ def run_graph(params, *, label: str, out: Path, env: dict, show_progress: bool =
     recorder_args = common + recorder_end_args(topics.LOOP_TOPICS + (topics.CLOCK,), (steps - 1) * dt) + [
         "-p", f"graph_mode:={mode}", "-p", f"metadata_file:={params_path}"]
     return run_processes(label=label, out=out, env=env, recorder_args=recorder_args,
-                         nodes=[(role, node_args) for role in LOOP_NODES], duration=p["duration"],
+                         nodes=[(group_name(group), node_args) for group in PROCESS_LAYOUTS[layout]],
+                         duration=p["duration"],
                          show_progress=show_progress)
 
 
@@ -171,11 +172,11 @@ def run_processes(*, label: str, out: Path, env: dict, recorder_args: list[str],
                 break
             if dead:
                 failed = next((c for c in dead if c.returncode != 0), dead[0])
-                returncode = EXIT_DIVERGED if failed.returncode == EXIT_DIVERGED else EXIT_NODE_FAILED
+                returncode = EXIT_DIVERGED if failed.returncode == EXIT_DIVERGED else EXIT_RUN_FAILED
                 reason = f"{failed.role} exited with {exit_text(failed.returncode)}: {failure_reason(failed)}"
                 break
             if recorder.returncode not in (None, 0):
-                returncode, reason = EXIT_NODE_FAILED, (f"recorder failed ({exit_text(recorder.returncode)}): "
+                returncode, reason = EXIT_RUN_FAILED, (f"recorder failed ({exit_text(recorder.returncode)}): "
                                                         f"{failure_reason(recorder)}")
                 break
         if returncode == 0 and recorder_ends_itself:    # the recorder ends once the last step is recorded
@@ -203,6 +204,9 @@ def main(argv=None) -> int:
     ap.add_argument("--no-figures", action="store_true")
     ap.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for the graph (default: the environment's)")
     ap.add_argument("--quiet", action="store_true", help="no live progress line")
+    ap.add_argument("--processes", choices=tuple(PROCESS_LAYOUTS), default="separate",
+                    help="where the four loop nodes run: a process each (default), the plant apart from the other "
+                         "three composed in one, or all four in one (the recorder always runs apart)")
     args = ap.parse_args(argv)
 
     base = load_or_exit(args.params, "ftc-launch")
@@ -222,8 +226,10 @@ def main(argv=None) -> int:
     try:
         for label, ftc in plan:
             params = base.with_overrides(lockstep=args.mode == "lockstep", duration=duration, ftc_enabled=ftc)
-            print(f"  run '{label}': 4 nodes + recorder{'' if ftc else ', FTC off'}", flush=True)
-            outcome = run_graph(params, label=label, out=out, env=env, show_progress=not args.quiet)
+            print(f"  run '{label}': 4 nodes in {len(PROCESS_LAYOUTS[args.processes])} process(es) + recorder"
+                  f"{'' if ftc else ', FTC off'}", flush=True)
+            outcome = run_graph(params, label=label, out=out, env=env, show_progress=not args.quiet,
+                                layout=args.processes)
             results[label] = outcome
             if outcome["reason"]:
                 print(f"  [{label}] {outcome['reason']}", file=sys.stderr if outcome["returncode"] else sys.stdout)

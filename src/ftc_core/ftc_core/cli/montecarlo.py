@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ftc_core.analysis import tuning
-from ftc_core.cli.common import EXIT_DIVERGED, load_or_exit
+from ftc_core.cli.common import load_or_exit
 from ftc_core.cli.tune import (
     DEFAULT_WINDOWS,
     ProgressBar,
@@ -28,6 +28,7 @@ from ftc_core.cli.tune import (
     parse_windows,
     tune,
 )
+from ftc_core.graph.exit_codes import EXIT_DIVERGED
 from ftc_core.recording.runs import RunData, write_run_bag
 from ftc_core.scheme.guard import Divergence
 from ftc_core.scheme.plant import Scenario

@@ -25,6 +25,17 @@ NODE_EXECUTABLES = {
     "controller": ("ftc_controller", "controller_node"),
     "recorder": ("ftc_bag", "recorder_node"),
     "player": ("ftc_bag", "player_node"),
+    "container": ("ftc_common", "container"),
+}
+#: How ftc-launch places the loop nodes in processes (each group one process; the plant's group last, since
+#: it drives the run). `separate`: one process per node, as on a robot where each runs on its own;
+#: `plant-apart`: the plant in one process (as real hardware would be), the scheme's three nodes composed in
+#: another; `one`: all four composed in one process (fastest, one message hop costs 10-13 us instead of
+#: 140-180 us between processes).
+PROCESS_LAYOUTS = {
+    "separate": (("observer",), ("diagnoser",), ("controller",), ("plant_sim",)),
+    "plant-apart": (("observer", "diagnoser", "controller"), ("plant_sim",)),
+    "one": (("observer", "diagnoser", "controller", "plant_sim"),),
 }
 
 
@@ -67,15 +78,23 @@ def graph_environment(domain_id: int | None = None) -> dict[str, str]:
     return env
 
 
+def group_name(roles: tuple[str, ...]) -> str:
+    """A process's name in logs and messages: its role, or its roles joined by '+' when composed."""
+    return "+".join(roles)
+
+
 def node_command(role: str, ros_args: list[str], env: dict[str, str]) -> list[str]:
-    """The command line that starts one of the graph's nodes (`ros2 run` when the CLI is installed)."""
-    package, executable = NODE_EXECUTABLES[role]
+    """The command line that starts one of the graph's nodes (`ros2 run` when the CLI is installed), or
+    several composed in one container process when `role` joins them with '+'."""
+    roles = role.split("+")
+    package, executable = NODE_EXECUTABLES["container" if len(roles) > 1 else role]
+    before = roles if len(roles) > 1 else []
     if shutil.which("ros2", path=env.get("PATH")):
-        return ["ros2", "run", package, executable, "--ros-args", *ros_args]
+        return ["ros2", "run", package, executable, *before, "--ros-args", *ros_args]
     path = find_executable(package, executable, env)
     if path is None:
         raise FileNotFoundError(f"{package}/{executable} not found in AMENT_PREFIX_PATH: run scripts/setup.sh")
-    return [str(path), "--ros-args", *ros_args]
+    return [str(path), *before, "--ros-args", *ros_args]
 
 
 @dataclass

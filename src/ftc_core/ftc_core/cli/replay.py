@@ -24,16 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ftc_core.cli.common import EXIT_BAD_INPUT, apply_settings, load_or_exit, write_json
-from ftc_core.cli.launch import (
-    EXIT_INTERRUPTED,
-    Interrupted,
-    catch_interrupts,
-    recorder_end_args,
-    run_processes,
-)
+from ftc_core.cli.common import apply_settings, load_or_exit, write_json
+from ftc_core.cli.launch import Interrupted, catch_interrupts, recorder_end_args, run_processes
 from ftc_core.cli.processes import graph_environment
 from ftc_core.graph import topics
+from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED
 from ftc_core.parameters.schema import ParameterError
 from ftc_core.recording.playback import Playback, PlaybackError
 from ftc_core.recording.reader import BagReader, TopicNotFoundError

@@ -19,8 +19,9 @@ import numpy as np
 
 from ftc_core.analysis import tuning
 from ftc_core.analysis.figures import envelope, write_figures
-from ftc_core.cli.common import EXIT_BAD_INPUT, EXIT_DIVERGED, load_or_exit
+from ftc_core.cli.common import load_or_exit
 from ftc_core.cli.tune import one_line_warnings
+from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_DIVERGED
 from ftc_core.parameters.schema import ParameterError, load_parameter_file
 from ftc_core.recording.runs import RunData, load_run, summary, write_run_bag
 from ftc_core.scheme.simulation import simulate

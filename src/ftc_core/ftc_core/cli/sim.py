@@ -7,8 +7,9 @@ import sys
 
 import numpy as np
 
-from ftc_core.cli.common import EXIT_DIVERGED, load_or_exit, write_json
+from ftc_core.cli.common import load_or_exit, write_json
 from ftc_core.cli.design import design_report
+from ftc_core.graph.exit_codes import EXIT_DIVERGED
 from ftc_core.scheme.plant import Scenario
 from ftc_core.scheme.simulation import simulate
 

@@ -21,7 +21,8 @@ from typing import Sequence
 import numpy as np
 
 from ftc_core.analysis import tuning
-from ftc_core.cli.common import EXIT_BAD_INPUT, apply_settings, load_or_exit
+from ftc_core.cli.common import apply_settings, load_or_exit
+from ftc_core.graph.exit_codes import EXIT_BAD_INPUT
 from ftc_core.parameters.schema import ParameterError
 from ftc_core.recording.reader import TopicNotFoundError
 

@@ -14,10 +14,10 @@ from __future__ import annotations
 import bisect
 from dataclasses import dataclass, field
 
-from ftc_core.graph.topics import CLOCK
+from ftc_core.graph.topics import CLOCK, COMMAND, MEASUREMENT
 from ftc_core.recording.reader import BagReader
 
-DEFAULT_TOPICS = ("/ftc/plant/measurement", "/ftc/controller/command")
+DEFAULT_TOPICS = (MEASUREMENT, COMMAND)
 
 
 class PlaybackError(ValueError):

@@ -1,0 +1,141 @@
+"""How every process of the graph runs: the loop nodes (one per process, or several composed in one, as a
+ROS component container hosts them), the recorder and the player.
+
+One rclpy start-up without rclpy's signal handlers (they would shut the context down under a running
+callback), one events executor for every node of the process, a spin loop that ends when a node finishes
+or a signal arrives, then each node's own clean-up and a meaningful exit code (ftc_core.graph.exit_codes).
+
+A hosted node is an rclpy Node with the hooks of :class:`Hosted`, constructed with the process's argv.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import time
+from typing import Sequence
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
+
+from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_OK
+from ftc_core.parameters.schema import ParameterError
+
+#: After a node finished by itself, how long its last messages and diagnostics get to leave the process.
+LINGER_S = 0.2
+
+
+class Hosted:
+    """The hooks :func:`run` calls on each node it hosts (mixed into the node classes)."""
+
+    #: how the node's one-line parameter errors start
+    error_prefix = "error: "
+    #: set on SIGINT/SIGTERM: ends the node's own waits and threads
+    closing = False
+
+    @classmethod
+    def check_command_line(cls, argv: list[str]) -> None:
+        """Before rclpy.init: raise ParameterError for what rcl would answer with a traceback."""
+
+    def exit_code(self) -> int | None:
+        """None while running, else the code the node finished with (ends the process)."""
+        return None
+
+    def on_spin(self) -> None:
+        """Called after every spin of the executor."""
+
+    def finish(self, signal_name: str | None) -> None:
+        """Clean-up before the node is destroyed; `signal_name` when a signal ended the process."""
+
+
+def make_executor():
+    """rclpy's C++ EventsExecutor where there is one (Jazzy: rclpy.experimental): it delivers about 35k raw
+    messages/s here against about 4k/s for the SingleThreadedExecutor, whose Python wait-set costs about
+    200 us per message. FTC_EXECUTOR=single chooses the latter (for comparisons)."""
+    try:
+        if os.environ.get("FTC_EXECUTOR") == "single":
+            raise ImportError
+        from rclpy.experimental import EventsExecutor
+    except ImportError:
+        return SingleThreadedExecutor()
+    return EventsExecutor()
+
+
+def _one_line(node_class, exc) -> None:
+    """A parameter error as one stderr line (a YAML parser's message spans several)."""
+    print(f"{node_class.error_prefix}{' '.join(str(exc).split())}", file=sys.stderr, flush=True)
+
+
+def _start_rclpy(node_classes: Sequence[type], argv: list[str]) -> int | None:
+    """rclpy.init after each class has checked the command line; an exit code if that failed."""
+    try:
+        for node_class in node_classes:
+            node_class.check_command_line(argv)
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    except ParameterError as exc:
+        _one_line(node_classes[0], exc)
+        return EXIT_BAD_INPUT
+    except Exception as exc:          # rcl refused the command line (a malformed --ros-args, -p ...)
+        _one_line(node_classes[0], f"command line refused by rcl: {exc}")
+        return EXIT_BAD_INPUT
+    return None
+
+
+def _spin(nodes: list, ended_by: list[int]) -> int:
+    """Spin every node on one executor until one finishes or a signal arrives; the process's exit code."""
+    executor = make_executor()
+    for node in nodes:
+        executor.add_node(node)
+    # spin_once in a loop: EventsExecutor.spin() of the PyPI Jazzy wheels never dispatches (seen here)
+    while rclpy.ok() and not ended_by:
+        executor.spin_once(timeout_sec=0.1)
+        for node in nodes:
+            node.on_spin()
+        codes = [node.exit_code() for node in nodes if node.exit_code() is not None]
+        if codes:
+            time.sleep(LINGER_S)
+            return next((code for code in codes if code != EXIT_OK), EXIT_OK)
+    return EXIT_OK
+
+
+def run(node_classes: Sequence[type], argv: list[str] | None = None) -> int:
+    """main() of a process hosting `node_classes` (each constructed with argv): init, spin, clean up."""
+    argv = sys.argv if argv is None else argv
+    failed = _start_rclpy(node_classes, argv)
+    if failed is not None:
+        return failed
+    nodes: list = []
+    ended_by: list[int] = []
+    constructing = [True]
+
+    def on_signal(signum, _frame):
+        ended_by.append(signum)
+        if constructing[0]:
+            raise KeyboardInterrupt
+        for node in nodes:
+            node.closing = True
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    code = EXIT_OK
+    try:
+        for node_class in node_classes:
+            try:
+                nodes.append(node_class(argv))
+            except ParameterError as exc:
+                _one_line(node_class, exc)
+                return EXIT_BAD_INPUT
+        constructing[0] = False
+        code = _spin(nodes, ended_by)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = EXIT_OK
+    finally:
+        signal_name = signal.Signals(ended_by[0]).name if ended_by else None
+        for node in nodes:
+            node.finish(signal_name)
+            node.destroy_node()
+        rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return code
