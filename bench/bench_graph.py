@@ -4,8 +4,9 @@
    critical path: command -> observer -> estimate -> diagnoser -> evaluation -> controller) and
    4 hops (one per node), both the plain rclpy way and the raw + EventsExecutor way the ftc_ros nodes use;
 2. the lockstep graph (four node processes), without and with the recorder, in steps/s, its ratios to
-   the rings (target >= 0.6), and the CPU time each node process spends per step;
-3. realtime at 1 kHz and 200 Hz: the fraction of late plant steps (later than 0.2 dt; target < 1 %),
+   the rings (target >= 0.6), and the CPU time each node process spends per step; with the recorder also
+   with the loop nodes composed (the plant apart from the other three, and all four in one process);
+3. realtime at 1 kHz and 200 Hz, for each of those layouts: the fraction of late plant steps (later than 0.2 dt; target < 1 %),
    beside the same figure for a bare Python loop sleeping to the same deadlines with no ROS at all (what
    this machine's scheduler allows), and the periods the plant skipped after stalls.
 
@@ -15,6 +16,7 @@
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import re
 import subprocess
@@ -32,6 +34,7 @@ from ftc_core.recording.codec import deserialize
 from ftc_core.recording.reader import BagReader  # noqa: E402
 from ftc_core.recording.runs import parameters_text  # noqa: E402
 
+LAYOUTS = ("separate", "plant-apart", "one")     # ftc-launch --processes
 NODES = (("ftc_observer", "observer_node"), ("ftc_diagnoser", "diagnoser_node"), ("ftc_controller", "controller_node"))
 
 
@@ -97,6 +100,13 @@ def launched(steps_or_duration: float, tmp: Path, name: str, *extra: str) -> Pat
     return out
 
 
+def plant_rate(logs: Path) -> float:
+    """The plant's steps/s from its last log line, in its own log or its container's."""
+    log = next(p for p in sorted(logs.glob("*.log")) if "plant_sim" in p.name)
+    match = re.search(r"\(([0-9.]+) steps/s\)", log.read_text())
+    return float(match.group(1)) if match else float("nan")
+
+
 def plant_figures(out: Path) -> dict:
     last = {}
     for _, _, data in BagReader(out / "ftc").messages(["/diagnostics"]):
@@ -123,25 +133,25 @@ def main() -> None:
             print(f"    ratio to the {hops}-hop {style} ring: {bare / rate:.2f}")
         print("    CPU per step (observer, diagnoser, controller): "
               + ", ".join(f"{exe.split('_')[0]} {seconds * 1e3:.2f} ms" for exe, seconds in cpu.items()))
-        out = launched(args.steps * 1e-3, tmp, "rec")
-        match = re.search(r"\(([0-9.]+) steps/s\)", (out / "logs" / "ftc" / "plant_sim.log").read_text())
-        rate = float(match.group(1)) if match else float("nan")
-        print(f"lockstep graph with the recorder (ftc-launch): {rate:.0f} steps/s "
-              f"(ratio {rate / rings[(4, 'fast')]:.2f} to the fast 4-hop ring)")
-        for dt, label in ((0.001, "1 kHz"), (0.005, "200 Hz")):
+        for layout in LAYOUTS:
+            out = launched(args.steps * 1e-3, tmp, f"rec-{layout}", "--processes", layout)
+            rate = plant_rate(out / "logs" / "ftc")
+            print(f"lockstep graph with the recorder (ftc-launch --processes {layout}): {rate:.0f} steps/s "
+                  f"(ratio {rate / rings[(4, 'fast')]:.2f} to the fast 4-hop ring)")
+        for (dt, label), layout in itertools.product(((0.001, "1 kHz"), (0.005, "200 Hz")), LAYOUTS):
             params = load_parameter_file(ROOT / "config" / "practical.yaml").with_overrides(dt=dt)
             path = tmp / f"rt_{label.replace(' ', '')}.yaml"
             path.write_text(parameters_text(params))
-            out = tmp / f"rt{dt}"
+            out = tmp / f"rt{dt}-{layout}"
             run = subprocess.run([str(Path(sys.executable).parent / "ftc-launch"), "--params", str(path),
                                   "--duration", "5", "--mode", "realtime", "--out", str(out), "--quiet",
-                                  "--no-figures", "--domain-id", str(domain_id(62, 71))],
+                                  "--no-figures", "--domain-id", str(domain_id(62, 71)), "--processes", layout],
                                  capture_output=True, text=True, timeout=300)
             figures = plant_figures(out)
             steps = int(figures.get("step", 0)) or 1
             late = int(figures.get("late_steps", 0))
             floor = bare_timer_loop(dt, 5.0)
-            print(f"realtime {label}: {late}/{steps} late steps ({100 * late / steps:.1f} %, target < 1 %; "
+            print(f"realtime {label}, --processes {layout}: {late}/{steps} late steps ({100 * late / steps:.1f} %, target < 1 %; "
                   f"a bare Python timer loop here: {100 * floor:.1f} %), skipped periods "
                   f"{figures.get('skipped_periods')}, real-time factor {figures.get('real_time_factor')}, "
                   f"stale {figures.get('stale_steps')}, max lateness "
