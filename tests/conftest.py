@@ -1,4 +1,4 @@
-"""Shared fixtures: the repository paths and the presets."""
+"""Shared fixtures: the repository paths, the presets, a ROS domain of a test's own and the diagnoser rig."""
 
 from __future__ import annotations
 
@@ -28,6 +28,27 @@ def practical():
 def paper():
     from ftc_core.parameters.schema import load_parameter_file
     return load_parameter_file(CONFIG / "paper.yaml")
+
+
+@pytest.fixture
+def domain(monkeypatch):
+    """A ROS domain of the hardening tests' range (90..101) for this test, localhost only."""
+    from hardening import DOMAINS
+    from rosgraph import domain_id
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")   # read by rclpy.init of a probe
+    monkeypatch.delenv("ROS_LOCALHOST_ONLY", raising=False)
+    return domain_id(*DOMAINS)
+
+
+@pytest.fixture
+def rig(tmp_path, domain):
+    """The diagnoser alone in lockstep, fed by a probe (tests/hardening.py)."""
+    from hardening import DiagnoserRig
+    rig = DiagnoserRig(tmp_path, domain)
+    try:
+        yield rig
+    finally:
+        rig.close()
 
 
 def console_script(name: str) -> str:

@@ -3,7 +3,7 @@
 The realtime rows of the hardening table (an input that stops, a stamp from the future, SIGKILL and a
 restart, a plant that restarts) are node behaviours. Here no loop is closed, so a machine that stalls
 a process for a while cannot make the control diverge, and these tests run in the default CI run. The
-same rows in a closed loop (every node together) are the `realtime` group of test_hardening.py.
+same rows in a closed loop (every node together) are the `realtime` group of test_realtime_graph.py.
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 
 from ftc_common.qos import graph_qos  # noqa: E402
 
-DOMAINS = (90, 101)           # shared with test_hardening (ids are claimed with a lock)
+DOMAINS = (90, 101)           # shared with the hardening tests (ids are claimed with a lock)
 DT = 0.005
 DT_NS = 5_000_000
 TIMEOUT = 0.2                 # input and command timeouts [s]

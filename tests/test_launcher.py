@@ -1,0 +1,231 @@
+"""ftc-launch and its processes: signals, a node that fails to start or diverges, SIGKILL of a node or of
+the recorder, and the shared-memory segments of killed processes."""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import CONFIG, console_script
+from hardening import NODES, kill_pids, launcher, level_of, processes_mentioning, recorded_time, write_params
+from rosgraph import stop, wait_for_line
+
+from ftc_core.cli.processes import participant_segments, remove_stale_shared_memory
+from ftc_core.graph import topics
+from ftc_core.recording.codec import deserialize
+from ftc_core.recording.reader import BagReader
+
+
+@pytest.mark.parametrize("signals, when", [
+    ((signal.SIGINT,), "running"),
+    ((signal.SIGTERM,), "running"),
+    ((signal.SIGTERM, signal.SIGINT), "running"),      # a second signal while it cleans up
+    ((signal.SIGINT,), "starting"),                     # while the processes are being started
+], ids=["SIGINT", "SIGTERM", "SIGTERM+SIGINT", "SIGINT-at-start"])
+def test_launcher_signal_stops_everything_and_finalizes_the_bag(signals, when, tmp_path, domain):
+    params = write_params(tmp_path / "long.yaml", duration=30.0)
+    out = tmp_path / f"run_{os.getpid()}_{signals[0]}"
+    proc = launcher(tmp_path, params, out, domain)
+    try:
+        if when == "running":
+            deadline = time.monotonic() + 60
+            while recorded_time(out) <= 0.0:
+                assert time.monotonic() < deadline and proc.poll() is None, "the run did not start"
+                time.sleep(0.1)
+        else:
+            assert wait_for_line(tmp_path / f"{out.name}.log", "run 'ftc'", 30, proc)
+            time.sleep(1.2)           # the recorder is up, the nodes are being started
+        for sig in signals:
+            os.kill(proc.pid, sig)
+            time.sleep(0.05)
+        assert proc.wait(30) == 130
+        output = (tmp_path / f"{out.name}.log").read_text()
+        assert "stopped every node; the bags so far are kept" in output, output
+        assert processes_mentioning(str(out)) == []                             # no orphans
+        reader = BagReader(out / "ftc")
+        assert not reader.truncated
+        assert reader.metadata["ftc_ros_recorder"]["ended_by"] == "SIGINT"
+        if when == "running":
+            assert reader.counts[topics.COMMAND] > 0
+    finally:
+        kill_pids(processes_mentioning(str(out)))
+        stop(proc)
+
+
+def fake_prefix(tmp_path: Path, role: str, script: str) -> Path:
+    """An ament prefix, put first on AMENT_PREFIX_PATH, whose `role` executable is `script`."""
+    package = f"ftc_{role}"
+    prefix = tmp_path / "fake_prefix"
+    marker = prefix / "share" / "ament_index" / "resource_index" / "packages" / package
+    marker.parent.mkdir(parents=True)
+    marker.write_text("")
+    exe = prefix / "lib" / package / f"{role}_node"
+    exe.parent.mkdir(parents=True)
+    exe.write_text(script)
+    exe.chmod(0o755)
+    return prefix
+
+
+def test_launcher_stops_the_rest_when_a_node_fails_to_start(tmp_path, domain):
+    # the diagnoser executable refuses its command line (as with a bad -p override): exit 2 at start-up
+    prefix = fake_prefix(tmp_path, "diagnoser", f'#!/bin/sh\nexec {NODES["diagnoser"]} "$@" -p bogus_key:=1.0\n')
+    env = dict(os.environ, AMENT_PREFIX_PATH=f"{prefix}:{os.environ['AMENT_PREFIX_PATH']}")
+    params = write_params(tmp_path / "short.yaml", duration=5.0)
+    out = tmp_path / f"failed_{os.getpid()}"
+    proc = launcher(tmp_path, params, out, domain, env)
+    try:
+        assert proc.wait(90) == 4
+        output = (tmp_path / f"{out.name}.log").read_text()
+        assert "diagnoser exited with code 2" in output and "parameter 'bogus_key': unknown key" in output, output
+        assert "ftc-launch: run failed: diagnoser exited with code 2" in output
+        assert "Traceback" not in output
+        assert processes_mentioning(str(out)) == []
+    finally:
+        kill_pids(processes_mentioning(str(out)))
+        stop(proc)
+
+
+def test_launcher_second_signal_does_not_leave_a_hung_node_behind(tmp_path, domain):
+    # a controller that hangs at start-up and ignores SIGINT and SIGTERM: the launcher must escalate to
+    # SIGKILL even when a second Ctrl-C arrives while it waits for the node to stop
+    prefix = fake_prefix(tmp_path, "controller", "#!/bin/sh\ntrap '' INT TERM\nwhile :; do sleep 0.2; done\n")
+    env = dict(os.environ, AMENT_PREFIX_PATH=f"{prefix}:{os.environ['AMENT_PREFIX_PATH']}")
+    params = write_params(tmp_path / "short.yaml", duration=5.0)
+    out = tmp_path / f"hung_{os.getpid()}"
+    proc = launcher(tmp_path, params, out, domain, env)
+    try:
+        deadline = time.monotonic() + 30
+        while not any("fake_prefix/lib/ftc_controller" in c for _, c in processes_mentioning(str(out))):
+            assert time.monotonic() < deadline and proc.poll() is None, "the hung controller did not start"
+            time.sleep(0.1)
+        time.sleep(1.0)
+        os.kill(proc.pid, signal.SIGINT)
+        time.sleep(0.5)
+        os.kill(proc.pid, signal.SIGINT)             # while the launcher waits for the controller to stop
+        assert proc.wait(40) == 130
+        assert processes_mentioning(str(out)) == []
+        assert BagReader(out / "ftc").metadata["ftc_ros_recorder"]["ended_by"] == "SIGINT"
+    finally:
+        kill_pids(processes_mentioning(str(out)))
+        stop(proc)
+
+
+# --- 3. divergence -----------------------------------------------------------------------------------
+
+def test_divergence_through_the_launcher_keeps_the_bag_with_the_error(tmp_path, domain):
+    path = tmp_path / "paper.yaml"
+    path.write_text((CONFIG / "paper.yaml").read_text())
+    out = tmp_path / f"paper_{os.getpid()}"
+    proc = subprocess.run([console_script("ftc-launch"), "--params", path, "--out", out, "--duration", "2",
+                           "--domain-id", str(domain), "--quiet", "--no-figures"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 3, proc.stdout + proc.stderr
+    line = next(l for l in proc.stderr.splitlines() if l.startswith("ftc-launch: run failed"))
+    assert "controller exited with code 3" in line and "diverged at t = 0 s (step 0): command u" in line, line
+    assert "Traceback" not in proc.stdout + proc.stderr and "nan" not in proc.stdout.lower()
+    assert processes_mentioning(str(out)) == []
+    reader = BagReader(out / "ftc")                                 # kept, finalized, readable
+    assert not reader.truncated and reader.metadata["ftc_ros_recorder"]["ended_by"] == "SIGINT"
+    errors = []
+    for _, _, data in reader.messages([topics.DIAGNOSTICS]):
+        for s in deserialize("diagnostic_msgs/msg/DiagnosticArray", data).status:
+            if s.name == "controller" and level_of(s) == "ERROR":
+                errors.append(s.message)
+    assert errors and errors[-1].startswith("diverged at t = 0 s (step 0): command u = "), errors
+    # the controller published no command for the diverged step, and nothing non-finite anywhere
+    assert reader.counts.get(topics.COMMAND, 0) == 0
+    for topic in topics.LOOP_TOPICS:
+        if reader.counts.get(topic):
+            _, _, position, _, effort = reader.joint_states(topic)
+            assert np.isfinite(position).all() and (effort.size == 0 or np.isfinite(effort).all()), topic
+
+
+
+def test_sigkill_of_the_recorder_leaves_a_readable_truncated_bag(tmp_path, domain):
+    params = write_params(tmp_path / "long.yaml", duration=30.0)
+    out = tmp_path / f"reckill_{os.getpid()}"
+    proc = launcher(tmp_path, params, out, domain)
+    try:
+        deadline = time.monotonic() + 60
+        while recorded_time(out) < 1.0:
+            assert time.monotonic() < deadline and proc.poll() is None, "the run did not start"
+            time.sleep(0.1)
+        (recorder,) = [pid for pid, cmd in processes_mentioning(str(out)) if "recorder_node" in cmd]
+        os.kill(recorder, signal.SIGKILL)
+        assert proc.wait(60) == 4
+        output = (tmp_path / f"{out.name}.log").read_text()
+        assert "recorder failed (code -9 (SIGKILL))" in output, output
+        assert processes_mentioning(str(out)) == []
+    finally:
+        kill_pids(processes_mentioning(str(out)))
+        stop(proc)
+    with pytest.warns(UserWarning, match="unfinished MCAP file"):
+        reader = BagReader(out / "ftc")
+    assert reader.truncated and reader.counts[topics.COMMAND] > 500
+    assert "ftc_ros_recorder" not in reader.metadata and "ftc_ros" in reader.metadata
+    tune = subprocess.run([console_script("ftc-tune"), str(out / "ftc"), "--out", str(tmp_path / "tune")],
+                          capture_output=True, text=True, timeout=120)
+    assert "unfinished MCAP file" in tune.stdout + tune.stderr
+    assert "unfinished MCAP file" in output
+
+
+def shared_memory_locked_by(pid: int) -> list[Path]:
+    """The Fast DDS participant segments (and their lock files) of a live process, from /proc/locks."""
+    inodes = {int(f.split()[5].rsplit(":", 1)[1]) for f in Path("/proc/locks").read_text().splitlines()
+              if f.split()[1] == "FLOCK" and f.split()[4] == str(pid)}
+    found = []
+    for lock, segment in participant_segments():
+        try:
+            if lock.stat().st_ino in inodes:
+                found += [lock, segment]
+        except FileNotFoundError:
+            continue
+    return found
+
+
+def test_stale_shared_memory_segments_are_removed_and_live_ones_kept(tmp_path):
+    for name in ("fastrtps_00000000000000aa", "fastrtps_00000000000000bb", "fastrtps_port7000"):
+        (tmp_path / name).write_bytes(b"\0" * 64)
+        (tmp_path / f"{name}_el").touch()
+    live = os.open(tmp_path / "fastrtps_00000000000000bb_el", os.O_RDWR)
+    fcntl.flock(live, fcntl.LOCK_EX)                   # as a running participant holds it
+    try:
+        assert remove_stale_shared_memory(tmp_path) == 1
+    finally:
+        os.close(live)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "fastrtps_00000000000000bb", "fastrtps_00000000000000bb_el", "fastrtps_port7000", "fastrtps_port7000_el"]
+
+
+@pytest.mark.parametrize("role", ["observer", "plant_sim"])
+def test_launcher_stops_the_run_when_a_node_is_killed(role, tmp_path, domain):
+    params = write_params(tmp_path / "long.yaml", duration=30.0)
+    out = tmp_path / f"nodekill_{os.getpid()}"
+    proc = launcher(tmp_path, params, out, domain)
+    try:
+        deadline = time.monotonic() + 60
+        while recorded_time(out) < 0.5:
+            assert time.monotonic() < deadline and proc.poll() is None, "the run did not start"
+            time.sleep(0.1)
+        (pid,) = [pid for pid, cmd in processes_mentioning(str(out)) if f"{role}_node" in cmd]
+        segments = shared_memory_locked_by(pid)
+        assert segments, "the node's shared-memory segment was not found"
+        os.kill(pid, signal.SIGKILL)
+        assert proc.wait(60) == 4
+        output = (tmp_path / f"{out.name}.log").read_text()
+        assert f"ftc-launch: run failed: {role} exited with code -9 (SIGKILL)" in output, output
+        assert processes_mentioning(str(out)) == []
+        assert not any(p.exists() for p in segments), segments      # the launcher removed what it left
+    finally:
+        kill_pids(processes_mentioning(str(out)))
+        stop(proc)
+    reader = BagReader(out / "ftc")                 # the recorder was stopped cleanly: finalized
+    assert not reader.truncated and reader.counts[topics.COMMAND] > 0
+
+
