@@ -147,6 +147,11 @@ class Rig:
         self.feeder = None
         try:
             self.start()
+            # the feeder plays the scenario from its first step: the node must be listening by then (a
+            # process starting slowly on a loaded machine missed all 400 steps of a 2 s scenario)
+            for topic in INPUTS[role]:
+                self.probe.wait(lambda topic=topic: self.probe.matched(topic), 60,
+                                f"the {role} to subscribe to {topic}", [self.proc])
             self.feeder = Feeder(self.probe, role, self.params)
         except BaseException:
             self.close()

@@ -16,7 +16,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, String
 
 from ftc_core.graph import topics
-from ftc_core.graph.cdr import deserialize_joint_state, serialize_joint_state
+from ftc_core.graph.cdr import JointStateLayout, deserialize_joint_state, serialize_joint_state
 from ftc_core.graph.lockstep import LOOKAHEAD
 from ftc_core.parameters.schema import load_parameter_file
 
@@ -70,6 +70,7 @@ class LoopNode(Hosted, Node):
         self.loop_qos = graph_qos("loop", self.lockstep)
         self.latched_qos = graph_qos("latched", self.lockstep)
         self.stopped: NodeStopped | None = None
+        self.started = False                      # start_outputs has run
         self.closing = False                      # the process is ending (signal or stop)
         self.rejections: Counter[str] = Counter()
         self._last_warning: dict[str, float] = {}
@@ -114,13 +115,19 @@ class LoopNode(Hosted, Node):
         finite, stamp on the step grid); anything else is rejected and counted. `on_vector` may raise
         Rejected too (old, duplicate, future steps)."""
         names = list(names)
+        layout = JointStateLayout(names)
 
         def callback(data: bytes) -> None:
             try:
-                try:
-                    stamp_ns, _, got, position, _, effort = deserialize_joint_state(data)
-                except Exception as exc:
-                    raise Rejected("decode", f"not a JointState: {exc}") from None
+                fast = layout.values(data)         # the usual message: its names are not decoded again
+                if fast is not None:
+                    stamp_ns, position, effort = fast
+                    got = names
+                else:
+                    try:
+                        stamp_ns, _, got, position, _, effort = deserialize_joint_state(data)
+                    except Exception as exc:
+                        raise Rejected("decode", f"not a JointState: {exc}") from None
                 values = position if field == "position" else effort
                 if got != names:
                     i = next((i for i, (a, b) in enumerate(zip(got, names)) if a != b), min(len(got), len(names)))
@@ -171,6 +178,16 @@ class LoopNode(Hosted, Node):
         """Step k is the scenario's last (`duration` / dt - 1): the streams end there."""
         return self.steps is not None and k >= self.steps - 1
 
+    def refuse_unless_plant_restarted(self, k: int, last: int, what: str) -> None:
+        """Realtime: `what` arrived for step k <= `last`, the last one used. Either the plant restarted, and
+        the node goes back to its initial state (`restart`), or the input is old and refused."""
+        if not self.clock_went_back(k, last):
+            raise Rejected("old", f"{what} for step {k} after step {last}")
+        self.restart(k)
+
+    def restart(self, k: int) -> None:
+        """Hook: back to the initial state, the plant having restarted at step k."""
+
     def clock_went_back(self, k: int, last: int) -> bool:
         """Realtime: an input for step k <= `last` while /clock itself is far behind `last`: the plant was
         restarted (its scenario begins again at t = 0). The node then restarts from its initial state."""
@@ -215,6 +232,19 @@ class LoopNode(Hosted, Node):
             self.publish_diagnostics()
 
     # --- start-up ----------------------------------------------------------------------------------
+    def start_outputs(self, publisher, topic: str) -> None:
+        """Before the node's first output (once): wait until `publisher` is matched with every reader of
+        `topic` (lockstep, see wait_for_subscribers), then `on_start` publishes the latched initial values.
+        Sent once the loop runs: by then every endpoint is matched."""
+        if self.started:
+            return
+        self.started = True
+        self.wait_for_subscribers(publisher, topic)
+        self.on_start()
+
+    def on_start(self) -> None:
+        """Hook: the first outputs (the latched mode, law or flag), once the readers are matched."""
+
     def expected_readers(self, topic: str) -> int:
         """How many subscriptions `topic` has once the graph is up: the loop nodes of `loop_nodes` that
         read it, and the recorder when one is expected."""

@@ -17,7 +17,7 @@ from std_msgs.msg import String
 
 from ftc_common import process
 from ftc_common.inbox import StepInbox
-from ftc_common.node import OK, STALE, LoopNode, Rejected
+from ftc_common.node import OK, STALE, LoopNode
 from ftc_core.graph import topics
 from ftc_core.graph.exit_codes import EXIT_DIVERGED
 from ftc_core.scheme.backstepping import BacksteppingController
@@ -46,16 +46,12 @@ class ControllerNode(LoopNode):
         self.subscribe_vector(topics.ESTIMATE, self.estimate_names, self.on_estimate)
         self.subscribe_vector(topics.EVALUATION, topics.EVALUATION_NAMES, self.on_evaluation)
         self.level, self.message = OK, f"law {LAWS[False]}"
-        self.started = False
         if not self.lockstep:
             self.create_timer(self.p["input_timeout"] / 2, self.check_stale, clock=self.wall)
         self.watch_input(topics.EVALUATION, self.p["input_timeout"])     # realtime: the decision is held
 
     def step(self, k: int, estimate: np.ndarray, fault: bool) -> None:
-        if not self.started:               # latched initial value once the loop runs (see the observer)
-            self.started = True
-            self.wait_for_subscribers(self.command_pub, topics.COMMAND)
-            self.law_pub.publish(String(data=LAWS[False]))
+        self.start_outputs(self.command_pub, topics.COMMAND)
         faulty = fault and self.p["ftc_enabled"]
         if faulty and not self.faulty:
             self.faulty = True
@@ -78,10 +74,7 @@ class ControllerNode(LoopNode):
             self.drain()
             return
         if k <= self.last_step:
-            if not self.clock_went_back(k, self.last_step):
-                raise Rejected("old", f"estimate for step {k} after step {self.last_step}")
-            self.controller, self.faulty, self.latest_fault = BacksteppingController(self.p), False, False
-            self.law_pub.publish(String(data=LAWS[False]))
+            self.refuse_unless_plant_restarted(k, self.last_step, "estimate")
         self.last_estimate_wall = time.monotonic()
         if self.level == STALE:
             self.level, self.message = OK, f"law {LAWS[self.faulty]}"
@@ -90,6 +83,13 @@ class ControllerNode(LoopNode):
                                    f"from the current virtual controls")
             self.publish_diagnostics()
         self.step(k, estimate, self.latest_fault)
+
+    def on_start(self) -> None:
+        self.law_pub.publish(String(data=LAWS[False]))
+
+    def restart(self, k: int) -> None:
+        self.controller, self.faulty, self.latest_fault = BacksteppingController(self.p), False, False
+        self.law_pub.publish(String(data=LAWS[False]))
 
     def on_evaluation(self, k: int, values) -> None:
         fault = bool(values[FAULT] > 0.5)

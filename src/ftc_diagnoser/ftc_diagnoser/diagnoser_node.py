@@ -38,7 +38,6 @@ class DiagnoserNode(LoopNode):
         self.subscribe_vector(topics.ESTIMATE, self.estimate_names, self.on_estimate)
         self.subscribe_vector(topics.MEASUREMENT, topics.MEASUREMENT_NAMES, self.on_measurement)
         self.level, self.message = OK, "no fault"
-        self.started = False
         self.last_step = -1                  # realtime: the last estimate evaluated
         for topic in (topics.ESTIMATE, topics.MEASUREMENT):                     # realtime only
             self.watch_input(topic, self.p["input_timeout"])
@@ -59,10 +58,7 @@ class DiagnoserNode(LoopNode):
         self.get_logger().info("applied " + ", ".join(f"{n} = {self.p[n]}" for n in sorted(names)))
 
     def step(self, k: int, estimate: np.ndarray, y: float) -> None:
-        if not self.started:               # latched initial value once the loop runs (see the observer)
-            self.started = True
-            self.wait_for_subscribers(self.evaluation_pub, topics.EVALUATION)
-            self.flag_pub.publish(Bool(data=False))
+        self.start_outputs(self.evaluation_pub, topics.EVALUATION)
         if self.pending_changes:
             self.apply_changes()
         t = k * self.dt
@@ -81,15 +77,19 @@ class DiagnoserNode(LoopNode):
             self.get_logger().info(f"fault detected at t = {t:.6f} s: P = {P[0]:.6g} > P_th = "
                                    f"{self.diagnoser.detector.threshold[0]:.6g}")
 
+    def on_start(self) -> None:
+        self.flag_pub.publish(Bool(data=False))
+
+    def restart(self, k: int) -> None:
+        self.diagnoser, self.flag, self.message = Diagnoser(self.p), False, "no fault"
+        self.flag_pub.publish(Bool(data=False))
+
     def on_estimate(self, k: int, estimate) -> None:
         if not self.lockstep:
             if self.latest_y is None:
                 raise Rejected("early", "estimate before any measurement")
             if k <= self.last_step:          # a second evaluation of a step would change P
-                if not self.clock_went_back(k, self.last_step):
-                    raise Rejected("old", f"estimate for step {k} after step {self.last_step}")
-                self.diagnoser, self.flag, self.message = Diagnoser(self.p), False, "no fault"
-                self.flag_pub.publish(Bool(data=False))
+                self.refuse_unless_plant_restarted(k, self.last_step, "estimate")
             self.last_step = k
             self.step(k, estimate, self.latest_y)
             return

@@ -13,7 +13,7 @@ from std_msgs.msg import String
 
 from ftc_common import process
 from ftc_common.inbox import StepInbox
-from ftc_common.node import OK, LoopNode, Rejected
+from ftc_common.node import OK, LoopNode
 from ftc_core.graph import topics
 from ftc_core.graph.exit_codes import EXIT_DIVERGED
 from ftc_core.scheme.guard import check_bound
@@ -41,16 +41,18 @@ class ObserverNode(LoopNode):
         self.subscribe_vector(topics.EVALUATION, topics.EVALUATION_NAMES,
                               lambda k, v: self.receive("fault", k, bool(v[FAULT] > 0.5)))
         self.level, self.message = OK, f"observer {LAWS[False]}"
-        self.started = False
         for topic in (topics.MEASUREMENT, topics.COMMAND, topics.EVALUATION):   # realtime only
             self.watch_input(topic, self.p["input_timeout"])
 
-    def start(self) -> None:
-        """First outputs, sent when the first measurement shows the loop is running: a sample written
-        while a subscriber is still being matched can be lost even with transient_local (seen here with
-        Fast DDS), and by then every endpoint is matched."""
-        self.started = True
-        self.wait_for_subscribers(self.estimate_pub, topics.ESTIMATE)
+    def on_start(self) -> None:
+        """The first estimate goes out when the first measurement shows the loop is running."""
+        self.mode_pub.publish(String(data=LAWS[False]))
+        self.publish_estimate()
+
+    def restart(self, k: int) -> None:
+        self.observer, self.faulty, self.k = Observer(self.p), False, k
+        self.latest.update(u=0.0, fault=False)
+        self.message = f"observer {LAWS[False]}"
         self.mode_pub.publish(String(data=LAWS[False]))
         self.publish_estimate()
 
@@ -80,12 +82,12 @@ class ObserverNode(LoopNode):
         if not self.lockstep:
             if not self.started and name == "y":
                 self.k = k                                 # join the running plant at its current step
-                self.start()
+                self.start_outputs(self.estimate_pub, topics.ESTIMATE)
             self.realtime(name, k, value)
             return
         self.inbox.put(name, k, value)                     # first: a rejected input changes nothing
         if not self.started and name == "y":
-            self.start()
+            self.start_outputs(self.estimate_pub, topics.ESTIMATE)
         for _, inputs in self.inbox.ready():
             if self.stopped:
                 return
@@ -100,15 +102,10 @@ class ObserverNode(LoopNode):
         if previous is None:
             return
         if k <= previous[0]:
-            if self.clock_went_back(k, previous[0]):
-                self.observer, self.faulty, self.k = Observer(self.p), False, k
-                self.latest.update(u=0.0, fault=False)
-                self.message = f"observer {LAWS[False]}"
-                self.mode_pub.publish(String(data=LAWS[False]))
-                self.publish_estimate()
-                return
-            self.latest["y"] = previous
-            raise Rejected("old", f"measurement for step {k} after step {previous[0]}")
+            self.latest["y"] = previous                    # an old measurement changes nothing
+            self.refuse_unless_plant_restarted(k, previous[0], "measurement")
+            self.latest["y"] = (k, value)
+            return
         self.k = previous[0]
         self.step(previous[1], self.latest["u"], self.latest["fault"])
 

@@ -24,6 +24,8 @@ from ftc_core.graph import topics
 from ftc_core.graph.cdr import serialize_clock
 from ftc_core.graph.exit_codes import EXIT_DIVERGED
 from ftc_core.graph.lockstep import RECORDER_LAG
+
+RECORDER_WAIT_S = 30.0    # after the last step: how long a lockstep plant waits for the recorder to have it all
 from ftc_core.scheme.guard import check_bound
 from ftc_core.scheme.plant import Plant, Scenario
 
@@ -46,6 +48,7 @@ class PlantSimNode(LoopNode):
         self.subscribe_vector(topics.COMMAND, topics.COMMAND_NAMES, self.on_command, "effort")
         self.latest_command = None           # realtime: (u, wall time of arrival)
         self.recorded = 0                    # lockstep: steps the recorder has on every loop topic
+        self.finish_timer = None             # lockstep with a recorder: waiting for it after the last step
         self.recorder_ready = False          # its first progress message: it reads every loop topic
         self.held_command = None             # a command waiting for the recorder to catch up
         if self.p["wait_for_recorder"]:
@@ -119,9 +122,8 @@ class PlantSimNode(LoopNode):
         if message:
             self.stop(EXIT_DIVERGED, message)
         elif self.k >= self.steps:
-            wall = time.monotonic() - self.loop_started
-            self.stop(0, f"scenario complete: {self.steps} steps, t = {self.k * self.dt:g} s, "
-                         f"{wall:.2f} s wall ({self.steps / wall:.0f} steps/s)", level=OK)
+            self.loop_wall = time.monotonic() - self.loop_started
+            self.finish_scenario()
         else:
             self.publish_step()
 
@@ -140,8 +142,26 @@ class PlantSimNode(LoopNode):
                 raise Rejected("old", f"command for step {k} after step {self.latest_command[2]}")
             self.latest_command = (u, time.monotonic(), k)
 
+    def finish_scenario(self) -> None:
+        """The last step is done. With a lockstep recorder, end only once it has every step (or has gone,
+        or after RECORDER_WAIT_S): the loop's last samples, ours and those of nodes composed in our
+        process, live in their writers until the recorder has them, and die with the process."""
+        if self.stopped is not None:
+            return
+        if self.lockstep and self.p["wait_for_recorder"] and self.recorded < self.steps:
+            if self.finish_timer is None:
+                self.finish_requested = time.monotonic()
+                self.finish_timer = self.create_timer(0.02, self.finish_scenario, clock=self.wall)
+            recorder_there = self.count_publishers(topics.RECORDER_PROGRESS) > 0
+            if recorder_there and time.monotonic() - self.finish_requested < RECORDER_WAIT_S:
+                return
+        self.stop(0, f"scenario complete: {self.steps} steps, t = {self.k * self.dt:g} s, "
+                     f"{self.loop_wall:.2f} s wall ({self.steps / self.loop_wall:.0f} steps/s)", level=OK)
+
     def on_recorder_progress(self, msg: UInt64) -> None:
         self.recorded, self.recorder_ready = msg.data, True
+        if self.finish_timer is not None and self.recorded >= self.steps:
+            self.finish_scenario()
         if self.held_command is not None and self.k - self.recorded <= RECORDER_LAG:
             u, self.held_command = self.held_command, None
             self.advance(u)

@@ -94,3 +94,37 @@ def deserialize_joint_state(data: bytes) -> tuple[int, str, list[str], np.ndarra
     return sec * 1_000_000_000 + nsec, frame_id, names, arrays[0], arrays[1], arrays[2]
 
 
+
+
+class JointStateLayout:
+    """The fixed part of the JointStates one topic carries (empty frame_id, these names): a message is
+    checked by comparing its bytes with that part instead of decoding the names of every message."""
+
+    def __init__(self, names: Sequence[str], frame_id: str = ""):
+        self.names = tuple(names)
+        self._head, self._offset = _joint_state_head(frame_id, self.names)
+
+    def values(self, data: bytes) -> tuple[int, np.ndarray, np.ndarray] | None:
+        """``(stamp_ns, position, effort)`` of a little-endian message with exactly this fixed part and no
+        velocity; None for any other message (decode it with :func:`deserialize_joint_state`)."""
+        head, off = self._head, self._offset
+        if data[:2] != b"\x00\x01" or data[12:12 + len(head)] != head:
+            return None
+        arrays = []
+        try:
+            for _ in range(3):
+                off += -off % 4
+                (count,) = _U32.unpack_from(data, 4 + off)
+                off += 4
+                if count:
+                    off += -off % 8
+                    arrays.append(np.frombuffer(data, "<f8", count, 4 + off).astype(np.float64))
+                    off += 8 * count
+                else:
+                    arrays.append(np.empty(0))
+        except (struct.error, ValueError):
+            return None
+        if arrays[1].size or 4 + off != len(data):
+            return None
+        sec, nsec = _STAMP.unpack_from(data, 4)
+        return sec * 1_000_000_000 + nsec, arrays[0], arrays[2]
