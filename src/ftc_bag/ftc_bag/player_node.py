@@ -38,19 +38,14 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import UInt64
 
-from ftc_common.node import LOOKAHEAD
 from ftc_common.qos import graph_qos, to_rclpy
 from ftc_core.graph import topics as graph
 from ftc_core.graph.cdr import serialize_clock
 from ftc_core.graph.qos import QosProfile as BagQos
-from ftc_core.recording.playback import DEFAULT_TOPICS, Playback, PlaybackError
+from ftc_core.parameters.tools import PLAYER, RECORDER_LAG
+from ftc_core.recording.playback import Playback, PlaybackError
 
 from .tools import (
-    BOOL,
-    DOUBLE,
-    INTEGER,
-    STRING,
-    STRINGS,
     ParameterProblem,
     check_topic_names,
     declare_tool_parameters,
@@ -65,26 +60,6 @@ EXIT_BAD_INPUT = 2
 EXIT_STALLED = 4
 PROGRESS_PERIOD = 2.0     # s wall
 LINGER = 0.5              # s wall after the last step: let reliable samples reach slow readers
-RECORDER_LAG = 500        # steps: as the lockstep plant (a recorder further behind loses samples)
-
-# name: (default, type, description)
-_PARAMS: dict[str, tuple[Any, int, str]] = {
-    "bag": ("", STRING, "recording to play: a bag directory or a .mcap file; required"),
-    "topics": (list(DEFAULT_TOPICS), STRINGS, "topics to play (/clock is generated, not played)"),
-    "rate": (1.0, DOUBLE, "playback speed factor on the wall clock (when follow is empty), > 0"),
-    "follow": ("", STRING, "lockstep: a stamped topic of the live nodes; play at most `lead` steps ahead "
-                           "of its newest stamp; empty: pace by `rate`"),
-    "lead": (16, INTEGER, f"steps the player may run ahead of `follow` (1..{LOOKAHEAD - 1}: a lockstep node "
-                          f"refuses inputs {LOOKAHEAD} steps ahead)"),
-    "wait_for_recorder": (False, BOOL, f"start once a recorder ({graph.RECORDER_PROGRESS}) reads /clock too; follow: "
-                                       f"stay at most {RECORDER_LAG} steps ahead of what it has recorded on its "
-                                       f"end_topics (a recorder without end_topics reports nothing)"),
-    "clock": (True, BOOL, "publish /clock at each recorded step"),
-    "delay": (0.5, DOUBLE, "wall seconds between the subscribers being matched and the first step"),
-    "wait_timeout": (30.0, DOUBLE, "wall seconds to wait for subscribers before playing anyway, and for "
-                                   "the followed topic to advance before giving up"),
-}
-
 
 class Player(Node):
     def __init__(self):
@@ -137,18 +112,11 @@ class Player(Node):
     # -- parameters and QoS
 
     def _read_parameters(self) -> dict[str, Any]:
-        values = declare_tool_parameters(self, _PARAMS)
+        values = declare_tool_parameters(self, PLAYER)       # types and bounds checked there
         if not values["bag"]:
             raise ParameterProblem("bag: required (a bag directory or a .mcap file)")
         if not values["topics"]:
             raise ParameterProblem("topics: empty (name the topics to play)")
-        if not values["rate"] > 0:
-            raise ParameterProblem(f"rate: {values['rate']} must be > 0")
-        if not 1 <= values["lead"] < LOOKAHEAD:
-            raise ParameterProblem(f"lead: {values['lead']} must be in 1..{LOOKAHEAD - 1}")
-        for key in ("delay", "wait_timeout"):
-            if values[key] < 0:
-                raise ParameterProblem(f"{key}: {values[key]} must be >= 0")
         check_topic_names(values, "topics", "follow")
         return values
 

@@ -39,13 +39,11 @@ from std_msgs.msg import UInt64
 
 from ftc_common.qos import from_rclpy, graph_qos
 from ftc_core.graph import topics as graph
+from ftc_core.parameters.tools import RECORDER
 from ftc_core.recording.msgdefs import MsgDefinitionError
 from ftc_core.recording.writer import BagWriter
 
 from .tools import (
-    DOUBLE,
-    STRING,
-    STRINGS,
     ParameterProblem,
     check_topic_names,
     declare_tool_parameters,
@@ -72,24 +70,6 @@ MIN_DEPTH = 1000           # subscription queue: deep, so that bursts are never 
 # std_msgs/Header; rosgraph_msgs/Clock: builtin_interfaces/Time). Both start with sec:int32,
 # nanosec:uint32 right after the 4-byte encapsulation header.
 _STAMP_FIELDS = ("std_msgs/Header", "builtin_interfaces/Time")
-
-# name: (default, type, description)
-_PARAMS: dict[str, tuple[Any, int, str]] = {
-    "output": ("", STRING, "bag directory (rosbag2 layout; must not exist or be empty) or *.mcap file "
-                            "(must not exist); required"),
-    "topics": ([], STRINGS, "topics to record; empty: every topic discovered (like ros2 bag record -a)"),
-    "exclude": (["/rosout", "/parameter_events"], STRINGS, "topics never recorded"),
-    "compression": ("zstd", STRING, "chunk compression: zstd, lz4 or none"),
-    "end_time": (-1.0, DOUBLE, "simulated time [s]: finalize and exit 0 once every topic in end_topics "
-                                "has recorded a message stamped >= end_time; < 0: off"),
-    "end_topics": ([], STRINGS, "topics the end_time criterion waits for"),
-    "discovery_period": (0.1, DOUBLE, "topic discovery period [s of wall time]"),
-    "graph_mode": ("", STRING, "lockstep or realtime: subscribe to every ftc_ros graph topic at start-up "
-                                "with that mode's QoS, before any publisher exists; empty: discovery only"),
-    "metadata_file": ("", STRING, "parameter file whose text is stored in the 'ftc_ros' metadata record; "
-                                   "empty: the --params-file of the command line, if any"),
-}
-
 
 def _params_file_from_argv(argv: list[str]) -> str:
     """The last ``--params-file X`` after ``--ros-args`` (how a launcher hands us the preset)."""
@@ -167,15 +147,9 @@ class Recorder(Node):
     # -- parameters
 
     def _read_parameters(self) -> dict[str, Any]:
-        values = declare_tool_parameters(self, _PARAMS)
+        values = declare_tool_parameters(self, RECORDER)     # types, choices and bounds checked there
         if not values["output"]:
             raise ParameterProblem("output: required (a bag directory or a .mcap file)")
-        if values["compression"] not in ("zstd", "lz4", "none", ""):
-            raise ParameterProblem(f"compression: {values['compression']!r} is not zstd, lz4 or none")
-        if values["graph_mode"] not in ("", "lockstep", "realtime"):
-            raise ParameterProblem(f"graph_mode: {values['graph_mode']!r} is not lockstep or realtime")
-        if values["discovery_period"] <= 0:
-            raise ParameterProblem(f"discovery_period: {values['discovery_period']} must be > 0")
         if values["end_time"] >= 0 and not values["end_topics"]:
             raise ParameterProblem("end_topics: empty while end_time is set (name the topics to wait for)")
         check_topic_names(values, "topics", "exclude", "end_topics")

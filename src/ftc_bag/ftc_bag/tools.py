@@ -1,6 +1,7 @@
-"""What the bag tools (recorder, player) share: their parameters (a table of (default, type,
-description), declared read-only and checked so that a bad value stops the tool with one line naming
-the key), header stamps read from CDR bytes, message classes by name, and the executor."""
+"""What the bag tools (recorder, player) share: their parameters (tables in
+ftc_core.parameters.tools, checked before they are declared, so that a bad value stops the tool with
+one line naming the key, and declared read-only with the loop nodes' descriptors), header stamps
+read from CDR bytes, message classes by name, and the executor."""
 
 from __future__ import annotations
 
@@ -11,21 +12,11 @@ import struct
 from typing import Any
 
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType
-from rclpy.exceptions import (
-    InvalidParameterTypeException,
-    InvalidParameterValueException,
-    ParameterUninitializedException,
-)
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
-STRING = ParameterType.PARAMETER_STRING
-STRINGS = ParameterType.PARAMETER_STRING_ARRAY
-DOUBLE = ParameterType.PARAMETER_DOUBLE
-INTEGER = ParameterType.PARAMETER_INTEGER
-BOOL = ParameterType.PARAMETER_BOOL
+from ftc_common.parameters import declare, given_value
+from ftc_core.parameters.schema import Param
 
 _STAMP_LE = struct.Struct("<iI")
 _STAMP_BE = struct.Struct(">iI")
@@ -35,50 +26,57 @@ class ParameterProblem(ValueError):
     """A bad parameter; the message starts with the key."""
 
 
-def declare_tool_parameters(node, table: dict[str, tuple[Any, int, str]]) -> dict[str, Any]:
-    """Declare every entry of ``table`` ({name: (default, type, description)}) on ``node`` and return
-    the values, type-checked. Raises ParameterProblem."""
+def declare_tool_parameters(node, table: list[Param]) -> dict[str, Any]:
+    """Check every entry of ``table`` (the `-p`/file value, else the default; an integer for a double
+    is that double) and declare it on ``node``; return the values. Raises ParameterProblem."""
+    overrides = getattr(node, "_parameter_overrides", {}) or {}
     values: dict[str, Any] = {}
-    for name, (default, ptype, description) in table.items():
-        # doubles: dynamic typing so that `-p end_time:=5` (an integer) is accepted too
-        descriptor = ParameterDescriptor(description=description, read_only=True,
-                                         type=ptype, dynamic_typing=ptype == DOUBLE)
-        # an empty list would be declared byte_array: declare string arrays by their type
-        initial = Parameter.Type.STRING_ARRAY if default == [] else default
-        try:
-            value = node.declare_parameter(name, initial, descriptor).value
-        except ParameterUninitializedException:
-            value = None
-        except (InvalidParameterTypeException, InvalidParameterValueException) as e:
-            raise ParameterProblem(f"{name}: {e}") from None
-        if value is None:        # not given (or `-p topics:=[]`, which comes through untyped)
-            value = default
-        values[name] = _check_type(name, value, ptype)
+    for param in table:
+        given = given_value(param, overrides.get(param.name))
+        value = _check(param, param.default if given is None else given)
+        values[param.name] = declare(node, param, value)
+        if isinstance(values[param.name], list):
+            values[param.name] = list(values[param.name])
     return values
 
 
-def _check_type(name: str, value: Any, ptype: int) -> Any:
-    if ptype == DOUBLE:
+def _check(param: Param, value: Any) -> Any:
+    name = param.name
+    if param.type == "double":
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ParameterProblem(f"{name}: expected a number, got {value!r}")
-        return float(value)
-    if ptype == INTEGER:
+        value = float(value)
+    elif param.type == "integer":
         if isinstance(value, bool) or not isinstance(value, int):
             raise ParameterProblem(f"{name}: expected an integer, got {value!r}")
-        return value
-    if ptype == BOOL:
+    elif param.type == "bool":
         if not isinstance(value, bool):
             raise ParameterProblem(f"{name}: expected true or false, got {value!r}")
         return value
-    if ptype == STRINGS:
-        if value is None or (hasattr(value, "__len__") and len(value) == 0):
-            return []      # an empty default is typed byte_array by rclpy
-        if not all(isinstance(v, str) for v in value):
+    elif param.type == "string_array":
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
             raise ParameterProblem(f"{name}: expected a list of strings, got {value!r}")
         return list(value)
-    if not isinstance(value, str):
+    elif not isinstance(value, str):
         raise ParameterProblem(f"{name}: expected a string, got {value!r}")
+    elif param.choices and value not in param.choices:
+        raise ParameterProblem(f"{name}: {value!r} is not one of {', '.join(map(repr, param.choices))}")
+    else:
+        return value
+    _check_bounds(param, value)
     return value
+
+
+def _check_bounds(param: Param, value: float) -> None:
+    low, high = param.min, param.max
+    if param.positive and not value > 0:
+        raise ParameterProblem(f"{param.name}: {value} must be > 0")
+    if low is not None and high is not None and not low <= value <= high:
+        raise ParameterProblem(f"{param.name}: {value} must be in {low:g}..{high:g}")
+    if low is not None and value < low:
+        raise ParameterProblem(f"{param.name}: {value} must be >= {low:g}")
+    if high is not None and value > high:
+        raise ParameterProblem(f"{param.name}: {value} must be <= {high:g}")
 
 
 def check_topic_names(values: dict[str, Any], *keys: str) -> None:

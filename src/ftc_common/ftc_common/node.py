@@ -29,7 +29,13 @@ from ftc_core.graph import topics
 from ftc_core.graph.cdr import deserialize_joint_state, serialize_joint_state
 from ftc_core.parameters.schema import ParameterError, load_parameter_file
 
-from .parameters import declare_node_parameters, params_files, validate_change
+from .parameters import (
+    changed_values,
+    declare_node_parameters,
+    doubles_from_integers,
+    params_files,
+    validate_change,
+)
 from .qos import graph_qos
 
 EXIT_BAD_PARAMETERS = 2
@@ -92,17 +98,18 @@ class LoopNode(Node):
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
                                                      graph_qos("diagnostics", self.lockstep))
         self.create_timer(1.0, self.publish_diagnostics, clock=self.wall)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        # `ros2 param set`: integers made doubles, then checked (refused with the schema's reason, or
+        # accepted changing nothing), then, once rclpy has stored them, applied
+        self.add_pre_set_parameters_callback(lambda changes: doubles_from_integers(self.schema, changes))
+        self.add_on_set_parameters_callback(lambda changes: validate_change(self.schema, self.p, changes))
+        self.add_post_set_parameters_callback(self._apply_parameters)
 
     # --- parameters -------------------------------------------------------------------------------
-    def _on_set_parameters(self, changes):
-        result, updated = validate_change(self.schema, self.p, changes)
-        if result.successful:
-            applied = {c.name for c in changes} & set(self.runtime_parameters)
-            self.p = updated
-            if applied:
-                self.on_parameters_changed(applied)
-        return result
+    def _apply_parameters(self, changes) -> None:
+        self.p = changed_values(self.schema, self.p, changes)
+        applied = {c.name for c in changes} & set(self.runtime_parameters)
+        if applied:
+            self.on_parameters_changed(applied)
 
     def on_parameters_changed(self, names: set[str]) -> None:
         """Apply run-time changes (at the next step). Only names in `runtime_parameters` arrive here."""

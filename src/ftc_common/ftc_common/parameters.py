@@ -2,7 +2,12 @@
 
 The parameter files given with `--params-file` are first checked by the same validator the offline
 tools use (unknown keys, types, ranges, consistency), so a file is accepted or refused identically
-online and offline. Then every schema entry is declared with a descriptor (type, range, read-only).
+online and offline. Every value (file or `-p`) is then checked by the schema before it is declared,
+so a refusal names the key in the schema's words, and every entry is declared with a descriptor
+(description, range, read-only: what `ros2 param describe` shows).
+
+Integers for doubles: a file writes a double as a double (the offline loader refuses `window: 1`);
+a value typed with `-p threshold:=1` or `ros2 param set /diagnoser threshold 1` is taken as 1.0.
 """
 
 from __future__ import annotations
@@ -16,12 +21,9 @@ from rcl_interfaces.msg import (
     ParameterType,
     SetParametersResult,
 )
-from rclpy.exceptions import (
-    InvalidParameterTypeException,
-    InvalidParameterValueException,
-)
 from rclpy.parameter import Parameter
 
+from ftc_core.parameters.constraints import constraints
 from ftc_core.parameters.schema import (
     SCHEMA,
     SHARED,
@@ -57,25 +59,48 @@ def params_files(argv: list[str]) -> list[str]:
     return files
 
 
-def descriptor(param: Param) -> ParameterDescriptor:
+def descriptor(param: Param, node: str = "*") -> ParameterDescriptor:
+    """Type, description, read-only and what the schema allows in `node` (a closed range when there
+    is one; the rest, open bounds included, in additional_constraints)."""
+    allowed = constraints(param, node)
     d = ParameterDescriptor(type=_TYPES[param.type][0], description=param.description,
-                            read_only=param.read_only)
-    if param.type == "double" and (param.min is not None or param.max is not None):
-        d.floating_point_range = [FloatingPointRange(
-            from_value=float(param.min) if param.min is not None else -1e308,
-            to_value=float(param.max) if param.max is not None else 1e308)]
-    if param.type == "integer" and (param.min is not None or param.max is not None):
-        d.integer_range = [IntegerRange(from_value=int(param.min if param.min is not None else -2 ** 62),
-                                        to_value=int(param.max if param.max is not None else 2 ** 62), step=1)]
-    if param.type == "string" and param.choices:
-        d.additional_constraints = "one of: " + ", ".join(param.choices)
-    if param.type == "string_array" and param.choices:
-        d.additional_constraints = "entries among: " + ", ".join(param.choices)
+                            read_only=param.read_only, additional_constraints=allowed.words)
+    if allowed.range and param.type == "double":
+        d.floating_point_range = [FloatingPointRange(from_value=allowed.range[0], to_value=allowed.range[1])]
+    if allowed.range and param.type == "integer":
+        d.integer_range = [IntegerRange(from_value=allowed.range[0], to_value=allowed.range[1], step=1)]
     return d
 
 
+def given_value(param: Param, parameter: Parameter | None) -> Any:
+    """The Python value of a `-p`/file override for `param` (None: not given); integers for doubles
+    as doubles. An empty list comes from rcl untyped: for an array it is the empty array."""
+    if parameter is None:
+        return None
+    value = parameter.value
+    if param.type in _ARRAYS and value is None:
+        return []
+    if param.type in _ARRAYS and not isinstance(value, (str, bytes)) and hasattr(value, "__iter__"):
+        return [float(v) if param.type == "double_array" and _is_int(v) else v for v in value]
+    return float(value) if param.type == "double" and _is_int(value) else value
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def declare(node, param: Param, value: Any, schema_node: str = "*") -> Any:
+    """Declare `param` with its descriptor and an already checked `value` (overrides ignored: the
+    value is the override, checked and typed). An empty array is declared by its type."""
+    described = descriptor(param, schema_node)
+    if param.type in _ARRAYS and not value:
+        node.declare_parameter(param.name, _TYPES[param.type][1], described, ignore_override=True)
+        return []
+    return node.declare_parameter(param.name, value, described, ignore_override=True).value
+
+
 def declare_node_parameters(node, schema_node: str, argv: list[str]) -> dict[str, Any]:
-    """Declare and validate every parameter of `schema_node`; return the values. Raises ParameterError."""
+    """Check and declare every parameter of `schema_node`; return the values. Raises ParameterError."""
     for path in params_files(argv):
         load_parameter_file(path)                       # the offline validator: same verdict everywhere
     specs = node_params(schema_node)
@@ -86,33 +111,36 @@ def declare_node_parameters(node, schema_node: str, argv: list[str]) -> dict[str
         if key not in known:
             raise ParameterError(f"parameter '{key}': unknown key for node '{node.get_name()}'")
     values: dict[str, Any] = {}
-    order = 3
-    for param in specs:
-        try:
-            if param.type == "double_array" and not param.default:
-                declared = node.declare_parameter(param.name, _TYPES[param.type][1], descriptor(param))
-                value = declared.value if declared.value is not None else []
-            else:
-                value = node.declare_parameter(param.name, param.default, descriptor(param)).value
-        except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
-            given = overrides.get(param.name)       # a -p override: say why in the schema's words
-            if given is not None and given.value is not None:
-                value = list(given.value) if param.type in _ARRAYS else given.value
-                check_value(param, value, order)
-            raise ParameterError(f"parameter '{param.name}': {exc}") from None
-        if param.type in _ARRAYS:
-            value = list(value)
-        values[param.name] = check_value(param, value, order)
-        if param.name == "order":
-            order = values["order"]
-    for param in specs:                                  # array lengths depend on order, known now
-        values[param.name] = check_value(param, values[param.name], order)
+    for param in specs:                                 # `order` comes before the arrays sized by it
+        given = given_value(param, overrides.get(param.name))
+        value = param.default if given is None else given
+        values[param.name] = check_value(param, value, values.get("order", 3), integer_doubles=True)
     check_consistency(schema_node, values)
+    for param in specs:
+        values[param.name] = declare(node, param, values[param.name], schema_node)
+        if param.type in _ARRAYS:
+            values[param.name] = list(values[param.name])
     return values
 
 
-def validate_change(schema_node: str, values: dict[str, Any], changes: list[Parameter]) -> tuple[SetParametersResult, dict]:
-    """Check `ros2 param set` changes against the schema and the other values; (result, accepted values)."""
+def doubles_from_integers(schema_node: str, changes: list[Parameter]) -> list[Parameter]:
+    """`ros2 param set /diagnoser threshold 1` sends an INTEGER: a pre-set callback (it runs before
+    rclpy's type check) makes it the DOUBLE the parameter is declared as."""
+    types = {p.name: p.type for p in node_params(schema_node)}
+    converted = []
+    for change in changes:
+        kind = types.get(change.name)
+        if kind == "double" and change.type_ == Parameter.Type.INTEGER:
+            change = Parameter(change.name, Parameter.Type.DOUBLE, float(change.value))
+        elif kind == "double_array" and change.type_ == Parameter.Type.INTEGER_ARRAY:
+            change = Parameter(change.name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in change.value])
+        converted.append(change)
+    return converted
+
+
+def changed_values(schema_node: str, values: dict[str, Any], changes: list[Parameter]) -> dict[str, Any]:
+    """`values` with `changes` applied, each checked by the schema and all together by the consistency
+    rules. Raises ParameterError."""
     specs = {p.name: p for p in node_params(schema_node)}
     updated = dict(values)
     for change in changes:
@@ -120,16 +148,19 @@ def validate_change(schema_node: str, values: dict[str, Any], changes: list[Para
         if param is None:
             if change.name == "use_sim_time":
                 continue
-            return SetParametersResult(successful=False, reason=f"unknown parameter '{change.name}'"), {}
+            raise ParameterError(f"unknown parameter '{change.name}'")
         value = change.value
         if param.type in _ARRAYS and value is not None:
             value = list(value)
-        try:
-            updated[change.name] = check_value(param, value, values["order"])
-        except ParameterError as exc:
-            return SetParametersResult(successful=False, reason=str(exc)), {}
+        updated[change.name] = check_value(param, value, values["order"], integer_doubles=True)
+    check_consistency(schema_node, updated)
+    return updated
+
+
+def validate_change(schema_node: str, values: dict[str, Any], changes: list[Parameter]) -> SetParametersResult:
+    """The on-set verdict on `ros2 param set` changes: accepted, or refused with the reason. Changes nothing."""
     try:
-        check_consistency(schema_node, updated)
+        changed_values(schema_node, values, changes)
     except ParameterError as exc:
-        return SetParametersResult(successful=False, reason=str(exc)), {}
-    return SetParametersResult(successful=True), updated
+        return SetParametersResult(successful=False, reason=str(exc))
+    return SetParametersResult(successful=True)

@@ -58,7 +58,8 @@ PI_2 = math.pi / 2
 
 # --- shared by all nodes (the /** section) -------------------------------------------------------
 _SHARED = [
-    _p("dt", "double", 1e-3, "sampling period of the loop [s]; every node steps at t_k = k dt", positive=True, max=0.1),
+    # dt > 0 on a grid of whole nanoseconds is dt >= 1 ns: a closed bound, exact as a FloatingPointRange
+    _p("dt", "double", 1e-3, "sampling period of the loop [s]; every node steps at t_k = k dt", min=1e-9, max=0.1),
     _p("order", "integer", 3, "system order n of (1)", min=1, max=10),
     _p("lockstep", "bool", True, "lockstep (deterministic) or realtime loop"),
     _p("duration", "double", 40.0, "scenario length [s]; the plant stops after duration/dt steps", positive=True),
@@ -154,6 +155,10 @@ SHARED_USE = {
 }
 
 
+# Arrays of free length in the table that are either empty (keep the healthy values) or of this length.
+OVERRIDE_LENGTHS = {"faulty_kappa": N1, "faulty_rho": N1, "faulty_dsc_lambda": N}
+
+
 def node_params(node: str) -> list[Param]:
     """Every parameter a node declares: its shared ones first, then its own."""
     shared = {p.name: p for p in _SHARED}
@@ -164,8 +169,12 @@ def _expected_length(param: Param, order: int) -> int | None:
     return {N: order, N1: order + 1}.get(param.length)
 
 
-def check_value(param: Param, value: Any, order: int, where: str = "") -> Any:
-    """Check one value against its schema entry; return it normalised (floats, lists); raise ParameterError."""
+def check_value(param: Param, value: Any, order: int, where: str = "", integer_doubles: bool = False) -> Any:
+    """Check one value against its schema entry; return it normalised (floats, lists); raise ParameterError.
+
+    A parameter file writes a double as a double (`1` is refused); a value typed on a command line
+    or at run time (`--set`, `-p`, `ros2 param set`) may be an integer literal: `integer_doubles`
+    takes it as that double."""
     key = f"{where}{param.name}"
 
     def fail(reason: str):
@@ -174,7 +183,7 @@ def check_value(param: Param, value: Any, order: int, where: str = "") -> Any:
     def number(v, label=""):
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             fail(f"{label}expected a number, got {v!r}")
-        if param.type in ("double", "double_array") and isinstance(v, int):
+        if param.type in ("double", "double_array") and isinstance(v, int) and not integer_doubles:
             fail(f"{label}expected a double, got the integer {v!r} (write {v}.0)")
         v = float(v) if param.type != "integer" else int(v)
         if not math.isfinite(v):
@@ -221,11 +230,20 @@ def check_value(param: Param, value: Any, order: int, where: str = "") -> Any:
     raise AssertionError(param.type)
 
 
+# The rules of check_consistency in words, per (node, key); node '*': every node.
+RELATIONS = {
+    ("*", "dt"): "a whole number of nanoseconds",
+    ("diagnoser", "window"): "<= max_window and >= dt",
+    ("observer", "rbf_centers"): "at least one entry",
+    ("plant_sim", "order"): "3 for the one_link_robot model",
+}
+
+
 def check_consistency(node: str, values: Mapping[str, Any]) -> None:
     """Conditions that involve several parameters of one node (empty override arrays mean 'same')."""
     order = values["order"]
-    lengths = {"faulty_kappa": order + 1, "faulty_rho": order + 1, "faulty_dsc_lambda": order}
-    for key, want in lengths.items():
+    for key, length in OVERRIDE_LENGTHS.items():
+        want = {N: order, N1: order + 1}[length]
         if key in values and values[key] and len(values[key]) != want:
             raise ParameterError(f"parameter '{key}': expected {want} entries or none, got {len(values[key])}")
     if node == "diagnoser" and values["window"] > values["max_window"]:
@@ -253,7 +271,8 @@ class ParameterSet:
         return self.nodes[node]
 
     def with_overrides(self, node: str | None = None, **values) -> "ParameterSet":
-        """A copy with some values replaced (in every node that uses them when node is None), re-validated."""
+        """A copy with some values replaced (in every node that uses them when node is None), re-validated.
+        The values are typed ones (`--set`, code): an integer for a double is that double."""
         sections = {k: dict(v) for k, v in self.nodes.items()}
         for name, value in values.items():
             targets = [node] if node else [n for n in NODES if name in sections[n]]
@@ -263,7 +282,8 @@ class ParameterSet:
                 param = next((p for p in node_params(target) if p.name == name), None)
                 if param is None:
                     raise ParameterError(f"parameter '{target}.{name}': unknown")
-                sections[target][name] = check_value(param, value, sections[target]["order"], f"{target}.")
+                sections[target][name] = check_value(param, value, sections[target]["order"], f"{target}.",
+                                                     integer_doubles=True)
         for target in NODES:
             check_consistency(target, sections[target])
         return ParameterSet(sections, self.source, self.path, self.extra)
