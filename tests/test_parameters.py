@@ -30,12 +30,13 @@ from ftc_core.parameters.schema import (
 from ftc_core.parameters.tools import PLAYER, TOOLS
 
 rclpy = pytest.importorskip("rclpy")
-from probe import Probe  # noqa: E402
-from rcl_interfaces.msg import ParameterType  # noqa: E402
-from rcl_interfaces.srv import DescribeParameters, GetParameters  # noqa: E402
+from probe import Probe
+from rcl_interfaces.msg import ParameterType
+from rcl_interfaces.srv import DescribeParameters, GetParameters
+from rclpy.parameter import Parameter
 
-from ftc_common.node import LOOKAHEAD  # noqa: E402
-from ftc_common.parameters import descriptor  # noqa: E402
+from ftc_common.node import LOOKAHEAD
+from ftc_common.parameters import descriptor, doubles_from_integers, given_value
 
 DOMAINS = (90, 101)         # shared with test_hardening (ids are claimed with a lock)
 PRACTICAL = (CONFIG / "practical.yaml").read_text()
@@ -100,6 +101,20 @@ def test_a_file_writes_a_double_as_a_double_and_a_typed_integer_is_one():
         parse_parameters(parse_yaml(PRACTICAL.replace("    window: 1.0\n", "    window: 1\n")))
     params = parse_parameters(parse_yaml(PRACTICAL)).with_overrides(node="diagnoser", threshold=1)
     assert params["diagnoser"]["threshold"] == 1.0 and isinstance(params["diagnoser"]["threshold"], float)
+
+
+def test_integers_become_the_doubles_they_are_declared_as():
+    set_by_hand = [Parameter("threshold", value=1), Parameter("window", value=2.5),
+                   Parameter("order", value=4), Parameter("loop_nodes", value=["diagnoser"])]
+    converted = {p.name: p for p in doubles_from_integers("diagnoser", set_by_hand)}
+    assert converted["threshold"].type_ == Parameter.Type.DOUBLE and converted["threshold"].value == 1.0
+    assert converted["window"].value == 2.5
+    assert converted["order"].type_ == Parameter.Type.INTEGER and converted["order"].value == 4
+    kappa = next(p for p in node_params("observer") if p.name == "kappa")
+    (as_array,) = doubles_from_integers("observer", [Parameter("kappa", value=[1, 2, 3, 4])])
+    assert as_array.type_ == Parameter.Type.DOUBLE_ARRAY and list(as_array.value) == [1.0, 2.0, 3.0, 4.0]
+    assert given_value(kappa, Parameter("kappa", value=[1, 2, 3, 4])) == [1.0, 2.0, 3.0, 4.0]
+    assert given_value(kappa, Parameter("kappa", value="1, 2")) == "1, 2"       # left for the check to refuse
 
 
 # --- the generated documentation ----------------------------------------------------------------
@@ -218,6 +233,6 @@ def test_the_recorder_describes_its_parameters_and_takes_an_integer_for_a_double
 def test_a_bad_tool_value_stops_it_with_the_schema_bound(tmp_path, domain):
     proc = subprocess.run([str(executable("ftc_bag", "recorder_node")), "--ros-args", "-p",
                            f"output:={tmp_path / 'bag.mcap'}", "-p", "discovery_period:=0"],
-                          env=ros_env(domain), capture_output=True, text=True, timeout=30)
+                          env=ros_env(domain), capture_output=True, text=True, timeout=30, check=False)
     assert proc.returncode == 2 and "discovery_period: 0.0 must be > 0" in proc.stderr, proc.stderr
     assert proc.stderr.strip().count("\n") == 0, proc.stderr

@@ -61,6 +61,7 @@ EXIT_STALLED = 4
 PROGRESS_PERIOD = 2.0     # s wall
 LINGER = 0.5              # s wall after the last step: let reliable samples reach slow readers
 
+
 class Player(Node):
     def __init__(self):
         super().__init__(NODE_NAME)

@@ -11,8 +11,9 @@ Metadata: the ``ftc_ros`` record (written first) holds the parameter file text (
 its path, the mode, versions and the command line; a last ``ftc_ros_recorder`` record says what
 ended the recording and how many messages DDS reported lost.
 
-Parameters: see ``_PARAMS``. Exit codes: 0 after the end criterion or SIGINT/SIGTERM (the bag is
-finalized either way), 2 on a bad parameter (one line naming the key).
+Parameters: see ``ftc_core.parameters.tools.RECORDER`` (and docs/parameters.md). Exit codes: 0 after
+the end criterion or SIGINT/SIGTERM (the bag is finalized either way), 2 on a bad parameter (one line
+naming the key).
 
 Stdout, for launchers: ``recorder: t=<sim s> messages=<n> topics=<k>`` every ~2 s of wall time and
 ``recorder: wrote <path> (<n> messages, <k> topics)`` once finalized.
@@ -70,6 +71,7 @@ MIN_DEPTH = 1000           # subscription queue: deep, so that bursts are never 
 # std_msgs/Header; rosgraph_msgs/Clock: builtin_interfaces/Time). Both start with sec:int32,
 # nanosec:uint32 right after the 4-byte encapsulation header.
 _STAMP_FIELDS = ("std_msgs/Header", "builtin_interfaces/Time")
+
 
 def _params_file_from_argv(argv: list[str]) -> str:
     """The last ``--params-file X`` after ``--ros-args`` (how a launcher hands us the preset)."""

@@ -23,8 +23,8 @@ whether it is read-only, so `ros2 param describe /diagnoser threshold` shows the
 
 - **Constraints**: a closed range (`>=`, `<=`) is the descriptor's `floating_point_range` /
   `integer_range`; an open bound (`> 0`), array lengths and entry bounds, choices and the rules tying a
-  key to others are in its `additional_constraints` (a range is closed; rclpy refuses a value outside
-  it before the node sees it, with its own message). The node's schema check decides in every case.
+  key to others are in its `additional_constraints` (a range is closed). The node's schema check
+  decides in every case; at run time rclpy refuses a value outside the range first, with its message.
 - **Run time**: `yes` can be changed with `ros2 param set` (the change is checked, then applied at the
   next step); `no` is read-only, set at start-up only.
 - **Integers for doubles**: a parameter file writes a double as a double (`window: 1` is refused:

@@ -17,9 +17,10 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import yaml
 
@@ -270,7 +271,7 @@ class ParameterSet:
     def __getitem__(self, node: str) -> dict[str, Any]:
         return self.nodes[node]
 
-    def with_overrides(self, node: str | None = None, **values) -> "ParameterSet":
+    def with_overrides(self, node: str | None = None, **values) -> ParameterSet:
         """A copy with some values replaced (in every node that uses them when node is None), re-validated.
         The values are typed ones (`--set`, code): an integer for a double is that double."""
         sections = {k: dict(v) for k, v in self.nodes.items()}
