@@ -1,4 +1,4 @@
-# Paper preset: the one-link robot example's numbers exactly as printed (readings.md, "paper").
+# Paper preset: the one-link robot example's numbers exactly as printed (docs/presets.md).
 # It cannot run: the observer error matrix l*A of (14) is not Hurwitz and the control gains
 # l^(2i+2) kappa_i^2 theta_max^2 reach about 1e8. `ftc-design --params config/paper.yaml` says why,
 # and `ftc-sim` stops it with the divergence guard (exit code 3).
@@ -40,7 +40,7 @@ observer:
     theta_phase: [1.5707963267948966, 0.0, 1.5707963267948966]
     lambda_1: [0.6666666666666666, 0.6666666666666666, 0.6666666666666666]   # 2/3 as printed; (18) asks > 1
     lambda_2: [3.0, 3.0, 3.0]
-    lambda_3: [1.0, 1.0, 1.0, 1.0]               # not given in the paper (readings.md)
+    lambda_3: [1.0, 1.0, 1.0, 1.0]               # not given in the paper (docs/scheme.md, our reading of the gaps)
     lambda_4: [3.0, 3.0, 3.0, 3.0]
     chi_1: 0.01
     chi_2: 1000.0

@@ -1,4 +1,4 @@
-# Practical preset: the paper's equations with constants that run (readings.md, "practical").
+# Practical preset: the paper's equations with constants that run (docs/presets.md).
 # Same plant, disturbances, noise, gain perturbations, initial state and fault as the paper's example.
 /**:
   ros__parameters:
