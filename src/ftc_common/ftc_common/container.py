@@ -15,24 +15,18 @@ import importlib
 import sys
 
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT
+from ftc_core.graph.roles import COMPOSABLE, ROLES
 
 from . import process
 
-NODE_CLASSES = {
-    "plant_sim": ("ftc_plant_sim.plant_sim_node", "PlantSimNode"),
-    "observer": ("ftc_observer.observer_node", "ObserverNode"),
-    "diagnoser": ("ftc_diagnoser.diagnoser_node", "DiagnoserNode"),
-    "controller": ("ftc_controller.controller_node", "ControllerNode"),
-    "recorder": ("ftc_bag.recorder_node", "Recorder"),
-}
-USAGE = f"usage: container ROLE [ROLE ...] [--ros-args ...]   (roles: {' '.join(NODE_CLASSES)})"
+USAGE = f"usage: container ROLE [ROLE ...] [--ros-args ...]   (roles: {' '.join(COMPOSABLE)})"
 
 
 def roles_and_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
     """(the roles before --ros-args, argv without them); ValueError for an unknown or repeated role."""
     end = argv.index("--ros-args") if "--ros-args" in argv else len(argv)
     roles = argv[1:end]
-    unknown = [role for role in roles if role not in NODE_CLASSES]
+    unknown = [role for role in roles if role not in COMPOSABLE]
     if not roles or unknown:
         raise ValueError(f"unknown role(s) {unknown}" if unknown else "no role given")
     if len(set(roles)) != len(roles):
@@ -47,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"container: error: {exc}\n{USAGE}", file=sys.stderr, flush=True)
         return EXIT_BAD_INPUT
-    classes = [getattr(importlib.import_module(module), name) for module, name in (NODE_CLASSES[r] for r in roles)]
+    classes = [getattr(importlib.import_module(ROLES[r].module), ROLES[r].node_class) for r in roles]
     return process.run(classes, ros_argv)
 
 

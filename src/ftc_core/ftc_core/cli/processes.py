@@ -18,15 +18,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-NODE_EXECUTABLES = {
-    "plant_sim": ("ftc_plant_sim", "plant_sim_node"),
-    "observer": ("ftc_observer", "observer_node"),
-    "diagnoser": ("ftc_diagnoser", "diagnoser_node"),
-    "controller": ("ftc_controller", "controller_node"),
-    "recorder": ("ftc_bag", "recorder_node"),
-    "player": ("ftc_bag", "player_node"),
-    "container": ("ftc_common", "container"),
-}
+from ftc_core.graph.roles import CONTAINER, ROLES
+
 #: How ftc-launch places the loop nodes in processes (each group one process; the plant's group last, since
 #: it drives the run). `separate`: one process per node, as on a robot where each runs on its own;
 #: `plant-apart`: the plant in one process (as real hardware would be), the scheme's three nodes composed in
@@ -87,7 +80,7 @@ def node_command(role: str, ros_args: list[str], env: dict[str, str]) -> list[st
     """The command line that starts one of the graph's nodes (`ros2 run` when the CLI is installed), or
     several composed in one container process when `role` joins them with '+'."""
     roles = role.split("+")
-    package, executable = NODE_EXECUTABLES["container" if len(roles) > 1 else role]
+    package, executable, _ = CONTAINER if len(roles) > 1 else ROLES[role]
     before = roles if len(roles) > 1 else []
     if shutil.which("ros2", path=env.get("PATH")):
         return ["ros2", "run", package, executable, *before, "--ros-args", *ros_args]
