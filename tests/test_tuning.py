@@ -13,7 +13,7 @@ import pytest
 from conftest import CONFIG, console_script
 from rosgraph import domain_id
 
-from ftc_core.analysis import tuning
+from ftc_core.analysis import observer_replay, tuning
 from ftc_core.cli.montecarlo import draws
 from ftc_core.graph import topics as T
 from ftc_core.graph.cdr import serialize_joint_state
@@ -177,11 +177,11 @@ def test_reobserve_with_the_recorded_constants_reproduces_e0(ftc_bag, bag_runs):
     path, run = ftc_bag
     tr = tuning.load_tuning_run(path)
     assert tr.ftc and tr.switch_time == run.detection_time
-    assert np.max(np.abs(tuning.reobserve(tr, tr.params) - run.e0)) < 1e-9
-    replayed = tuning.reobserved(bag_runs[:2] + bag_runs[-2:], bag_runs[0].params)   # a batch of four
+    assert np.max(np.abs(observer_replay.reobserve(tr, tr.params) - run.e0)) < 1e-9
+    replayed = observer_replay.reobserved(bag_runs[:2] + bag_runs[-2:], bag_runs[0].params)   # a batch of four
     for a, b in zip(replayed, bag_runs[:2] + bag_runs[-2:]):
         assert np.max(np.abs(a.e0 - b.e0)) < 1e-9 and np.max(np.abs(a.raw_residual - b.raw_residual)) < 1e-9
-    other = tuning.reobserve(tr, tr.params.with_overrides(gamma0=0.8))
+    other = observer_replay.reobserve(tr, tr.params.with_overrides(gamma0=0.8))
     assert np.all(np.isfinite(other)) and np.max(np.abs(other - run.e0)) > 1e-4
 
 
@@ -253,7 +253,7 @@ def test_graph_run_bag(tmp_path):
     np.testing.assert_array_equal(run.e0, full.e0)
     np.testing.assert_array_equal(run.u, full.u)
     assert run.ftc and 2.0 < run.recorded_detection < 3.0 and run.fault_time == 2.0
-    assert np.max(np.abs(tuning.reobserve(run, run.params) - run.e0)) < 1e-9
+    assert np.max(np.abs(observer_replay.reobserve(run, run.params) - run.e0)) < 1e-9
     detected = tuning.detection_times([run], run.recorded_window, run.recorded_threshold)[0, 0]
     assert detected == run.recorded_detection
 

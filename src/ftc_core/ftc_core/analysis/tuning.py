@@ -8,49 +8,36 @@ Definitions (readings.md, "The threshold"):
 - leave-one-out: for each fault-free run i, P_th from the other fault-free runs; run i counts when its
   own sup exceeds it (an estimate of the false-alarm rate on fresh draws).
 
-P is recomputed from the recorded e0 (or the raw residual y - xhat_1 of the comparison detector) with
-:class:`ftc_core.scheme.evaluation.TrailingRMS`, every run and every window in one batch. Only the running
-maximum of P after arming is kept, as its records (the steps where it rises): the first step with
-P > P_th is the first record above P_th, so the detection time for any threshold is a search in them.
-
-:func:`replay_observer` reruns :class:`ftc_core.scheme.observer.Observer` (the node's code) over the recorded
-y, u and decision, with other observer constants. A detection found offline is exact for the closed
-loop as long as it is not later than the recorded run's own FTC switch (the loop is causal); later
-ones are counted in ``Setting.past_switch``.
+P is recomputed from the recorded e0 (or the raw residual y - xhat_1 of the comparison detector), every
+run and every window in one batch (:mod:`ftc_core.analysis.running_maxima`), or from the observer rerun
+with other constants (:mod:`ftc_core.analysis.observer_replay`); detections later than the recorded run's
+own FTC switch are not exact for the closed loop and are counted in ``Setting.past_switch``.
 """
 
 from __future__ import annotations
 
 import math
-import struct
 import warnings
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable, Sequence
+from typing import Iterable, Sequence
 
 import numpy as np
 
+from ftc_core.analysis.running_maxima import Progress, running_maxima
 from ftc_core.graph import topics as T
 from ftc_core.parameters.schema import SCHEMA, ParameterSet
-from ftc_core.recording.codec import deserialize
-from ftc_core.recording.reader import BagReader, TopicNotFoundError
+from ftc_core.recording.alignment import align_steps
+from ftc_core.recording.reader import BagReader
 from ftc_core.recording.runs import (
     METADATA_RECORD,
     RunData,
-    decode_joint_states,
-    entry_columns,
-    grid_time,
     recorded_arm_time,
     recorded_parameters,
 )
-from ftc_core.scheme.evaluation import TrailingRMS
-from ftc_core.scheme.observer import Observer
 
-__all__ = ["TuningRun", "Setting", "RunningMaxima", "bag_paths", "load_tuning_run", "load_runs", "running_maxima",
-           "evaluation_series", "sweep", "detection_times", "leave_one_out", "choose", "replay_observer", "reobserve",
-           "reobserved", "diagnoser_snippet"]
-
-Progress = Callable[[int, int], None] | None
+__all__ = ["TuningRun", "Setting", "bag_paths", "load_tuning_run", "load_runs", "sweep", "detection_times",
+           "leave_one_out", "choose", "diagnoser_snippet"]
 
 #: The topics tuning reads (the plant's true state is not needed).
 NEEDED = (T.MEASUREMENT, T.ESTIMATE, T.EVALUATION, T.COMMAND)
@@ -121,104 +108,6 @@ def bag_paths(paths: Iterable[str | Path]) -> list[Path]:
     return out
 
 
-_CHUNK_HEAD = struct.Struct("<QQQI")       # message start/end time, uncompressed size, crc
-_RECORD_HEAD = struct.Struct("<BQ")        # opcode, record length
-_MESSAGE_HEAD = struct.Struct("<HIQ")      # channel id, sequence, log time (then publish time, data)
-_MESSAGE = 0x05
-_DATA = 9 + _MESSAGE_HEAD.size + 8         # message data offset in its record (after the publish time)
-
-
-def _decompress(compression: str, data: bytes, size: int) -> bytes:
-    if compression == "":
-        return data
-    if compression == "zstd":
-        import zstandard
-        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
-    if compression == "lz4":
-        import lz4.frame
-        return lz4.frame.decompress(data)
-    raise ValueError(f"compression {compression!r}")
-
-
-def _walk(records: bytes, channels: dict[int, str], out: dict) -> None:
-    """Every message record of an uncompressed chunk, record by record."""
-    pos, end = 0, len(records)
-    record, message = _RECORD_HEAD.unpack_from, _MESSAGE_HEAD.unpack_from
-    while pos < end:
-        opcode, length = record(records, pos)
-        if opcode == _MESSAGE:
-            cid, _, log_time = message(records, pos + 9)
-            if cid in channels:
-                times, datas = out[channels[cid]]
-                times.append(log_time)
-                datas.append(records[pos + _DATA:pos + 9 + length])
-        pos += 9 + length
-
-
-def _indexed(records: bytes, index_bytes: bytes, base: int, offsets: dict[int, int], channels: dict[int, str],
-             out: dict) -> None:
-    """The messages of the wanted channels of a chunk located through its message index records
-    (channel id, then (log time, offset) pairs), without walking the other records."""
-    rec = np.frombuffer(records, np.uint8)
-    for cid, topic in channels.items():
-        if cid not in offsets:
-            continue
-        at = offsets[cid] - base + 9 + 2                              # opcode, length, channel id
-        count = int.from_bytes(index_bytes[at:at + 4], "little") // 16
-        pairs = np.frombuffer(index_bytes, "<u8", count=2 * count, offset=at + 4).reshape(count, 2)
-        starts = pairs[:, 1].astype(np.int64)
-        lengths = rec[(starts + 1)[:, None] + np.arange(8)].copy().view("<u8")[:, 0].astype(np.int64)
-        times, datas = out[topic]
-        times.extend(pairs[:, 0].tolist())
-        datas.extend(records[a:b] for a, b in zip((starts + _DATA).tolist(), (starts + 9 + lengths).tolist()))
-
-
-def _chunked_messages(path: Path, wanted: Sequence[str]) -> dict[str, tuple[list[int], list[bytes]]] | None:
-    """(log times, data) per topic of a finished MCAP file, chunk by chunk from its chunk index and
-    message indexes: much faster than the generic reader, which orders every message through a heap.
-    None when the file has no chunk index (then the generic reader is used)."""
-    from mcap.reader import make_reader
-    with open(path, "rb") as f:
-        summary = make_reader(f).get_summary()
-        if summary is None or not summary.chunk_indexes:
-            return None
-        channels = {cid: ch.topic for cid, ch in summary.channels.items() if ch.topic in wanted}
-        out: dict[str, tuple[list[int], list[bytes]]] = {topic: ([], []) for topic in wanted}
-        for index in summary.chunk_indexes:
-            f.seek(index.chunk_start_offset)
-            chunk = f.read(index.chunk_length)
-            off = 9 + _CHUNK_HEAD.size                                   # opcode + length, then the head
-            size = _CHUNK_HEAD.unpack_from(chunk, 9)[2]
-            n = int.from_bytes(chunk[off:off + 4], "little")
-            compression = chunk[off + 4:off + 4 + n].decode()
-            off += 4 + n
-            length = int.from_bytes(chunk[off:off + 8], "little")
-            records = _decompress(compression, chunk[off + 8:off + 8 + length], size)
-            offsets = index.message_index_offsets
-            if offsets and index.message_index_length:
-                base = min(offsets.values())
-                f.seek(base)
-                _indexed(records, f.read(index.message_index_length), base, offsets, channels, out)
-            else:
-                _walk(records, channels, out)
-    return out
-
-
-def _messages(reader: BagReader, wanted: Sequence[str]) -> dict[str, tuple[list[int], list[bytes]]]:
-    if not reader.truncated:
-        try:
-            found = _chunked_messages(reader.path, wanted)
-            if found is not None:
-                return found
-        except Exception:  # noqa: BLE001 - anything unusual: the generic reader decides
-            pass
-    out: dict[str, tuple[list[int], list[bytes]]] = {topic: ([], []) for topic in wanted}
-    for topic, log_time, data in reader.messages(list(wanted)):
-        out[topic][0].append(log_time)
-        out[topic][1].append(data)
-    return out
-
-
 _PARAMETERS: dict[str, ParameterSet | None] = {}
 
 
@@ -231,7 +120,8 @@ def _parameters(reader: BagReader) -> ParameterSet | None:
 
 
 def load_tuning_run(path: str | Path) -> TuningRun:
-    """Read what tuning needs from a bag (the same values as :func:`ftc_core.recording.runs.load_run`).
+    """Read what tuning needs from a bag (the same values as :func:`ftc_core.recording.runs.load_run`,
+    the same alignment: :func:`ftc_core.recording.alignment.align_steps`, without the plant state).
 
     An unfinished file (recorder killed) is read up to its last complete chunk, with a warning
     naming it (``truncated``); a missing loop topic raises :class:`TopicNotFoundError` (one line);
@@ -240,64 +130,21 @@ def load_tuning_run(path: str | Path) -> TuningRun:
     reader = BagReader(path)
     file = reader.path
     params = _parameters(reader)
-    for topic in NEEDED:
-        if topic not in reader.topics:
-            raise TopicNotFoundError(f"topic {topic!r} is not in {file} "
-                                     f"(topics: {', '.join(sorted(reader.topics)) or 'none'})")
-        if reader.topics[topic][0] != T.JOINT_STATE:
-            raise ValueError(f"topic {topic!r} in {file} is {reader.topics[topic][0]}, not {T.JOINT_STATE}")
-    has_fault = T.PLANT_FAULT in reader.topics
-    raw = _messages(reader, NEEDED + ((T.PLANT_FAULT,) if has_fault else ()))
-    data = {topic: decode_joint_states(file, topic, raw[topic][1]) for topic in NEEDED}
-    for topic in NEEDED:
-        if data[topic][0].size == 0:
-            raise ValueError(f"{file}: topic {topic!r} has no messages")
-
-    uniq = {topic: np.unique(data[topic][0], return_index=True) for topic in NEEDED}
-    common = uniq[NEEDED[0]][0]
-    for topic in NEEDED[1:]:
-        common = np.intersect1d(common, uniq[topic][0], assume_unique=True)
-    if common.size == 0:
-        raise ValueError(f"{file}: no step is present on all of {', '.join(NEEDED)}")
-    longest = max(u[0].size for u in uniq.values())
-    if longest != common.size:
-        warnings.warn(f"{file}: dropped steps missing on some loop topic, kept the {common.size} steps "
-                      f"on all of them", stacklevel=2)
-
-    def rows(topic: str, which: int, entries: Sequence[str]) -> np.ndarray:
-        stamps, first = uniq[topic]
-        values = data[topic][which][first[np.searchsorted(stamps, common)]]
-        return values[:, entry_columns(file, topic, data[topic][1], list(entries))]
-
-    n = (len(data[T.ESTIMATE][1]) - 6) // 4
-    est = rows(T.ESTIMATE, 2, ["x0", "xhat1", "e0"])
-    ev = rows(T.EVALUATION, 2, ["P_th", "fault", "window", "armed"])
-    y = rows(T.MEASUREMENT, 2, T.MEASUREMENT_NAMES)[:, 0]
-    u = rows(T.COMMAND, 3, T.COMMAND_NAMES)[:, 0]
+    steps = align_steps(reader, NEEDED, params["observer"]["dt"] if params is not None else None)
+    n = (len(steps.names[T.ESTIMATE]) - 6) // 4
     if params is not None and params["observer"]["order"] != n:
         raise ValueError(f"{file}: the estimate has order {n}, the parameters {params['observer']['order']}")
-
-    dt_ns = int(round(params["observer"]["dt"] * 1e9)) if params is not None else None
-    t, grid = grid_time(common, dt_ns)
-    dt = grid / 1e9 if grid is not None else (float(np.median(np.diff(t))) if t.size > 1 else math.nan)
-    if params is not None and grid == dt_ns:
-        dt = float(params["observer"]["dt"])
+    est = steps.entries(T.ESTIMATE, ["x0", "xhat1", "e0"])
+    ev = steps.entries(T.EVALUATION, ["P_th", "fault", "window", "armed"])
+    y = steps.entries(T.MEASUREMENT, T.MEASUREMENT_NAMES)[:, 0]
+    t, dt = steps.t, steps.dt
     flag, armed = ev[:, 1] > 0.5, ev[:, 3] > 0.5
     if t.size > 1 and math.isfinite(dt) and (np.abs(np.diff(t) - dt) > 0.5 * dt).any():
         warnings.warn(f"{file}: the recorded steps are not consecutive (a realtime run that skipped some): P is "
                       "recomputed over the recorded samples as if they were", stacklevel=2)
-
-    fault_time = math.inf
-    if has_fault:
-        rises = [ns for ns, msg in zip(*raw[T.PLANT_FAULT]) if deserialize(T.BOOL, msg).data]
-        if rises:
-            rise = min(rises)
-            fault_time = (rise // grid) * (grid / 1e9) if grid is not None and rise % grid == 0 else rise / 1e9
-    else:
-        warnings.warn(f"{file}: no topic {T.PLANT_FAULT!r}: fault time unknown (taken as none)", stacklevel=2)
-    arm_time = recorded_arm_time(params, t, armed)
-    return TuningRun(path=str(file), t=t, dt=dt, e0=est[:, 2], raw_residual=y - est[:, 1], y=y, u=u, flag=flag,
-                     fault_time=fault_time, arm_time=arm_time, recorded_window=float(ev[0, 2]),
+    return TuningRun(path=str(file), t=t, dt=dt, e0=est[:, 2], raw_residual=y - est[:, 1], y=y,
+                     u=steps.entries(T.COMMAND, T.COMMAND_NAMES)[:, 0], flag=flag, fault_time=steps.fault_time,
+                     arm_time=recorded_arm_time(params, t, armed), recorded_window=float(ev[0, 2]),
                      recorded_threshold=float(ev[-1, 0]),
                      recorded_detection=float(t[int(np.argmax(flag))]) if flag.any() else math.nan,
                      ftc=bool(params["observer"]["ftc_enabled"]) if params is not None else False,
@@ -315,7 +162,7 @@ def load_runs(paths: Iterable[str | Path], progress: Progress = None) -> list[Tu
 
 
 # ---------------------------------------------------------------------------------------------
-# P of (40) over many signals and windows
+# The sweep
 
 
 def _common_dt(runs: Sequence[TuningRun]) -> float:
@@ -324,92 +171,6 @@ def _common_dt(runs: Sequence[TuningRun]) -> float:
         raise ValueError(f"the runs do not share one dt ({', '.join(f'{d:g}' for d in sorted(dts))}): "
                          "tune them separately")
     return dts.pop()
-
-
-def _stream(signals: Sequence[np.ndarray], dt: float, windows: np.ndarray, max_window: float | None,
-            progress: Progress):
-    """(k, P_k) with P_k of shape (S * W,), column s * W + w = signal s with window w (40).
-    ``max_window`` as the recording's diagnoser had it: TrailingRMS re-sums its window once per
-    ring turn, so the same ring length gives P bit for bit as the node computed it."""
-    S, W = len(signals), len(windows)
-    K = max(len(s) for s in signals)
-    E = np.zeros((K, S))
-    for i, s in enumerate(signals):
-        E[:len(s), i] = s
-    rms = TrailingRMS(dt, np.tile(windows, S), max(float(windows.max()), max_window or 0.0), batch=S * W)
-    with np.errstate(invalid="ignore", over="ignore"):
-        for k in range(K):
-            yield k, rms.update(np.repeat(E[k], W))
-            if progress is not None and (k % 2000 == 0 or k == K - 1):
-                progress(k + 1, K)
-
-
-@dataclass
-class RunningMaxima:
-    """Per column: the records of the running maximum of P over the armed steps (steps, values,
-    both increasing), concatenated column after column; column c is ``bounds[c]:bounds[c+1]``."""
-    steps: np.ndarray
-    values: np.ndarray
-    bounds: np.ndarray
-
-    @property
-    def columns(self) -> int:
-        return self.bounds.size - 1
-
-    def sup(self) -> np.ndarray:
-        """sup of P over the armed steps, per column (-inf: never armed)."""
-        last = self.bounds[1:] - 1
-        have = self.bounds[1:] > self.bounds[:-1]
-        return np.where(have, self.values[np.maximum(last, 0)] if self.values.size else -np.inf, -np.inf)
-
-    def first_steps(self, column: int, thresholds) -> np.ndarray:
-        """First armed step with P > threshold, for each threshold (-1: none)."""
-        lo, hi = self.bounds[column], self.bounds[column + 1]
-        thresholds = np.asarray(thresholds, float)
-        if hi == lo:
-            return np.full(thresholds.shape, -1, np.int64)
-        j = lo + np.searchsorted(self.values[lo:hi], thresholds, side="right")
-        return np.where(j < hi, self.steps[np.minimum(j, hi - 1)], -1)
-
-
-def running_maxima(signals: Sequence[np.ndarray], dt: float, windows, arm_steps: Sequence[int], *,
-                   max_window: float | None = None, progress: Progress = None) -> RunningMaxima:
-    """Recompute P (40) of every signal with every window in one TrailingRMS batch and keep the
-    records of its running maximum from each signal's arm step to its end."""
-    windows = np.asarray(windows, float)
-    W = windows.size
-    lengths = np.repeat([len(s) for s in signals], W)
-    arm = np.repeat(np.asarray(arm_steps, np.int64), W)
-    best = np.full(lengths.size, -np.inf)
-    ks, cs, vs = [], [], []
-    for k, P in _stream(signals, dt, windows, max_window, progress):
-        new = (P > best) & (arm <= k) & (k < lengths)
-        if new.any():
-            c = np.flatnonzero(new)
-            best[c] = P[c]
-            ks.append(np.full(c.size, k))
-            cs.append(c)
-            vs.append(P[c])
-    if not ks:
-        return RunningMaxima(np.empty(0, np.int64), np.empty(0), np.zeros(lengths.size + 1, np.int64))
-    ks, cs, vs = np.concatenate(ks), np.concatenate(cs), np.concatenate(vs)
-    order = np.argsort(cs, kind="stable")                         # by column, steps kept in order
-    bounds = np.searchsorted(cs[order], np.arange(lengths.size + 1))
-    return RunningMaxima(ks[order], vs[order], bounds)
-
-
-def evaluation_series(signals: Sequence[np.ndarray], dt: float, window: float,
-                      max_window: float | None = None) -> list[np.ndarray]:
-    """P(t) of (40) for each signal with one window (for plots)."""
-    K = max(len(s) for s in signals)
-    out = np.empty((K, len(signals)))
-    for k, P in _stream(signals, dt, np.array([float(window)]), max_window, None):
-        out[k] = P
-    return [out[:len(s), i] for i, s in enumerate(signals)]
-
-
-# ---------------------------------------------------------------------------------------------
-# The sweep
 
 
 def leave_one_out(sups: np.ndarray, margin: float = 0.0) -> np.ndarray:
@@ -622,52 +383,3 @@ def diagnoser_snippet(setting: Setting, raw: Setting | None = None, *, comment: 
     if setting.arm_time is not None:
         lines.append(f"    arm_time: {_yaml_float(setting.arm_time)}")
     return "\n".join(lines) + "\n"
-
-
-# ---------------------------------------------------------------------------------------------
-# Replaying the observer
-
-
-def replay_observer(runs: Sequence[TuningRun], params: ParameterSet, progress: Progress = None
-                    ) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(e0, y - xhat_1) per run from the Observer of ``params`` (all runs in one batch) driven by the
-    recorded y_k, u_k and the recorded decision at t_k (mode (44) when it is set and ftc_enabled),
-    from the parameters' initial estimate: the calls the observer node makes at each step."""
-    p = params["observer"]
-    dt = p["dt"]
-    for r in runs:
-        if r.steps and (abs(r.dt - dt) > 1e-15 or r.t[0] != 0.0):
-            raise ValueError(f"{r.path}: recorded with dt = {r.dt:g} s from t = {r.t[0]:g} s; the replay needs "
-                             f"dt = {dt:g} s from t = 0")
-    R, K = len(runs), max(r.steps for r in runs)
-    Y, U, F = np.zeros((K, R)), np.zeros((K, R)), np.zeros((K, R), bool)
-    for i, r in enumerate(runs):
-        Y[:r.steps, i], U[:r.steps, i], F[:r.steps, i] = r.y, r.u, r.flag & p["ftc_enabled"]
-    observer = Observer(p, R)
-    e0, residual = np.empty((K, R)), np.empty((K, R))
-    with np.errstate(all="ignore"):                   # a replay with other constants may diverge: NaN, reported
-        for k in range(K):
-            est = observer.estimate()
-            e0[k] = est.e0
-            residual[k] = Y[k] - est.xhat[:, 1]
-            observer.step(k * dt, Y[k], U[k], F[k])
-            if progress is not None and (k % 2000 == 0 or k == K - 1):
-                progress(k + 1, K)
-    return [(e0[:r.steps, i].copy(), residual[:r.steps, i].copy()) for i, r in enumerate(runs)]
-
-
-def reobserve(run: TuningRun, params: ParameterSet) -> np.ndarray:
-    """e0 of one run replayed with the observer constants of ``params``."""
-    return replay_observer([run], params)[0][0]
-
-
-def reobserved(runs: Sequence[TuningRun], params: ParameterSet, progress: Progress = None) -> list[TuningRun]:
-    """The runs with e0 and the raw residual replaced by the replay's (the recorded decision kept)."""
-    out = []
-    for r, (e0, residual) in zip(runs, replay_observer(runs, params, progress)):
-        bad = ~np.isfinite(e0)
-        if bad.any():
-            warnings.warn(f"{r.path}: the replayed observer diverged at t = {r.t[int(np.argmax(bad))]:g} s",
-                          stacklevel=2)
-        out.append(replace(r, e0=e0, raw_residual=residual))
-    return out

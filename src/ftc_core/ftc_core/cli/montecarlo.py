@@ -21,9 +21,9 @@ import numpy as np
 
 from ftc_core.analysis import tuning
 from ftc_core.cli.common import EXIT_DIVERGED, load_or_exit
+from ftc_core.cli.progress import ProgressBar
 from ftc_core.cli.tune import (
     DEFAULT_WINDOWS,
-    ProgressBar,
     one_line_warnings,
     parse_windows,
     tune,

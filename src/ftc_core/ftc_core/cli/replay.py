@@ -35,9 +35,10 @@ from ftc_core.cli.launch import (
 from ftc_core.cli.processes import graph_environment
 from ftc_core.graph import topics
 from ftc_core.parameters.schema import ParameterError
+from ftc_core.recording.alignment import grid_time
 from ftc_core.recording.playback import Playback, PlaybackError
 from ftc_core.recording.reader import BagReader, TopicNotFoundError
-from ftc_core.recording.runs import grid_time, parameters_text, recorded_parameters
+from ftc_core.recording.runs import parameters_text, recorded_parameters
 
 LIVE = {   # the live nodes -> (the topics the player plays, the topics recorded from them)
     "observer": ((topics.MEASUREMENT, topics.COMMAND),

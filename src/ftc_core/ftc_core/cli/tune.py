@@ -18,40 +18,15 @@ import warnings
 from pathlib import Path
 from typing import Sequence
 
-import numpy as np
-
 from ftc_core.analysis import tuning
+from ftc_core.analysis.observer_replay import reobserved
+from ftc_core.analysis.tuning_report import table, tuning_document, write_plots
 from ftc_core.cli.common import EXIT_BAD_INPUT, apply_settings, load_or_exit
+from ftc_core.cli.progress import ProgressBar
 from ftc_core.parameters.schema import ParameterError
 from ftc_core.recording.reader import TopicNotFoundError
 
 DEFAULT_WINDOWS = "0.25,0.5,1,2"
-
-
-class ProgressBar:
-    """A one-line progress bar on stderr (only on a terminal): ``bar(done, total)``."""
-
-    def __init__(self, label: str, enabled: bool = True, stream=None):
-        self.label = label
-        self.stream = stream or sys.stderr
-        self.enabled = enabled and self.stream.isatty()
-        self.started = time.monotonic()
-        self.shown = False
-
-    def __call__(self, done: int, total: int) -> None:
-        if not self.enabled or total <= 0:
-            return
-        width = 30
-        filled = int(width * done / total)
-        elapsed = time.monotonic() - self.started
-        print(f"\r  {self.label} [{'#' * filled}{'.' * (width - filled)}] {done}/{total} {elapsed:5.1f} s",
-              end="", file=self.stream, flush=True)
-        self.shown = True
-
-    def done(self) -> None:
-        if self.shown:
-            print(file=self.stream, flush=True)
-            self.shown = False
 
 
 def one_line_warnings(prog: str) -> None:
@@ -69,139 +44,6 @@ def parse_windows(text: str) -> list[float]:
     if not windows or any(not (w > 0 and math.isfinite(w)) for w in windows):
         raise argparse.ArgumentTypeError(f"--windows: positive window lengths in seconds, got {text!r}")
     return windows
-
-
-def _fmt(v: float, spec: str = ".3f") -> str:
-    return "-" if v is None or not math.isfinite(v) else format(v, spec)
-
-
-def table(settings: Sequence[tuning.Setting], chosen: tuning.Setting | None) -> list[str]:
-    show_switch = any(s.past_switch for s in settings)
-    head = (f"  {'detector':<9}{'T [s]':>7}  {'P_th':<13}{'delay min / median / max [s]':<31}"
-            f"{'misses':>8}{'false alarms':>14}{'LOO false alarms':>18}" + ("  past switch" if show_switch else ""))
-    lines = [head]
-    for s in settings:
-        lo, med, hi = s.delay_stats()
-        mark = " <" if s is chosen else ""
-        nf, nff = len(s.faulty), len(s.fault_free)
-        delays = f"{_fmt(lo)} / {_fmt(med)} / {_fmt(hi)}"
-        lines.append(f"  {s.detector:<9}{s.window:>7g}  {s.threshold:<13.6g}{delays:<31}"
-                     f"{f'{s.misses}/{nf}':>8}{f'{s.false_alarms}/{nf + nff}':>14}"
-                     f"{f'{s.loo_false_alarms}/{nff}':>18}"
-                     + (f"{f'{s.past_switch}/{nf}':>13}" if show_switch else "") + mark)
-    return lines
-
-
-# ---------------------------------------------------------------------------------------------
-# Plots
-
-
-def _figure(rows: int = 1, height: float = 3.8, width: float = 9.0, sharex: bool = False):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-    fig = Figure(figsize=(width, height), dpi=110, layout="constrained")
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(rows, 1, sharex=sharex, squeeze=False)[:, 0]
-    for ax in axes:
-        ax.grid(True, lw=0.4, alpha=0.5)
-    return fig, axes
-
-
-def plot_runs(path: Path, runs: Sequence[tuning.TuningRun], setting: tuning.Setting, signals) -> Path:
-    """P(t) of every run against the threshold: fault-free runs over t, faulty runs over t - t_fault."""
-    from ftc_core.analysis.figures import envelope
-    P = tuning.evaluation_series(signals, runs[0].dt, setting.window, tuning.recorded_max_window(runs))
-    fig, (top, bottom) = _figure(2, height=7.0)
-    detections = dict(zip(setting.faulty, setting.detection_time))
-    for run, p in zip(runs, P):
-        if run.faulty:
-            armed = run.t >= (run.arm_time if setting.arm_time is None else setting.arm_time)
-            bottom.plot(*envelope(run.t[armed] - run.fault_time, p[armed]), lw=0.6, color="C1", alpha=0.6)
-            det = detections[run.path]
-            if math.isfinite(det):
-                k = int(np.searchsorted(run.t, det))
-                bottom.plot(det - run.fault_time, p[k], "o", ms=3, color="C2")
-        else:
-            top.plot(*envelope(run.t, p), lw=0.6, color="C0", alpha=0.6)
-    arms = sorted({setting.arm_time} if setting.arm_time is not None else {r.arm_time for r in runs})
-    for ax in (top, bottom):
-        ax.axhline(setting.threshold, color="C3", ls="--", lw=1.3, label=f"$P_{{th}}$ = {setting.threshold:.4g}")
-        ax.set_yscale("log")
-    for a in arms[:1]:
-        top.axvline(a, color="0.45", ls="-.", lw=0.9, label=f"armed, t = {a:g} s")
-    bottom.axvline(0.0, color="C1", ls=":", lw=1.6, label="fault")
-    name = "e_0" if setting.detector == "e0" else r"y-\hat{x}_1"
-    top.set_title(f"{len(setting.fault_free)} fault-free runs: P(t) of ${name}$ over T = {setting.window:g} s "
-                  f"(sup after arming = $P_{{th}}${f' / (1 + {setting.margin:g})' if setting.margin else ''})",
-                  fontsize=10)
-    top.set_xlabel("t [s]")
-    lo, med, hi = setting.delay_stats()
-    bottom.set_title(f"{len(setting.faulty)} faulty runs from t_arm on, aligned on their fault: detection delay "
-                     f"{_fmt(lo)} / {_fmt(med)} / {_fmt(hi)} s (min / median / max), {setting.misses} missed",
-                     fontsize=10)
-    bottom.set_xlabel(r"t - $t_{fault}$ [s]")
-    for ax in (top, bottom):
-        ax.set_ylabel("P")
-        ax.legend(loc="upper right", fontsize=8, framealpha=0.85)
-    fig.savefig(path)
-    return path
-
-
-def plot_delay_vs_window(path: Path, settings: Sequence[tuning.Setting]) -> Path:
-    fig, (ax,) = _figure(height=3.8)
-    for detector, color, label in (("e0", "C0", "filtered detector ($e_0$)"),
-                                   ("raw", "C3", r"comparison ($y-\hat{x}_1$)")):
-        own = [s for s in settings if s.detector == detector]
-        if not own:
-            continue
-        T = np.array([s.window for s in own])
-        stats = np.array([s.delay_stats() for s in own])
-        ax.errorbar(T, stats[:, 1], yerr=[stats[:, 1] - stats[:, 0], stats[:, 2] - stats[:, 1]], fmt="o-",
-                    color=color, capsize=4, label=f"{label}: median, min-max")
-        for s, t, m in zip(own, T, stats[:, 1]):
-            if s.misses or s.false_alarms:
-                ax.annotate(f"{s.misses} missed, {s.false_alarms} false", (t, m), fontsize=7,
-                            textcoords="offset points", xytext=(4, 4))
-    windows = sorted({s.window for s in settings})
-    ax.set_xscale("log")
-    ax.set_xticks(windows, [f"{w:g}" for w in windows])
-    ax.minorticks_off()
-    ax.set_xlabel("window T [s]")
-    ax.set_ylabel("detection delay [s]")
-    ax.legend(loc="best", fontsize=8)
-    ax.set_title("Detection delay against the window T (P_th = sup over the fault-free runs)", fontsize=10)
-    fig.savefig(path)
-    return path
-
-
-def plot_tradeoff(path: Path, settings: Sequence[tuning.Setting], chosen: tuning.Setting) -> Path:
-    fig, (ax,) = _figure(height=4.2)
-    for i, s in enumerate(settings):
-        pts = [p for p in s.tradeoff if p["delay_median"] is not None]
-        if not pts:
-            continue
-        style = "-" if s.detector == "e0" else "--"
-        x = [100 * p["false_alarm_rate"] for p in pts]
-        ax.plot(x, [p["delay_median"] for p in pts], style, marker=".", color=f"C{i % 10}",
-                label=f"{s.detector}, T = {s.window:g} s")
-        at = next(p for p in s.tradeoff if p["threshold"] == s.threshold)
-        if at["delay_median"] is not None:
-            ax.plot(100 * at["false_alarm_rate"], at["delay_median"], "s" if s is chosen else "o",
-                    ms=8 if s is chosen else 5, color=f"C{i % 10}", mfc="none" if s is not chosen else None)
-    ax.set_xlabel("false alarms [% of runs] (fault-free runs above P_th, faulty runs alarming before the fault)")
-    ax.set_ylabel("median detection delay [s]")
-    ax.legend(loc="best", fontsize=8, ncol=2)
-    ax.set_title("Trade-off over the threshold (marker: P_th = sup over the fault-free runs; square: chosen)",
-                 fontsize=10)
-    fig.savefig(path)
-    return path
-
-
-def write_plots(out: Path, runs, settings, chosen) -> list[Path]:
-    signals = [r.e0 if chosen.detector == "e0" else r.raw_residual for r in runs]
-    return [plot_runs(out / f"tune_P_T{chosen.window:g}.png", runs, chosen, signals),
-            plot_delay_vs_window(out / "tune_delay_vs_window.png", settings),
-            plot_tradeoff(out / "tune_tradeoff.png", settings, chosen)]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -250,15 +92,8 @@ def tune(runs: Sequence[tuning.TuningRun], *, windows: Sequence[float], arm_time
                                          "then the shortest delay)")
         + f"; parameter snippet {out / 'diagnoser.yaml'}:")
     say("    " + snippet.rstrip().replace("\n", "\n    "))
-    doc = {"source": source, "runs": [{"path": r.path, "faulty": r.faulty,
-                                        "fault_time": r.fault_time if math.isfinite(r.fault_time) else None,
-                                        "arm_time": r.arm_time if math.isfinite(r.arm_time) else None,
-                                        "steps": r.steps, "truncated": r.truncated} for r in runs],
-           "windows": sorted({s.window for s in settings}), "margin": margin, "arm_time": arm_time,
-           "settings": [s.to_dict() for s in settings],
-           "chosen": {"detector": chosen.detector, "window": chosen.window, "threshold": chosen.threshold,
-                      "arm_time": chosen.arm_time},
-           "diagnoser_yaml": snippet, "wall_s": round(wall, 3)}
+    doc = tuning_document(runs, settings, chosen, margin=margin, arm_time=arm_time, snippet=snippet, source=source,
+                          wall_s=wall)
     json_file = Path(json_path) if json_path else out / "tuning.json"
     json_file.parent.mkdir(parents=True, exist_ok=True)
     json_file.write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n")
@@ -310,7 +145,7 @@ def main(argv=None) -> int:
                 params = recorded[0]
             params = apply_settings(params, args.set)
             bar = ProgressBar("observer replay", not args.quiet)
-            runs = tuning.reobserved(runs, params, bar)
+            runs = reobserved(runs, params, bar)
             bar.done()
             source += f", observer rerun with {args.params or 'the recorded constants'}" + (
                 f" ({', '.join(args.set)})" if args.set else "")

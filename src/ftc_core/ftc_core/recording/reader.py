@@ -18,6 +18,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 
 from ftc_core.graph.cdr import deserialize_joint_state
 from ftc_core.graph.qos import QosProfile
+from ftc_core.recording.chunks import chunked_messages
 from ftc_core.recording.offered_qos import parse_offered_qos
 
 
@@ -79,6 +80,7 @@ class BagReader:
         self.counts: dict[str, int] = {}
         self.truncated = False
         self._recovered: list[tuple[int, str, bytes]] | None = None
+        self._summary: Any = None
         with open(self.path, "rb") as f:
             summary = None
             try:
@@ -114,6 +116,7 @@ class BagReader:
         self.counts.setdefault(channel.topic, 0)
 
     def _read_summary(self, f: Any, summary: Any) -> None:
+        self._summary = summary
         for channel in summary.channels.values():
             self._add_channel(channel, summary.schemas)
         if summary.statistics is not None:
@@ -175,7 +178,8 @@ class BagReader:
         warnings.warn(f"{self.path}: unfinished MCAP file (no summary/footer); recovered "
                       f"{len(messages)} messages from {chunks} complete chunks", stacklevel=3)
 
-    def _check_topics(self, topics: Iterable[str] | str | None) -> list[str] | None:
+    def check_topics(self, topics: Iterable[str] | str | None) -> list[str] | None:
+        """The topics as a list; :class:`TopicNotFoundError` (one line) for the first one not recorded."""
         if topics is None:
             return None
         topics = [topics] if isinstance(topics, str) else list(topics)
@@ -188,7 +192,7 @@ class BagReader:
     def messages(self, topics: Iterable[str] | str | None = None
                  ) -> Iterator[tuple[str, int, bytes]]:
         """``(topic, log_time_ns, cdr_bytes)`` in log-time order (ties in file order)."""
-        wanted = self._check_topics(topics)
+        wanted = self.check_topics(topics)
         if self._recovered is not None:
             keep = None if wanted is None else set(wanted)
             for log_time, topic, data in self._recovered:
@@ -200,13 +204,39 @@ class BagReader:
                                                                     log_time_order=True):
                 yield channel.topic, message.log_time, message.data
 
+    def topic_messages(self, topics: Iterable[str] | str) -> dict[str, tuple[np.ndarray, list[bytes]]]:
+        """Per topic ``(log_time_ns (N,) int64, [cdr_bytes])``: what :meth:`messages` yields, grouped by
+        topic. A finished file is read straight from its chunks (:mod:`ftc_core.recording.chunks`), several
+        times faster than :meth:`messages`."""
+        wanted = self.check_topics(topics)
+        found = None
+        if self._summary is not None and self._summary.chunk_indexes:
+            try:
+                with open(self.path, "rb") as f:
+                    found = chunked_messages(f, self._summary, wanted)
+            except Exception:  # noqa: BLE001 - anything unusual: the generic reader decides
+                found = None
+        if found is None:
+            found = {topic: ([], []) for topic in wanted}
+            for topic, log_time, data in self.messages(wanted):
+                found[topic][0].append(log_time)
+                found[topic][1].append(data)
+        out = {}
+        for topic, (times, datas) in found.items():
+            log_times = np.asarray(times, np.int64)
+            if (np.diff(log_times) < 0).any():     # as messages(): log-time order, ties in file order
+                order = np.argsort(log_times, kind="stable")
+                log_times, datas = log_times[order], [datas[i] for i in order]
+            out[topic] = (log_times, datas)
+        return out
+
     def joint_states(self, topic: str, *, clock: str = "stamp"
                      ) -> tuple[np.ndarray, list[str], np.ndarray, np.ndarray, np.ndarray]:
         """All messages of a sensor_msgs/msg/JointState topic as arrays:
         ``(t_ns (N,) int64, names, position (N, m), velocity (N, m_v), effort (N, m_e))``.
         ``clock``: 'stamp' (header.stamp) or 'log' (log time). The names must not change; each
         array must have the same length in every message, or be empty in some (rows of NaN)."""
-        self._check_topics([topic])
+        self.check_topics([topic])
         type_name = self.topics[topic][0]
         if type_name != "sensor_msgs/msg/JointState":
             raise ValueError(f"topic {topic!r} in {self.path} is {type_name}, not JointState")

@@ -2,16 +2,9 @@
 (:meth:`RunData.from_sim`), written back to a bag (:func:`write_run_bag`), summarised
 (:func:`summary`, through :func:`ftc_core.scheme.simulation.summarize`) and compared (:func:`compare`).
 
-No ROS import: the bag is read with :class:`ftc_core.recording.reader.BagReader`.
-
-Alignment: every loop topic (plant state, measurement, estimate, evaluation, command) is matched on
-its ``header.stamp``; only the steps present on all of them are kept (a run stopped early, or a
-truncated bag, leaves some topics a step or a chunk short), with a warning when steps are dropped.
-
-Time: stamps are integer nanoseconds. When they all lie on the grid of the run's dt (from the
-parameters in the bag, else the gcd of the stamps), ``t = k * dt`` with ``k = stamp // dt_ns``:
-exactly the float the simulator and the nodes compute (``stamp / 1e9`` differs from ``k * dt`` in
-the last bit for about 1 step in 8).
+No ROS import: the bag is read with :class:`ftc_core.recording.reader.BagReader`, its loop topics (plant
+state, measurement, estimate, evaluation, command) aligned on their stamps by
+:func:`ftc_core.recording.alignment.align_steps`.
 """
 
 from __future__ import annotations
@@ -26,11 +19,7 @@ import numpy as np
 import yaml
 
 from ftc_core.graph import topics as T
-from ftc_core.graph.cdr import (
-    deserialize_joint_state,
-    serialize_clock,
-    serialize_joint_state,
-)
+from ftc_core.graph.cdr import serialize_clock, serialize_joint_state
 from ftc_core.parameters.schema import (
     NODES,
     SCHEMA,
@@ -41,8 +30,9 @@ from ftc_core.parameters.schema import (
     parse_parameters,
     parse_yaml,
 )
-from ftc_core.recording.codec import deserialize, serialize
-from ftc_core.recording.reader import BagReader, TopicNotFoundError
+from ftc_core.recording.alignment import align_steps
+from ftc_core.recording.codec import serialize
+from ftc_core.recording.reader import BagReader
 from ftc_core.recording.writer import BagWriter
 from ftc_core.scheme.simulation import SimResult, summarize
 
@@ -215,119 +205,9 @@ def recorded_parameters(reader: BagReader) -> ParameterSet | None:
 # Reading
 
 
-def entry_columns(path: Path, topic: str, names: list[str], wanted: list[str]) -> list[int]:
-    index = {name: i for i, name in enumerate(names)}
-    missing = [w for w in wanted if w not in index]
-    if missing:
-        raise ValueError(f"{path}: topic {topic!r} lacks the entries {', '.join(missing)} "
-                         f"(has: {', '.join(names) or 'none'})")
-    return [index[w] for w in wanted]
-
-
-def grid_time(ns: np.ndarray, dt_ns: int | None) -> tuple[np.ndarray, int | None]:
-    """Seconds from integer ns: k * dt on the dt grid when every stamp lies on it."""
-    if dt_ns is None or dt_ns <= 0 or (ns % dt_ns).any():
-        dt_ns = int(np.gcd.reduce(ns)) if ns.size else 0
-    if dt_ns > 1:
-        return (ns // dt_ns) * (dt_ns / 1e9), dt_ns
-    return ns / 1e9, None
-
-
-def _layout(data: bytes) -> tuple[int, int, int, int, int] | None:
-    """Byte offsets of one little-endian CDR JointState: (position offset, count, velocity offset,
-    count, effort offset, count) collapsed to (pos_off, pos_n, eff_off, eff_n, end); None if the
-    velocity array is not empty (not what the ftc_ros topics carry)."""
-    if data[:2] != b"\x00\x01":
-        return None
-    mv = memoryview(data)[4:]
-    u32 = lambda off: int.from_bytes(mv[off:off + 4], "little")   # noqa: E731
-    off = 12 + u32(8)
-    off += -off % 4
-    count = u32(off)
-    off += 4
-    for _ in range(count):
-        off += -off % 4
-        off += 4 + u32(off)
-    found = []
-    for _ in range(3):
-        off += -off % 4
-        count = u32(off)
-        off += 4
-        if count:
-            off += -off % 8
-        found.append((off + 4, count))
-        off += 8 * count
-    if found[1][1]:
-        return None
-    return found[0][0], found[0][1], found[2][0], found[2][1], off + 4
-
-
-def decode_joint_states(path: Path, topic: str, messages: list[bytes]
-                  ) -> tuple[np.ndarray, list[str], np.ndarray, np.ndarray]:
-    """(stamp_ns, names, position (N, m), effort (N, m_e)) of one JointState topic. Messages of one
-    topic normally share their layout (same names, same lengths): then the values are read as one
-    strided array; otherwise message by message."""
-    N = len(messages)
-    if N == 0:
-        return np.empty(0, np.int64), [], np.empty((0, 0)), np.empty((0, 0))
-    first = messages[0]
-    _, _, names, position, _, effort = deserialize_joint_state(first)
-    layout = _layout(first)
-    L = len(first)
-    if layout is not None and all(len(m) == L for m in messages):
-        pos_off, pos_n, eff_off, eff_n, end = layout
-        raw = np.frombuffer(b"".join(messages), np.uint8).reshape(N, L)
-        fixed = np.ones(L, bool)           # bytes that must be the same in every message
-        fixed[4:12] = False                 # the stamp
-        fixed[pos_off:pos_off + 8 * pos_n] = False
-        fixed[eff_off:eff_off + 8 * eff_n] = False
-        if end == L and (raw[:, fixed] == raw[0, fixed]).all():
-            sec = raw[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
-            nsec = raw[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
-            pos = raw[:, pos_off:pos_off + 8 * pos_n].copy().view("<f8").astype(np.float64)
-            eff = raw[:, eff_off:eff_off + 8 * eff_n].copy().view("<f8").astype(np.float64)
-            return sec * 1_000_000_000 + nsec, names, pos.reshape(N, pos_n), eff.reshape(N, eff_n)
-    stamps = np.empty(N, np.int64)
-    cols: tuple[list[np.ndarray], list[np.ndarray]] = ([], [])
-    for i, data in enumerate(messages):
-        stamp, _, entry_names, position, _, effort = deserialize_joint_state(data)
-        if entry_names != names:
-            raise ValueError(f"{path}: entry names on {topic!r} change at message {i}")
-        stamps[i] = stamp
-        cols[0].append(position)
-        cols[1].append(effort)
-    arrays = []
-    for label, col in zip(("position", "effort"), cols):
-        width = col[0].size
-        if any(a.size != width for a in col):
-            raise ValueError(f"{path}: {topic!r} {label} changes length between messages")
-        arrays.append(np.array(col, float).reshape(N, width))
-    return stamps, names, arrays[0], arrays[1]
-
-
-def _read(reader: BagReader, fault_topic: str | None
-          ) -> tuple[dict[str, tuple[np.ndarray, list[str], np.ndarray, np.ndarray]], int | None]:
-    """One pass over the file (BagReader.joint_states would decode every chunk once per topic):
-    per loop topic ``(stamp_ns, names, position, effort)``, and the log time of the first True on
-    ``fault_topic`` (None if never)."""
-    for topic in LOOP:
-        if reader.topics[topic][0] != T.JOINT_STATE:
-            raise ValueError(f"topic {topic!r} in {reader.path} is {reader.topics[topic][0]}, "
-                             f"not {T.JOINT_STATE}")
-    raw: dict[str, list[bytes]] = {topic: [] for topic in LOOP}
-    rise = None
-    wanted = list(LOOP) + ([fault_topic] if fault_topic else [])
-    for topic, log_time, data in reader.messages(wanted):
-        if topic == fault_topic:
-            if rise is None and deserialize(T.BOOL, data).data:
-                rise = log_time
-        else:
-            raw[topic].append(data)
-    return {topic: decode_joint_states(reader.path, topic, raw[topic]) for topic in LOOP}, rise
-
-
 def load_run(path: str | Path) -> RunData:
-    """Read a recorded run (bag directory or .mcap file) into a :class:`RunData`.
+    """Read a recorded run (bag directory or .mcap file) into a :class:`RunData`, the loop topics
+    aligned by :func:`ftc_core.recording.alignment.align_steps`.
 
     Raises :class:`ftc_core.recording.reader.TopicNotFoundError` (one line naming the topic and the file) when
     a loop topic is missing, ValueError when a topic lacks an entry or no step is complete.
@@ -337,103 +217,25 @@ def load_run(path: str | Path) -> RunData:
     """
     reader = BagReader(path)
     params = recorded_parameters(reader)
-    file = reader.path
-    missing = [topic for topic in LOOP if topic not in reader.topics]
-    if missing:   # the same one-line message as BagReader's
-        raise TopicNotFoundError(f"topic {missing[0]!r} is not in {file} "
-                                 f"(topics: {', '.join(sorted(reader.topics)) or 'none'})")
-    has_fault = T.PLANT_FAULT in reader.topics
-    data, rise = _read(reader, T.PLANT_FAULT if has_fault else None)
-
-    for topic in LOOP:
-        if data[topic][0].size == 0:
-            raise ValueError(f"{file}: topic {topic!r} has no messages")
-        _, names, position, effort = data[topic]
-        field_name, values = ("effort", effort) if topic == T.COMMAND else ("position", position)
-        if values.shape[0] and values.shape[1] != len(names):
-            raise ValueError(f"{file}: topic {topic!r} has {len(names)} names but {values.shape[1]} "
-                             f"{field_name} entries (the values go in {field_name})")
-    # entry names -> columns
-    state_names = data[T.PLANT_STATE][1]
+    steps = align_steps(reader, LOOP, params["observer"]["dt"] if params is not None else None)
+    file, t = reader.path, steps.t
+    state_names = steps.names[T.PLANT_STATE]
     n = len(state_names)
     if n == 0 or state_names != T.state_names(n):
         raise ValueError(f"{file}: topic {T.PLANT_STATE!r} entries {state_names}: expected x1..xn")
-    est_cols = entry_columns(file, T.ESTIMATE, data[T.ESTIMATE][1], T.estimate_names(n))
-    eval_cols = entry_columns(file, T.EVALUATION, data[T.EVALUATION][1], list(T.EVALUATION_NAMES))
-    y_col = entry_columns(file, T.MEASUREMENT, data[T.MEASUREMENT][1], list(T.MEASUREMENT_NAMES))[0]
-    u_col = entry_columns(file, T.COMMAND, data[T.COMMAND][1], list(T.COMMAND_NAMES))[0]
-
-    # align on stamps
-    common = None
-    uniq: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-    duplicates = []
-    for topic in LOOP:
-        ns = data[topic][0]
-        u_ns, first = np.unique(ns, return_index=True)
-        if u_ns.size != ns.size:
-            duplicates.append(f"{topic}: {ns.size - u_ns.size}")
-        uniq[topic] = (u_ns, first)
-        common = u_ns if common is None else np.intersect1d(common, u_ns, assume_unique=True)
-    if duplicates:
-        warnings.warn(f"{file}: repeated stamps (first message kept): {'; '.join(duplicates)}", stacklevel=2)
-    if common.size == 0:
-        raise ValueError(f"{file}: no step is present on all of {', '.join(LOOP)}")
-    union = np.unique(np.concatenate([uniq[topic][0] for topic in LOOP]))
-    if union.size != common.size:
-        counts = ", ".join(f"{topic} {uniq[topic][0].size}" for topic in LOOP)
-        warnings.warn(f"{file}: dropped {union.size - common.size} steps missing on some loop topic, "
-                      f"kept the {common.size} steps on all of them (steps per topic: {counts})", stacklevel=2)
-
-    def rows(topic: str, which: int) -> np.ndarray:
-        u_ns, first = uniq[topic]
-        return data[topic][which][first[np.searchsorted(u_ns, common)]]
-
-    dt_ns = None
-    if params is not None:
-        dt_ns = int(round(params["observer"]["dt"] * 1e9))
-    t, grid = grid_time(common, dt_ns)
-    if params is not None and grid == dt_ns:
-        dt = float(params["observer"]["dt"])
-    elif grid is not None:
-        dt = grid / 1e9
-    else:
-        dt = float(np.median(np.diff(t))) if t.size > 1 else math.nan
-
-    x = rows(T.PLANT_STATE, 2)
-    y = rows(T.MEASUREMENT, 2)[:, y_col]
-    est = rows(T.ESTIMATE, 2)[:, est_cols]
-    ev = rows(T.EVALUATION, 2)[:, eval_cols]
-    u = rows(T.COMMAND, 3)[:, u_col]
-    x0 = est[:, 0]
-    xhat = est[:, 1:n + 2]
-    dhat = est[:, n + 2:2 * n + 3]
-    nn = est[:, 2 * n + 3:3 * n + 3]
-    fault_nn, e0 = est[:, 3 * n + 3], est[:, 3 * n + 4]
-    weight_norms = est[:, 3 * n + 5:4 * n + 6]
+    est = steps.entries(T.ESTIMATE, T.estimate_names(n))
+    ev = steps.entries(T.EVALUATION, T.EVALUATION_NAMES)
     P, P_th, flag, P_raw, P_raw_th, raw_flag, _, window, armed = (ev[:, i] for i in range(ev.shape[1]))
     flag, raw_flag, armed = flag > 0.5, raw_flag > 0.5, armed > 0.5
-
-    # fault time: first True on the latched /ftc/plant/fault
-    if has_fault:
-        if rise is None:
-            fault_time = math.inf
-        elif grid is not None and rise % grid == 0:
-            fault_time = (rise // grid) * (grid / 1e9)
-        else:
-            fault_time = rise / 1e9
-    else:
-        warnings.warn(f"{file}: no topic {T.PLANT_FAULT!r}: fault time unknown (taken as none)", stacklevel=2)
-        fault_time = math.inf
-
-    arm_time = recorded_arm_time(params, t, armed)
-
     return RunData(
-        t=t, x=x, y=y, x0=x0, xhat=xhat, dhat=dhat, nn=nn, fault_nn=fault_nn, e0=e0,
-        weight_norms=weight_norms, P=P, P_th=P_th, flag=flag, P_raw=P_raw, P_raw_th=P_raw_th,
-        raw_flag=raw_flag, u=u, fault_time=fault_time, detection_time=_first_time(t, flag),
-        params=params, path=str(file), truncated=reader.truncated,
-        raw_detection_time=_first_time(t, raw_flag), arm_time=arm_time, dt=dt, stamp_ns=common.copy(),
-        window=window, armed=armed)
+        t=t, x=steps.values[T.PLANT_STATE], y=steps.entries(T.MEASUREMENT, T.MEASUREMENT_NAMES)[:, 0],
+        x0=est[:, 0], xhat=est[:, 1:n + 2], dhat=est[:, n + 2:2 * n + 3], nn=est[:, 2 * n + 3:3 * n + 3],
+        fault_nn=est[:, 3 * n + 3], e0=est[:, 3 * n + 4], weight_norms=est[:, 3 * n + 5:4 * n + 6],
+        P=P, P_th=P_th, flag=flag, P_raw=P_raw, P_raw_th=P_raw_th, raw_flag=raw_flag,
+        u=steps.entries(T.COMMAND, T.COMMAND_NAMES)[:, 0], fault_time=steps.fault_time,
+        detection_time=_first_time(t, flag), params=params, path=str(file), truncated=reader.truncated,
+        raw_detection_time=_first_time(t, raw_flag), arm_time=recorded_arm_time(params, t, armed), dt=steps.dt,
+        stamp_ns=steps.stamp_ns.copy(), window=window, armed=armed)
 
 
 # ---------------------------------------------------------------------------------------------
