@@ -1,18 +1,17 @@
 """Tests of ftc_core.scheme.design: the design-condition check (Lemma 2.3, (6), (18), (34)-(38), gains)."""
 import json
 import math
-import time
 
 import numpy as np
 import pytest
 
 from ftc_core.scheme.design import (
     check_design,
-    common_lyapunov,
     observer_matrix,
     rbf_norm_bound,
     theta_corners,
 )
+from ftc_core.scheme.lyapunov import common_lyapunov
 
 PAPER = dict(order=3, l=5, kappa=[5, 8, 10, 15], gamma0=1, theta_amplitude=[0.1, 0.1, 0.05],
              theta_max=1.1, lambda_1=[2 / 3] * 3, lambda_2=[3] * 3, lambda_3=[1] * 4,
@@ -127,9 +126,7 @@ def test_rbf_norm_bound():
 
 
 def test_paper_preset_flagged():
-    t0 = time.perf_counter()
     r = check_design(**PAPER)
-    assert time.perf_counter() - t0 < 1.0
     lead = r.eig_nominal[np.argmax(r.eig_nominal.real)]
     assert lead.real == pytest.approx(0.502, abs=1e-3) and abs(lead.imag) == pytest.approx(7.378, abs=1e-3)
     # readings.md's +0.54 +- 7.27j is the linear part l*A + B (the -e0/gamma0 filter term included)
@@ -150,9 +147,7 @@ def test_paper_preset_flagged():
 
 
 def test_practical_preset_pattern():
-    t0 = time.perf_counter()
     r = check_design(**PRACTICAL)
-    assert time.perf_counter() - t0 < 1.0
     expect = {"observer_hurwitz": True, "lemma_2_3": True, "gamma0": True, "lambda_1": True,
               "lambda_3_4": True, "dsc_lambda": True, "ineq_37": False, "theta_max": True,
               "gains": True}

@@ -63,7 +63,8 @@ def recorded_arm_time(params: ParameterSet | None, t: np.ndarray, armed: np.ndar
     return float(param_arm) if param_arm is not None else math.inf
 
 
-def _first_time(t: np.ndarray, flag: np.ndarray) -> float:
+def first_time(t: np.ndarray, flag: np.ndarray) -> float:
+    """The first t where ``flag`` is set (NaN: never)."""
     return float(t[int(np.argmax(flag))]) if flag.size and flag.any() else math.nan
 
 
@@ -233,8 +234,8 @@ def load_run(path: str | Path) -> RunData:
         fault_nn=est[:, 3 * n + 3], e0=est[:, 3 * n + 4], weight_norms=est[:, 3 * n + 5:4 * n + 6],
         P=P, P_th=P_th, flag=flag, P_raw=P_raw, P_raw_th=P_raw_th, raw_flag=raw_flag,
         u=steps.entries(T.COMMAND, T.COMMAND_NAMES)[:, 0], fault_time=steps.fault_time,
-        detection_time=_first_time(t, flag), params=params, path=str(file), truncated=reader.truncated,
-        raw_detection_time=_first_time(t, raw_flag), arm_time=recorded_arm_time(params, t, armed), dt=steps.dt,
+        detection_time=first_time(t, flag), params=params, path=str(file), truncated=reader.truncated,
+        raw_detection_time=first_time(t, raw_flag), arm_time=recorded_arm_time(params, t, armed), dt=steps.dt,
         stamp_ns=steps.stamp_ns.copy(), window=window, armed=armed)
 
 
