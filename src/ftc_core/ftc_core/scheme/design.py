@@ -15,6 +15,7 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -27,6 +28,7 @@ RK4_REAL_AXIS_LIMIT = 2.785  # |h * lambda| stability limit of classical RK4 on 
 
 # law_constants builds the FTC law too: its constants left at the fault-free ones (only those are checked)
 _FTC_AS_NOMINAL = dict(faulty_l=-1.0, faulty_kappa=[], faulty_rho=[], faulty_dsc_lambda=[])
+_TOL = 1e-12
 
 
 @dataclass
@@ -171,48 +173,47 @@ def _vec(name, x, size):
     return v
 
 
-def check_design(*, order, l, kappa, gamma0, theta_amplitude, theta_max, lambda_1, lambda_2,
-                 lambda_3, lambda_4, dsc_lambda, rho, rbf_centers, rbf_width,
-                 gain_limit: float = 1e4) -> DesignReport:
+def _constants(order, l, kappa, gamma0, theta_amplitude, theta_max, lambda_1, lambda_2, lambda_3, lambda_4,
+               dsc_lambda, rho, rbf_centers, rbf_width) -> SimpleNamespace:
+    """The constants as floats and arrays of the right sizes (ValueError, one line, otherwise)."""
     n = int(order)
     if n < 1:
         raise ValueError("order must be >= 1")
     m = n + 1
-    kappa = _vec("kappa", kappa, m)
-    a = _vec("theta_amplitude", theta_amplitude, n)
-    lam1, lam2 = _vec("lambda_1", lambda_1, n), _vec("lambda_2", lambda_2, n)
-    lam3, lam4 = _vec("lambda_3", lambda_3, m), _vec("lambda_4", lambda_4, m)
-    dsc = _vec("dsc_lambda", dsc_lambda, n)
-    rho = _vec("rho", rho, m)
-    width = _vec("rbf_width", rbf_width, n)
-    centers = np.atleast_1d(np.asarray(rbf_centers, float))
-    l, gamma0, theta_max = float(l), float(gamma0), float(theta_max)
-    if l <= 0 or gamma0 <= 0 or theta_max <= 0:
+    c = SimpleNamespace(
+        n=n, kappa=_vec("kappa", kappa, m), a=_vec("theta_amplitude", theta_amplitude, n),
+        lam1=_vec("lambda_1", lambda_1, n), lam2=_vec("lambda_2", lambda_2, n),
+        lam3=_vec("lambda_3", lambda_3, m), lam4=_vec("lambda_4", lambda_4, m),
+        dsc=_vec("dsc_lambda", dsc_lambda, n), rho=_vec("rho", rho, m), width=_vec("rbf_width", rbf_width, n),
+        centers=np.atleast_1d(np.asarray(rbf_centers, float)), l=float(l), gamma0=float(gamma0),
+        theta_max=float(theta_max))
+    if c.l <= 0 or c.gamma0 <= 0 or c.theta_max <= 0:
         raise ValueError("l, gamma0 and theta_max must be positive")
-    if np.any(a < 0) or np.any(a >= 1):
+    if np.any(c.a < 0) or np.any(c.a >= 1):
         raise ValueError("theta_amplitude must be in [0, 1) so that theta_i(t) stays positive")
-    if np.any(dsc <= 0) or np.any(width <= 0) or centers.size == 0:
+    if np.any(c.dsc <= 0) or np.any(c.width <= 0) or c.centers.size == 0:
         raise ValueError("dsc_lambda and rbf_width must be positive, rbf_centers non-empty")
-    tol = 1e-12
-    conds: list[Condition] = []
+    return c
 
-    # 1. observer error matrix A of (14), at theta = 1 and on the 2^n corners of the theta box
-    corners = theta_corners(a)
-    As = np.array([observer_matrix(kappa, th) for th in corners])
-    eig_nom = np.linalg.eigvals(l * observer_matrix(kappa, np.ones(n))).astype(complex)
-    eig_c = np.array([np.linalg.eigvals(l * Ac) for Ac in As], dtype=complex)
+
+def _lead(ev) -> str:
+    z = ev[np.argmax(ev.real)]
+    return f"{z.real:.4g}" + (f" +- {abs(z.imag):.4g}j" if z.imag else "")
+
+
+def _observer_spectra(c: SimpleNamespace) -> tuple[SimpleNamespace, Condition]:
+    """The observer error matrix A of (14) at theta = 1 and on the 2^n corners of the theta box."""
+    corners = theta_corners(c.a)
+    As = np.array([observer_matrix(c.kappa, th) for th in corners])
+    eig_nom = np.linalg.eigvals(c.l * observer_matrix(c.kappa, np.ones(c.n))).astype(complex)
+    eig_c = np.array([np.linalg.eigvals(c.l * Ac) for Ac in As], dtype=complex)
     re_max = eig_c.real.max(axis=1)
     all_hurwitz = bool(np.all(re_max < 0))
     worst = int(np.argmax(re_max))
-    E = l * observer_matrix(kappa, np.ones(n))  # linear part of (14) with B, C: l*A + B + C
-    E[0, 0] -= 1 / gamma0
-    E[0, 1] += l * (1 - gamma0) / gamma0
+    E = c.l * observer_matrix(c.kappa, np.ones(c.n))  # linear part of (14) with B, C: l*A + B + C
+    E[0, 0] -= 1 / c.gamma0
+    E[0, 1] += c.l * (1 - c.gamma0) / c.gamma0
     eig_err = np.linalg.eigvals(E).astype(complex)
-
-    def _lead(ev):
-        z = ev[np.argmax(ev.real)]
-        return f"{z.real:.4g}" + (f" +- {abs(z.imag):.4g}j" if z.imag else "")
-
     txt = f"nominal l*A: max Re eig {_lead(eig_nom)} (l*A+B+C: {_lead(eig_err)})"
     if all_hurwitz:
         txt += f"; Hurwitz at all {len(corners)} corners (max Re {re_max.max():.4g})"
@@ -221,96 +222,112 @@ def check_design(*, order, l, kappa, gamma0, theta_amplitude, theta_max, lambda_
         txt += (f"; {bad} of {len(corners)} corners not Hurwitz (worst theta="
                 f"{np.round(corners[worst], 4).tolist()}, Re {re_max[worst]:.4g}): "
                 "no common Lyapunov matrix can exist")
-    conds.append(Condition("observer_hurwitz", "observer matrix l*A of (14) Hurwitz on the theta box",
-                           all_hurwitz, float(re_max.max()), txt))
+    spectra = SimpleNamespace(corners=corners, As=As, eig_nom=eig_nom, eig_c=eig_c, eig_err=eig_err)
+    return spectra, Condition("observer_hurwitz", "observer matrix l*A of (14) Hurwitz on the theta box",
+                              all_hurwitz, float(re_max.max()), txt)
 
-    # 2. Lemma 2.3 / (4): common P on all corners (A affine in theta -> corners suffice)
+
+def _lemma_2_3(As: np.ndarray, all_hurwitz: bool) -> tuple[dict[str, Any], Condition]:
+    """Lemma 2.3 / (4): a common P on all corners (A is affine in theta, so the corners suffice)."""
     title = "common Lyapunov matrix P (Lemma 2.3, (4))"
     if not all_hurwitz:
         lyap = dict(P=None, P_norm=None, margin=None, found=False, method="not attempted")
-        conds.append(Condition("lemma_2_3", title, False, None, "fails (a corner of A is not Hurwitz)"))
-    else:
-        lyap = common_lyapunov(As)
-        if lyap["found"]:
-            verdict = (f"holds (P found, margin {lyap['margin']:.3g} at trace P = 1; "
-                       f"||P|| = {lyap['P_norm']:.4g} with A_c^T P + P A_c <= -I)")
-        elif lyap["infeasible"]:
-            verdict = "fails (no common P exists)"
-        else:  # counted as a failure: the proof needs P and we could not show one exists
-            verdict = f"not established (sufficient test failed, best margin {lyap['margin']:.3g})"
-        conds.append(Condition("lemma_2_3", title, lyap["found"], lyap["margin"],
-                               verdict + ": " + lyap["method"]))
-    Pn = lyap["P_norm"]
+        return lyap, Condition("lemma_2_3", title, False, None, "fails (a corner of A is not Hurwitz)")
+    lyap = common_lyapunov(As)
+    if lyap["found"]:
+        verdict = (f"holds (P found, margin {lyap['margin']:.3g} at trace P = 1; "
+                   f"||P|| = {lyap['P_norm']:.4g} with A_c^T P + P A_c <= -I)")
+    elif lyap["infeasible"]:
+        verdict = "fails (no common P exists)"
+    else:  # counted as a failure: the proof needs P and we could not show one exists
+        verdict = f"not established (sufficient test failed, best margin {lyap['margin']:.3g})"
+    return lyap, Condition("lemma_2_3", title, lyap["found"], lyap["margin"], verdict + ": " + lyap["method"])
 
-    # 3. output filter constant, under (6): gamma0 >= ||P|| / (1/2 + ||P||)
+
+def _filter_and_law_conditions(c: SimpleNamespace, Pn: float | None
+                               ) -> tuple[list[Condition], float | None, float | None]:
+    """(6), (18) and the terms of (37) that constrain one constant each; a1, a2 at their infima."""
+    conds = []
+    # output filter constant, under (6): gamma0 >= ||P|| / (1/2 + ||P||)
     if Pn is None:
         conds.append(Condition("gamma0", "gamma0 >= ||P||/(1/2+||P||)  (6)", None, None, "no P"))
     else:
         need = Pn / (0.5 + Pn)
-        conds.append(Condition("gamma0", "gamma0 >= ||P||/(1/2+||P||)  (6)", gamma0 >= need - tol,
-                               gamma0 - need, f"gamma0 = {gamma0:.4g}, needs >= {need:.4g}"))
+        conds.append(Condition("gamma0", "gamma0 >= ||P||/(1/2+||P||)  (6)", c.gamma0 >= need - _TOL,
+                               c.gamma0 - need, f"gamma0 = {c.gamma0:.4g}, needs >= {need:.4g}"))
+    # weight laws (18): lambda_1i > 1
+    mg = float(c.lam1.min() - 1.0)
+    conds.append(Condition("lambda_1", "lambda_1i > 1  (18)", mg > _TOL, mg, f"min lambda_1i = {c.lam1.min():.4g}"))
+    a1 = 1.0 / mg if mg > _TOL else None  # infimum of a1 with lambda_1i - 1 - 1/a1 > 0 (37)
+    # d-hat laws (12) in (37): lambda_3i lambda_4i - 1/a2 - (n+7)/4 > 0 for some a2 > 0
+    prod = c.lam3 * c.lam4
+    mg = float(prod.min() - (c.n + 7) / 4.0)
+    conds.append(Condition("lambda_3_4", "lambda_3i lambda_4i > (n+7)/4  (37)", mg > _TOL, mg,
+                           f"min lambda_3i lambda_4i = {prod.min():.4g} vs {(c.n + 7) / 4:.4g}"))
+    a2 = 1.0 / mg if mg > _TOL else None
+    # DSC filters (16) in (37): 1/lambda_i - 5/4 > 0 (strict)
+    mg = float((1.0 / c.dsc).min() - 1.25)
+    conds.append(Condition("dsc_lambda", "1/lambda_i > 5/4 (DSC filters, (37))", mg > _TOL, mg,
+                           f"max lambda_i = {c.dsc.max():.4g}, must be < 0.8 (strict; 0.8 gives exactly 5/4)"))
+    return conds, a1, a2
 
-    # 4. weight laws (18): lambda_1i > 1
-    mg = float(lam1.min() - 1.0)
-    conds.append(Condition("lambda_1", "lambda_1i > 1  (18)", mg > tol, mg,
-                           f"min lambda_1i = {lam1.min():.4g}"))
-    a1 = 1.0 / mg if mg > tol else None  # infimum of a1 with lambda_1i - 1 - 1/a1 > 0 (37)
 
-    # 5. d-hat laws (12) in (37): lambda_3i lambda_4i - 1/a2 - (n+7)/4 > 0 for some a2 > 0
-    prod = lam3 * lam4
-    mg = float(prod.min() - (n + 7) / 4.0)
-    conds.append(Condition("lambda_3_4", "lambda_3i lambda_4i > (n+7)/4  (37)", mg > tol, mg,
-                           f"min lambda_3i lambda_4i = {prod.min():.4g} vs {(n + 7) / 4:.4g}"))
-    a2 = 1.0 / mg if mg > tol else None
-
-    # 6. DSC filters (16) in (37): 1/lambda_i - 5/4 > 0 (strict)
-    mg = float((1.0 / dsc).min() - 1.25)
-    conds.append(Condition("dsc_lambda", "1/lambda_i > 5/4 (DSC filters, (37))", mg > tol, mg,
-                           f"max lambda_i = {dsc.max():.4g}, must be < 0.8 (strict; 0.8 gives exactly 5/4)"))
-
-    # 7. first inequality after (37), with a1, a2 at their infima (the most favourable choice)
-    phis = [rbf_norm_bound(centers, width[i], i + 1) for i in range(n)]
+def _inequality_37(c: SimpleNamespace, Pn: float | None, a1: float | None, a2: float | None
+                   ) -> tuple[Condition, SimpleNamespace]:
+    """The first inequality after (37), with a1, a2 at their infima (the most favourable choice)."""
+    n, gamma0 = c.n, c.gamma0
+    phis = [rbf_norm_bound(c.centers, c.width[i], i + 1) for i in range(n)]
     phibar = max(phis)
-    free = (l / 2 - 1 / gamma0
-            - ((n + 1) * np.abs(lam1).max() ** 2 * np.abs(lam2).max() ** 2 * phibar ** 2
-               + np.abs(lam3).max() ** 2) / 2 - n / 4)  # the part without ||P||, a1, a2
-    lhs = None
+    free = (c.l / 2 - 1 / gamma0
+            - ((n + 1) * np.abs(c.lam1).max() ** 2 * np.abs(c.lam2).max() ** 2 * phibar ** 2
+               + np.abs(c.lam3).max() ** 2) / 2 - n / 4)  # the part without ||P||, a1, a2
+    terms = SimpleNamespace(phis=phis, phibar=phibar, free=float(free), lhs=None)
     key, title = "ineq_37", "first inequality after (37) (Phi_2 > 0)"
-    if Pn is not None and a1 is not None and a2 is not None:
-        lhs = float(free - (1 / gamma0 - 1) * Pn ** 2 - a1 * n ** 2 * phibar ** 2 * Pn ** 2
-                    - a2 * n * Pn ** 2)
-        conds.append(Condition(key, title, lhs > 0, lhs,
-                               f"LHS with a1 -> {a1:.4g}+, a2 -> {a2:.4g}+, ||P|| = {Pn:.4g}, "
-                               f"phibar = {phibar:.4g}; part without P, a1, a2: {free:.4g}"
-                               + (" (so it fails for any P, a1, a2)" if gamma0 <= 1 and free <= 0 else "")))
-    elif gamma0 <= 1 and free <= 0:  # every omitted term is <= 0 when gamma0 <= 1
-        missing = [s for s, v in (("P", Pn), ("a1", a1), ("a2", a2)) if v is None]
-        conds.append(Condition(key, title, False, float(free),
-                               f"fails for any P, a1, a2: the part without them is already {free:.4g} "
-                               f"(phibar = {phibar:.4g}; {', '.join(missing)} not available)"))
-    else:
-        missing = [s for s, v in (("P", Pn), ("a1", a1), ("a2", a2)) if v is None]
-        conds.append(Condition(key, title, None, None,
-                               f"{', '.join(missing)} not available; part without them {free:.4g}"))
+    missing = [s for s, v in (("P", Pn), ("a1", a1), ("a2", a2)) if v is None]
+    if not missing:
+        terms.lhs = lhs = float(free - (1 / gamma0 - 1) * Pn ** 2 - a1 * n ** 2 * phibar ** 2 * Pn ** 2
+                                - a2 * n * Pn ** 2)
+        return Condition(key, title, lhs > 0, lhs,
+                         f"LHS with a1 -> {a1:.4g}+, a2 -> {a2:.4g}+, ||P|| = {Pn:.4g}, "
+                         f"phibar = {phibar:.4g}; part without P, a1, a2: {free:.4g}"
+                         + (" (so it fails for any P, a1, a2)" if gamma0 <= 1 and free <= 0 else "")), terms
+    if gamma0 <= 1 and free <= 0:  # every omitted term is <= 0 when gamma0 <= 1
+        return Condition(key, title, False, float(free),
+                         f"fails for any P, a1, a2: the part without them is already {free:.4g} "
+                         f"(phibar = {phibar:.4g}; {', '.join(missing)} not available)"), terms
+    return Condition(key, title, None, None, f"{', '.join(missing)} not available; part without them {free:.4g}"), terms
 
-    # 8. the controller's theta_max covers the perturbation box
-    need = float((1 + a).max())
-    conds.append(Condition("theta_max", "theta_max >= max(1 + a_i)  (29)", theta_max >= need - tol,
-                           theta_max - need, f"theta_max = {theta_max:.4g}, theta_i up to {need:.4g}"))
 
-    # 9. controller gains: |coefficient of z_i| in (21), (25), (30)
-    nominal, _ = law_constants(dict(order=n, l=l, kappa=kappa, rho=rho, dsc_lambda=dsc, gamma0=gamma0,
-                                    theta_max=theta_max, **_FTC_AS_NOMINAL))
-    gains = [float(abs(g)) for g in (nominal.alpha0_gain, *nominal.z_gains)]
+def _gains(c: SimpleNamespace) -> list[float]:
+    """|coefficient of z_i| in (21), (25), (30), i = 0..n, as the controller computes them."""
+    nominal, _ = law_constants(dict(order=c.n, l=c.l, kappa=c.kappa, rho=c.rho, dsc_lambda=c.dsc, gamma0=c.gamma0,
+                                    theta_max=c.theta_max, **_FTC_AS_NOMINAL))
+    return [float(abs(g)) for g in (nominal.alpha0_gain, *nominal.z_gains)]
+
+
+def check_design(*, order, l, kappa, gamma0, theta_amplitude, theta_max, lambda_1, lambda_2,
+                 lambda_3, lambda_4, dsc_lambda, rho, rbf_centers, rbf_width,
+                 gain_limit: float = 1e4) -> DesignReport:
+    c = _constants(order, l, kappa, gamma0, theta_amplitude, theta_max, lambda_1, lambda_2, lambda_3, lambda_4,
+                   dsc_lambda, rho, rbf_centers, rbf_width)
+    spectra, hurwitz = _observer_spectra(c)
+    lyap, lemma = _lemma_2_3(spectra.As, hurwitz.holds)
+    Pn = lyap["P_norm"]
+    laws, a1, a2 = _filter_and_law_conditions(c, Pn)
+    ineq, terms = _inequality_37(c, Pn, a1, a2)
+    # the controller's theta_max covers the perturbation box
+    need = float((1 + c.a).max())
+    theta = Condition("theta_max", "theta_max >= max(1 + a_i)  (29)", c.theta_max >= need - _TOL,
+                      c.theta_max - need, f"theta_max = {c.theta_max:.4g}, theta_i up to {need:.4g}")
+    gains = _gains(c)
     gmax = max(gains)
     dt = RK4_REAL_AXIS_LIMIT / gmax
-    conds.append(Condition("gains", f"controller gains moderate (< {gain_limit:g})", gmax < gain_limit,
-                           gmax, f"largest z-gain {gmax:.4g} (z_{int(np.argmax(gains))}); explicit "
-                           f"RK4 step must be below ~{dt:.3g} s"))
-
-    return DesignReport(conditions=conds, order=n, corners=corners, eig_nominal=eig_nom,
-                        eig_error_nominal=eig_err,                        eig_corners=eig_c, P=lyap["P"], P_norm=Pn, lyapunov_margin=lyap["margin"],
-                        lyapunov_method=lyap["method"], phibar=phibar, phibar_per_network=phis,
-                        a1=a1, a2=a2, lhs_37=lhs, gains=gains, largest_gain=gmax,
-                        explicit_step_estimate=dt,
-                        extra=dict(ineq_37_without_P=float(free), gain_limit=gain_limit))
+    moderate = Condition("gains", f"controller gains moderate (< {gain_limit:g})", gmax < gain_limit,
+                         gmax, f"largest z-gain {gmax:.4g} (z_{int(np.argmax(gains))}); explicit "
+                         f"RK4 step must be below ~{dt:.3g} s")
+    return DesignReport(conditions=[hurwitz, lemma, *laws, ineq, theta, moderate], order=c.n,
+                        corners=spectra.corners, eig_nominal=spectra.eig_nom, eig_error_nominal=spectra.eig_err,
+                        eig_corners=spectra.eig_c, P=lyap["P"], P_norm=Pn, lyapunov_margin=lyap["margin"],
+                        lyapunov_method=lyap["method"], phibar=terms.phibar, phibar_per_network=terms.phis,
+                        a1=a1, a2=a2, lhs_37=terms.lhs, gains=gains, largest_gain=gmax,
+                        explicit_step_estimate=dt, extra=dict(ineq_37_without_P=terms.free, gain_limit=gain_limit))
