@@ -1,4 +1,4 @@
-"""ftc_core.bag: rosbag2-compatible MCAP writing/reading, QoS metadata, CDR without rclpy."""
+"""ftc_core.recording: rosbag2-compatible MCAP writing and reading, also of unfinished files."""
 
 from __future__ import annotations
 
@@ -8,7 +8,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
 import warnings
 from pathlib import Path
 
@@ -16,23 +15,20 @@ import numpy as np
 import pytest
 import yaml
 
-from ftc_core.graph import cdr, qos
+from ftc_core.graph import cdr
 from ftc_core.graph.qos import (
     CLOCK_QOS,
     DIAGNOSTICS_QOS,
-    INFINITE,
     LATCHED_QOS,
     LOOP_QOS,
-    QosProfile,
 )
 from ftc_core.recording import codec, offered_qos, writer
-from ftc_core.recording.msgdefs import message_definition, msg_file
+from ftc_core.recording.msgdefs import message_definition
 from ftc_core.recording.reader import BagReader, TopicNotFoundError
 from ftc_core.recording.writer import BagWriter
 
 JS, BOOL, CLOCK, DIAG = ("sensor_msgs/msg/JointState", "std_msgs/msg/Bool",
                          "rosgraph_msgs/msg/Clock", "diagnostic_msgs/msg/DiagnosticArray")
-SEP = "=" * 80
 NAMES = ["p", "pdot", "tau"]
 N_STEPS = 50
 DT_NS = 1_000_000
@@ -238,6 +234,62 @@ def test_single_file_and_errors(tmp_path: Path) -> None:
         BagWriter(tmp_path / "y.mcap", metadata={"rosbag2": {}})
 
 
+def _grouped(reader: BagReader, topics: list[str]) -> dict[str, tuple[list[int], list[bytes]]]:
+    out: dict[str, tuple[list[int], list[bytes]]] = {topic: ([], []) for topic in topics}
+    for topic, log_time, data in reader.messages(topics):
+        out[topic][0].append(log_time)
+        out[topic][1].append(data)
+    return out
+
+
+def _assert_topic_messages_as_messages(reader: BagReader, topics: list[str]) -> None:
+    expected = _grouped(reader, topics)
+    got = reader.topic_messages(topics)
+    assert set(got) == set(topics)
+    for topic in topics:
+        assert got[topic][0].dtype == np.int64
+        assert got[topic][0].tolist() == expected[topic][0]
+        assert got[topic][1] == expected[topic][1]
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_topic_messages_are_the_messages_by_topic(tmp_path: Path, compression: str) -> None:
+    from mcap.reader import make_reader
+
+    from ftc_core.recording.chunks import chunked_messages
+
+    path = tmp_path / "swapped.mcap"
+    with BagWriter(path, chunk_size=2048, compression=compression) as w:
+        w.add_topic("/js", JS, LOOP_QOS)
+        w.add_topic("/clock", CLOCK, CLOCK_QOS)
+        w.add_topic("/flag", BOOL, LATCHED_QOS)
+        for k in range(300):
+            t = (k ^ 1) * DT_NS                       # steps swapped in pairs: log times out of file order
+            w.write("/js", cdr.serialize_joint_state(t, NAMES, _state(k)), t)
+            w.write("/clock", cdr.serialize_clock(t), t)
+            if k % 50 == 0:                           # equal log times in several chunks: file order
+                w.write("/flag", codec.serialize(BOOL, {"data": k % 100 == 0}), 7 * DT_NS)
+    reader = BagReader(path)
+    with open(reader.path, "rb") as f:                # the chunk path itself, not its fallback
+        summary = make_reader(f).get_summary()
+        assert len(summary.chunk_indexes) > 5
+        raw = chunked_messages(f, summary, ["/js", "/flag"])
+    assert raw["/js"][0] == [(k ^ 1) * DT_NS for k in range(300)]
+    assert [codec.deserialize(BOOL, d).data for d in raw["/flag"][1]] == [True, False] * 3
+    _assert_topic_messages_as_messages(reader, ["/js", "/flag"])
+    assert reader.topic_messages("/js")["/js"][0].tolist() == [k * DT_NS for k in range(300)]
+    with pytest.raises(TopicNotFoundError, match="'/nope'"):
+        reader.topic_messages(["/js", "/nope"])
+
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:len(data) // 2])
+    with pytest.warns(UserWarning, match="unfinished"):
+        part = BagReader(cut)
+    assert 0 < part.counts["/js"] < 300
+    _assert_topic_messages_as_messages(part, ["/js", "/flag", "/clock"])
+
+
 # ------------------------------------------------------------------------------------------------
 # crashes
 
@@ -335,244 +387,3 @@ def test_truncated_file_with_garbage(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="not an MCAP"):
         (tmp_path / "junk.mcap").write_bytes(b"hello world, not mcap")
         BagReader(tmp_path / "junk.mcap")
-
-
-# ------------------------------------------------------------------------------------------------
-# message definitions and QoS
-
-
-def _msg_text(t: str) -> str:
-    with open(msg_file(t), encoding="utf-8", newline="") as f:
-        return f.read()
-
-
-def test_message_definition_joint_state() -> None:
-    text = message_definition(JS)
-    expected = (_msg_text(JS)
-                + f"\n{SEP}\nMSG: std_msgs/Header\n" + _msg_text("std_msgs/msg/Header")
-                + f"\n{SEP}\nMSG: builtin_interfaces/Time\n" + _msg_text("builtin_interfaces/Time"))
-    assert text == expected
-    assert message_definition("sensor_msgs/JointState") is text  # cached, both spellings
-
-    diag = message_definition(DIAG)
-    heads = [line for line in diag.splitlines() if line.startswith("MSG: ")]
-    assert heads == ["MSG: diagnostic_msgs/DiagnosticStatus", "MSG: diagnostic_msgs/KeyValue",
-                     "MSG: std_msgs/Header", "MSG: builtin_interfaces/Time"]
-    imu = message_definition("sensor_msgs/msg/Imu")
-    assert imu.count("MSG: geometry_msgs/Vector3\n") == 1  # used twice, stored once
-    assert message_definition(BOOL) == _msg_text(BOOL)  # no dependencies
-
-
-def test_message_definition_syntax(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    msg_dir = tmp_path / "share" / "ftc_probe_msgs" / "msg"
-    msg_dir.mkdir(parents=True)
-    (msg_dir / "Sample.msg").write_text(
-        "# comment: Fake x\n"
-        "std_msgs/Header header   # a comment: Fake y\n"
-        "uint8 MODE_A=1\n"
-        "string NAME=\"a b\"\n"
-        "Part[<=3] parts\n"
-        "Part[2] pair\n"
-        "int32[5] fixed\n"
-        "string<=10 label\n"
-        "builtin_interfaces/Duration timeout\n")
-    (msg_dir / "Part.msg").write_text("float64 x 0.5\nbuiltin_interfaces/Time t\n")
-    monkeypatch.setenv("AMENT_PREFIX_PATH", str(tmp_path))
-    text = message_definition("ftc_probe_msgs/msg/Sample")
-    heads = [line for line in text.splitlines() if line.startswith("MSG: ")]
-    assert heads == ["MSG: builtin_interfaces/Duration", "MSG: ftc_probe_msgs/Part",
-                     "MSG: builtin_interfaces/Time", "MSG: std_msgs/Header"]
-    assert text.startswith((msg_dir / "Sample.msg").read_text() + f"\n{SEP}\n")
-    # decodable by the dynamic serializer
-    data = codec.serialize("ftc_probe_msgs/Sample", {"parts": [{"x": 1.5}], "label": "hi"})
-    back = codec.deserialize("ftc_probe_msgs/Sample", data)
-    assert back.parts[0].x == 1.5 and back.pair[1].x == 0.5 and back.label == "hi"
-    # a bare (ROS 1 style) Header means std_msgs/Header when the package has no Header.msg
-    (msg_dir / "Legacy.msg").write_text("Header header\nPart p\nwstring w\n")
-    heads = [line for line in message_definition("ftc_probe_msgs/Legacy").splitlines()
-             if line.startswith("MSG: ")]
-    assert heads == ["MSG: ftc_probe_msgs/Part", "MSG: builtin_interfaces/Time",
-                     "MSG: std_msgs/Header"]
-    with pytest.raises(LookupError, match="Missing"):
-        message_definition("ftc_probe_msgs/msg/Missing")
-
-
-def test_offered_qos_yaml_text_and_parse() -> None:
-    assert offered_qos.offered_qos_yaml([LATCHED_QOS]) == (
-        "- history: keep_last\n  depth: 1\n  reliability: reliable\n  durability: transient_local\n"
-        "  deadline:\n    sec: 9223372036\n    nsec: 854775807\n"
-        "  lifespan:\n    sec: 9223372036\n    nsec: 854775807\n"
-        "  liveliness: automatic\n"
-        "  liveliness_lease_duration:\n    sec: 9223372036\n    nsec: 854775807\n"
-        "  avoid_ros_namespace_conventions: false")
-    assert offered_qos.offered_qos_yaml([]) == "[]" and offered_qos.parse_offered_qos("[]") == []
-    assert offered_qos.parse_offered_qos("") == []
-    profiles = [LOOP_QOS, LATCHED_QOS, CLOCK_QOS, DIAGNOSTICS_QOS, qos.CLOCK_SUBSCRIPTION_QOS,
-                QosProfile(history="keep_all", depth=0, deadline=0, lifespan=1_500_000_000,
-                           liveliness="manual_by_topic", avoid_ros_namespace_conventions=True)]
-    text = offered_qos.offered_qos_yaml(profiles)
-    assert offered_qos.parse_offered_qos(text) == profiles
-    assert "lifespan:\n    sec: 1\n    nsec: 500000000" in text
-    # metadata <= v8 (integers; Foxy's Fast DDS "infinity")
-    v8 = ("- history: 3\n  depth: 0\n  reliability: 2\n  durability: 1\n"
-          "  deadline:\n    sec: 2147483647\n    nsec: 4294967295\n"
-          "  lifespan:\n    sec: 0\n    nsec: 0\n  liveliness: 1\n"
-          "  liveliness_lease_duration:\n    sec: 9223372036\n    nsec: 854775807\n"
-          "  avoid_ros_namespace_conventions: false")
-    assert offered_qos.parse_offered_qos(v8) == [QosProfile(
-        history="unknown", depth=0, reliability="best_effort", durability="transient_local",
-        deadline=INFINITE, lifespan=0)]
-    with pytest.raises(ValueError, match="durability"):
-        QosProfile(durability="latched")
-
-
-# ------------------------------------------------------------------------------------------------
-# CDR against rclpy
-
-
-def _rclpy_cases():
-    from builtin_interfaces.msg import Time
-    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-    from rosgraph_msgs.msg import Clock
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Bool, Header
-
-    js = JointState(header=Header(stamp=Time(sec=3, nanosec=250), frame_id="base"),
-                    name=["p", "pdot", "tau"], position=[1.0, -2.5, 3.25], velocity=[0.5],
-                    effort=[])
-    js_dict = {"header": {"stamp": {"sec": 3, "nanosec": 250}, "frame_id": "base"},
-               "name": ["p", "pdot", "tau"], "position": np.array([1.0, -2.5, 3.25]),
-               "velocity": [0.5], "effort": []}
-    status = DiagnosticStatus(level=DiagnosticStatus.ERROR, name="ftc/observer", message="e0 > th",
-                              hardware_id="", values=[KeyValue(key="e0", value="1.5"),
-                                                      KeyValue(key="n", value="")])
-    diag = DiagnosticArray(header=Header(stamp=Time(sec=1, nanosec=7), frame_id="x"),
-                           status=[status, DiagnosticStatus(name="ok")])
-    diag_dict = {"header": {"stamp": {"sec": 1, "nanosec": 7}, "frame_id": "x"},
-                 "status": [{"level": 2, "name": "ftc/observer", "message": "e0 > th",
-                             "hardware_id": "", "values": [{"key": "e0", "value": "1.5"},
-                                                           {"key": "n", "value": ""}]},
-                            {"name": "ok"}]}
-    return [(BOOL, Bool(data=True), {"data": True}),
-            (BOOL, Bool(data=False), {}),
-            (CLOCK, Clock(clock=Time(sec=12, nanosec=345)), {"clock": {"sec": 12, "nanosec": 345}}),
-            (CLOCK, Clock(clock=Time(sec=-2, nanosec=3)), {"clock": {"sec": -2, "nanosec": 3}}),
-            (JS, js, js_dict),
-            (DIAG, diag, diag_dict)]
-
-
-def _joint_state_shapes():
-    """(stamp_ns, names, position, velocity, effort, frame_id) covering alignment cases."""
-    return [(0, [], [], [], [], ""),
-            (1, ["a"], [1.0], [], [], ""),
-            (1_000_000_123, ["ab", "c", "def"], [1.0, 2.0, 3.0], [4.0, 5.0, 6.0], [7.0, 8.0, 9.0],
-             "odd"),
-            (5 * 10**9, ["x0", "xhat_1", "dhat_1", "e0"], np.arange(4.0), [], np.ones(4), "w"),
-            (-1_500_000_000, ["q"], [np.pi], [np.e], [-0.0], "abcd"),
-            (42, ["u", "law"], [0.25, 1.0], [], [], "")]
-
-
-def _to_rclpy_joint_state(stamp_ns, names, pos, vel, eff, frame_id):
-    from builtin_interfaces.msg import Time
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Header
-
-    sec, nsec = divmod(stamp_ns, 10**9)
-    return JointState(header=Header(stamp=Time(sec=sec, nanosec=nsec), frame_id=frame_id),
-                      name=list(names), position=[float(v) for v in pos],
-                      velocity=[float(v) for v in vel], effort=[float(v) for v in eff])
-
-
-def _assert_same_cdr(ours: bytes, theirs: bytes) -> None:
-    """rclpy.serialization.serialize_message (rmw_fastrtps) returns a buffer of the *estimated*
-    size and leaves alignment padding uninitialized; everything else must be identical."""
-    assert len(theirs) >= len(ours)
-    assert theirs[:4] == ours[:4] == b"\x00\x01\x00\x00"
-    diff = [i for i in range(len(ours)) if ours[i] != theirs[i]]
-    assert all(ours[i] == 0 for i in diff), (ours.hex(), theirs.hex())
-
-
-def test_cdr_matches_rclpy() -> None:
-    serialization = pytest.importorskip("rclpy.serialization")
-    for type_name, msg, as_dict in _rclpy_cases():
-        ours = codec.serialize(type_name, as_dict)
-        if type_name == CLOCK:
-            c = as_dict["clock"]
-            assert cdr.serialize_clock(c["sec"] * 10**9 + c["nanosec"]) == ours
-        _assert_same_cdr(ours, serialization.serialize_message(msg))
-        assert serialization.deserialize_message(ours, type(msg)) == msg
-        ours_back = codec.deserialize(type_name, serialization.serialize_message(msg))
-        assert codec.serialize(type_name, ours_back) == ours
-
-
-def test_fast_joint_state_serializer() -> None:
-    serialization = pytest.importorskip("rclpy.serialization")
-    from sensor_msgs.msg import JointState
-
-    for stamp, names, pos, vel, eff, frame in _joint_state_shapes():
-        fast = cdr.serialize_joint_state(stamp, names, pos, vel, eff, frame_id=frame)
-        sec, nsec = divmod(stamp, 10**9)
-        generic = codec.serialize(JS, {"header": {"stamp": {"sec": sec, "nanosec": nsec},
-                                                "frame_id": frame},
-                                     "name": names, "position": pos, "velocity": vel,
-                                     "effort": eff})
-        assert fast == generic
-        msg = _to_rclpy_joint_state(stamp, names, pos, vel, eff, frame)
-        _assert_same_cdr(fast, serialization.serialize_message(msg))
-        assert serialization.deserialize_message(fast, JointState) == msg
-        got = cdr.deserialize_joint_state(serialization.serialize_message(msg))
-        assert got[:3] == (stamp, frame, list(names))
-        for a, b in zip(got[3:], (pos, vel, eff)):
-            np.testing.assert_array_equal(a, np.asarray(b, dtype=float))
-
-
-def test_cdr_equals_fast_dds_wire_bytes() -> None:
-    """What a real publisher sends (and ros2 bag record stores) is byte-identical to ours."""
-    rclpy = pytest.importorskip("rclpy")
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import DurabilityPolicy, QoSProfile
-
-    cases = [(t, m, codec.serialize(t, d)) for t, m, d in _rclpy_cases()]
-    cases += [(JS, _to_rclpy_joint_state(*s), cdr.serialize_joint_state(*s[:5], frame_id=s[5]))
-              for s in _joint_state_shapes()]
-    old = os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE")
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=random.Random(os.getpid()).randrange(100, 200))
-    try:
-        node = rclpy.create_node("ftc_bag_wire_check", context=context)
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        qos = QoSProfile(depth=len(cases), durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        received: dict[int, bytes] = {}
-        keep = []
-        for i, (_, msg, _) in enumerate(cases):
-            topic = f"/ftc_bag_wire/m{i}"
-            keep.append(node.create_subscription(
-                type(msg), topic, lambda raw, i=i: received.setdefault(i, raw), qos, raw=True))
-            node.create_publisher(type(msg), topic, qos).publish(msg)
-        deadline = time.monotonic() + 20
-        while len(received) < len(cases) and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.05)
-        node.destroy_node()
-    finally:
-        rclpy.shutdown(context=context)
-        if old is None:
-            os.environ.pop("ROS_AUTOMATIC_DISCOVERY_RANGE", None)
-        else:
-            os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = old
-    if not received:
-        pytest.skip("no DDS delivery on this machine")
-    assert len(received) == len(cases)
-    for i, (type_name, _, ours) in enumerate(cases):
-        assert received[i] == ours, (type_name, received[i].hex(), ours.hex())
-
-
-def test_bag_module_does_not_import_rclpy() -> None:
-    code = ("import sys, ftc_core.recording.codec as b\n"
-            "b.deserialize('std_msgs/Bool', b.serialize('std_msgs/Bool', {'data': True}))\n"
-            "assert 'rclpy' not in sys.modules, 'rclpy imported'\n")
-    src = Path(writer.__file__).resolve().parents[1]
-    env = {**os.environ,
-           "PYTHONPATH": os.pathsep.join([str(src), os.environ.get("PYTHONPATH", "")])}
-    subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=60)
