@@ -274,7 +274,7 @@ def test_topic_messages_are_the_messages_by_topic(tmp_path: Path, compression: s
         summary = make_reader(f).get_summary()
         assert len(summary.chunk_indexes) > 5
         raw = chunked_messages(f, summary, ["/js", "/flag"])
-    assert raw["/js"][0] == [(k ^ 1) * DT_NS for k in range(300)]
+    assert raw["/js"][0].tolist() == [(k ^ 1) * DT_NS for k in range(300)]
     assert [codec.deserialize(BOOL, d).data for d in raw["/flag"][1]] == [True, False] * 3
     _assert_topic_messages_as_messages(reader, ["/js", "/flag"])
     assert reader.topic_messages("/js")["/js"][0].tolist() == [k * DT_NS for k in range(300)]

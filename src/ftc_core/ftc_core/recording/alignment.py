@@ -152,17 +152,21 @@ def _common_steps(path: Path, stamps: dict[str, np.ndarray]) -> tuple[np.ndarray
     duplicates = []
     common = None
     for topic, ns in stamps.items():
-        u_ns, first = np.unique(ns, return_index=True)
+        if (np.diff(ns) > 0).all():          # the usual case, without sorting
+            u_ns, first = ns, np.arange(ns.size)
+        else:
+            u_ns, first = np.unique(ns, return_index=True)
         if u_ns.size != ns.size:
             duplicates.append(f"{topic}: {ns.size - u_ns.size}")
         uniq[topic] = (u_ns, first)
-        common = u_ns if common is None else np.intersect1d(common, u_ns, assume_unique=True)
+        if common is None or not np.array_equal(common, u_ns):
+            common = u_ns if common is None else np.intersect1d(common, u_ns, assume_unique=True)
     if duplicates:
         warnings.warn(f"{path}: repeated stamps (first message kept): {'; '.join(duplicates)}", stacklevel=4)
     if common.size == 0:
         raise ValueError(f"{path}: no step is present on all of {', '.join(stamps)}")
-    union = np.unique(np.concatenate([u_ns for u_ns, _ in uniq.values()]))
-    if union.size != common.size:
+    if any(u_ns.size != common.size for u_ns, _ in uniq.values()):
+        union = np.unique(np.concatenate([u_ns for u_ns, _ in uniq.values()]))
         counts = ", ".join(f"{topic} {u_ns.size}" for topic, (u_ns, _) in uniq.items())
         warnings.warn(f"{path}: dropped {union.size - common.size} steps missing on some loop topic, "
                       f"kept the {common.size} steps on all of them (steps per topic: {counts})", stacklevel=4)

@@ -14,7 +14,8 @@ _MESSAGE_HEAD = struct.Struct("<HIQ")      # channel id, sequence, log time (the
 _MESSAGE = 0x05
 _DATA = 9 + _MESSAGE_HEAD.size + 8         # message data offset in its record (after the publish time)
 
-Messages = dict[str, tuple[list[int], list[bytes]]]
+Messages = dict[str, tuple[np.ndarray, list[bytes]]]
+_Parts = dict[str, tuple[list[np.ndarray], list[bytes]]]
 
 
 def _decompress(compression: str, data: bytes, size: int) -> bytes:
@@ -29,23 +30,25 @@ def _decompress(compression: str, data: bytes, size: int) -> bytes:
     raise ValueError(f"compression {compression!r}")
 
 
-def _walk(records: bytes, channels: dict[int, str], out: Messages) -> None:
+def _walk(records: bytes, channels: dict[int, str], out: _Parts) -> None:
     """Every message record of an uncompressed chunk, record by record."""
     pos, end = 0, len(records)
     record, message = _RECORD_HEAD.unpack_from, _MESSAGE_HEAD.unpack_from
+    times: dict[str, list[int]] = {topic: [] for topic in out}
     while pos < end:
         opcode, length = record(records, pos)
         if opcode == _MESSAGE:
             cid, _, log_time = message(records, pos + 9)
             if cid in channels:
-                times, datas = out[channels[cid]]
-                times.append(log_time)
-                datas.append(records[pos + _DATA:pos + 9 + length])
+                times[channels[cid]].append(log_time)
+                out[channels[cid]][1].append(records[pos + _DATA:pos + 9 + length])
         pos += 9 + length
+    for topic, chunk_times in times.items():
+        out[topic][0].append(np.array(chunk_times, np.int64))
 
 
 def _indexed(records: bytes, index_bytes: bytes, base: int, offsets: dict[int, int], channels: dict[int, str],
-             out: Messages) -> None:
+             out: _Parts) -> None:
     """The messages of the wanted channels of a chunk located through its message index records
     (channel id, then (log time, offset) pairs), without walking the other records."""
     rec = np.frombuffer(records, np.uint8)
@@ -58,7 +61,7 @@ def _indexed(records: bytes, index_bytes: bytes, base: int, offsets: dict[int, i
         starts = pairs[:, 1].astype(np.int64)
         lengths = rec[(starts + 1)[:, None] + np.arange(8)].copy().view("<u8")[:, 0].astype(np.int64)
         times, datas = out[topic]
-        times.extend(pairs[:, 0].tolist())
+        times.append(pairs[:, 0].astype(np.int64))
         datas.extend(records[a:b] for a, b in zip((starts + _DATA).tolist(), (starts + 9 + lengths).tolist()))
 
 
@@ -74,10 +77,10 @@ def _chunk_records(chunk: bytes) -> bytes:
 
 
 def chunked_messages(f: Any, summary: Any, topics: list[str]) -> Messages:
-    """(log times, data) per topic in file order, from the open file ``f`` and its mcap ``summary``
-    (which must have chunk indexes)."""
+    """(log times (N,) int64, data) per topic in file order, from the open file ``f`` and its mcap
+    ``summary`` (which must have chunk indexes)."""
     channels = {cid: ch.topic for cid, ch in summary.channels.items() if ch.topic in topics}
-    out: Messages = {topic: ([], []) for topic in topics}
+    out: _Parts = {topic: ([], []) for topic in topics}
     for index in summary.chunk_indexes:
         f.seek(index.chunk_start_offset)
         records = _chunk_records(f.read(index.chunk_length))
@@ -88,4 +91,5 @@ def chunked_messages(f: Any, summary: Any, topics: list[str]) -> Messages:
             _indexed(records, f.read(index.message_index_length), base, offsets, channels, out)
         else:
             _walk(records, channels, out)
-    return out
+    return {topic: (np.concatenate(times) if times else np.empty(0, np.int64), datas)
+            for topic, (times, datas) in out.items()}

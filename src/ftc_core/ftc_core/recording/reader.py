@@ -217,13 +217,13 @@ class BagReader:
             except Exception:  # noqa: BLE001 - anything unusual: the generic reader decides
                 found = None
         if found is None:
-            found = {topic: ([], []) for topic in wanted}
+            lists: dict[str, tuple[list[int], list[bytes]]] = {topic: ([], []) for topic in wanted}
             for topic, log_time, data in self.messages(wanted):
-                found[topic][0].append(log_time)
-                found[topic][1].append(data)
+                lists[topic][0].append(log_time)
+                lists[topic][1].append(data)
+            found = {topic: (np.array(times, np.int64), datas) for topic, (times, datas) in lists.items()}
         out = {}
-        for topic, (times, datas) in found.items():
-            log_times = np.asarray(times, np.int64)
+        for topic, (log_times, datas) in found.items():
             if (np.diff(log_times) < 0).any():     # as messages(): log-time order, ties in file order
                 order = np.argsort(log_times, kind="stable")
                 log_times, datas = log_times[order], [datas[i] for i in order]
