@@ -11,6 +11,7 @@ import pytest
 import yaml
 from conftest import CONFIG
 
+from ftc_core.analysis.tuning import load_tuning_run
 from ftc_core.graph import topics as T
 from ftc_core.graph.cdr import serialize_clock, serialize_joint_state
 from ftc_core.parameters.schema import parse_parameters, parse_yaml
@@ -188,6 +189,12 @@ def test_steps_on_only_some_topics_are_dropped_with_a_warning(tmp_path, run, sce
     assert_same(run.select(slice(0, run.steps - 25)), back)
     diff = compare(run, back)
     assert diff["max"] == 0.0 and diff["common_steps"] == back.steps and not diff["same_steps"]
+    # the tuner's reader aligns the same way (the same warning, the same steps)
+    with pytest.warns(UserWarning, match=r"dropped 25 steps .* kept the 3475 .*/ftc/controller/command 3475\)"):
+        tuned = load_tuning_run(path)
+    np.testing.assert_array_equal(tuned.t, back.t)
+    np.testing.assert_array_equal(tuned.e0, back.e0)
+    np.testing.assert_array_equal(tuned.u, back.u)
 
 
 def test_missing_command_topic_is_a_one_line_error(tmp_path, run, scenario):
