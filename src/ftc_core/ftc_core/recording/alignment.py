@@ -159,8 +159,10 @@ def _common_steps(path: Path, stamps: dict[str, np.ndarray]) -> tuple[np.ndarray
         if u_ns.size != ns.size:
             duplicates.append(f"{topic}: {ns.size - u_ns.size}")
         uniq[topic] = (u_ns, first)
-        if common is None or not np.array_equal(common, u_ns):
-            common = u_ns if common is None else np.intersect1d(common, u_ns, assume_unique=True)
+        if common is None:
+            common = u_ns
+        elif not np.array_equal(common, u_ns):
+            common = np.intersect1d(common, u_ns, assume_unique=True)
     if duplicates:
         warnings.warn(f"{path}: repeated stamps (first message kept): {'; '.join(duplicates)}", stacklevel=4)
     if common.size == 0:
