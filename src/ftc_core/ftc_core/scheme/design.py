@@ -4,7 +4,7 @@
 (Lemma 2.3, (6), (18), (34)-(38)) and its controller (21), (25), (30) rely on, and returns a
 `DesignReport`. Pure numpy/scipy, no ROS.
 
-Lemma 2.3 is tested as an LMI over the theta box: A(theta) of (14) is affine in theta, so a
+Lemma 2.3 is tested as an LMI over the theta box (the search: :mod:`ftc_core.scheme.lyapunov`): A(theta) of (14) is affine in theta, so a
 common P with A_c^T P + P A_c < 0 on the 2^n corners A_c works on the whole box. A P we find is
 verified exactly (eigenvalues of every corner inequality). "fails" is definite only when a corner
 is not Hurwitz or a cutting-plane LP bound proves that no P exists; otherwise an unsuccessful
@@ -15,13 +15,20 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
-import scipy.linalg
 import scipy.optimize
 
+from ftc_core.scheme.backstepping import law_constants
+from ftc_core.scheme.lyapunov import common_lyapunov
+
 RK4_REAL_AXIS_LIMIT = 2.785  # |h * lambda| stability limit of classical RK4 on the negative real axis
+
+# law_constants builds the FTC law too: its constants left at the fault-free ones (only those are checked)
+_FTC_AS_NOMINAL = dict(faulty_l=-1.0, faulty_kappa=[], faulty_rho=[], faulty_dsc_lambda=[])
+_TOL = 1e-12
 
 
 @dataclass
@@ -126,188 +133,6 @@ def theta_corners(theta_amplitude) -> np.ndarray:
     return np.array([1.0 + a * np.array(s) for s in itertools.product((-1.0, 1.0), repeat=a.size)])
 
 
-# ---------------------------------------------------------------- common Lyapunov matrix (Lemma 2.3, (4))
-
-def _lyap_M(As: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """-(A_c^T P + P A_c) for every corner (stacked)."""
-    AtP = np.swapaxes(As, 1, 2) @ P
-    return -(AtP + np.swapaxes(AtP, 1, 2))
-
-
-def lyapunov_margin(As, P) -> float:
-    """min over corners of lambda_min(-(A_c^T P + P A_c)); > 0 means P certifies all corners."""
-    return float(np.linalg.eigvalsh(_lyap_M(np.asarray(As), P)).min())
-
-
-def _softmin_M(As, P, beta):
-    """Smooth concave under-estimate of lyapunov_margin and its gradient in P.
-    softmin = -log(sum exp(-beta*lam))/beta, lam over all eigenvalues of all corners."""
-    lam, V = np.linalg.eigh(_lyap_M(As, P))
-    lo = lam.min()
-    w = np.exp(-beta * (lam - lo))
-    z = w.sum()
-    G = np.einsum("kij,kj,klj->kil", V, w / z, V)  # d softmin / d M_c
-    grad = -(As @ G + G @ np.swapaxes(As, 1, 2)).sum(axis=0)
-    return lo - math.log(z) / beta, grad
-
-
-def _softmax_eig(P, beta):
-    """Smooth convex over-estimate of lambda_max(P) and its gradient."""
-    lam, V = np.linalg.eigh(P)
-    hi = lam.max()
-    w = np.exp(beta * (lam - hi))
-    z = w.sum()
-    return hi + math.log(z) / beta, (V * (w / z)) @ V.T
-
-
-def _dinkelbach(As, P, beta, q):
-    """Smoothed t(P) - q lambda_max(P) (concave) and its gradient."""
-    t, gt = _softmin_M(As, P, beta)
-    s, gs = _softmax_eig(P, beta)
-    return t - q * s, gt - q * gs
-
-
-def _trace_free_basis(m: int) -> np.ndarray:
-    """Orthonormal (Frobenius) basis of the symmetric trace-zero m x m matrices."""
-    mats = []
-    for i in range(m):
-        for j in range(i, m):
-            E = np.zeros((m, m))
-            E[i, j] = E[j, i] = 1.0 if i == j else 1.0 / math.sqrt(2.0)
-            mats.append(E.ravel())
-    X = np.array(mats)
-    u = np.eye(m).ravel() / math.sqrt(m)
-    X = X - np.outer(X @ u, u)
-    _, _, Vt = np.linalg.svd(X)
-    return Vt[: len(mats) - 1].reshape(-1, m, m)
-
-
-def _maximise_on_trace_one(obj, P0, basis, maxiter=300):
-    """Maximise a smooth concave obj(P) -> (value, grad) over {P : trace P = trace P0}."""
-    def f(p):
-        v, g = obj(P0 + np.tensordot(p, basis, 1))
-        return -v, -np.tensordot(basis, g, ((1, 2), (0, 1)))
-
-    res = scipy.optimize.minimize(f, np.zeros(len(basis)), jac=True, method="BFGS",
-                                  options=dict(maxiter=maxiter, gtol=1e-10))
-    return P0 + np.tensordot(res.x, basis, 1)
-
-
-def _beta_schedule(As, P):
-    scale = float(np.abs(np.linalg.eigvalsh(_lyap_M(As, P))).max()) or 1.0
-    return [10.0 ** k / scale for k in (1, 2, 3, 4)]
-
-
-def _lp_outer_bound(As, P_seed, iters=100):
-    """Kelley cutting planes on  max t  s.t.  v^T M_c(P) v >= t (cuts),  trace P = 1.
-
-    Any P > 0 with trace 1 has diag in [0, 1] and |P_ij| <= 1/2, so with these bounds every LP
-    optimum is an upper bound on the best margin of a positive-definite P: a negative optimum
-    proves that no common P exists. Returns (upper_bound, feasible P or None)."""
-    m = As.shape[1]
-    iu = np.triu_indices(m)
-    wgt = np.where(iu[0] == iu[1], 1.0, 2.0)  # <F, P> = sum wgt * F[iu] * P[iu]
-    bounds = [(0.0, 1.0) if i == j else (-0.5, 0.5) for i, j in zip(*iu)] + [(None, None)]
-    c = np.zeros(len(wgt) + 1)
-    c[-1] = -1.0
-    a_eq = np.append(np.where(iu[0] == iu[1], 1.0, 0.0), 0.0)[None]
-    cuts: list[np.ndarray] = []
-
-    def add_cuts(P, t_lp):
-        lam, V = np.linalg.eigh(_lyap_M(As, P))
-        for A, lk, Vk in zip(As, lam, V):
-            for j in np.flatnonzero(lk < t_lp)[:2]:  # v^T M v = <-(A vv^T + vv^T A^T), P>
-                vv = np.outer(Vk[:, j], Vk[:, j])
-                cuts.append(np.append(wgt * (A @ vv + vv @ A.T)[iu], 1.0))
-        return lam.min()
-
-    add_cuts(P_seed, np.inf)
-    ub = np.inf
-    for _ in range(iters):
-        res = scipy.optimize.linprog(c, A_ub=np.array(cuts), b_ub=np.zeros(len(cuts)), A_eq=a_eq,
-                                     b_eq=[1.0], bounds=bounds, method="highs")
-        if res.status != 0:
-            break
-        ub = -res.fun
-        P = np.zeros((m, m))
-        P[iu] = res.x[:-1]
-        P = P + np.triu(P, 1).T
-        if ub < 0:
-            return ub, None
-        if add_cuts(P, ub - 1e-9 * max(1.0, abs(ub))) > 0:
-            return ub, P
-    return ub, None
-
-
-def common_lyapunov(As) -> dict[str, Any]:
-    """Search for P > 0 with A_c^T P + P A_c < 0 on all corners A_c, then minimise ||P|| under
-    the normalisation A_c^T P + P A_c <= -I (lambda_0 = 1 in (4), as (34) uses it).
-
-    1. P from the Lyapunov equation of the centre (mean) matrix, checked on every corner;
-    2. if that fails: maximise the margin t(P) = min_c lambda_min(-(A_c^T P + P A_c)) over
-       trace(P) = 1 (a convex problem; solved on a log-sum-exp smoothing, beta increased in 4 stages,
-       BFGS), and verify the result with the exact eigenvalues;
-    3. if that fails too: Kelley cutting planes (LP), which either find a P or prove that none
-       exists (LP upper bound on the margin < 0), within 100 LPs;
-    4. with a feasible P: minimise lambda_max(P) / t(P) (Dinkelbach iterations on the smoothed
-       concave problems t(P) - q lambda_max(P) over trace(P) = 1). Any verified P gives a valid
-       ||P||; step 4 only makes it as small as it can (an upper bound on the minimum).
-    Returns dict(P, P_norm, margin, method, found, infeasible, margin_upper_bound).
-    """
-    As = np.asarray(As, float)
-    m = As.shape[1]
-    basis = _trace_free_basis(m)
-    try:
-        P = scipy.linalg.solve_continuous_lyapunov(As.mean(axis=0).T, -np.eye(m))
-        P = 0.5 * (P + P.T) / np.trace(P)
-    except (np.linalg.LinAlgError, ValueError):
-        P = np.eye(m) / m
-    if not np.all(np.isfinite(P)):
-        P = np.eye(m) / m
-    t = lyapunov_margin(As, P)
-    out = dict(P=None, P_norm=None, found=False, infeasible=False, margin_upper_bound=None,
-               method="Lyapunov P of the centre matrix, verified on all corners")
-    if t <= 0:
-        for beta in _beta_schedule(As, P):
-            P = _maximise_on_trace_one(lambda X, b=beta: _softmin_M(As, X, b), P, basis)
-        t = lyapunov_margin(As, P)
-        out["method"] = ("centre Lyapunov P fails on a corner; max-margin LMI over trace P = 1 "
-                         "(smoothed, BFGS), verified exactly")
-    if t <= 0:
-        ub, P_lp = _lp_outer_bound(As, P)
-        out["margin_upper_bound"] = ub
-        if P_lp is not None:
-            P, t = P_lp, lyapunov_margin(As, P_lp)
-            out["method"] += "; cutting-plane LP found P"
-        elif ub < 0:
-            out["infeasible"] = True
-            out["method"] += f"; cutting-plane LP proves no P exists (margin <= {ub:.3g} < 0)"
-        else:
-            out["method"] += f"; cutting-plane LP undecided (margin <= {ub:.3g})"
-    out["margin"] = t  # at trace(P) = 1, before the norm minimisation
-    if not (t > 0 and np.linalg.eigvalsh(P).min() > 0):
-        return out
-
-    # step 4: minimise ||P|| subject to A_c^T P + P A_c <= -I  <=> maximise t(P) / lambda_max(P)
-    def ratio(X):
-        tx = lyapunov_margin(As, X)
-        return tx / np.linalg.eigvalsh(X).max() if tx > 0 else -np.inf
-
-    q = ratio(P)
-    for _ in range(8):
-        cand = P
-        for beta in _beta_schedule(As, P)[1:]:
-            cand = _maximise_on_trace_one(lambda X, b=beta: _dinkelbach(As, X, b, q), cand, basis)
-        qc = ratio(cand)
-        if not qc > q * (1 + 1e-7):
-            break
-        P, q = cand, qc
-    P = P / (lyapunov_margin(As, P) * (1.0 - 1e-9))  # now A_c^T P + P A_c < -I on every corner
-    out.update(P=P, P_norm=float(np.linalg.norm(P, 2)), found=True,
-               method=out["method"] + "; ||P|| minimised under A_c^T P + P A_c <= -I")
-    return out
-
-
 # ---------------------------------------------------------------- Gaussian basis bound phibar (34)
 
 def rbf_norm_bound(centers, width: float, dim: int) -> float:
@@ -348,48 +173,47 @@ def _vec(name, x, size):
     return v
 
 
-def check_design(*, order, l, kappa, gamma0, theta_amplitude, theta_max, lambda_1, lambda_2,
-                 lambda_3, lambda_4, dsc_lambda, rho, rbf_centers, rbf_width,
-                 gain_limit: float = 1e4) -> DesignReport:
+def _constants(order, l, kappa, gamma0, theta_amplitude, theta_max, lambda_1, lambda_2, lambda_3, lambda_4,
+               dsc_lambda, rho, rbf_centers, rbf_width) -> SimpleNamespace:
+    """The constants as floats and arrays of the right sizes (ValueError, one line, otherwise)."""
     n = int(order)
     if n < 1:
         raise ValueError("order must be >= 1")
     m = n + 1
-    kappa = _vec("kappa", kappa, m)
-    a = _vec("theta_amplitude", theta_amplitude, n)
-    lam1, lam2 = _vec("lambda_1", lambda_1, n), _vec("lambda_2", lambda_2, n)
-    lam3, lam4 = _vec("lambda_3", lambda_3, m), _vec("lambda_4", lambda_4, m)
-    dsc = _vec("dsc_lambda", dsc_lambda, n)
-    rho = _vec("rho", rho, m)
-    width = _vec("rbf_width", rbf_width, n)
-    centers = np.atleast_1d(np.asarray(rbf_centers, float))
-    l, gamma0, theta_max = float(l), float(gamma0), float(theta_max)
-    if l <= 0 or gamma0 <= 0 or theta_max <= 0:
+    c = SimpleNamespace(
+        n=n, kappa=_vec("kappa", kappa, m), a=_vec("theta_amplitude", theta_amplitude, n),
+        lam1=_vec("lambda_1", lambda_1, n), lam2=_vec("lambda_2", lambda_2, n),
+        lam3=_vec("lambda_3", lambda_3, m), lam4=_vec("lambda_4", lambda_4, m),
+        dsc=_vec("dsc_lambda", dsc_lambda, n), rho=_vec("rho", rho, m), width=_vec("rbf_width", rbf_width, n),
+        centers=np.atleast_1d(np.asarray(rbf_centers, float)), l=float(l), gamma0=float(gamma0),
+        theta_max=float(theta_max))
+    if c.l <= 0 or c.gamma0 <= 0 or c.theta_max <= 0:
         raise ValueError("l, gamma0 and theta_max must be positive")
-    if np.any(a < 0) or np.any(a >= 1):
+    if np.any(c.a < 0) or np.any(c.a >= 1):
         raise ValueError("theta_amplitude must be in [0, 1) so that theta_i(t) stays positive")
-    if np.any(dsc <= 0) or np.any(width <= 0) or centers.size == 0:
+    if np.any(c.dsc <= 0) or np.any(c.width <= 0) or c.centers.size == 0:
         raise ValueError("dsc_lambda and rbf_width must be positive, rbf_centers non-empty")
-    tol = 1e-12
-    conds: list[Condition] = []
+    return c
 
-    # 1. observer error matrix A of (14), at theta = 1 and on the 2^n corners of the theta box
-    corners = theta_corners(a)
-    As = np.array([observer_matrix(kappa, th) for th in corners])
-    eig_nom = np.linalg.eigvals(l * observer_matrix(kappa, np.ones(n))).astype(complex)
-    eig_c = np.array([np.linalg.eigvals(l * Ac) for Ac in As], dtype=complex)
+
+def _lead(ev) -> str:
+    z = ev[np.argmax(ev.real)]
+    return f"{z.real:.4g}" + (f" +- {abs(z.imag):.4g}j" if z.imag else "")
+
+
+def _observer_spectra(c: SimpleNamespace) -> tuple[SimpleNamespace, Condition]:
+    """The observer error matrix A of (14) at theta = 1 and on the 2^n corners of the theta box."""
+    corners = theta_corners(c.a)
+    As = np.array([observer_matrix(c.kappa, th) for th in corners])
+    eig_nom = np.linalg.eigvals(c.l * observer_matrix(c.kappa, np.ones(c.n))).astype(complex)
+    eig_c = np.array([np.linalg.eigvals(c.l * Ac) for Ac in As], dtype=complex)
     re_max = eig_c.real.max(axis=1)
     all_hurwitz = bool(np.all(re_max < 0))
     worst = int(np.argmax(re_max))
-    E = l * observer_matrix(kappa, np.ones(n))  # linear part of (14) with B, C: l*A + B + C
-    E[0, 0] -= 1 / gamma0
-    E[0, 1] += l * (1 - gamma0) / gamma0
+    E = c.l * observer_matrix(c.kappa, np.ones(c.n))  # linear part of (14) with B, C: l*A + B + C
+    E[0, 0] -= 1 / c.gamma0
+    E[0, 1] += c.l * (1 - c.gamma0) / c.gamma0
     eig_err = np.linalg.eigvals(E).astype(complex)
-
-    def _lead(ev):
-        z = ev[np.argmax(ev.real)]
-        return f"{z.real:.4g}" + (f" +- {abs(z.imag):.4g}j" if z.imag else "")
-
     txt = f"nominal l*A: max Re eig {_lead(eig_nom)} (l*A+B+C: {_lead(eig_err)})"
     if all_hurwitz:
         txt += f"; Hurwitz at all {len(corners)} corners (max Re {re_max.max():.4g})"
@@ -398,98 +222,112 @@ def check_design(*, order, l, kappa, gamma0, theta_amplitude, theta_max, lambda_
         txt += (f"; {bad} of {len(corners)} corners not Hurwitz (worst theta="
                 f"{np.round(corners[worst], 4).tolist()}, Re {re_max[worst]:.4g}): "
                 "no common Lyapunov matrix can exist")
-    conds.append(Condition("observer_hurwitz", "observer matrix l*A of (14) Hurwitz on the theta box",
-                           all_hurwitz, float(re_max.max()), txt))
+    spectra = SimpleNamespace(corners=corners, As=As, eig_nom=eig_nom, eig_c=eig_c, eig_err=eig_err)
+    return spectra, Condition("observer_hurwitz", "observer matrix l*A of (14) Hurwitz on the theta box",
+                              all_hurwitz, float(re_max.max()), txt)
 
-    # 2. Lemma 2.3 / (4): common P on all corners (A affine in theta -> corners suffice)
+
+def _lemma_2_3(As: np.ndarray, all_hurwitz: bool) -> tuple[dict[str, Any], Condition]:
+    """Lemma 2.3 / (4): a common P on all corners (A is affine in theta, so the corners suffice)."""
     title = "common Lyapunov matrix P (Lemma 2.3, (4))"
     if not all_hurwitz:
         lyap = dict(P=None, P_norm=None, margin=None, found=False, method="not attempted")
-        conds.append(Condition("lemma_2_3", title, False, None, "fails (a corner of A is not Hurwitz)"))
-    else:
-        lyap = common_lyapunov(As)
-        if lyap["found"]:
-            verdict = (f"holds (P found, margin {lyap['margin']:.3g} at trace P = 1; "
-                       f"||P|| = {lyap['P_norm']:.4g} with A_c^T P + P A_c <= -I)")
-        elif lyap["infeasible"]:
-            verdict = "fails (no common P exists)"
-        else:  # counted as a failure: the proof needs P and we could not show one exists
-            verdict = f"not established (sufficient test failed, best margin {lyap['margin']:.3g})"
-        conds.append(Condition("lemma_2_3", title, lyap["found"], lyap["margin"],
-                               verdict + ": " + lyap["method"]))
-    Pn = lyap["P_norm"]
+        return lyap, Condition("lemma_2_3", title, False, None, "fails (a corner of A is not Hurwitz)")
+    lyap = common_lyapunov(As)
+    if lyap["found"]:
+        verdict = (f"holds (P found, margin {lyap['margin']:.3g} at trace P = 1; "
+                   f"||P|| = {lyap['P_norm']:.4g} with A_c^T P + P A_c <= -I)")
+    elif lyap["infeasible"]:
+        verdict = "fails (no common P exists)"
+    else:  # counted as a failure: the proof needs P and we could not show one exists
+        verdict = f"not established (sufficient test failed, best margin {lyap['margin']:.3g})"
+    return lyap, Condition("lemma_2_3", title, lyap["found"], lyap["margin"], verdict + ": " + lyap["method"])
 
-    # 3. output filter constant, under (6): gamma0 >= ||P|| / (1/2 + ||P||)
+
+def _filter_and_law_conditions(c: SimpleNamespace, Pn: float | None
+                               ) -> tuple[list[Condition], float | None, float | None]:
+    """(6), (18) and the terms of (37) that constrain one constant each; a1, a2 at their infima."""
+    conds = []
+    # output filter constant, under (6): gamma0 >= ||P|| / (1/2 + ||P||)
     if Pn is None:
         conds.append(Condition("gamma0", "gamma0 >= ||P||/(1/2+||P||)  (6)", None, None, "no P"))
     else:
         need = Pn / (0.5 + Pn)
-        conds.append(Condition("gamma0", "gamma0 >= ||P||/(1/2+||P||)  (6)", gamma0 >= need - tol,
-                               gamma0 - need, f"gamma0 = {gamma0:.4g}, needs >= {need:.4g}"))
+        conds.append(Condition("gamma0", "gamma0 >= ||P||/(1/2+||P||)  (6)", c.gamma0 >= need - _TOL,
+                               c.gamma0 - need, f"gamma0 = {c.gamma0:.4g}, needs >= {need:.4g}"))
+    # weight laws (18): lambda_1i > 1
+    mg = float(c.lam1.min() - 1.0)
+    conds.append(Condition("lambda_1", "lambda_1i > 1  (18)", mg > _TOL, mg, f"min lambda_1i = {c.lam1.min():.4g}"))
+    a1 = 1.0 / mg if mg > _TOL else None  # infimum of a1 with lambda_1i - 1 - 1/a1 > 0 (37)
+    # d-hat laws (12) in (37): lambda_3i lambda_4i - 1/a2 - (n+7)/4 > 0 for some a2 > 0
+    prod = c.lam3 * c.lam4
+    mg = float(prod.min() - (c.n + 7) / 4.0)
+    conds.append(Condition("lambda_3_4", "lambda_3i lambda_4i > (n+7)/4  (37)", mg > _TOL, mg,
+                           f"min lambda_3i lambda_4i = {prod.min():.4g} vs {(c.n + 7) / 4:.4g}"))
+    a2 = 1.0 / mg if mg > _TOL else None
+    # DSC filters (16) in (37): 1/lambda_i - 5/4 > 0 (strict)
+    mg = float((1.0 / c.dsc).min() - 1.25)
+    conds.append(Condition("dsc_lambda", "1/lambda_i > 5/4 (DSC filters, (37))", mg > _TOL, mg,
+                           f"max lambda_i = {c.dsc.max():.4g}, must be < 0.8 (strict; 0.8 gives exactly 5/4)"))
+    return conds, a1, a2
 
-    # 4. weight laws (18): lambda_1i > 1
-    mg = float(lam1.min() - 1.0)
-    conds.append(Condition("lambda_1", "lambda_1i > 1  (18)", mg > tol, mg,
-                           f"min lambda_1i = {lam1.min():.4g}"))
-    a1 = 1.0 / mg if mg > tol else None  # infimum of a1 with lambda_1i - 1 - 1/a1 > 0 (37)
 
-    # 5. d-hat laws (12) in (37): lambda_3i lambda_4i - 1/a2 - (n+7)/4 > 0 for some a2 > 0
-    prod = lam3 * lam4
-    mg = float(prod.min() - (n + 7) / 4.0)
-    conds.append(Condition("lambda_3_4", "lambda_3i lambda_4i > (n+7)/4  (37)", mg > tol, mg,
-                           f"min lambda_3i lambda_4i = {prod.min():.4g} vs {(n + 7) / 4:.4g}"))
-    a2 = 1.0 / mg if mg > tol else None
-
-    # 6. DSC filters (16) in (37): 1/lambda_i - 5/4 > 0 (strict)
-    mg = float((1.0 / dsc).min() - 1.25)
-    conds.append(Condition("dsc_lambda", "1/lambda_i > 5/4 (DSC filters, (37))", mg > tol, mg,
-                           f"max lambda_i = {dsc.max():.4g}, must be < 0.8 (strict; 0.8 gives exactly 5/4)"))
-
-    # 7. first inequality after (37), with a1, a2 at their infima (the most favourable choice)
-    phis = [rbf_norm_bound(centers, width[i], i + 1) for i in range(n)]
+def _inequality_37(c: SimpleNamespace, Pn: float | None, a1: float | None, a2: float | None
+                   ) -> tuple[Condition, SimpleNamespace]:
+    """The first inequality after (37), with a1, a2 at their infima (the most favourable choice)."""
+    n, gamma0 = c.n, c.gamma0
+    phis = [rbf_norm_bound(c.centers, c.width[i], i + 1) for i in range(n)]
     phibar = max(phis)
-    free = (l / 2 - 1 / gamma0
-            - ((n + 1) * np.abs(lam1).max() ** 2 * np.abs(lam2).max() ** 2 * phibar ** 2
-               + np.abs(lam3).max() ** 2) / 2 - n / 4)  # the part without ||P||, a1, a2
-    lhs = None
+    free = (c.l / 2 - 1 / gamma0
+            - ((n + 1) * np.abs(c.lam1).max() ** 2 * np.abs(c.lam2).max() ** 2 * phibar ** 2
+               + np.abs(c.lam3).max() ** 2) / 2 - n / 4)  # the part without ||P||, a1, a2
+    terms = SimpleNamespace(phis=phis, phibar=phibar, free=float(free), lhs=None)
     key, title = "ineq_37", "first inequality after (37) (Phi_2 > 0)"
-    if Pn is not None and a1 is not None and a2 is not None:
-        lhs = float(free - (1 / gamma0 - 1) * Pn ** 2 - a1 * n ** 2 * phibar ** 2 * Pn ** 2
-                    - a2 * n * Pn ** 2)
-        conds.append(Condition(key, title, lhs > 0, lhs,
-                               f"LHS with a1 -> {a1:.4g}+, a2 -> {a2:.4g}+, ||P|| = {Pn:.4g}, "
-                               f"phibar = {phibar:.4g}; part without P, a1, a2: {free:.4g}"
-                               + (" (so it fails for any P, a1, a2)" if gamma0 <= 1 and free <= 0 else "")))
-    elif gamma0 <= 1 and free <= 0:  # every omitted term is <= 0 when gamma0 <= 1
-        missing = [s for s, v in (("P", Pn), ("a1", a1), ("a2", a2)) if v is None]
-        conds.append(Condition(key, title, False, float(free),
-                               f"fails for any P, a1, a2: the part without them is already {free:.4g} "
-                               f"(phibar = {phibar:.4g}; {', '.join(missing)} not available)"))
-    else:
-        missing = [s for s, v in (("P", Pn), ("a1", a1), ("a2", a2)) if v is None]
-        conds.append(Condition(key, title, None, None,
-                               f"{', '.join(missing)} not available; part without them {free:.4g}"))
+    missing = [s for s, v in (("P", Pn), ("a1", a1), ("a2", a2)) if v is None]
+    if not missing:
+        terms.lhs = lhs = float(free - (1 / gamma0 - 1) * Pn ** 2 - a1 * n ** 2 * phibar ** 2 * Pn ** 2
+                                - a2 * n * Pn ** 2)
+        return Condition(key, title, lhs > 0, lhs,
+                         f"LHS with a1 -> {a1:.4g}+, a2 -> {a2:.4g}+, ||P|| = {Pn:.4g}, "
+                         f"phibar = {phibar:.4g}; part without P, a1, a2: {free:.4g}"
+                         + (" (so it fails for any P, a1, a2)" if gamma0 <= 1 and free <= 0 else "")), terms
+    if gamma0 <= 1 and free <= 0:  # every omitted term is <= 0 when gamma0 <= 1
+        return Condition(key, title, False, float(free),
+                         f"fails for any P, a1, a2: the part without them is already {free:.4g} "
+                         f"(phibar = {phibar:.4g}; {', '.join(missing)} not available)"), terms
+    return Condition(key, title, None, None, f"{', '.join(missing)} not available; part without them {free:.4g}"), terms
 
-    # 8. the controller's theta_max covers the perturbation box
-    need = float((1 + a).max())
-    conds.append(Condition("theta_max", "theta_max >= max(1 + a_i)  (29)", theta_max >= need - tol,
-                           theta_max - need, f"theta_max = {theta_max:.4g}, theta_i up to {need:.4g}"))
 
-    # 9. controller gains: |coefficient of z_i| in (21), (25), (30)
-    gains = [(4 * l ** 2 + 5) / (4 * gamma0) + rho[0] * gamma0]  # (21)
-    for i in range(1, n + 1):
-        hi_gain = l ** (2 * i + 2) * kappa[i] ** 2 * theta_max ** 2
-        gains.append(rho[i] + hi_gain + (2.0 if i < n else 1.0))  # (25) for i < n, (30) for i = n
-    gains = [float(abs(g)) for g in gains]
+def _gains(c: SimpleNamespace) -> list[float]:
+    """|coefficient of z_i| in (21), (25), (30), i = 0..n, as the controller computes them."""
+    nominal, _ = law_constants(dict(order=c.n, l=c.l, kappa=c.kappa, rho=c.rho, dsc_lambda=c.dsc, gamma0=c.gamma0,
+                                    theta_max=c.theta_max, **_FTC_AS_NOMINAL))
+    return [float(abs(g)) for g in (nominal.alpha0_gain, *nominal.z_gains)]
+
+
+def check_design(*, order, l, kappa, gamma0, theta_amplitude, theta_max, lambda_1, lambda_2,
+                 lambda_3, lambda_4, dsc_lambda, rho, rbf_centers, rbf_width,
+                 gain_limit: float = 1e4) -> DesignReport:
+    c = _constants(order, l, kappa, gamma0, theta_amplitude, theta_max, lambda_1, lambda_2, lambda_3, lambda_4,
+                   dsc_lambda, rho, rbf_centers, rbf_width)
+    spectra, hurwitz = _observer_spectra(c)
+    lyap, lemma = _lemma_2_3(spectra.As, hurwitz.holds)
+    Pn = lyap["P_norm"]
+    laws, a1, a2 = _filter_and_law_conditions(c, Pn)
+    ineq, terms = _inequality_37(c, Pn, a1, a2)
+    # the controller's theta_max covers the perturbation box
+    need = float((1 + c.a).max())
+    theta = Condition("theta_max", "theta_max >= max(1 + a_i)  (29)", c.theta_max >= need - _TOL,
+                      c.theta_max - need, f"theta_max = {c.theta_max:.4g}, theta_i up to {need:.4g}")
+    gains = _gains(c)
     gmax = max(gains)
     dt = RK4_REAL_AXIS_LIMIT / gmax
-    conds.append(Condition("gains", f"controller gains moderate (< {gain_limit:g})", gmax < gain_limit,
-                           gmax, f"largest z-gain {gmax:.4g} (z_{int(np.argmax(gains))}); explicit "
-                           f"RK4 step must be below ~{dt:.3g} s"))
-
-    return DesignReport(conditions=conds, order=n, corners=corners, eig_nominal=eig_nom,
-                        eig_error_nominal=eig_err,                        eig_corners=eig_c, P=lyap["P"], P_norm=Pn, lyapunov_margin=lyap["margin"],
-                        lyapunov_method=lyap["method"], phibar=phibar, phibar_per_network=phis,
-                        a1=a1, a2=a2, lhs_37=lhs, gains=gains, largest_gain=gmax,
-                        explicit_step_estimate=dt,
-                        extra=dict(ineq_37_without_P=float(free), gain_limit=gain_limit))
+    moderate = Condition("gains", f"controller gains moderate (< {gain_limit:g})", gmax < gain_limit,
+                         gmax, f"largest z-gain {gmax:.4g} (z_{int(np.argmax(gains))}); explicit "
+                         f"RK4 step must be below ~{dt:.3g} s")
+    return DesignReport(conditions=[hurwitz, lemma, *laws, ineq, theta, moderate], order=c.n,
+                        corners=spectra.corners, eig_nominal=spectra.eig_nom, eig_error_nominal=spectra.eig_err,
+                        eig_corners=spectra.eig_c, P=lyap["P"], P_norm=Pn, lyapunov_margin=lyap["margin"],
+                        lyapunov_method=lyap["method"], phibar=terms.phibar, phibar_per_network=terms.phis,
+                        a1=a1, a2=a2, lhs_37=terms.lhs, gains=gains, largest_gain=gmax,
+                        explicit_step_estimate=dt, extra=dict(ineq_37_without_P=terms.free, gain_limit=gain_limit))
