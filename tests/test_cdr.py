@@ -1,4 +1,5 @@
-"""ftc_core.graph.cdr and ftc_core.recording.codec: CDR as rclpy and Fast DDS produce it, without rclpy."""
+"""ftc_core.graph.cdr and ftc_core.recording.codec: CDR as rclpy and Fast DDS produce it, without rclpy; and the
+nodes' fast path for a topic's JointStates (cdr.JointStateLayout), which must read what the full decoder reads."""
 
 from __future__ import annotations
 
@@ -165,3 +166,28 @@ def test_bag_module_does_not_import_rclpy() -> None:
     env = {**os.environ,
            "PYTHONPATH": os.pathsep.join([str(src), os.environ.get("PYTHONPATH", "")])}
     subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=60)
+
+
+LAYOUT_NAMES = ["x0", "xhat1", "e0"]
+
+
+@pytest.mark.parametrize("position, effort", [([1.5, -2.0, 3.25], []), ([], [7.0]), ([1.0, 2.0, 3.0], [4.0, 5.0])])
+def test_layout_reads_what_the_full_decoder_reads(position, effort):
+    data = cdr.serialize_joint_state(12 * 10**9 + 345, LAYOUT_NAMES, position, effort=effort)
+    stamp, got_position, got_effort = cdr.JointStateLayout(LAYOUT_NAMES).values(data)
+    full = cdr.deserialize_joint_state(data)
+    assert stamp == full[0] == 12 * 10**9 + 345
+    assert np.array_equal(got_position, full[3]) and np.array_equal(got_effort, full[5])
+
+
+@pytest.mark.parametrize("case", ["other names", "reordered", "velocity", "truncated", "big endian", "garbage"])
+def test_layout_hands_any_other_message_to_the_full_decoder(case):
+    data = {
+        "other names": cdr.serialize_joint_state(0, ["x0", "xhat1", "e1"], [1.0, 2.0, 3.0]),
+        "reordered": cdr.serialize_joint_state(0, ["xhat1", "x0", "e0"], [1.0, 2.0, 3.0]),
+        "velocity": cdr.serialize_joint_state(0, LAYOUT_NAMES, [1.0, 2.0, 3.0], velocity=[0.5]),
+        "truncated": cdr.serialize_joint_state(0, LAYOUT_NAMES, [1.0, 2.0, 3.0])[:-4],
+        "big endian": b"\x00\x00" + cdr.serialize_joint_state(0, LAYOUT_NAMES, [1.0, 2.0, 3.0])[2:],
+        "garbage": b"\x00\x01\x00\x00" + bytes(range(40)),
+    }[case]
+    assert cdr.JointStateLayout(LAYOUT_NAMES).values(data) is None

@@ -129,7 +129,7 @@ def test_paper_preset_flagged():
     r = check_design(**PAPER)
     lead = r.eig_nominal[np.argmax(r.eig_nominal.real)]
     assert lead.real == pytest.approx(0.502, abs=1e-3) and abs(lead.imag) == pytest.approx(7.378, abs=1e-3)
-    # readings.md's +0.54 +- 7.27j is the linear part l*A + B (the -e0/gamma0 filter term included)
+    # the +0.54 +- 7.27j of docs/presets.md is the linear part l*A + B (the -e0/gamma0 filter term included)
     lead = r.eig_error_nominal[np.argmax(r.eig_error_nominal.real)]
     assert lead.real == pytest.approx(0.543, abs=1e-3) and abs(lead.imag) == pytest.approx(7.274, abs=1e-3)
     expect = {"observer_hurwitz": False, "lemma_2_3": False, "gamma0": None, "lambda_1": False,

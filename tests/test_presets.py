@@ -1,4 +1,4 @@
-"""The two presets do what readings.md says: `practical` reproduces the paper's claims, `paper` is
+"""The two presets do what docs/presets.md says: `practical` reproduces the paper's claims, `paper` is
 flagged by the design check and stopped cleanly by the divergence guard."""
 
 from __future__ import annotations
@@ -54,7 +54,7 @@ def test_practical_ftc_recovers(with_ftc, without_ftc):
     rms_no_ftc = without_ftc.summary()["rms_x1_last_10s"]
     assert not without_ftc.diverged
     assert rms_ftc < 0.2 * rms_no_ftc, (rms_ftc, rms_no_ftc)
-    # without FTC the link stays offset but bounded (readings.md: about 0.48 rad)
+    # without FTC the link stays offset but bounded (docs/presets.md: about 0.48 rad)
     assert 0.3 < rms_no_ftc < 0.7
 
 

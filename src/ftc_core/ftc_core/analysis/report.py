@@ -203,9 +203,9 @@ def _differences(ours: dict, noise_free: dict, design: dict | None) -> list[str]
             f"- **The paper's example does not run as printed** (`{design['path']}`, design check): the observer error "
             f"matrix of (14) has eigenvalues with real part up to {design['max_re_error']:+.3g} (not Hurwitz); the "
             f"largest controller gain is {design['largest_gain']:.3g}, so an explicit RK4 step would have to be below "
-            f"about {design['explicit_step']:.2g} s. This run uses the practical preset's constants (readings.md).")
+            f"about {design['explicit_step']:.2g} s. This run uses the practical preset's constants (docs/presets.md).")
     else:
-        lines.append("- **The paper's example does not run as printed** (readings.md; `ftc-design --params "
+        lines.append("- **The paper's example does not run as printed** (docs/presets.md; `ftc-design --params "
                      "config/paper.yaml`): this run uses the practical preset's constants.")
     lines.append(
         f"- **Detection delay.** {_t(ours['delay'])} after the fault against about "
@@ -223,7 +223,7 @@ def _differences(ours: dict, noise_free: dict, design: dict | None) -> list[str]
             f"{_t(ours['P_below_threshold_again'])}, below it for {100 * ours['fraction_below_after']:.0f} % of the "
             f"time from then on; P = {ours['P_end']:.3g} at the end, {ours['P_end'] / ours['threshold']:.2g} times "
             "P_th): the paper's decision logic read literally would toggle back to fault-free; the flag is latched "
-            "(readings.md).")
+            "(docs/scheme.md).")
     lines.append(_comparison_detector_note(ours, noise_free))
     lines.append(
         "- **Fig. 13-15.** The paper shows the states of the method of [31] diverging. We do not implement that "
@@ -250,7 +250,7 @@ def _comparison_detector_note(ours: dict, noise_free: dict) -> str:
         f"{ours['threshold'] / noise_free['threshold']:.2g} times the noise-free sup for e0 and "
         f"{ours['raw_threshold'] / noise_free['raw_threshold']:.2g} times for y - xhat_1. The comparison "
         f"detector's threshold ({ours['raw_threshold']:.3g}) therefore sits on the noise level, depends on the "
-        "noise amplitude of the calibration draws (readings.md), and "
+        "noise amplitude of the calibration draws (docs/tuning.md), and "
         + (f"detects {ours['raw_detection_time'] - fault:.3f} s after the fault against {ours['delay']:.3f} s for e0."
            if math.isfinite(ours['raw_detection_time']) and ours['raw_detection_time'] >= fault and detected
            else "does not detect the fault cleanly here." if not math.isfinite(ours['raw_detection_time'])

@@ -1,6 +1,6 @@
 """Offline tuning of the detector (40) from recorded runs: window T, threshold P_th, arming time.
 
-Definitions (readings.md, "The threshold"):
+Definitions (docs/scheme.md, the threshold):
 - a run is *faulty* when its recorded ground truth (/ftc/plant/fault) rises within the recording;
 - P_th of a setting = sup of P over the fault-free runs at t >= t_arm, times (1 + margin);
 - a run *detects* at the first t >= t_arm with P > P_th; before the fault time that is a false alarm,

@@ -5,7 +5,7 @@ initial state (nominal +- 0.2) and, if faulty, its fault time. The runs are reco
 default, so that the recorded e0 is the fault-free observer's throughout: a detection the tuner finds
 for any threshold is then exactly the closed loop's (which is the same up to its switch).
 
-Then the point of readings.md: P_th from the nominal run alone against P_th from the set, each tried
+Then the point of docs/tuning.md (ftc-montecarlo): P_th from the nominal run alone against P_th from the set, each tried
 on a fresh set of fault-free draws (another seed).
 """
 
@@ -157,7 +157,7 @@ def main(argv=None) -> int:
     if bags is not None:
         print(f"  wrote {len(runs)} bags: {out / 'fault_free'}/, {out / 'faulty'}/")
 
-    # readings.md: the two thresholds at the file's window, on the set and on the fresh draws
+    # the two thresholds at the file's window, on the set and on the fresh draws
     settings = tuning.sweep(runs, [window], margin=margin, raw=True)
     rows = []
     for detector, name, nominal_sup, fresh_sup in (
