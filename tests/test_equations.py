@@ -9,10 +9,23 @@ import pytest
 
 from ftc_core.scheme.backstepping import BacksteppingController
 from ftc_core.scheme.filter import output_filter_rate
-from ftc_core.scheme.integrate import rk4_step
+from ftc_core.scheme.integrate import RK4_NODES, rk4_combine, rk4_stage
 from ftc_core.scheme.observer import Estimate, Observer
 from ftc_core.scheme.plant import Plant, Scenario
 from ftc_core.scheme.rbf import GaussianNetworks
+
+
+def rk4_step(rhs, t, state, h):
+    """One RK4 step from the compiled stage and combine kernels, with a Python rate function."""
+    rates, stage, out = np.empty((4, state.size)), np.empty(state.size), np.empty(state.size)
+    for j, a in enumerate(RK4_NODES):
+        if j == 0:
+            stage[:] = state
+        else:
+            rk4_stage(state, rates[j - 1], a, h, stage)
+        rates[j] = rhs(t + a * h, stage)
+    rk4_combine(state, rates, h, out)
+    return out
 
 
 def test_rk4_is_fourth_order():
@@ -41,8 +54,8 @@ def test_plant_rhs_chain_disturbance_fault(practical):
     x = np.array([[0.5, -0.2, 0.3]])
     f = plant.model.drift(x)[0]
     for t, beta in ((1.0, 0.0), (25.0, 1.0)):          # (3): beta = 0 before t_x = 20, 1 after
-        plant._u = np.array([0.7])
-        dx = plant._rhs(t, x)[0]
+        plant.x = x.copy()
+        dx = plant.rate(t, [0.7])[0]
         d = [math.cos(500 * t), math.sin(450 * t), 0.5 * math.sin(450 * t)]
         assert dx[0] == pytest.approx(-0.2 + f[0] + d[0])
         assert dx[1] == pytest.approx(0.3 + f[1] + d[1])

@@ -2,7 +2,8 @@
 (21), (25) and the control law (30); after detection the FTC forms (49), (50) and (51).
 
 The controller computes u_k from the estimate at t_k; its filter states alpha_i^c then take one RK4
-step with their inputs alpha_{i-1} held at their t_k values.
+step with their inputs alpha_{i-1} held at their t_k values. The compiled kernels work on one run;
+`laws` is the tuple law_tuple() builds from law_constants().
 """
 
 from __future__ import annotations
@@ -10,8 +11,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
-from ftc_core.scheme.integrate import rk4_step
+from ftc_core.scheme.integrate import RK4_NODES, rk4_combine, rk4_stage
 from ftc_core.scheme.observer import Estimate, faulty_constants
 
 
@@ -46,51 +48,101 @@ def law_constants(params: dict) -> tuple[LawConstants, LawConstants]:
     return nominal, ftc
 
 
+
+
+def law_tuple(params: dict) -> tuple:
+    """(alpha0 gains (2,), z gains (2, n), 1 / lambda (2, n), gamma_0): row 0 the fault-free law, row 1 FTC."""
+    nominal, ftc = law_constants(params)
+    return (np.array([nominal.alpha0_gain, ftc.alpha0_gain]), np.stack([nominal.z_gains, ftc.z_gains]),
+            1.0 / np.stack([nominal.dsc_lambda, ftc.dsc_lambda]), float(params["gamma0"]))
+
+
+@njit(cache=True)
+def control_command(x0, xhat, dhat, nn, fault_nn, faulty, initialize, laws, filtered, inputs):
+    """u_k of (30) (or (51) if faulty) from the estimate at t_k; inputs (n,) gets alpha_0..alpha_{n-1},
+    the filter inputs of (16); with initialize the filter states are set to them first."""
+    alpha0_gains, z_gains, inv_lambdas, gamma0 = laws
+    law = 1 if faulty else 0
+    n = filtered.size
+    z0 = x0                                                                  # (15)
+    alpha = -alpha0_gains[law] * z0 - gamma0 * dhat[0]                       # alpha_0 of (21)/(49)
+    for i in range(1, n + 1):
+        if initialize:
+            filtered[i - 1] = alpha                  # alpha_i^c(0) = alpha_{i-1}(0) of (16)
+        inputs[i - 1] = alpha
+        filtered_rate = (alpha - filtered[i - 1]) * inv_lambdas[law, i - 1]  # alphadot_i^c from (16)
+        z = xhat[i] - filtered[i - 1]                                         # (15)
+        alpha = -z_gains[law, i - 1] * z - nn[i - 1] - dhat[i] + filtered_rate   # (25)/(50), (30)
+    return alpha - (fault_nn if faulty else 0.0)                             # (51) adds -varpi^T psi
+
+
+@njit(cache=True)
+def filter_rate(filtered, inputs, inv_lambda, out):
+    """alphadot_i^c = (alpha_{i-1} - alpha_i^c) / lambda_i  (16)."""
+    for i in range(filtered.size):
+        out[i] = (inputs[i] - filtered[i]) * inv_lambda[i]
+
+
+@njit(cache=True)
+def filters_advance(h, filtered, inputs, inv_lambda, rates, stage):
+    """One RK4 step of the filters (16) over [t_k, t_{k+1}] with their inputs held; rates (4, n), stage (n,)."""
+    for j in range(4):
+        if j == 0:
+            stage[:] = filtered
+        else:
+            rk4_stage(filtered, rates[j - 1], RK4_NODES[j], h, stage)
+        filter_rate(stage, inputs, inv_lambda, rates[j])
+    rk4_combine(filtered, rates, h, filtered)
+
+
+@njit(cache=True)
+def _command_batch(x0, xhat, dhat, nn, fault_nn, faulty, initialize, laws, filtered, inputs):
+    u = np.empty(x0.size)
+    for b in range(x0.size):
+        u[b] = control_command(x0[b], xhat[b], dhat[b], nn[b], fault_nn[b], faulty[b], initialize, laws,
+                               filtered[b], inputs[b])
+    return u
+
+
+@njit(cache=True)
+def _advance_batch(h, filtered, inputs, inv_lambdas, laws_used):
+    n = filtered.shape[1]
+    rates, stage = np.empty((4, n)), np.empty(n)
+    for b in range(filtered.shape[0]):
+        filters_advance(h, filtered[b], inputs[b], inv_lambdas[laws_used[b]], rates, stage)
+
+
 class BacksteppingController:
     """Switching DSC backstepping controller; `faulty` selects (49)-(51) per run."""
 
     def __init__(self, params: dict, batch: int = 1):
         self.n = params["order"]
         self.dt = params["dt"]
-        self.gamma0 = params["gamma0"]
-        self.nominal, self.ftc = law_constants(params)
+        self.laws = law_tuple(params)
         self.filter_state = np.zeros((batch, self.n))   # alpha_1^c .. alpha_n^c
         self.initialized = False
         self._inputs = None
-        self._inv_lambda = None
+        self._laws_used = None
 
     def command(self, est: Estimate, faulty: np.ndarray) -> np.ndarray:
         """u_k of (30) (or (51) where faulty) from the estimate at t_k; remembers the filter inputs."""
-        n = self.n
-        faulty = np.asarray(faulty, bool)
-        alpha0_gain = np.where(faulty, self.ftc.alpha0_gain, self.nominal.alpha0_gain)
-        z_gains = np.where(faulty[:, None], self.ftc.z_gains, self.nominal.z_gains)
-        inv_lambda = 1.0 / np.where(faulty[:, None], self.ftc.dsc_lambda, self.nominal.dsc_lambda)
-        z0 = est.x0                                                     # (15)
-        alpha = -alpha0_gain * z0 - self.gamma0 * est.dhat[:, 0]        # alpha_0 of (21)/(49)
+        B = self.filter_state.shape[0]
+        faulty = np.broadcast_to(np.asarray(faulty, bool), (B,)).copy()
         inputs = np.empty_like(self.filter_state)
-        for i in range(1, n + 1):
-            if not self.initialized:
-                self.filter_state[:, i - 1] = alpha                    # alpha_i^c(0) = alpha_{i-1}(0) of (16)
-            inputs[:, i - 1] = alpha
-            filtered = self.filter_state[:, i - 1]
-            filtered_rate = (alpha - filtered) * inv_lambda[:, i - 1]  # alphadot_i^c from (16)
-            z = est.xhat[:, i] - filtered                               # (15)
-            alpha = -z_gains[:, i - 1] * z - est.nn[:, i - 1] - est.dhat[:, i] + filtered_rate   # (25)/(50), (30)
+        f64 = lambda a: np.ascontiguousarray(a, float)   # noqa: E731
+        u = _command_batch(f64(est.x0), f64(est.xhat), f64(est.dhat), f64(est.nn), f64(est.fault_nn), faulty,
+                           not self.initialized, self.laws, self.filter_state, inputs)
         self.initialized = True
-        self._inputs, self._inv_lambda = inputs, inv_lambda
-        return alpha - np.where(faulty, est.fault_nn, 0.0)               # (51) adds -varpi^T psi
+        self._inputs, self._laws_used = inputs, faulty.astype(np.int64)
+        return u
 
     def restart_filters(self) -> None:
         """The next `command` sets the filter states to its virtual controls, as at t = 0 in (16): after
         a gap in the estimates the held states are stale, and (alpha - alpha^c) / lambda would kick."""
         self.initialized = False
 
-    def _filter_rhs(self, t: float, filtered: np.ndarray) -> np.ndarray:
-        return (self._inputs - filtered) * self._inv_lambda            # (16)
-
     def advance(self) -> None:
         """One RK4 step of the filters (16) over [t_k, t_{k+1}] with the inputs of `command` held."""
         if self._inputs is None:
             raise RuntimeError("advance() before command()")
-        self.filter_state = rk4_step(self._filter_rhs, 0.0, self.filter_state, self.dt)
+        _advance_batch(self.dt, self.filter_state, self._inputs, self.laws[2], self._laws_used)

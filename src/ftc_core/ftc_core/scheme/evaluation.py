@@ -5,12 +5,74 @@
 with the integral by the trapezoid rule over the samples, and over the samples so far while t_k < T.
 The window sum is updated in O(1) per step from a ring of segment areas, and re-summed exactly once
 per ring turn so that rounding cannot accumulate. T may differ per run (a batch of windows) and may
-change at run time up to `max_window`.
+change at run time up to `max_window`. The compiled kernels update run b of batch arrays in place.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def window_sum(b, k, segments, ring):
+    """Exact sum of run b's window from its ring (after a window change, and once per ring turn)."""
+    capacity = ring.shape[1]
+    total = 0.0
+    for age in range(min(segments[b], k)):          # age 0 = newest segment
+        total += ring[b, (k - age) % capacity]
+    return total
+
+
+@njit(cache=True)
+def trailing_rms_update(b, e, k, dt, segments, ring, sums, previous):
+    """Add run b's sample e_k (k counts from 0) and return P_k of (40)."""
+    square = e * e
+    if k == 0:
+        previous[b] = square
+        return np.sqrt(square)
+    capacity = ring.shape[1]
+    area = 0.5 * dt * (previous[b] + square)         # trapezoid of segment k
+    previous[b] = square
+    row = k % capacity
+    leaving = k - segments[b]                        # segment that leaves the window
+    old = ring[b, leaving % capacity] if leaving >= 1 else 0.0
+    ring[b, row] = area
+    if row == 0:
+        sums[b] = window_sum(b, k, segments, ring)
+    else:
+        sums[b] = sums[b] + area - old
+    covered = min(segments[b], k) * dt
+    return np.sqrt(max(sums[b], 0.0) / covered)
+
+
+@njit(cache=True)
+def latch(b, t, P, arm_time, threshold, flag, detection_time):
+    """Decision after (40) for run b: armed from t_arm, fault when P > P_th, latched; returns the flag."""
+    if t >= arm_time and not flag[b] and P > threshold[b]:
+        flag[b] = True
+        detection_time[b] = t
+    return flag[b]
+
+
+@njit(cache=True)
+def _update_batch(e, k, dt, segments, ring, sums, previous):
+    P = np.empty(e.size)
+    for b in range(e.size):
+        P[b] = trailing_rms_update(b, e[b], k, dt, segments, ring, sums, previous)
+    return P
+
+
+@njit(cache=True)
+def _resum_batch(k, segments, ring, sums):
+    for b in range(sums.size):
+        sums[b] = window_sum(b, k, segments, ring)
+
+
+@njit(cache=True)
+def _latch_batch(t, P, arm_time, threshold, flag, detection_time):
+    for b in range(P.size):
+        latch(b, t, P[b], arm_time, threshold, flag, detection_time)
 
 
 class TrailingRMS:
@@ -20,11 +82,10 @@ class TrailingRMS:
         self.dt = dt
         self.batch = batch
         self.capacity = int(round(max_window / dt))
-        self.ring = np.zeros((self.capacity, batch))      # segment areas, segment j at row j % capacity
+        self.ring = np.zeros((batch, self.capacity))      # segment areas, segment j at column j % capacity
         self.sum = np.zeros(batch)
         self.previous = np.zeros(batch)                   # e^2 at the previous sample
         self.k = -1                                       # index of the last sample
-        self._cols = np.arange(batch)
         self.set_window(window)
 
     @property
@@ -37,38 +98,14 @@ class TrailingRMS:
         if (segments < 1).any() or (segments > self.capacity).any():
             raise ValueError(f"window must be between dt and max_window ({self.capacity * self.dt:g} s)")
         self.segments = segments.copy()
-        self._resum()
-
-    def _resum(self) -> None:
-        """Exact window sums from the ring (after a window change, and once per ring turn)."""
-        if self.k < 1:
-            return
-        count = np.minimum(self.segments, self.k)               # segments in the window now
-        ages = np.arange(self.capacity)[:, None]                 # 0 = newest segment
-        rows = (self.k - ages) % self.capacity
-        inside = ages < count[None, :]
-        self.sum = np.where(inside, self.ring[rows, self._cols[None, :]], 0.0).sum(axis=0)
+        if self.k >= 1:
+            _resum_batch(self.k, self.segments, self.ring, self.sum)
 
     def update(self, e: np.ndarray) -> np.ndarray:
         """Add the sample e_k (shape (B,)) and return P_k."""
-        square = np.asarray(e, float) ** 2
         self.k += 1
-        k = self.k
-        if k == 0:
-            self.previous = square
-            return np.sqrt(square)
-        area = 0.5 * self.dt * (self.previous + square)
-        self.previous = square
-        row = k % self.capacity
-        leaving = k - self.segments                              # segment that leaves the window
-        old = np.where(leaving >= 1, self.ring[leaving % self.capacity, self._cols], 0.0)
-        self.ring[row] = area
-        if row == 0:
-            self._resum()
-        else:
-            self.sum = self.sum + area - old
-        covered = np.minimum(self.segments, k) * self.dt
-        return np.sqrt(np.maximum(self.sum, 0.0) / covered)
+        e = np.broadcast_to(np.asarray(e, float), (self.batch,)).copy()
+        return _update_batch(e, self.k, self.dt, self.segments, self.ring, self.sum, self.previous)
 
 
 class LatchedDetector:
@@ -81,11 +118,7 @@ class LatchedDetector:
         self.detection_time = np.full(batch, np.nan)
 
     def update(self, t: float, P: np.ndarray) -> np.ndarray:
-        if t >= self.arm_time:
-            rising = ~self.flag & (P > self.threshold)
-            if rising.any():
-                self.detection_time[rising] = t
-                self.flag = self.flag | rising
+        _latch_batch(t, np.asarray(P, float), float(self.arm_time), self.threshold, self.flag, self.detection_time)
         return self.flag
 
 

@@ -2,8 +2,9 @@
 (12) (d-hat), (18)/(47) (function-network weights) and (48) (fault-network weights).
 
 The observer block also integrates the output filter (6), since x_0 exists only inside it.
-One state array of shape (B, S) holds, per run:
-    x_0 | xhat_0..xhat_n | dhat_0..dhat_n | weights (n+1, r): rows omega_1..omega_n, varpi
+One state vector of size S holds, per run:
+    x_0 | xhat_0..xhat_n | dhat_0..dhat_n | weights (n+1, r) row by row: omega_1..omega_n, varpi
+The compiled kernels work on one run; `constants` is the tuple ObserverConstants.pack() builds.
 """
 
 from __future__ import annotations
@@ -11,10 +12,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from ftc_core.scheme.filter import output_filter_rate
-from ftc_core.scheme.integrate import rk4_step
-from ftc_core.scheme.rbf import GaussianNetworks
+from ftc_core.scheme.integrate import RK4_NODES, rk4_combine, rk4_stage
+from ftc_core.scheme.rbf import gaussian_basis
 
 
 def observer_gains(l: float, kappa) -> np.ndarray:
@@ -28,6 +30,124 @@ def faulty_constants(params: dict) -> tuple[float, list]:
     l_c = params["l"] if params["faulty_l"] < 0 else params["faulty_l"]
     kappa_c = params["faulty_kappa"] or params["kappa"]
     return l_c, kappa_c
+
+
+def observer_constants(params: dict) -> tuple:
+    """The constants tuple of the kernels from an observer parameter set."""
+    p = params
+    return (np.asarray(p["rbf_centers"], float),
+            np.append(np.asarray(p["rbf_width"], float), p["fault_rbf_width"]),
+            np.asarray(p["theta_amplitude"], float), np.asarray(p["theta_frequency"], float),
+            np.asarray(p["theta_phase"], float),
+            observer_gains(p["l"], p["kappa"]),                          # (10)
+            observer_gains(*faulty_constants(p)),                        # (44)
+            np.asarray(p["lambda_3"], float), np.asarray(p["lambda_4"], float),
+            np.append(p["lambda_1"], p["chi_1"]).astype(float),          # lambda_1i, chi_1
+            np.append(p["lambda_2"], p["chi_2"]).astype(float),          # lambda_2i, chi_2
+            float(p["gamma0"]))
+
+
+@njit(cache=True)
+def network_outputs(s, constants, basis, nn):
+    """nn (n+1,) = (omega_1^T phi_1, ..., omega_n^T phi_n, varpi^T psi) at xhat_1..xhat_n; fills basis."""
+    centers, widths = constants[0], constants[1]
+    n, r = widths.size - 1, centers.size
+    gaussian_basis(s[2:n + 2], centers, widths, basis)
+    w0 = 2 * n + 3
+    for i in range(n + 1):
+        acc = 0.0
+        for m in range(r):
+            acc += s[w0 + i * r + m] * basis[i, m]
+        nn[i] = acc
+
+
+@njit(cache=True)
+def observer_rate(t, s, y, u, faulty, constants, basis, nn, ds):
+    """d(state)/dt of (6), (10)/(44), (12), (18), (48) at time t with y, u and the mode held."""
+    (centers, _, theta_amplitude, theta_frequency, theta_phase, gains, faulty_gains, lambda_3, lambda_4,
+     weight_rate, weight_gain, gamma0) = constants
+    n, r = gains.size - 1, centers.size
+    gains_now = faulty_gains if faulty else gains
+    faulty_f = 1.0 if faulty else 0.0
+    x0 = s[0]
+    e0 = x0 - s[1]                                               # (11)
+    network_outputs(s, constants, basis, nn)
+    ds[0] = output_filter_rate(x0, y, gamma0)                    # (6)
+    inv_gamma0 = 1.0 / gamma0
+    # (10): xhat_0' = (xhat_1 - xhat_0) / gamma_0 (the (1-gamma_0)/gamma_0 term folded in), xhat_i' = xhat_{i+1}
+    for i in range(n + 1):
+        linear = s[1] * -inv_gamma0 + s[2] * inv_gamma0 if i == 0 else (s[i + 2] if i < n else 0.0)
+        theta = 1.0 if i == 0 else 1.0 + theta_amplitude[i - 1] * np.sin(theta_frequency[i - 1] * t
+                                                                         + theta_phase[i - 1])
+        ds[1 + i] = linear + s[n + 2 + i] + gains_now[i] * theta * e0
+        if i >= 1:
+            ds[1 + i] += nn[i - 1]
+    ds[n + 1] += u + faulty_f * nn[n]                            # varpi^T psi only in (44)
+    for i in range(n + 1):                                       # (12)
+        ds[n + 2 + i] = lambda_3[i] * (e0 - lambda_4[i] * s[n + 2 + i])
+    w0 = 2 * n + 3
+    for i in range(n + 1):                                       # (18), (48)
+        scale = weight_gain[i] * e0
+        for m in range(r):
+            j = w0 + i * r + m
+            ds[j] = weight_rate[i] * (scale * basis[i, m] - s[j])
+            if i == n:
+                ds[j] *= faulty_f                                # varpi is adapted only after detection
+
+
+@njit(cache=True)
+def observer_step(t, h, s, y, u, faulty, constants, rates, stage, basis, nn):
+    """One RK4 step of s over [t, t + h] with y, u and the mode held; rates (4, S), stage (S,),
+    basis (n+1, r) and nn (n+1,) are work space."""
+    for j in range(4):
+        if j == 0:
+            stage[:] = s
+        else:
+            rk4_stage(s, rates[j - 1], RK4_NODES[j], h, stage)
+        observer_rate(t + RK4_NODES[j] * h, stage, y, u, faulty, constants, basis, nn, rates[j])
+    rk4_combine(s, rates, h, s)
+
+
+@njit(cache=True)
+def observer_estimate(s, constants, basis, nn, weight_norms):
+    """nn (n+1,) as network_outputs and the weight norms (||omega_1||..||omega_n||, ||varpi||)."""
+    network_outputs(s, constants, basis, nn)
+    n, r = basis.shape[0] - 1, basis.shape[1]
+    w0 = 2 * n + 3
+    for i in range(n + 1):
+        acc = 0.0
+        for m in range(r):
+            acc += s[w0 + i * r + m] ** 2
+        weight_norms[i] = np.sqrt(acc)
+
+
+@njit(cache=True)
+def _step_batch(t, h, states, y, u, faulty, constants):
+    n, r = constants[1].size - 1, constants[0].size
+    size = states.shape[1]
+    rates, stage, basis, nn = np.empty((4, size)), np.empty(size), np.empty((n + 1, r)), np.empty(n + 1)
+    for b in range(states.shape[0]):
+        observer_step(t, h, states[b], y[b], u[b], faulty[b], constants, rates, stage, basis, nn)
+
+
+@njit(cache=True)
+def _rate_batch(t, states, y, u, faulty, constants):
+    n, r = constants[1].size - 1, constants[0].size
+    out = np.empty_like(states)
+    basis, nn = np.empty((n + 1, r)), np.empty(n + 1)
+    for b in range(states.shape[0]):
+        observer_rate(t, states[b], y[b], u[b], faulty[b], constants, basis, nn, out[b])
+    return out
+
+
+@njit(cache=True)
+def _estimate_batch(states, constants):
+    n, r = constants[1].size - 1, constants[0].size
+    nn, norms = np.empty((states.shape[0], n + 1)), np.empty((states.shape[0], n + 1))
+    basis = np.empty((n + 1, r))
+    for b in range(states.shape[0]):
+        observer_estimate(states[b], constants, basis, nn[b], norms[b])
+    return nn, norms
 
 
 @dataclass
@@ -73,80 +193,30 @@ class Observer:
         p = params
         n = self.n = p["order"]
         self.dt = p["dt"]
-        self.gamma0 = p["gamma0"]
-        self.networks = GaussianNetworks(p["rbf_centers"], p["rbf_width"], p["fault_rbf_width"])
-        r = self.r = self.networks.r
-        self.theta_amplitude = np.asarray(p["theta_amplitude"], float)
-        self.theta_frequency = np.asarray(p["theta_frequency"], float)
-        self.theta_phase = np.asarray(p["theta_phase"], float)
-        self.gains = observer_gains(p["l"], p["kappa"])                     # (10)
-        self.faulty_gains = observer_gains(*faulty_constants(p))          # (44)
-        self.lambda_3 = np.asarray(p["lambda_3"], float)
-        self.lambda_4 = np.asarray(p["lambda_4"], float)
-        self.weight_rate = np.append(p["lambda_1"], p["chi_1"])[:, None]   # lambda_1i, chi_1
-        self.weight_gain = np.append(p["lambda_2"], p["chi_2"])[:, None]   # lambda_2i, chi_2
-        # Linear part of (10): xhat_0' = (xhat_1 - xhat_0) / gamma_0 (the (1-gamma_0)/gamma_0 term folded in),
-        # xhat_i' = xhat_{i+1}.
-        shift = np.eye(n + 1, k=1)
-        shift[0, :2] = [-1.0 / self.gamma0, 1.0 / self.gamma0]
-        self._shift_t = shift.T.copy()
+        self.constants = observer_constants(p)
+        r = self.r = self.constants[0].size
         self.xh = slice(1, n + 2)
         self.dh = slice(n + 2, 2 * n + 3)
-        self.ws = slice(2 * n + 3, 2 * n + 3 + (n + 1) * r)
         self.state = np.zeros((batch, 2 * n + 3 + (n + 1) * r))
         self.state[:, 0] = p["initial_filter"]
         self.state[:, self.xh] = p["initial_estimate"]
         self.batch = batch
-        self._held = None
-
-    def theta(self, t: float) -> np.ndarray:
-        """Multiplicative gain perturbations (1, theta_1(t), ..., theta_n(t)) of (10)."""
-        return np.append(1.0, 1.0 + self.theta_amplitude * np.sin(self.theta_frequency * t + self.theta_phase))
 
     def estimate(self) -> Estimate:
         s = self.state
-        n, B = self.n, self.batch
-        weights = s[:, self.ws].reshape(B, n + 1, self.r)
-        nn = np.einsum("bir,bir->bi", weights, self.networks(s[:, self.xh][:, 1:]))
-        return Estimate(s[:, 0].copy(), s[:, self.xh].copy(), s[:, self.dh].copy(), nn[:, :n], nn[:, n],
-                        np.linalg.norm(weights, axis=2))
+        nn, norms = _estimate_batch(s, self.constants)
+        return Estimate(s[:, 0].copy(), s[:, self.xh].copy(), s[:, self.dh].copy(), nn[:, :self.n],
+                        nn[:, self.n].copy(), norms)
 
-    def _rhs(self, t: float, s: np.ndarray) -> np.ndarray:
-        y, u, faulty_f, gains_at = self._held
-        n, B = self.n, s.shape[0]
-        x0 = s[:, 0]
-        xhat = s[:, self.xh]
-        dhat = s[:, self.dh]
-        weights = s[:, self.ws].reshape(B, n + 1, self.r)
-        e0 = x0 - xhat[:, 0]
-        basis = self.networks(xhat[:, 1:])                     # phi_1..phi_n, psi at xhat
-        nn = np.einsum("bir,bir->bi", weights, basis)
-        ds = np.empty_like(s)
-        ds[:, 0] = output_filter_rate(x0, y, self.gamma0)       # (6)
-        dxhat = xhat @ self._shift_t + dhat + gains_at[t] * e0[:, None]                   # (10)
-        dxhat[:, 1:] += nn[:, :n]
-        dxhat[:, n] += u + faulty_f * nn[:, n]                  # varpi^T psi only in (44)
-        ds[:, self.xh] = dxhat
-        ds[:, self.dh] = self.lambda_3 * (e0[:, None] - self.lambda_4 * dhat)                 # (12)
-        dw = self.weight_rate * (self.weight_gain * e0[:, None, None] * basis - weights)      # (18), (48)
-        dw[:, n] *= faulty_f[:, None]                           # varpi is adapted only after detection
-        ds[:, self.ws] = dw.reshape(B, -1)
-        return ds
-
-    def _hold(self, t: float, y, u, faulty) -> None:
-        faulty = np.asarray(faulty, bool)
-        base = np.where(faulty[:, None], self.faulty_gains, self.gains)
-        h = self.dt
-        # theta_i(t) at the three RK4 stage times, computed once per step
-        gains_at = {s: base * self.theta(s) for s in (t, t + 0.5 * h, t + h)}
-        self._held = (np.asarray(y, float), np.asarray(u, float), faulty.astype(float), gains_at)
+    def _inputs(self, y, u, faulty):
+        B = self.batch
+        return (np.broadcast_to(np.asarray(y, float), (B,)).copy(), np.broadcast_to(np.asarray(u, float), (B,)).copy(),
+                np.broadcast_to(np.asarray(faulty, bool), (B,)).copy())
 
     def rate(self, t: float, y, u, faulty) -> np.ndarray:
         """d(state)/dt at the current state and time t, for inputs y, u and the mode."""
-        self._hold(t, y, u, faulty)
-        return self._rhs(t, self.state)
+        return _rate_batch(t, self.state, *self._inputs(y, u, faulty), self.constants)
 
     def step(self, t: float, y, u, faulty) -> None:
         """One RK4 step over [t, t + dt] with y, u and the mode held (readings.md's sampled-data loop)."""
-        self._hold(t, y, u, faulty)
-        self.state = rk4_step(self._rhs, t, self.state, self.dt)
+        _step_batch(t, self.dt, self.state, *self._inputs(y, u, faulty), self.constants)

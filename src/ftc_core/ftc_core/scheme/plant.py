@@ -1,7 +1,8 @@
 """The strict-feedback plant (1) with disturbances, measurement noise and the sudden fault (3).
 
-The example is the one-link robot (52): x1 = p, x2 = pdot, x3 = tau. Every array carries a leading
-batch axis B, so one call simulates B independent runs (Monte Carlo calibration).
+The example is the one-link robot (52): x1 = p, x2 = pdot, x3 = tau; the integrator chain has f_i = 0
+for any order n. The compiled kernels work on one run; the Plant class steps a batch of B independent
+runs (Monte Carlo calibration), every array with a leading batch axis.
 """
 
 from __future__ import annotations
@@ -9,43 +10,115 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
-from ftc_core.scheme.integrate import rk4_step
+from ftc_core.scheme.integrate import RK4_NODES, rk4_combine, rk4_stage
+
+# model kinds of the compiled drift; constants: (fault_bias, fault_amplitude, model constants...)
+INTEGRATOR_CHAIN, ONE_LINK_ROBOT = 0, 1
+
+
+@njit(cache=True)
+def model_fault(constants, x):
+    """eta(x) = bias + amplitude sin(x_1 + ... + x_n) of Section 4."""
+    return constants[0] + constants[1] * np.sin(np.sum(x))
+
+
+@njit(cache=True)
+def model_drift(kind, constants, x, out):
+    """(f_1(x1), ..., f_n(x1..xn)) into out."""
+    if kind == ONE_LINK_ROBOT:                   # (52), constants[2:] = R/T, E/T, Km/W, Q/W
+        x1, x2, x3 = x[0], x[1], x[2]
+        out[0] = 0.1 * np.sin(x1)
+        out[1] = -constants[2] * x2 - constants[3] * np.sin(x1)
+        out[2] = -constants[4] * x2 - constants[5] * x3 + np.sin(x1 * x2 * x3)
+    else:
+        out[:] = 0.0
+
+
+@njit(cache=True)
+def plant_rate(t, x, u, kind, constants, amplitude, frequency, phase, fault_time, out):
+    """xdot of (1): x_{i+1} + f_i + d_sigma_i(t), the last row u + f_n + beta(t - t_x) eta + d_sigma_n(t)."""
+    n = x.size
+    model_drift(kind, constants, x, out)
+    for i in range(n):
+        out[i] += amplitude[i + 1] * np.sin(frequency[i + 1] * t + phase[i + 1])
+    for i in range(n - 1):
+        out[i] += x[i + 1]
+    out[n - 1] += u
+    if t >= fault_time:                          # beta(t - t_x) of (3)
+        out[n - 1] += model_fault(constants, x)
+
+
+@njit(cache=True)
+def plant_measure(t, x, amplitude, frequency, phase):
+    """y = x_1 + d_sigma0(t)."""
+    return x[0] + amplitude[0] * np.sin(frequency[0] * t + phase[0])
+
+
+@njit(cache=True)
+def plant_step(t, h, x, u, kind, constants, amplitude, frequency, phase, fault_time, rates, stage):
+    """One RK4 step of x over [t, t + h] with u held; rates (4, n) and stage (n,) are work space."""
+    for j in range(4):
+        if j == 0:
+            stage[:] = x
+        else:
+            rk4_stage(x, rates[j - 1], RK4_NODES[j], h, stage)
+        plant_rate(t + RK4_NODES[j] * h, stage, u, kind, constants, amplitude, frequency, phase, fault_time,
+                   rates[j])
+    rk4_combine(x, rates, h, x)
+
+
+@njit(cache=True)
+def plant_step_batch(t, h, x, u, kind, constants, amplitude, frequency, phase, fault_time):
+    n = x.shape[1]
+    rates, stage = np.empty((4, n)), np.empty(n)
+    for b in range(x.shape[0]):
+        plant_step(t, h, x[b], u[b], kind, constants, amplitude[b], frequency, phase[b], fault_time[b],
+                   rates, stage)
+
+
+@njit(cache=True)
+def plant_measure_batch(t, x, amplitude, frequency, phase):
+    y = np.empty(x.shape[0])
+    for b in range(x.shape[0]):
+        y[b] = plant_measure(t, x[b], amplitude[b], frequency, phase[b])
+    return y
 
 
 class SineSumFault:
     """The example's fault function eta(x) = bias + amplitude sin(x_1 + ... + x_n) of Section 4."""
 
+    kind = INTEGRATOR_CHAIN
+
     def __init__(self, p: dict):
-        self.fault_bias = p["fault_bias"]
-        self.fault_amplitude = p["fault_amplitude"]
+        self.constants = np.array([p["fault_bias"], p["fault_amplitude"]], float)
 
     def fault(self, x: np.ndarray) -> np.ndarray:
         """eta(x), shape (B,)."""
-        return self.fault_bias + self.fault_amplitude * np.sin(x.sum(axis=1))
+        return np.array([model_fault(self.constants, row) for row in np.asarray(x, float)])
+
+    def drift(self, x: np.ndarray) -> np.ndarray:
+        """(f_1(x1), ..., f_n(x1, ..., xn)) for x of shape (B, n)."""
+        x = np.asarray(x, float)
+        out = np.empty_like(x)
+        for b in range(x.shape[0]):
+            model_drift(self.kind, self.constants, x[b], out[b])
+        return out
 
 
 class OneLinkRobot(SineSumFault):
     """f_i of the one-link robot (52) written in the form (1)."""
 
+    kind = ONE_LINK_ROBOT
     order = 3
     state_names = ("position", "velocity", "torque")
 
     def __init__(self, p: dict):
         super().__init__(p)
-        self.R_T = p["friction"] / p["inertia"]
-        self.E_T = p["gravity"] / p["inertia"]
-        self.Km_W = p["back_emf"] / p["inductance"]
-        self.Q_W = p["resistance"] / p["inductance"]
-
-    def drift(self, x: np.ndarray) -> np.ndarray:
-        """(f_1(x1), f_2(x1, x2), f_3(x1, x2, x3)) for x of shape (B, 3)."""
-        x1, x2, x3 = x[:, 0], x[:, 1], x[:, 2]
-        f = np.empty_like(x)
-        f[:, 0] = 0.1 * np.sin(x1)
-        f[:, 1] = -self.R_T * x2 - self.E_T * np.sin(x1)
-        f[:, 2] = -self.Km_W * x2 - self.Q_W * x3 + np.sin(x1 * x2 * x3)
-        return f
+        self.constants = np.append(self.constants, [p["friction"] / p["inertia"], p["gravity"] / p["inertia"],
+                                                    p["back_emf"] / p["inductance"],
+                                                    p["resistance"] / p["inductance"]])
 
 
 class IntegratorChain(SineSumFault):
@@ -55,9 +128,6 @@ class IntegratorChain(SineSumFault):
         super().__init__(p)
         self.order = p["order"]
         self.state_names = tuple(f"x{i}" for i in range(1, self.order + 1))
-
-    def drift(self, x: np.ndarray) -> np.ndarray:
-        return np.zeros_like(x)
 
 
 MODELS = {"one_link_robot": OneLinkRobot, "integrator_chain": IntegratorChain}
@@ -124,12 +194,6 @@ class Plant:
         self.scenario = scenario
         self.x = scenario.initial_state.astype(float).copy()
         self.n = self.x.shape[1]
-        self._u = np.zeros(scenario.batch)
-
-    def sinusoids(self, t: float) -> np.ndarray:
-        """(d_sigma0(t), d_sigma1(t), ..., d_sigma_n(t)), shape (B, n+1)."""
-        s = self.scenario
-        return s.amplitude * np.sin(s.frequency * t + s.phase)
 
     def fault_active(self, t: float) -> np.ndarray:
         """beta(t - t_x) of (3), shape (B,)."""
@@ -138,19 +202,19 @@ class Plant:
     def measure(self, t: float) -> np.ndarray:
         """y = x_1 + d_sigma0(t) at the current state (which is the state at t)."""
         s = self.scenario
-        return self.x[:, 0] + s.amplitude[:, 0] * np.sin(s.frequency[0] * t + s.phase[:, 0])
+        return plant_measure_batch(t, self.x, s.amplitude, s.frequency, s.phase)
 
-    def _rhs(self, t: float, x: np.ndarray) -> np.ndarray:
-        d = self.sinusoids(t)
-        dx = self.model.drift(x) + d[:, 1:]
-        dx[:, :-1] += x[:, 1:]
-        dx[:, -1] += self._u
-        active = self.fault_active(t)
-        if active.any():
-            dx[:, -1] += np.where(active, self.model.fault(x), 0.0)
-        return dx
+    def rate(self, t: float, u) -> np.ndarray:
+        """xdot at the current state and time t with input u, shape (B, n)."""
+        s = self.scenario
+        out = np.empty_like(self.x)
+        for b in range(self.x.shape[0]):
+            plant_rate(t, self.x[b], float(u[b]), self.model.kind, self.model.constants, s.amplitude[b],
+                       s.frequency, s.phase[b], s.fault_time[b], out[b])
+        return out
 
     def step(self, t: float, u: np.ndarray) -> None:
         """One RK4 step over [t, t + dt] with u held (zero-order hold)."""
-        self._u = u
-        self.x = rk4_step(self._rhs, t, self.x, self.dt)
+        s = self.scenario
+        plant_step_batch(t, self.dt, self.x, np.asarray(u, float), self.model.kind, self.model.constants,
+                         s.amplitude, s.frequency, s.phase, s.fault_time)

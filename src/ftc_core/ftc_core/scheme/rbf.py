@@ -8,6 +8,20 @@ phi_im(x) = exp(-sum_{j<=i} (x_j - c_m)^2 / w_i).
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def gaussian_basis(x, centers, widths, out):
+    """out (n+1, r): rows phi_1..phi_n, psi at x (n,); widths (n+1,) = (w_1..w_n, w_psi)."""
+    n, r = x.size, centers.size
+    for m in range(r):
+        d2 = 0.0
+        for i in range(n):
+            d = x[i] - centers[m]
+            d2 += d * d                      # sum over j <= i
+            out[i, m] = np.exp(-d2 / widths[i])
+        out[n, m] = np.exp(-d2 / widths[n])
 
 
 class GaussianNetworks:
@@ -17,11 +31,12 @@ class GaussianNetworks:
         self.centers = np.asarray(centers, float)                   # (r,)
         self.n = len(widths)
         self.r = self.centers.size
-        self.widths = np.append(np.asarray(widths, float), fault_width)[:, None]   # (n+1, 1)
-        # Row i of the output uses the squared distance summed over inputs 1..i+1; psi (last row) over all n.
-        self._rows = np.append(np.arange(self.n), self.n - 1)
+        self.widths = np.append(np.asarray(widths, float), fault_width)   # (n+1,)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """Basis vectors for x of shape (B, n): (B, n+1, r), rows phi_1..phi_n, psi."""
-        d2 = np.cumsum((x[:, :, None] - self.centers) ** 2, axis=1)   # (B, n, r): sum over j <= i
-        return np.exp(-d2[:, self._rows] / self.widths)
+        x = np.asarray(x, float)
+        out = np.empty((x.shape[0], self.n + 1, self.r))
+        for b in range(x.shape[0]):
+            gaussian_basis(x[b], self.centers, self.widths, out[b])
+        return out

@@ -3,23 +3,24 @@
 At each t_k = k dt: the plant gives y_k; the observer's estimate at t_k is known; the diagnoser adds
 e0_k and decides; the controller computes u_k with the law chosen at t_k; then plant, observer and the
 controller's filters each take one RK4 step over [t_k, t_{k+1}] with their inputs held. The ROS nodes
-run exactly these calls, so a lockstep graph reproduces this loop to round-off.
+run exactly these kernels (through the block classes), so a lockstep graph reproduces this loop to
+round-off. The loop itself is compiled: the runs of a batch go in parallel, each through all its steps.
 """
 
 from __future__ import annotations
 
 import time
-from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit, prange
 
 from ftc_core.parameters.schema import ParameterSet
-from ftc_core.scheme.backstepping import BacksteppingController
-from ftc_core.scheme.evaluation import Diagnoser
+from ftc_core.scheme.backstepping import BacksteppingController, control_command, filters_advance
+from ftc_core.scheme.evaluation import Diagnoser, latch, trailing_rms_update
 from ftc_core.scheme.guard import Divergence, check_bound
-from ftc_core.scheme.observer import Observer
-from ftc_core.scheme.plant import Plant, Scenario
+from ftc_core.scheme.observer import Observer, observer_estimate, observer_step
+from ftc_core.scheme.plant import MODELS, Scenario, plant_measure, plant_step
 
 # The series a full recording keeps (name -> width); calibration keeps none.
 SERIES = ("t", "x", "y", "x0", "xhat", "dhat", "nn", "fault_nn", "weight_norms", "e0", "P", "P_raw", "flag",
@@ -104,6 +105,150 @@ def _finite_or_none(v) -> float | None:
     return v if np.isfinite(v) else None
 
 
+@njit(cache=True)
+def _within(values, bound):
+    """The guard's test: every entry finite and |.| <= bound (False for NaN)."""
+    for v in values:
+        if not abs(v) <= bound:
+            return False
+    return True
+
+
+@njit(cache=True, parallel=True)
+def _run_steps(k_begin, k_end, last, dt, ftc, bounds, plant, observer, controller, diagnosis, raw_diagnosis,
+               pending, u_last, diverged_step, sups, series):
+    """Steps k_begin..k_end-1 of every run not yet stopped, in place; a run stops at the step where the
+    guard fails (diverged_step[b] = k) or at step `last`, in both cases before its blocks advance."""
+    kind, plant_constants, amplitude, frequency, phase, fault_time, x = plant
+    observer_c, states = observer
+    laws, filtered = controller
+    arm_time, segments, ring, sums, previous, threshold, flag, detection_time = diagnosis
+    _, raw_segments, raw_ring, raw_sums, raw_previous, raw_threshold, raw_flag, raw_detection_time = raw_diagnosis
+    record = series[0].shape[0] > 0
+    B, n = x.shape
+    r = observer_c[0].size
+    size = states.shape[1]
+    delay = pending.shape[1]
+    for b in prange(B):
+        if diverged_step[b] >= 0:
+            continue
+        plant_rates, plant_stage = np.empty((4, n)), np.empty(n)
+        rates, stage, basis, nn, norms = np.empty((4, size)), np.empty(size), np.empty((n + 1, r)), \
+            np.empty(n + 1), np.empty(n + 1)
+        filter_rates, filter_stage, inputs = np.empty((4, n)), np.empty(n), np.empty(n)
+        s = states[b]
+        for k in range(k_begin, k_end):
+            t = k * dt
+            y = plant_measure(t, x[b], amplitude[b], frequency, phase[b])
+            observer_estimate(s, observer_c, basis, nn, norms)
+            e0 = s[0] - s[1]
+            P = trailing_rms_update(b, e0, k, dt, segments, ring, sums, previous)                        # (40)
+            P_raw = trailing_rms_update(b, y - s[2], k, dt, raw_segments, raw_ring, raw_sums, raw_previous)
+            fault_flag = latch(b, t, P, arm_time, threshold, flag, detection_time)
+            raw_fault_flag = latch(b, t, P_raw, arm_time, raw_threshold, raw_flag, raw_detection_time)
+            if t >= arm_time:
+                sups[0, b] = P if np.isnan(P) or P > sups[0, b] else sups[0, b]
+                sups[1, b] = P_raw if np.isnan(P_raw) or P_raw > sups[1, b] else sups[1, b]
+            faulty = fault_flag and ftc
+            u = control_command(s[0], s[1:n + 2], s[n + 2:2 * n + 3], nn[:n], nn[n], faulty, k == 0, laws,
+                                filtered[b], inputs)
+            u_last[b] = u
+            if record:
+                _record(series, k, b, x[b], y, s, nn, norms, e0, P, P_raw, fault_flag, raw_fault_flag, u)
+            if not (_within(x[b], bounds[0]) and _within(s, bounds[0]) and abs(u) <= bounds[1]):
+                diverged_step[b] = k
+                break
+            if k == last:
+                break
+            applied = u
+            if delay:
+                applied = pending[b, k % delay]      # u_{k-d}, 0 for k < d
+                pending[b, k % delay] = u
+            plant_step(t, dt, x[b], applied, kind, plant_constants, amplitude[b], frequency, phase[b],
+                       fault_time[b], plant_rates, plant_stage)
+            observer_step(t, dt, s, y, applied, faulty, observer_c, rates, stage, basis, nn)
+            filters_advance(dt, filtered[b], inputs, laws[2][1 if faulty else 0], filter_rates, filter_stage)
+
+
+@njit(cache=True)
+def _record(series, k, b, x, y, s, nn, norms, e0, P, P_raw, fault_flag, raw_fault_flag, u):
+    """Row k of run b of the SERIES arrays (t excepted)."""
+    n = x.size
+    (rec_x, rec_y, rec_x0, rec_xhat, rec_dhat, rec_nn, rec_fault_nn, rec_norms, rec_e0, rec_P, rec_P_raw,
+     rec_flag, rec_raw_flag, rec_u) = series
+    rec_x[k, b] = x
+    rec_y[k, b] = y
+    rec_x0[k, b] = s[0]
+    rec_xhat[k, b] = s[1:n + 2]
+    rec_dhat[k, b] = s[n + 2:2 * n + 3]
+    rec_nn[k, b] = nn[:n]
+    rec_fault_nn[k, b] = nn[n]
+    rec_norms[k, b] = norms
+    rec_e0[k, b] = e0
+    rec_P[k, b] = P
+    rec_P_raw[k, b] = P_raw
+    rec_flag[k, b] = fault_flag
+    rec_raw_flag[k, b] = raw_fault_flag
+    rec_u[k, b] = u
+
+
+class _Loop:
+    """The arrays of one compiled sampled-data loop over a batch: every block's state and constants,
+    built by the block classes the nodes use (so the initial states are theirs)."""
+
+    def __init__(self, params: ParameterSet, scenario: Scenario, ftc: bool, threshold, raw_threshold,
+                 command_delay: int, series: dict):
+        plant_p, obs_p, diag_p, ctrl_p = (params[n] for n in ("plant_sim", "observer", "diagnoser", "controller"))
+        B = scenario.batch
+        model = MODELS[plant_p["model"]](plant_p)
+        f64 = lambda a: np.ascontiguousarray(a, float)   # noqa: E731
+        self.x = f64(scenario.initial_state).copy()
+        self.plant = (model.kind, model.constants, f64(scenario.amplitude), f64(scenario.frequency),
+                      f64(scenario.phase), f64(scenario.fault_time), self.x)
+        self.observer = Observer(obs_p, B)
+        self.controller = BacksteppingController(ctrl_p, B)
+        self.diagnoser = Diagnoser(diag_p, B, threshold, raw_threshold)
+        self.dt, self.ftc = obs_p["dt"], bool(ftc)
+        self.bounds = np.array([plant_p["state_bound"], ctrl_p["command_bound"]], float)
+        self.pending = np.zeros((B, command_delay))      # commands not yet applied
+        self.u = np.zeros(B)
+        self.diverged_step = np.full(B, -1, np.int64)
+        self.sups = np.full((2, B), -np.inf)             # sup of P and of P_raw over t >= arm_time
+        n = self.x.shape[1]
+        empty = {"x": (0, B, n), "xhat": (0, B, n + 1), "dhat": (0, B, n + 1), "nn": (0, B, n),
+                 "weight_norms": (0, B, n + 1)}
+        self.series = tuple(series[name] if series else np.zeros(empty.get(name, (0, B)), dtype=_dtype(name))
+                            for name in SERIES[1:])
+
+    def _diagnosis(self, evaluation, detector) -> tuple:
+        return (float(detector.arm_time), evaluation.segments, evaluation.ring, evaluation.sum, evaluation.previous,
+                detector.threshold, detector.flag, detector.detection_time)
+
+    def run(self, k_begin: int, k_end: int, last: int = -1) -> None:
+        d = self.diagnoser
+        _run_steps(k_begin, k_end, last, self.dt, self.ftc, self.bounds, self.plant,
+                   (self.observer.constants, self.observer.state),
+                   (self.controller.laws, self.controller.filter_state),
+                   self._diagnosis(d.evaluation, d.detector), self._diagnosis(d.raw_evaluation, d.raw_detector),
+                   self.pending, self.u, self.diverged_step, self.sups, self.series)
+
+    def first_divergence(self) -> int | None:
+        stopped = self.diverged_step[self.diverged_step >= 0]
+        return int(stopped.min()) if stopped.size else None
+
+    def guard_message(self, state_bound: float, command_bound: float, k: int) -> str | None:
+        """The divergence guard's message at step k, where every run has stopped."""
+        t = k * self.dt
+        n = self.x.shape[1]
+        return (check_bound("plant state", [f"x{i}" for i in range(1, n + 1)], self.x.ravel(), state_bound, t, k)
+                or check_bound("observer state", ["observer"], self.observer.state.ravel(), state_bound, t, k)
+                or check_bound("command", ["u"], self.u, command_bound, t, k))
+
+
+def _dtype(name: str):
+    return bool if name in ("flag", "raw_flag") else float
+
+
 def simulate(params: ParameterSet, *, duration: float | None = None, scenario: Scenario | None = None,
              batch: int = 1, ftc: bool | None = None, record: bool = True, threshold=None, raw_threshold=None,
              command_delay: int = 0, progress=None) -> SimResult:
@@ -120,73 +265,45 @@ def simulate(params: ParameterSet, *, duration: float | None = None, scenario: S
     duration = plant_p["duration"] if duration is None else duration
     steps = int(round(duration / dt))
     scenario = scenario or Scenario.nominal(plant_p, batch)
-    B = scenario.batch
+    B, n = scenario.initial_state.shape
     ftc = ctrl_p["ftc_enabled"] if ftc is None else ftc
-
-    plant = Plant(plant_p, dt, scenario)
-    observer = Observer(obs_p, B)
-    diagnoser = Diagnoser(diag_p, B, threshold, raw_threshold)
-    controller = BacksteppingController(ctrl_p, B)
-    n = observer.n
-    bound, u_bound = plant_p["state_bound"], ctrl_p["command_bound"]
-    state_names = [f"x{i}" for i in range(1, n + 1)]
-    arm_time = diag_p["arm_time"]
-    sup_P = np.full(B, -np.inf)
-    sup_P_raw = np.full(B, -np.inf)
+    if command_delay < 0:
+        raise ValueError(f"command_delay: {command_delay} must be >= 0")
 
     series: dict[str, np.ndarray] = {}
     if record:
         width = {"x": (n,), "xhat": (n + 1,), "dhat": (n + 1,), "nn": (n,), "weight_norms": (n + 1,)}
         for name in SERIES[1:]:
-            dtype = bool if name in ("flag", "raw_flag") else float
-            series[name] = np.zeros((steps, B) + width.get(name, ()), dtype)
+            series[name] = np.zeros((steps, B) + width.get(name, ()), _dtype(name))
         series["t"] = np.arange(steps) * dt
-
-    result = SimResult(dt, 0, scenario.fault_time.copy(), diagnoser.detector.detection_time,
-                       diagnoser.raw_detector.detection_time, diagnoser.detector.threshold,
-                       diagnoser.raw_detector.threshold, arm_time, sup_P, sup_P_raw, series=series)
-    if command_delay < 0:
-        raise ValueError(f"command_delay: {command_delay} must be >= 0")
-    pending = deque(np.zeros(B) for _ in range(command_delay))     # commands not yet applied
     start = time.perf_counter()
-    for k in range(steps):
-        t = k * dt
-        y = plant.measure(t)
-        est = observer.estimate()
-        P, P_raw, flag, raw_flag = diagnoser.update(t, est.e0, y - est.xhat[:, 1])
-        if t >= arm_time:
-            np.maximum(sup_P, P, out=sup_P)
-            np.maximum(sup_P_raw, P_raw, out=sup_P_raw)
-        faulty = flag & ftc
-        u = controller.command(est, faulty)
-        message = (check_bound("plant state", state_names, plant.x.ravel(), bound, t, k)
-                   or check_bound("observer state", ["observer"], observer.state.ravel(), bound, t, k)
-                   or check_bound("command", ["u"], u, u_bound, t, k))
-        if record:
-            for name, value in (("x", plant.x), ("y", y), ("x0", est.x0), ("xhat", est.xhat), ("dhat", est.dhat),
-                                ("nn", est.nn), ("fault_nn", est.fault_nn), ("weight_norms", est.weight_norms),
-                                ("e0", est.e0), ("P", P), ("P_raw", P_raw), ("flag", flag),
-                                ("raw_flag", raw_flag), ("u", u)):
-                series[name][k] = value
-        if message:
-            result.diverged, result.diverged_at, result.divergence = True, t, message
-            break
-        applied = u
-        if command_delay:
-            pending.append(u)
-            applied = pending.popleft()
-        plant.step(t, applied)
-        observer.step(t, y, applied, faulty)
-        controller.advance()
-        result.steps = k + 1
-        if progress is not None and k % 1000 == 0:
+    new_loop = lambda: _Loop(params, scenario, ftc, threshold, raw_threshold, command_delay, series)  # noqa: E731
+    loop = new_loop()
+    chunk = 1000 if progress is not None else max(steps, 1)
+    for k in range(0, steps, chunk):
+        if progress is not None:
             progress(k, steps)
+        loop.run(k, min(k + chunk, steps))
+        if loop.first_divergence() is not None:
+            break
+    stop = loop.first_divergence()
+    if stop is not None:
+        # the runs are independent and deterministic: rerun all of them up to the first divergence, so
+        # that every run's detection, sup P and recording end there, as when the loop stops the batch
+        loop = new_loop()
+        loop.run(0, stop + 1, last=stop)
+    d = loop.diagnoser
+    result = SimResult(dt, steps if stop is None else stop, scenario.fault_time.copy(), d.detector.detection_time,
+                       d.raw_detector.detection_time, d.detector.threshold, d.raw_detector.threshold,
+                       diag_p["arm_time"], loop.sups[0], loop.sups[1], series=series)
+    if stop is not None:
+        result.diverged, result.diverged_at = True, stop * dt
+        result.divergence = loop.guard_message(plant_p["state_bound"], ctrl_p["command_bound"], stop)
+        if record:
+            # keep the diverging sample itself (it is what the guard saw), but nothing after it
+            for name in SERIES:
+                series[name] = series[name][: stop + 1]
     result.wall_s = time.perf_counter() - start
-    if record and result.diverged:
-        # keep the diverging sample itself (it is what the guard saw), but nothing after it
-        series["t"] = series["t"][: result.steps + 1]
-        for name in SERIES[1:]:
-            series[name] = series[name][: result.steps + 1]
     return result
 
 
