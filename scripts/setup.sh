@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Idempotent set-up of the development/CI environment:
 #   (a) .venv/ with CPython 3.11, (b) the pinned requirements, (c) ftc_core (editable),
-#   (d) a colcon build of the ROS 2 packages in ros2_ws/.
+#   (d) a colcon build of the ROS 2 packages in ros2_ws/, (e) ftc_core's compiled kernels in the numba cache.
 # Every step is skipped when its inputs have not changed since its last success
 # (sha256 stamps under .venv/.ftc_stamps/), so a rerun takes a few seconds.
 # Usage: bash scripts/setup.sh        (any cwd; no sudo, no stdin needed)
@@ -112,4 +112,8 @@ else
         die "colcon build failed (full log: $build_log)"
     fi
 fi
+# --- (e) compiled kernels ------------------------------------------------------------
+# numba compiles the scheme's kernels on first use (tens of seconds) and caches them by source digest;
+# doing it here means the first test, or many nodes starting at once, load them from the cache instead
+log "$(cd / && "$PY" -m ftc_core.scheme.warm_up)"
 log "done"
