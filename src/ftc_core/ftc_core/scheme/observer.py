@@ -62,24 +62,31 @@ def network_outputs(s, constants, basis, nn):
 
 
 @njit(cache=True)
-def observer_rate(t, s, y, u, faulty, constants, basis, nn, ds):
-    """d(state)/dt of (6), (10)/(44), (12), (18), (48) at time t with y, u and the mode held."""
-    (centers, _, theta_amplitude, theta_frequency, theta_phase, gains, faulty_gains, lambda_3, lambda_4,
-     weight_rate, weight_gain, gamma0) = constants
-    n, r = gains.size - 1, centers.size
-    gains_now = faulty_gains if faulty else gains
+def injection_gains(t, faulty, constants, out):
+    """The gains of (10) (or (44) if faulty) at time t: (l kappa_0, l^2 kappa_1 theta_1(t), ...)."""
+    theta_amplitude, theta_frequency, theta_phase = constants[2], constants[3], constants[4]
+    gains = constants[6] if faulty else constants[5]
+    out[0] = gains[0] * 1.0
+    for i in range(1, gains.size):
+        out[i] = gains[i] * (1.0 + theta_amplitude[i - 1] * np.sin(theta_frequency[i - 1] * t + theta_phase[i - 1]))
+
+
+@njit(cache=True)
+def observer_rate(s, y, u, faulty, gains_now, constants, basis, nn, ds):
+    """d(state)/dt of (6), (10)/(44), (12), (18), (48) with y, u and the mode held, the injection gains
+    at the time of the rate, and basis, nn holding the networks at s (network_outputs)."""
+    centers, lambda_3, lambda_4, weight_rate, weight_gain, gamma0 = (constants[0], constants[7], constants[8],
+                                                                     constants[9], constants[10], constants[11])
+    n, r = gains_now.size - 1, centers.size
     faulty_f = 1.0 if faulty else 0.0
     x0 = s[0]
     e0 = x0 - s[1]                                               # (11)
-    network_outputs(s, constants, basis, nn)
     ds[0] = output_filter_rate(x0, y, gamma0)                    # (6)
     inv_gamma0 = 1.0 / gamma0
     # (10): xhat_0' = (xhat_1 - xhat_0) / gamma_0 (the (1-gamma_0)/gamma_0 term folded in), xhat_i' = xhat_{i+1}
     for i in range(n + 1):
         linear = s[1] * -inv_gamma0 + s[2] * inv_gamma0 if i == 0 else (s[i + 2] if i < n else 0.0)
-        theta = 1.0 if i == 0 else 1.0 + theta_amplitude[i - 1] * np.sin(theta_frequency[i - 1] * t
-                                                                         + theta_phase[i - 1])
-        ds[1 + i] = linear + s[n + 2 + i] + gains_now[i] * theta * e0
+        ds[1 + i] = linear + s[n + 2 + i] + gains_now[i] * e0
         if i >= 1:
             ds[1 + i] += nn[i - 1]
     ds[n + 1] += u + faulty_f * nn[n]                            # varpi^T psi only in (44)
@@ -96,15 +103,17 @@ def observer_rate(t, s, y, u, faulty, constants, basis, nn, ds):
 
 
 @njit(cache=True)
-def observer_step(t, h, s, y, u, faulty, constants, rates, stage, basis, nn):
-    """One RK4 step of s over [t, t + h] with y, u and the mode held; rates (4, S), stage (S,),
-    basis (n+1, r) and nn (n+1,) are work space."""
+def observer_step(t, h, s, y, u, faulty, constants, rates, stage, basis, nn, gains):
+    """One RK4 step of s over [t, t + h] with y, u and the mode held. On entry basis and nn hold the
+    networks at s (as observer_estimate leaves them); rates (4, S), stage (S,) and gains (3, n+1), the
+    injection gains at t, t + h/2 and t + h, are work space."""
+    for j in range(3):
+        injection_gains(t + 0.5 * j * h, faulty, constants, gains[j])
     for j in range(4):
-        if j == 0:
-            stage[:] = s
-        else:
+        if j > 0:
             rk4_stage(s, rates[j - 1], RK4_NODES[j], h, stage)
-        observer_rate(t + RK4_NODES[j] * h, stage, y, u, faulty, constants, basis, nn, rates[j])
+            network_outputs(stage, constants, basis, nn)
+        observer_rate(s if j == 0 else stage, y, u, faulty, gains[(j + 1) // 2], constants, basis, nn, rates[j])
     rk4_combine(s, rates, h, s)
 
 
@@ -126,17 +135,21 @@ def _step_batch(t, h, states, y, u, faulty, constants):
     n, r = constants[1].size - 1, constants[0].size
     size = states.shape[1]
     rates, stage, basis, nn = np.empty((4, size)), np.empty(size), np.empty((n + 1, r)), np.empty(n + 1)
+    gains = np.empty((3, n + 1))
     for b in range(states.shape[0]):
-        observer_step(t, h, states[b], y[b], u[b], faulty[b], constants, rates, stage, basis, nn)
+        network_outputs(states[b], constants, basis, nn)
+        observer_step(t, h, states[b], y[b], u[b], faulty[b], constants, rates, stage, basis, nn, gains)
 
 
 @njit(cache=True)
 def _rate_batch(t, states, y, u, faulty, constants):
     n, r = constants[1].size - 1, constants[0].size
     out = np.empty_like(states)
-    basis, nn = np.empty((n + 1, r)), np.empty(n + 1)
+    basis, nn, gains = np.empty((n + 1, r)), np.empty(n + 1), np.empty(n + 1)
     for b in range(states.shape[0]):
-        observer_rate(t, states[b], y[b], u[b], faulty[b], constants, basis, nn, out[b])
+        injection_gains(t, faulty[b], constants, gains)
+        network_outputs(states[b], constants, basis, nn)
+        observer_rate(states[b], y[b], u[b], faulty[b], gains, constants, basis, nn, out[b])
     return out
 
 

@@ -37,16 +37,24 @@ def model_drift(kind, constants, x, out):
 
 
 @njit(cache=True)
-def plant_rate(t, x, u, kind, constants, amplitude, frequency, phase, fault_time, out):
-    """xdot of (1): x_{i+1} + f_i + d_sigma_i(t), the last row u + f_n + beta(t - t_x) eta + d_sigma_n(t)."""
+def sinusoids(t, amplitude, frequency, phase, out):
+    """(d_sigma0(t), d_sigma1(t), ..., d_sigma_n(t)) into out (n+1,)."""
+    for i in range(out.size):
+        out[i] = amplitude[i] * np.sin(frequency[i] * t + phase[i])
+
+
+@njit(cache=True)
+def plant_rate(x, u, kind, constants, disturbance, fault_on, out):
+    """xdot of (1): x_{i+1} + f_i + d_sigma_i, the last row u + f_n + beta eta + d_sigma_n, with
+    disturbance = (d_sigma0, ..., d_sigma_n) and fault_on = beta(t - t_x) of (3) at the time of the rate."""
     n = x.size
     model_drift(kind, constants, x, out)
     for i in range(n):
-        out[i] += amplitude[i + 1] * np.sin(frequency[i + 1] * t + phase[i + 1])
+        out[i] += disturbance[i + 1]
     for i in range(n - 1):
         out[i] += x[i + 1]
     out[n - 1] += u
-    if t >= fault_time:                          # beta(t - t_x) of (3)
+    if fault_on:
         out[n - 1] += model_fault(constants, x)
 
 
@@ -57,14 +65,17 @@ def plant_measure(t, x, amplitude, frequency, phase):
 
 
 @njit(cache=True)
-def plant_step(t, h, x, u, kind, constants, amplitude, frequency, phase, fault_time, rates, stage):
-    """One RK4 step of x over [t, t + h] with u held; rates (4, n) and stage (n,) are work space."""
+def plant_step(t, h, x, u, kind, constants, amplitude, frequency, phase, fault_time, rates, stage, disturbance):
+    """One RK4 step of x over [t, t + h] with u held; rates (4, n), stage (n,) and disturbance (3, n+1),
+    the sinusoids at t, t + h/2 and t + h, are work space."""
+    for j in range(3):
+        sinusoids(t + 0.5 * j * h, amplitude, frequency, phase, disturbance[j])
     for j in range(4):
         if j == 0:
             stage[:] = x
         else:
             rk4_stage(x, rates[j - 1], RK4_NODES[j], h, stage)
-        plant_rate(t + RK4_NODES[j] * h, stage, u, kind, constants, amplitude, frequency, phase, fault_time,
+        plant_rate(stage, u, kind, constants, disturbance[(j + 1) // 2], t + RK4_NODES[j] * h >= fault_time,
                    rates[j])
     rk4_combine(x, rates, h, x)
 
@@ -72,10 +83,10 @@ def plant_step(t, h, x, u, kind, constants, amplitude, frequency, phase, fault_t
 @njit(cache=True)
 def plant_step_batch(t, h, x, u, kind, constants, amplitude, frequency, phase, fault_time):
     n = x.shape[1]
-    rates, stage = np.empty((4, n)), np.empty(n)
+    rates, stage, disturbance = np.empty((4, n)), np.empty(n), np.empty((3, n + 1))
     for b in range(x.shape[0]):
         plant_step(t, h, x[b], u[b], kind, constants, amplitude[b], frequency, phase[b], fault_time[b],
-                   rates, stage)
+                   rates, stage, disturbance)
 
 
 @njit(cache=True)
@@ -207,10 +218,11 @@ class Plant:
     def rate(self, t: float, u) -> np.ndarray:
         """xdot at the current state and time t with input u, shape (B, n)."""
         s = self.scenario
-        out = np.empty_like(self.x)
+        out, disturbance = np.empty_like(self.x), np.empty(self.n + 1)
         for b in range(self.x.shape[0]):
-            plant_rate(t, self.x[b], float(u[b]), self.model.kind, self.model.constants, s.amplitude[b],
-                       s.frequency, s.phase[b], s.fault_time[b], out[b])
+            sinusoids(t, s.amplitude[b], s.frequency, s.phase[b], disturbance)
+            plant_rate(self.x[b], float(u[b]), self.model.kind, self.model.constants, disturbance,
+                       t >= s.fault_time[b], out[b])
         return out
 
     def step(self, t: float, u: np.ndarray) -> None:

@@ -15,13 +15,15 @@ from numba import njit
 def gaussian_basis(x, centers, widths, out):
     """out (n+1, r): rows phi_1..phi_n, psi at x (n,); widths (n+1,) = (w_1..w_n, w_psi)."""
     n, r = x.size, centers.size
-    for m in range(r):
-        d2 = 0.0
-        for i in range(n):
+    d2 = out[n]                              # sum over j <= i of (x_j - c_m)^2, psi's row until the end
+    d2[:] = 0.0
+    for i in range(n):
+        for m in range(r):                   # independent across m, so the loop vectorizes
             d = x[i] - centers[m]
-            d2 += d * d                      # sum over j <= i
-            out[i, m] = np.exp(-d2 / widths[i])
-        out[n, m] = np.exp(-d2 / widths[n])
+            d2[m] += d * d
+            out[i, m] = np.exp(-d2[m] / widths[i])
+    for m in range(r):
+        out[n, m] = np.exp(-d2[m] / widths[n])
 
 
 class GaussianNetworks:

@@ -132,7 +132,8 @@ def _run_steps(k_begin, k_end, last, dt, ftc, bounds, plant, observer, controlle
     for b in prange(B):
         if diverged_step[b] >= 0:
             continue
-        plant_rates, plant_stage = np.empty((4, n)), np.empty(n)
+        plant_rates, plant_stage, disturbance = np.empty((4, n)), np.empty(n), np.empty((3, n + 1))
+        gains = np.empty((3, n + 1))
         rates, stage, basis, nn, norms = np.empty((4, size)), np.empty(size), np.empty((n + 1, r)), \
             np.empty(n + 1), np.empty(n + 1)
         filter_rates, filter_stage, inputs = np.empty((4, n)), np.empty(n), np.empty(n)
@@ -165,8 +166,8 @@ def _run_steps(k_begin, k_end, last, dt, ftc, bounds, plant, observer, controlle
                 applied = pending[b, k % delay]      # u_{k-d}, 0 for k < d
                 pending[b, k % delay] = u
             plant_step(t, dt, x[b], applied, kind, plant_constants, amplitude[b], frequency, phase[b],
-                       fault_time[b], plant_rates, plant_stage)
-            observer_step(t, dt, s, y, applied, faulty, observer_c, rates, stage, basis, nn)
+                       fault_time[b], plant_rates, plant_stage, disturbance)
+            observer_step(t, dt, s, y, applied, faulty, observer_c, rates, stage, basis, nn, gains)
             filters_advance(dt, filtered[b], inputs, laws[2][1 if faulty else 0], filter_rates, filter_stage)
 
 
