@@ -57,7 +57,7 @@ def law_tuple(params: dict) -> tuple:
             1.0 / np.stack([nominal.dsc_lambda, ftc.dsc_lambda]), float(params["gamma0"]))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def control_command(x0, xhat, dhat, nn, fault_nn, faulty, initialize, laws, filtered, inputs):
     """u_k of (30) (or (51) if faulty) from the estimate at t_k; inputs (n,) gets alpha_0..alpha_{n-1},
     the filter inputs of (16); with initialize the filter states are set to them first."""
@@ -76,14 +76,14 @@ def control_command(x0, xhat, dhat, nn, fault_nn, faulty, initialize, laws, filt
     return alpha - (fault_nn if faulty else 0.0)                             # (51) adds -varpi^T psi
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def filter_rate(filtered, inputs, inv_lambda, out):
     """alphadot_i^c = (alpha_{i-1} - alpha_i^c) / lambda_i  (16)."""
     for i in range(filtered.size):
         out[i] = (inputs[i] - filtered[i]) * inv_lambda[i]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def filters_advance(h, filtered, inputs, inv_lambda, rates, stage):
     """One RK4 step of the filters (16) over [t_k, t_{k+1}] with their inputs held; rates (4, n), stage (n,)."""
     for j in range(4):
@@ -95,7 +95,7 @@ def filters_advance(h, filtered, inputs, inv_lambda, rates, stage):
     rk4_combine(filtered, rates, h, filtered)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _command_batch(x0, xhat, dhat, nn, fault_nn, faulty, initialize, laws, filtered, inputs):
     u = np.empty(x0.size)
     for b in range(x0.size):
@@ -104,7 +104,7 @@ def _command_batch(x0, xhat, dhat, nn, fault_nn, faulty, initialize, laws, filte
     return u
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _advance_batch(h, filtered, inputs, inv_lambdas, laws_used):
     n = filtered.shape[1]
     rates, stage = np.empty((4, n)), np.empty(n)

@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def window_sum(b, k, segments, ring):
     """Exact sum of run b's window from its ring (after a window change, and once per ring turn)."""
     capacity = ring.shape[1]
@@ -24,7 +24,7 @@ def window_sum(b, k, segments, ring):
     return total
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def trailing_rms_update(b, e, k, dt, segments, ring, sums, previous):
     """Add run b's sample e_k (k counts from 0) and return P_k of (40)."""
     square = e * e
@@ -46,7 +46,7 @@ def trailing_rms_update(b, e, k, dt, segments, ring, sums, previous):
     return np.sqrt(max(sums[b], 0.0) / covered)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def latch(b, t, P, arm_time, threshold, flag, detection_time):
     """Decision after (40) for run b: armed from t_arm, fault when P > P_th, latched; returns the flag."""
     if t >= arm_time and not flag[b] and P > threshold[b]:
@@ -55,7 +55,7 @@ def latch(b, t, P, arm_time, threshold, flag, detection_time):
     return flag[b]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _update_batch(e, k, dt, segments, ring, sums, previous):
     P = np.empty(e.size)
     for b in range(e.size):
@@ -63,13 +63,13 @@ def _update_batch(e, k, dt, segments, ring, sums, previous):
     return P
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _resum_batch(k, segments, ring, sums):
     for b in range(sums.size):
         sums[b] = window_sum(b, k, segments, ring)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _latch_batch(t, P, arm_time, threshold, flag, detection_time):
     for b in range(P.size):
         latch(b, t, P[b], arm_time, threshold, flag, detection_time)

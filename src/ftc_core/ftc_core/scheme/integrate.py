@@ -13,7 +13,7 @@ from numba import njit
 RK4_NODES = (0.0, 0.5, 0.5, 1.0)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rk4_stage(state, rate, a, h, out):
     """out = state + (a h) rate."""
     ah = a * h
@@ -21,7 +21,7 @@ def rk4_stage(state, rate, a, h, out):
         out[i] = state[i] + ah * rate[i]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rk4_combine(state, rates, h, out):
     """out = state + h/6 (k1 + 2 k2 + 2 k3 + k4), rates of shape (4, size); out may be state."""
     w = h / 6.0

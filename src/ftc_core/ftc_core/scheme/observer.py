@@ -47,7 +47,7 @@ def observer_constants(params: dict) -> tuple:
             float(p["gamma0"]))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def network_outputs(s, constants, basis, nn):
     """nn (n+1,) = (omega_1^T phi_1, ..., omega_n^T phi_n, varpi^T psi) at xhat_1..xhat_n; fills basis."""
     centers, widths = constants[0], constants[1]
@@ -61,7 +61,7 @@ def network_outputs(s, constants, basis, nn):
         nn[i] = acc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def injection_gains(t, faulty, constants, out):
     """The gains of (10) (or (44) if faulty) at time t: (l kappa_0, l^2 kappa_1 theta_1(t), ...)."""
     theta_amplitude, theta_frequency, theta_phase = constants[2], constants[3], constants[4]
@@ -71,7 +71,7 @@ def injection_gains(t, faulty, constants, out):
         out[i] = gains[i] * (1.0 + theta_amplitude[i - 1] * np.sin(theta_frequency[i - 1] * t + theta_phase[i - 1]))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def observer_rate(s, y, u, faulty, gains_now, constants, basis, nn, ds):
     """d(state)/dt of (6), (10)/(44), (12), (18), (48) with y, u and the mode held, the injection gains
     at the time of the rate, and basis, nn holding the networks at s (network_outputs)."""
@@ -102,7 +102,7 @@ def observer_rate(s, y, u, faulty, gains_now, constants, basis, nn, ds):
                 ds[j] *= faulty_f                                # varpi is adapted only after detection
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def observer_step(t, h, s, y, u, faulty, constants, rates, stage, basis, nn, gains):
     """One RK4 step of s over [t, t + h] with y, u and the mode held. On entry basis and nn hold the
     networks at s (as observer_estimate leaves them); rates (4, S), stage (S,) and gains (3, n+1), the
@@ -117,7 +117,7 @@ def observer_step(t, h, s, y, u, faulty, constants, rates, stage, basis, nn, gai
     rk4_combine(s, rates, h, s)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def observer_estimate(s, constants, basis, nn, weight_norms):
     """nn (n+1,) as network_outputs and the weight norms (||omega_1||..||omega_n||, ||varpi||)."""
     network_outputs(s, constants, basis, nn)
@@ -130,7 +130,7 @@ def observer_estimate(s, constants, basis, nn, weight_norms):
         weight_norms[i] = np.sqrt(acc)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _step_batch(t, h, states, y, u, faulty, constants):
     n, r = constants[1].size - 1, constants[0].size
     size = states.shape[1]
@@ -141,7 +141,7 @@ def _step_batch(t, h, states, y, u, faulty, constants):
         observer_step(t, h, states[b], y[b], u[b], faulty[b], constants, rates, stage, basis, nn, gains)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _rate_batch(t, states, y, u, faulty, constants):
     n, r = constants[1].size - 1, constants[0].size
     out = np.empty_like(states)
@@ -153,7 +153,7 @@ def _rate_batch(t, states, y, u, faulty, constants):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _estimate_batch(states, constants):
     n, r = constants[1].size - 1, constants[0].size
     nn, norms = np.empty((states.shape[0], n + 1)), np.empty((states.shape[0], n + 1))

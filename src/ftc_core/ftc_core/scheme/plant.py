@@ -18,13 +18,13 @@ from ftc_core.scheme.integrate import RK4_NODES, rk4_combine, rk4_stage
 INTEGRATOR_CHAIN, ONE_LINK_ROBOT = 0, 1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def model_fault(constants, x):
     """eta(x) = bias + amplitude sin(x_1 + ... + x_n) of Section 4."""
     return constants[0] + constants[1] * np.sin(np.sum(x))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def model_drift(kind, constants, x, out):
     """(f_1(x1), ..., f_n(x1..xn)) into out."""
     if kind == ONE_LINK_ROBOT:                   # (52), constants[2:] = R/T, E/T, Km/W, Q/W
@@ -36,14 +36,14 @@ def model_drift(kind, constants, x, out):
         out[:] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def sinusoids(t, amplitude, frequency, phase, out):
     """(d_sigma0(t), d_sigma1(t), ..., d_sigma_n(t)) into out (n+1,)."""
     for i in range(out.size):
         out[i] = amplitude[i] * np.sin(frequency[i] * t + phase[i])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def plant_rate(x, u, kind, constants, disturbance, fault_on, out):
     """xdot of (1): x_{i+1} + f_i + d_sigma_i, the last row u + f_n + beta eta + d_sigma_n, with
     disturbance = (d_sigma0, ..., d_sigma_n) and fault_on = beta(t - t_x) of (3) at the time of the rate."""
@@ -58,13 +58,13 @@ def plant_rate(x, u, kind, constants, disturbance, fault_on, out):
         out[n - 1] += model_fault(constants, x)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def plant_measure(t, x, amplitude, frequency, phase):
     """y = x_1 + d_sigma0(t)."""
     return x[0] + amplitude[0] * np.sin(frequency[0] * t + phase[0])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def plant_step(t, h, x, u, kind, constants, amplitude, frequency, phase, fault_time, rates, stage, disturbance):
     """One RK4 step of x over [t, t + h] with u held; rates (4, n), stage (n,) and disturbance (3, n+1),
     the sinusoids at t, t + h/2 and t + h, are work space."""
@@ -80,7 +80,7 @@ def plant_step(t, h, x, u, kind, constants, amplitude, frequency, phase, fault_t
     rk4_combine(x, rates, h, x)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def plant_step_batch(t, h, x, u, kind, constants, amplitude, frequency, phase, fault_time):
     n = x.shape[1]
     rates, stage, disturbance = np.empty((4, n)), np.empty(n), np.empty((3, n + 1))
@@ -89,7 +89,7 @@ def plant_step_batch(t, h, x, u, kind, constants, amplitude, frequency, phase, f
                    rates, stage, disturbance)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def plant_measure_batch(t, x, amplitude, frequency, phase):
     y = np.empty(x.shape[0])
     for b in range(x.shape[0]):

@@ -11,7 +11,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def gaussian_basis(x, centers, widths, out):
     """out (n+1, r): rows phi_1..phi_n, psi at x (n,); widths (n+1,) = (w_1..w_n, w_psi)."""
     n, r = x.size, centers.size

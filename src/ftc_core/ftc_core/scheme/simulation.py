@@ -105,7 +105,7 @@ def _finite_or_none(v) -> float | None:
     return v if np.isfinite(v) else None
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _within(values, bound):
     """The guard's test: every entry finite and |.| <= bound (False for NaN)."""
     for v in values:
@@ -114,7 +114,7 @@ def _within(values, bound):
     return True
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, error_model="numpy", parallel=True)
 def _run_steps(k_begin, k_end, last, dt, ftc, bounds, plant, observer, controller, diagnosis, raw_diagnosis,
                pending, u_last, diverged_step, sups, series):
     """Steps k_begin..k_end-1 of every run not yet stopped, in place; a run stops at the step where the
@@ -171,7 +171,7 @@ def _run_steps(k_begin, k_end, last, dt, ftc, bounds, plant, observer, controlle
             filters_advance(dt, filtered[b], inputs, laws[2][1 if faulty else 0], filter_rates, filter_stage)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _record(series, k, b, x, y, s, nn, norms, e0, P, P_raw, fault_flag, raw_fault_flag, u):
     """Row k of run b of the SERIES arrays (t excepted)."""
     n = x.size
