@@ -4,7 +4,7 @@
 The observer block also integrates the output filter (6), since x_0 exists only inside it.
 One state vector of size S holds, per run:
     x_0 | xhat_0..xhat_n | dhat_0..dhat_n | weights (n+1, r) row by row: omega_1..omega_n, varpi
-The compiled kernels work on one run; `constants` is the tuple ObserverConstants.pack() builds.
+The compiled kernels work on one run; `constants` is the tuple observer_constants() builds.
 """
 
 from __future__ import annotations
