@@ -18,6 +18,15 @@ except ImportError:                         # running from a checkout without th
     sys.path.insert(0, str(REPO / "src" / "ftc_core"))
 
 
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernels():
+    """The scheme's kernels compiled (or loaded from numba's cache) once, before any test starts nodes:
+    after a source edit, every node process would otherwise compile them itself at its first step."""
+    from ftc_core.parameters.schema import parse_parameters
+    from ftc_core.scheme.warm_up import warm_up
+    warm_up(parse_parameters({}))
+
+
 @pytest.fixture(scope="session")
 def practical():
     from ftc_core.parameters.schema import load_parameter_file
