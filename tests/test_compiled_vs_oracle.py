@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import CONFIG
+from oracle.simulation import simulate as oracle_simulate
 
 from ftc_core.parameters.schema import parse_parameters, parse_yaml
 from ftc_core.scheme.backstepping import BacksteppingController
@@ -12,9 +14,6 @@ from ftc_core.scheme.evaluation import Diagnoser
 from ftc_core.scheme.observer import Observer
 from ftc_core.scheme.plant import Plant, Scenario
 from ftc_core.scheme.simulation import SERIES, simulate
-from oracle.simulation import simulate as oracle_simulate
-
-from conftest import CONFIG
 
 TOLERANCE = 1e-12
 

@@ -49,11 +49,6 @@ class BacksteppingController:
         self._inputs, self._inv_lambda = inputs, inv_lambda
         return alpha - np.where(faulty, est.fault_nn, 0.0)               # (51) adds -varpi^T psi
 
-    def restart_filters(self) -> None:
-        """The next `command` sets the filter states to its virtual controls, as at t = 0 in (16): after
-        a gap in the estimates the held states are stale, and (alpha - alpha^c) / lambda would kick."""
-        self.initialized = False
-
     def _filter_rhs(self, t: float, filtered: np.ndarray) -> np.ndarray:
         return (self._inputs - filtered) * self._inv_lambda            # (16)
 

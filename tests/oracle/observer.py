@@ -45,26 +45,6 @@ class Estimate:
         """Filtered output error e_0 = x_0 - xhat_0 of (11)."""
         return self.x0 - self.xhat[:, 0]
 
-    @staticmethod
-    def names(n: int) -> list[str]:
-        """Entry names of the flat vector (the JointState `name` of /ftc/observer/estimate)."""
-        return (["x0"] + [f"xhat{i}" for i in range(n + 1)] + [f"dhat{i}" for i in range(n + 1)]
-                + [f"nn{i}" for i in range(1, n + 1)] + ["fault_nn", "e0"]
-                + [f"weight_norm{i}" for i in range(1, n + 1)] + ["fault_weight_norm"])
-
-    def to_vector(self, b: int = 0) -> list[float]:
-        return ([float(self.x0[b])] + self.xhat[b].tolist() + self.dhat[b].tolist() + self.nn[b].tolist()
-                + [float(self.fault_nn[b]), float(self.e0[b])] + self.weight_norms[b].tolist())
-
-    @classmethod
-    def from_vector(cls, n: int, values) -> "Estimate":
-        v = np.asarray(values, float)
-        if v.shape != (4 * n + 6,):
-            raise ValueError(f"estimate vector: expected {4 * n + 6} entries for order {n}, got {v.size}")
-        row = v[None, :]
-        return cls(row[:, 0], row[:, 1:n + 2], row[:, n + 2:2 * n + 3], row[:, 2 * n + 3:3 * n + 3],
-                   row[:, 3 * n + 3], row[:, 3 * n + 5:4 * n + 6])
-
 
 class Observer:
     """Filter (6) + observer (10)/(44) + laws (12), (18), (48), stepped with RK4 and inputs held."""

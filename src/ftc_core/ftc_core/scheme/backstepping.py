@@ -129,9 +129,10 @@ class BacksteppingController:
         B = self.filter_state.shape[0]
         faulty = np.broadcast_to(np.asarray(faulty, bool), (B,)).copy()
         inputs = np.empty_like(self.filter_state)
-        f64 = lambda a: np.ascontiguousarray(a, float)   # noqa: E731
-        u = _command_batch(f64(est.x0), f64(est.xhat), f64(est.dhat), f64(est.nn), f64(est.fault_nn), faulty,
-                           not self.initialized, self.laws, self.filter_state, inputs)
+        x0, xhat, dhat, nn, fault_nn = (np.ascontiguousarray(a, float)
+                                        for a in (est.x0, est.xhat, est.dhat, est.nn, est.fault_nn))
+        u = _command_batch(x0, xhat, dhat, nn, fault_nn, faulty, not self.initialized, self.laws,
+                           self.filter_state, inputs)
         self.initialized = True
         self._inputs, self._laws_used = inputs, faulty.astype(np.int64)
         return u

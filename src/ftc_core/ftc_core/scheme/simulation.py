@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 from numba import njit, prange
@@ -202,10 +203,10 @@ class _Loop:
         plant_p, obs_p, diag_p, ctrl_p = (params[n] for n in ("plant_sim", "observer", "diagnoser", "controller"))
         B = scenario.batch
         model = MODELS[plant_p["model"]](plant_p)
-        f64 = lambda a: np.ascontiguousarray(a, float)   # noqa: E731
-        self.x = f64(scenario.initial_state).copy()
-        self.plant = (model.kind, model.constants, f64(scenario.amplitude), f64(scenario.frequency),
-                      f64(scenario.phase), f64(scenario.fault_time), self.x)
+        self.x = np.array(scenario.initial_state, float)
+        self.plant = (model.kind, model.constants) + tuple(
+            np.ascontiguousarray(a, float)
+            for a in (scenario.amplitude, scenario.frequency, scenario.phase, scenario.fault_time)) + (self.x,)
         self.observer = Observer(obs_p, B)
         self.controller = BacksteppingController(ctrl_p, B)
         self.diagnoser = Diagnoser(diag_p, B, threshold, raw_threshold)
@@ -278,7 +279,7 @@ def simulate(params: ParameterSet, *, duration: float | None = None, scenario: S
             series[name] = np.zeros((steps, B) + width.get(name, ()), _dtype(name))
         series["t"] = np.arange(steps) * dt
     start = time.perf_counter()
-    new_loop = lambda: _Loop(params, scenario, ftc, threshold, raw_threshold, command_delay, series)  # noqa: E731
+    new_loop = partial(_Loop, params, scenario, ftc, threshold, raw_threshold, command_delay, series)
     loop = new_loop()
     chunk = 1000 if progress is not None else max(steps, 1)
     for k in range(0, steps, chunk):
