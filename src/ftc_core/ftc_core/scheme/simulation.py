@@ -278,9 +278,10 @@ def simulate(params: ParameterSet, *, duration: float | None = None, scenario: S
         for name in SERIES[1:]:
             series[name] = np.zeros((steps, B) + width.get(name, ()), _dtype(name))
         series["t"] = np.arange(steps) * dt
-    start = time.perf_counter()
     new_loop = partial(_Loop, params, scenario, ftc, threshold, raw_threshold, command_delay, series)
     loop = new_loop()
+    loop.run(0, 0)                          # numba compiles or loads the loop here, outside wall_s
+    start = time.perf_counter()
     chunk = 1000 if progress is not None else max(steps, 1)
     for k in range(0, steps, chunk):
         if progress is not None:
