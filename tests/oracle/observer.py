@@ -24,7 +24,7 @@ def observer_gains(l: float, kappa) -> np.ndarray:
 
 
 def faulty_constants(params: dict) -> tuple[float, list]:
-    """l_c and kappa_c of (44): the fault-free values unless the file sets them (readings.md)."""
+    """l_c and kappa_c of (44): the fault-free values unless the file sets them (docs/scheme.md)."""
     l_c = params["l"] if params["faulty_l"] < 0 else params["faulty_l"]
     kappa_c = params["faulty_kappa"] or params["kappa"]
     return l_c, kappa_c
@@ -127,6 +127,6 @@ class Observer:
         return self._rhs(t, self.state)
 
     def step(self, t: float, y, u, faulty) -> None:
-        """One RK4 step over [t, t + dt] with y, u and the mode held (readings.md's sampled-data loop)."""
+        """One RK4 step over [t, t + dt] with y, u and the mode held (the sampled-data loop of docs/scheme.md)."""
         self._hold(t, y, u, faulty)
         self.state = rk4_step(self._rhs, t, self.state, self.dt)

@@ -1,6 +1,6 @@
 """The evaluation function (40), the latched decision logic, and the raw-residual comparison detector.
 
-(40) is read as a causal trailing window (readings.md):
+(40) is read as a causal trailing window (docs/scheme.md, our reading of the gaps):
     P(t_k) = sqrt( (1/T) * integral over [t_k - T, t_k] of e_0^2 ),
 with the integral by the trapezoid rule over the samples, and over the samples so far while t_k < T.
 The window sum is updated in O(1) per step from a ring of segment areas, and re-summed exactly once
@@ -109,7 +109,7 @@ class TrailingRMS:
 
 
 class LatchedDetector:
-    """Decision logic after (40): armed from t_arm, fault when P > P_th, and latched (readings.md)."""
+    """Decision logic after (40): armed from t_arm, fault when P > P_th, and latched (docs/scheme.md)."""
 
     def __init__(self, threshold, arm_time: float, batch: int = 1):
         self.threshold = np.broadcast_to(np.asarray(threshold, float), (batch,)).copy()

@@ -26,7 +26,7 @@ def observer_gains(l: float, kappa) -> np.ndarray:
 
 
 def faulty_constants(params: dict) -> tuple[float, list]:
-    """l_c and kappa_c of (44): the fault-free values unless the file sets them (readings.md)."""
+    """l_c and kappa_c of (44): the fault-free values unless the file sets them (docs/scheme.md)."""
     l_c = params["l"] if params["faulty_l"] < 0 else params["faulty_l"]
     kappa_c = params["faulty_kappa"] or params["kappa"]
     return l_c, kappa_c
@@ -231,5 +231,5 @@ class Observer:
         return _rate_batch(t, self.state, *self._inputs(y, u, faulty), self.constants)
 
     def step(self, t: float, y, u, faulty) -> None:
-        """One RK4 step over [t, t + dt] with y, u and the mode held (readings.md's sampled-data loop)."""
+        """One RK4 step over [t, t + dt] with y, u and the mode held (the sampled-data loop of docs/scheme.md)."""
         _step_batch(t, self.dt, self.state, *self._inputs(y, u, faulty), self.constants)

@@ -1,4 +1,4 @@
-"""The sampled-data loop of readings.md in one process: the offline simulator.
+"""The sampled-data loop (docs/scheme.md) in one process: the offline simulator.
 
 At each t_k = k dt: the plant gives y_k; the observer's estimate at t_k is known; the diagnoser adds
 e0_k and decides; the controller computes u_k with the law chosen at t_k; then plant, observer and the
@@ -312,7 +312,7 @@ def simulate(params: ParameterSet, *, duration: float | None = None, scenario: S
 
 def calibrate_threshold(params: ParameterSet, runs: int, *, seed: int, duration: float | None = None,
                         margin: float = 0.0, batch_size: int = 50, **randomization) -> dict:
-    """P_th as the sup of P over `runs` randomised fault-free runs after t_arm (readings.md), times (1 + margin)."""
+    """P_th as the sup of P over `runs` randomised fault-free runs after t_arm (docs/scheme.md), times (1 + margin)."""
     rng = np.random.default_rng(seed)
     sups, raw_sups = [], []
     done = 0
