@@ -143,7 +143,8 @@ class LoopNode(Hosted, Node):
                                             f"{names[i] if i < len(names) else None!r}")
                 if values.shape != (len(names),):
                     raise Rejected("size", f"expected {len(names)} values in {field}, got {values.size}")
-                if not np.isfinite(values).all():
+                total = sum(values.tolist())       # a finite sum: every value is finite (NaN and inf propagate)
+                if total - total != 0.0 and not np.isfinite(values).all():
                     raise Rejected("nonfinite", f"non-finite value in {field}")
                 k = self.step_of(stamp_ns)
                 if not self.lockstep:

@@ -25,6 +25,8 @@ from ftc_core.parameters.schema import ParameterError
 
 #: After a node finished by itself, how long its last messages and diagnostics get to leave the process.
 LINGER_S = 0.2
+#: How often the spin loop asks its nodes whether they finished (and lets the player check for a stall).
+CHECK_PERIOD_S = 0.01
 
 
 class Hosted:
@@ -88,16 +90,35 @@ def _spin(nodes: list, ended_by: list[int]) -> int:
     executor = make_executor()
     for node in nodes:
         executor.add_node(node)
-    # spin_once in a loop: EventsExecutor.spin() of the PyPI Jazzy wheels never dispatches (seen here)
-    while rclpy.ok() and not ended_by:
+    next_check = 0.0
+    # spin_once in a loop: EventsExecutor.spin() of the PyPI Jazzy wheels never dispatches (seen here).
+    # One spin_once runs one callback; the nodes are asked how they are every CHECK_PERIOD_S, not after
+    # each callback (at thousands of callbacks a second that asking cost a tenth of the process's time).
+    while not ended_by:
         executor.spin_once(timeout_sec=0.1)
+        now = time.monotonic()
+        if now < next_check:
+            continue
+        next_check = now + CHECK_PERIOD_S
+        if not rclpy.ok():
+            break
         for node in nodes:
             node.on_spin()
-        codes = [node.exit_code() for node in nodes if node.exit_code() is not None]
+        codes = [code for code in (node.exit_code() for node in nodes) if code is not None]
         if codes:
             time.sleep(LINGER_S)
             return next((code for code in codes if code != EXIT_OK), EXIT_OK)
     return EXIT_OK
+
+
+def share_clock(nodes: list) -> None:
+    """Composed nodes on simulated time read one /clock subscription instead of one each: the first node's
+    time source drives the others' clocks (get_clock() and the logs stay in simulated time). The others'
+    own time sources are detached, so `use_sim_time` is fixed for them at start-up."""
+    simulated = [node for node in nodes if node.get_parameter("use_sim_time").value]
+    for node in simulated[1:]:
+        node._time_source.detach_node()          # rclpy keeps the time source private; no public handle
+        simulated[0]._time_source.attach_clock(node.get_clock())
 
 
 def run(node_classes: Sequence[type], argv: list[str] | None = None) -> int:
@@ -127,6 +148,7 @@ def run(node_classes: Sequence[type], argv: list[str] | None = None) -> int:
                 _one_line(node_class, exc)
                 return EXIT_BAD_INPUT
         constructing[0] = False
+        share_clock(nodes)
         code = _spin(nodes, ended_by)
     except (KeyboardInterrupt, ExternalShutdownException):
         code = EXIT_OK
