@@ -1,14 +1,22 @@
-"""What the console tools share: loading a parameter file with a one-line error, --set overrides, and JSON
-output."""
+"""What the console tools share: loading a parameter file with a one-line error, --set overrides, JSON
+output, the checks of command-line values (argparse `type=` functions, one-line errors) and run
+directories that never overwrite another run."""
 
 from __future__ import annotations
 
+import argparse
+import errno
+import itertools
 import json
+import math
+import os
 import sys
 from pathlib import Path
 from typing import Sequence
 
-from ftc_core.graph.exit_codes import EXIT_BAD_INPUT
+import yaml
+
+from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_RUN_FAILED
 from ftc_core.parameters.schema import (
     ParameterError,
     ParameterSet,
@@ -29,7 +37,7 @@ def load_or_exit(path: str, prog: str, **overrides) -> ParameterSet:
 def write_json(path: str | None, document: dict) -> None:
     if path:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
-        Path(path).write_text(json.dumps(document, indent=2, allow_nan=False) + "\n")
+        write_text_aside(Path(path), json.dumps(document, indent=2, allow_nan=False) + "\n")
 
 
 def apply_settings(params: ParameterSet, assignments: Sequence[str]) -> ParameterSet:
@@ -41,3 +49,164 @@ def apply_settings(params: ParameterSet, assignments: Sequence[str]) -> Paramete
         node, _, name = name.strip().rpartition(".")
         params = params.with_overrides(node or None, **{name: parse_yaml(value)})
     return params
+
+
+# --- command-line values, checked before anything starts ------------------------------------------
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse with a bad value reported in one line ('prog: error: argument --x: reason'), exit 2."""
+
+    def error(self, message: str):
+        print(f"{self.prog}: error: {' '.join(message.split())}", file=sys.stderr)
+        raise SystemExit(EXIT_BAD_INPUT)
+
+
+def positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return value
+
+
+def non_negative_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be an integer > 0, got {text!r}")
+    return value
+
+
+def non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
+    return value
+
+
+def domain_id(text: str) -> int:
+    value = non_negative_int(text)
+    if value > 232:
+        raise argparse.ArgumentTypeError(f"a ROS_DOMAIN_ID is 0..232, got {text!r}")
+    return value
+
+
+def existing_file(text: str) -> str:
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a directory, expected a file")
+    if not path.is_file():
+        raise argparse.ArgumentTypeError(f"{text} does not exist")
+    return text
+
+
+def yaml_file(text: str) -> str:
+    """An existing file that parses as YAML."""
+    existing_file(text)
+    try:
+        yaml.safe_load(Path(text).read_text())
+    except (OSError, UnicodeDecodeError) as exc:
+        raise argparse.ArgumentTypeError(f"{text}: cannot read it ({exc.__class__.__name__})") from None
+    except yaml.YAMLError as exc:
+        where = getattr(exc, "problem_mark", None)
+        line = f" at line {where.line + 1}" if where is not None else ""
+        raise argparse.ArgumentTypeError(f"{text} is not YAML{line}") from None
+    return text
+
+
+def existing_path(text: str) -> str:
+    if not Path(text).exists():
+        raise argparse.ArgumentTypeError(f"{text} does not exist")
+    return text
+
+
+def existing_directory(text: str) -> str:
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a file, expected a directory")
+    if not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} does not exist")
+    return text
+
+
+def output_directory(text: str) -> str:
+    """A directory to write into: not an existing file (it may exist, or be made)."""
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a file, expected a directory")
+    return text
+
+
+def new_run_directory(text: str) -> str:
+    """A run directory that does not hold anything yet (a run never overwrites another)."""
+    output_directory(text)
+    path = Path(text)
+    if path.is_dir() and any(path.iterdir()):
+        raise argparse.ArgumentTypeError(f"{text} already holds files: a run never overwrites another, "
+                                         f"give a new directory")
+    return text
+
+
+def output_file(text: str) -> str:
+    """A file to write: not an existing directory."""
+    if Path(text).is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a directory, expected a file")
+    return text
+
+
+# --- run directories, written without overwriting anything ----------------------------------------
+
+def make_run_directory(out: str | None, stem: str) -> Path:
+    """`out` (checked empty by new_run_directory), or runs/<stem> made exclusively: runs/<stem>-2, -3, ...
+    when another run already took it (two launches in the same second)."""
+    if out is not None:
+        path = Path(out)
+        path.mkdir(parents=True, exist_ok=True)
+        return path
+    Path("runs").mkdir(exist_ok=True)
+    for n in itertools.count(1):
+        path = Path("runs") / (stem if n == 1 else f"{stem}-{n}")
+        try:
+            path.mkdir()
+            return path
+        except FileExistsError:
+            continue
+    raise AssertionError("unreachable")
+
+
+def write_text_aside(path: Path, text: str) -> None:
+    """Write `path` whole or not at all: into a file beside it, then renamed over it."""
+    aside = path.with_name(f".{path.name}.part")
+    aside.write_text(text)
+    os.replace(aside, path)
+
+
+def disk_full_is_one_line(prog: str, main):
+    """`main(argv)` with an OSError ENOSPC (the disk filled while writing) reported in one line."""
+    def guarded(argv=None) -> int:
+        try:
+            return main(argv)
+        except OSError as exc:
+            if exc.errno != errno.ENOSPC:
+                raise
+            print(f"{prog}: error: no space left on the device while writing {exc.filename or 'output'}",
+                  file=sys.stderr)
+            return EXIT_RUN_FAILED
+    return guarded

@@ -3,8 +3,11 @@ summarise the recording and draw the figures.
 
 Each node is its own process (`ros2 run` when the ROS 2 CLI is installed, the same installed
 executables otherwise), in its own process group; everything is stopped on the end of the scenario,
-on Ctrl-C or SIGTERM, and when any node dies. The run lands in --out (default runs/<stamp>/): the bag,
-the effective parameter file, the node logs, the summary and the figures.
+on Ctrl-C or SIGTERM, and when any node dies; a launcher killed any other way (SIGKILL) takes them with
+it (each child has PR_SET_PDEATHSIG). The graph runs on a ROS domain no other graph on this machine uses,
+with discovery on this machine only (--discovery subnet opens it). The run lands in --out (a new or
+empty directory; default runs/<stamp>/, never one another run took): the bag, the effective parameter
+file, the node logs, the summary and the figures.
 """
 
 from __future__ import annotations
@@ -19,14 +22,30 @@ import time
 from datetime import datetime
 from pathlib import Path
 
-from ftc_core.cli.common import load_or_exit, write_json
+from ftc_core.cli.common import (
+    ArgumentParser,
+    disk_full_is_one_line,
+    domain_id,
+    load_or_exit,
+    make_run_directory,
+    new_run_directory,
+    output_file,
+    positive_float,
+    write_json,
+    write_text_aside,
+    yaml_file,
+)
 from ftc_core.cli.processes import (
+    DISCOVERY_RANGES,
     PROCESS_LAYOUTS,
     Child,
+    DomainInUse,
+    claim_domain,
     graph_environment,
     group_name,
     last_lines,
     node_command,
+    remove_stale_shared_memory,
     start,
     stop_all,
 )
@@ -191,18 +210,43 @@ def run_processes(*, label: str, out: Path, env: dict, recorder_args: list[str],
     return {"returncode": returncode, "reason": reason, "bag": bag, "wall_s": time.monotonic() - started}
 
 
+def add_graph_options(ap: argparse.ArgumentParser) -> None:
+    """--domain-id, --share-domain and --discovery: where the graph's participants meet."""
+    ap.add_argument("--domain-id", type=domain_id,
+                    help="ROS_DOMAIN_ID for the graph (default: one no other graph on this machine uses); "
+                         "refused when a participant already uses it")
+    ap.add_argument("--share-domain", action="store_true",
+                    help="run on --domain-id even when other participants use it (they can then see each other)")
+    ap.add_argument("--discovery", choices=tuple(DISCOVERY_RANGES), default="localhost",
+                    help="where participants are discovered: this machine only (default), or the subnet")
+
+
+def graph_domain(args, prog: str) -> tuple[dict, object]:
+    """(the children's environment, the held domain lock) for the parsed graph options; one line and
+    SystemExit(2) when the domain is taken or the packages are not built."""
+    try:
+        domain, lock = claim_domain(args.domain_id, share=args.share_domain)
+        env = graph_environment(domain, args.discovery)
+    except (DomainInUse, FileNotFoundError, OSError) as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        raise SystemExit(EXIT_BAD_INPUT) from None
+    remove_stale_shared_memory()          # what a graph killed earlier left behind
+    print(f"{prog}: graph on ROS_DOMAIN_ID {domain}, discovery {args.discovery}", flush=True)
+    return env, lock
+
+
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="ftc-launch", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--params", required=True, help="ROS 2 parameter file (config/practical.yaml)")
+    ap = ArgumentParser(prog="ftc-launch", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--params", required=True, type=yaml_file, help="ROS 2 parameter file (config/practical.yaml)")
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
-    ap.add_argument("--duration", type=float, help="scenario length [s] (default: the file's)")
+    ap.add_argument("--duration", type=positive_float, help="scenario length [s] (default: the file's)")
     ap.add_argument("--no-ftc", action="store_true", help="keep laws (10)/(30) after detection")
     ap.add_argument("--compare-no-ftc", action="store_true",
                     help="also run without FTC (a second run, for the paper's Fig. 5-8)")
-    ap.add_argument("--out", help="run directory (default runs/<stamp>)")
-    ap.add_argument("--summary-json", help="write the summary (same keys as ftc-sim's) here")
+    ap.add_argument("--out", type=new_run_directory, help="run directory, new or empty (default runs/<stamp>)")
+    ap.add_argument("--summary-json", type=output_file, help="write the summary (same keys as ftc-sim's) here")
     ap.add_argument("--no-figures", action="store_true")
-    ap.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for the graph (default: the environment's)")
+    add_graph_options(ap)
     ap.add_argument("--quiet", action="store_true", help="no live progress line")
     ap.add_argument("--processes", choices=tuple(PROCESS_LAYOUTS), default="separate",
                     help="where the four loop nodes run: a process each (default), the plant apart from the other "
@@ -211,13 +255,8 @@ def main(argv=None) -> int:
 
     base = load_or_exit(args.params, "ftc-launch")
     duration = args.duration if args.duration is not None else base["plant_sim"]["duration"]
-    out = Path(args.out or Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S"))
-    out.mkdir(parents=True, exist_ok=True)
-    try:
-        env = graph_environment(args.domain_id)
-    except (FileNotFoundError, OSError) as exc:
-        print(f"ftc-launch: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+    env, _domain_lock = graph_domain(args, "ftc-launch")
+    out = make_run_directory(args.out, datetime.now().strftime("%Y%m%d-%H%M%S"))
 
     plan = [("ftc", not args.no_ftc)] + ([("no_ftc", False)] if args.compare_no_ftc and not args.no_ftc else [])
     catch_interrupts()
@@ -262,7 +301,7 @@ def main(argv=None) -> int:
         main_doc = dict(docs.get("ftc") or next(iter(docs.values())))
         if "no_ftc" in docs:
             main_doc["no_ftc"] = docs["no_ftc"]
-        (out / "summary.json").write_text(json.dumps(main_doc, indent=2, allow_nan=False) + "\n")
+        write_text_aside(out / "summary.json", json.dumps(main_doc, indent=2, allow_nan=False) + "\n")
         write_json(args.summary_json, main_doc)
     code = next((r["returncode"] for r in results.values() if r["returncode"]), 0)
     if code:
@@ -271,10 +310,16 @@ def main(argv=None) -> int:
     return code
 
 
-def write_figures_for(out: Path, runs: dict[str, RunData]):
+def write_figures_for(out: Path, runs: dict[str, RunData]) -> list[Path]:
+    """The figures, drawn in a directory aside and renamed into `out` (no half-written figure)."""
     from ftc_core.analysis.figures import write_figures
-    return write_figures(out, runs["ftc"], runs.get("no_ftc"))
+    aside = out / ".figures.part"
+    paths = [path.replace(out / path.name) for path in write_figures(aside, runs["ftc"], runs.get("no_ftc"))]
+    aside.rmdir()
+    return paths
 
+
+main = disk_full_is_one_line("ftc-launch", main)
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -9,11 +9,13 @@ group, so it and anything it spawned can be signalled together.
 
 from __future__ import annotations
 
+import ctypes
 import fcntl
 import os
 import shutil
 import signal
 import subprocess
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -68,14 +70,87 @@ def sourced_environment(base: dict[str, str] | None = None) -> dict[str, str]:
     return dict(item.split("=", 1) for item in out.decode().split("\0") if "=" in item)
 
 
-def graph_environment(domain_id: int | None = None) -> dict[str, str]:
-    """The children's environment: the workspace sourced, `domain_id` (if given) as ROS_DOMAIN_ID, and
-    Fast DDS unless an RMW is chosen. Raises FileNotFoundError when the packages are not built."""
+DISCOVERY_RANGES = {"localhost": "LOCALHOST", "subnet": "SUBNET"}
+
+
+def graph_environment(domain_id: int | None = None, discovery: str = "localhost") -> dict[str, str]:
+    """The children's environment: the workspace sourced, `domain_id` (if given) as ROS_DOMAIN_ID,
+    discovery on this machine only unless `discovery` is 'subnet', and Fast DDS unless an RMW is
+    chosen. Raises FileNotFoundError when the packages are not built."""
     env = sourced_environment()
     if domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(domain_id)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = DISCOVERY_RANGES[discovery]
+    env.pop("ROS_LOCALHOST_ONLY", None)       # deprecated, and it conflicts with the discovery range
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
     return env
+
+
+# --- a ROS domain of the run's own ------------------------------------------------------------------
+
+#: The RTPS well-known ports (PB + DG * domain + offsets d0..d3, participant gain PG): every port a
+#: participant of `domain` binds is in [PB + DG * domain, PB + DG * (domain + 1)).
+RTPS_PORT_BASE, RTPS_DOMAIN_GAIN = 7400, 250
+DOMAIN_IDS = range(1, 102)          # 0 is everybody's default; above 101 the ports collide with others
+_LOCK_DIR = Path(tempfile.gettempdir())
+
+
+class DomainInUse(Exception):
+    pass
+
+
+def bound_udp_ports(tables=("/proc/net/udp", "/proc/net/udp6")) -> set[int]:
+    """The local UDP ports bound on this machine (any user), from /proc/net/udp{,6}."""
+    ports = set()
+    for table in tables:
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            local = line.split()[1]
+            ports.add(int(local.rsplit(":", 1)[1], 16))
+    return ports
+
+
+def domain_has_participants(domain: int, ports: set[int] | None = None) -> bool:
+    """Whether a DDS participant of `domain` lives on this machine (it binds that domain's RTPS ports)."""
+    low = RTPS_PORT_BASE + RTPS_DOMAIN_GAIN * domain
+    return any(low <= port < low + RTPS_DOMAIN_GAIN for port in (bound_udp_ports() if ports is None else ports))
+
+
+def _try_lock(domain: int):
+    """The domain's lock file (`$TMPDIR/ros_domain_<id>.lock`, as tests/rosgraph.py takes it), held, or
+    None when another process holds it."""
+    handle = open(_LOCK_DIR / f"ros_domain_{domain}.lock", "w")
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        handle.close()
+        return None
+    return handle
+
+
+def claim_domain(requested: int | None, share: bool = False):
+    """(domain id, its held lock file or None) for a run. Without `requested`: the first id, from a
+    pid-dependent start, that no launcher holds and no participant uses. With it: that id, refused
+    (DomainInUse) when a participant already uses it, unless `share`. The lock is released when
+    the caller's process ends (or the file is closed)."""
+    if requested is not None:
+        if not share and domain_has_participants(requested):
+            raise DomainInUse(f"ROS_DOMAIN_ID {requested} is in use by another graph on this machine "
+                              f"(its RTPS ports are bound): pick another, or give --share-domain")
+        return requested, _try_lock(requested)
+    ports = bound_udp_ports()
+    start_at = os.getpid() % len(DOMAIN_IDS)
+    for i in range(len(DOMAIN_IDS)):
+        domain = DOMAIN_IDS[(start_at + i) % len(DOMAIN_IDS)]
+        if domain_has_participants(domain, ports):
+            continue
+        lock = _try_lock(domain)
+        if lock is not None:
+            return domain, lock
+    raise DomainInUse(f"every ROS_DOMAIN_ID in {DOMAIN_IDS.start}..{DOMAIN_IDS.stop - 1} is in use on this machine")
 
 
 def group_name(roles: tuple[str, ...]) -> str:
@@ -115,14 +190,30 @@ class Child:
             pass
 
 
+PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent(parent: int):
+    """A preexec_fn: the child gets SIGTERM when the thread that forked it dies (the launcher killed,
+    even by SIGKILL), and ends at once if the launcher is already gone."""
+    libc = ctypes.CDLL(None, use_errno=True)
+
+    def preexec() -> None:
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+        if os.getppid() != parent:
+            os._exit(1)
+    return preexec
+
+
 def start(role: str, command: list[str], env: dict[str, str], log_dir: Path, *, pipe: bool = False) -> Child:
-    """Start one process in its own group, its output in log_dir/<role>.log (or piped, for progress)."""
+    """Start one process in its own group, its output in log_dir/<role>.log (or piped, for progress).
+    Call from the main thread: the child is signalled when the thread that started it ends."""
     log_dir.mkdir(parents=True, exist_ok=True)
     log_path = log_dir / f"{role}.log"
     log = open(log_path, "w")
     process = subprocess.Popen(command, env=env, stdin=subprocess.DEVNULL,
                                stdout=subprocess.PIPE if pipe else log, stderr=subprocess.STDOUT if not pipe else log,
-                               start_new_session=True, text=True, bufsize=1)
+                               start_new_session=True, text=True, bufsize=1, preexec_fn=_die_with_parent(os.getpid()))
     return Child(role, process, log_path, log)
 
 
