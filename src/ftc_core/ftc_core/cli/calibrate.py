@@ -2,30 +2,38 @@
 
 from __future__ import annotations
 
-import argparse
 import shlex
 import sys
 
 import numpy as np
 
-from ftc_core.cli.common import load_or_exit, write_json
+from ftc_core.cli.common import (
+    ArgumentParser,
+    disk_full_is_one_line,
+    load_or_exit,
+    non_negative_float,
+    non_negative_int,
+    output_file,
+    positive_float,
+    positive_int,
+    write_json,
+    yaml_file,
+)
 from ftc_core.graph.exit_codes import EXIT_DIVERGED
 from ftc_core.scheme.guard import Divergence
 from ftc_core.scheme.simulation import calibrate_threshold
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="ftc-calibrate", description=__doc__)
-    ap.add_argument("--params", required=True, help="ROS 2 parameter file")
-    ap.add_argument("--runs", type=int, default=40, help="number of randomised fault-free runs")
-    ap.add_argument("--seed", type=int, default=1, help="seed of the draws")
-    ap.add_argument("--duration", type=float, help="run length [s] (default: the file's duration)")
-    ap.add_argument("--margin", type=float, default=0.0, help="P_th = sup * (1 + margin)")
-    ap.add_argument("--batch-size", type=int, default=50, help="runs simulated together")
-    ap.add_argument("--json", help="write the calibration (per-run sups too) as JSON here")
+    ap = ArgumentParser(prog="ftc-calibrate", description=__doc__)
+    ap.add_argument("--params", required=True, type=yaml_file, help="ROS 2 parameter file")
+    ap.add_argument("--runs", type=positive_int, default=40, help="number of randomised fault-free runs")
+    ap.add_argument("--seed", type=non_negative_int, default=1, help="seed of the draws")
+    ap.add_argument("--duration", type=positive_float, help="run length [s] (default: the file's duration)")
+    ap.add_argument("--margin", type=non_negative_float, default=0.0, help="P_th = sup * (1 + margin)")
+    ap.add_argument("--batch-size", type=positive_int, default=50, help="runs simulated together")
+    ap.add_argument("--json", type=output_file, help="write the calibration (per-run sups too) as JSON here")
     args = ap.parse_args(argv)
-    if args.runs < 1:
-        ap.error("--runs must be at least 1")
     params = load_or_exit(args.params, "ftc-calibrate")
     print(f"ftc-calibrate: {args.runs} fault-free runs of {args.params}, seed {args.seed}", flush=True)
     try:
@@ -45,6 +53,8 @@ def main(argv=None) -> int:
     write_json(args.json, cal)
     return 0
 
+
+main = disk_full_is_one_line("ftc-calibrate", main)
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 
-from ftc_core.cli.common import load_or_exit, write_json
+from ftc_core.cli.common import ArgumentParser, load_or_exit, output_file, write_json, yaml_file
 from ftc_core.parameters.schema import ParameterSet
 from ftc_core.scheme.design import DesignReport, check_design
 
@@ -23,9 +22,9 @@ def design_report(params: ParameterSet) -> DesignReport:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="ftc-design", description=__doc__)
-    ap.add_argument("--params", required=True, help="ROS 2 parameter file")
-    ap.add_argument("--json", help="write the report as JSON here")
+    ap = ArgumentParser(prog="ftc-design", description=__doc__)
+    ap.add_argument("--params", required=True, type=yaml_file, help="ROS 2 parameter file")
+    ap.add_argument("--json", type=output_file, help="write the report as JSON here")
     ap.add_argument("--strict", action="store_true", help="exit 1 when a condition fails")
     args = ap.parse_args(argv)
     params = load_or_exit(args.params, "ftc-design")

@@ -20,7 +20,17 @@ from pathlib import Path
 import numpy as np
 
 from ftc_core.analysis import tuning
-from ftc_core.cli.common import load_or_exit
+from ftc_core.cli.common import (
+    ArgumentParser,
+    disk_full_is_one_line,
+    load_or_exit,
+    non_negative_float,
+    non_negative_int,
+    output_directory,
+    positive_float,
+    positive_int,
+    yaml_file,
+)
 from ftc_core.cli.tune import (
     DEFAULT_WINDOWS,
     ProgressBar,
@@ -88,29 +98,27 @@ def simulate_set(params, *, runs: int, fault: bool, rng, fault_time_range, batch
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="ftc-montecarlo", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--params", required=True, help="ROS 2 parameter file (config/practical.yaml)")
-    ap.add_argument("--runs", type=int, required=True, help="N: fault-free runs, and as many faulty ones")
-    ap.add_argument("--seed", type=int, default=1, help="seed of the draws (default 1)")
-    ap.add_argument("--duration", type=float, help="run length [s] (default: the file's)")
+    ap = ArgumentParser(prog="ftc-montecarlo", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--params", required=True, type=yaml_file, help="ROS 2 parameter file (config/practical.yaml)")
+    ap.add_argument("--runs", type=positive_int, required=True, help="N: fault-free runs, and as many faulty ones")
+    ap.add_argument("--seed", type=non_negative_int, default=1, help="seed of the draws (default 1)")
+    ap.add_argument("--duration", type=positive_float, help="run length [s] (default: the file's)")
     ap.add_argument("--fault-time-range", type=parse_range, metavar="LO,HI",
                     help="fault time ~ U[LO, HI] [s] (default: the file's fault_time for every run)")
-    ap.add_argument("--out", help="directory for the bags (OUT/fault_free/, OUT/faulty/); omit with --no-bags")
+    ap.add_argument("--out", type=output_directory, help="directory for the bags (OUT/fault_free/, OUT/faulty/); omit with --no-bags")
     ap.add_argument("--no-bags", action="store_true", help="do not write bags (feed the runs to --tune only)")
-    ap.add_argument("--batch-size", type=int, default=20, help="runs simulated together (default 20)")
+    ap.add_argument("--batch-size", type=positive_int, default=20, help="runs simulated together (default 20)")
     ap.add_argument("--ftc", action="store_true", help="record with FTC on (switching at the preset's P_th)")
-    ap.add_argument("--fresh-runs", type=int, help="fresh fault-free draws for the comparison (default N)")
-    ap.add_argument("--fresh-seed", type=int, help="their seed (default seed + 1000)")
+    ap.add_argument("--fresh-runs", type=positive_int, help="fresh fault-free draws for the comparison (default N)")
+    ap.add_argument("--fresh-seed", type=non_negative_int, help="their seed (default seed + 1000)")
     ap.add_argument("--tune", action="store_true", help="run ftc-tune on the runs (into OUT/tuning)")
     ap.add_argument("--windows", type=parse_windows, default=parse_windows(DEFAULT_WINDOWS),
                     help=f"--tune: windows [s] (default {DEFAULT_WINDOWS})")
-    ap.add_argument("--margin", type=float, default=0.0, help="P_th = sup * (1 + margin)")
-    ap.add_argument("--jobs", type=int, default=1, help="processes writing bags while the next batch runs "
+    ap.add_argument("--margin", type=non_negative_float, default=0.0, help="P_th = sup * (1 + margin)")
+    ap.add_argument("--jobs", type=non_negative_int, default=1, help="processes writing bags while the next batch runs "
                                                         "(default 1; 0: write in this process)")
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
     args = ap.parse_args(argv)
-    if args.runs < 1 or args.batch_size < 1:
-        ap.error("--runs and --batch-size must be at least 1")
     if args.out is None and not args.no_bags:
         ap.error("--out DIR is needed (or --no-bags)")
     if args.tune and args.out is None:
@@ -204,6 +212,8 @@ def main(argv=None) -> int:
              json_path=None, plots=True, quiet=args.quiet, source=f"ftc-montecarlo seed {args.seed}")
     return 0
 
+
+main = disk_full_is_one_line("ftc-montecarlo", main)
 
 if __name__ == "__main__":
     sys.exit(main())

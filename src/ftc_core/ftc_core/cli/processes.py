@@ -213,7 +213,8 @@ def start(role: str, command: list[str], env: dict[str, str], log_dir: Path, *, 
     log = open(log_path, "w")
     process = subprocess.Popen(command, env=env, stdin=subprocess.DEVNULL,
                                stdout=subprocess.PIPE if pipe else log, stderr=subprocess.STDOUT if not pipe else log,
-                               start_new_session=True, text=True, bufsize=1, preexec_fn=_die_with_parent(os.getpid()))
+                               start_new_session=True, text=True, bufsize=1,
+                               preexec_fn=_die_with_parent(os.getpid()))  # noqa: PLW1509 (only prctl, getppid)
     return Child(role, process, log_path, log)
 
 

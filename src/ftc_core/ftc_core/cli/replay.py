@@ -6,7 +6,7 @@ and the command; the diagnoser alone: the estimate and the measurement) with /cl
 are the ones `ros2 run` starts, with the recording's own parameter file (or --params), changed by
 --set; the recorder writes their outputs to a new bag. Lockstep (the default) plays as fast as the
 nodes follow, and gives exactly what an offline rerun gives; --rate R plays on the wall clock to
-nodes in realtime mode. During the playback the diagnoser's threshold, window and arming time can be
+nodes in realtime mode. The graph runs on a ROS domain of its own, as ftc-launch's does. During the playback the diagnoser's threshold, window and arming time can be
 changed with `ros2 param set /diagnoser ...`.
 
 A replay with the observer is exact for the closed loop up to the recorded run's own FTC switch:
@@ -15,18 +15,36 @@ after it the recorded command came from law (51).
 
 from __future__ import annotations
 
-import argparse
 import json
-import math
 import sys
 from datetime import datetime
 from pathlib import Path
 
 import numpy as np
+import yaml
 
-from ftc_core.cli.common import apply_settings, load_or_exit, write_json
-from ftc_core.cli.launch import Interrupted, catch_interrupts, recorder_end_args, run_processes
-from ftc_core.cli.processes import graph_environment
+from ftc_core.cli.common import (
+    ArgumentParser,
+    apply_settings,
+    disk_full_is_one_line,
+    existing_path,
+    load_or_exit,
+    make_run_directory,
+    new_run_directory,
+    output_file,
+    positive_float,
+    write_json,
+    write_text_aside,
+    yaml_file,
+)
+from ftc_core.cli.launch import (
+    Interrupted,
+    add_graph_options,
+    catch_interrupts,
+    graph_domain,
+    recorder_end_args,
+    run_processes,
+)
 from ftc_core.graph import topics
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED
 from ftc_core.parameters.schema import ParameterError
@@ -94,23 +112,21 @@ def describe(doc: dict) -> list[str]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="ftc-replay", description=__doc__.split("\n\n")[0])
-    ap.add_argument("bag", help="a recorded run (bag directory or .mcap), e.g. runs/<stamp>/ftc")
-    ap.add_argument("--params", help="parameter file for the live nodes (default: the one recorded in the bag)")
+    ap = ArgumentParser(prog="ftc-replay", description=__doc__.split("\n\n")[0])
+    ap.add_argument("bag", type=existing_path, help="a recorded run (bag directory or .mcap), e.g. runs/<stamp>/ftc")
+    ap.add_argument("--params", type=yaml_file, help="parameter file for the live nodes (default: the one recorded in the bag)")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="override a value, e.g. --set diagnoser.threshold=0.0015 --set gamma0=0.8")
     ap.add_argument("--live", choices=("observer", "diagnoser"), default="observer",
                     help="observer: observer and diagnoser live on the recorded y and u (default); "
                          "diagnoser: only the diagnoser, on the recorded estimate")
-    ap.add_argument("--rate", type=float, help="play on the wall clock at this factor to realtime nodes "
+    ap.add_argument("--rate", type=positive_float, help="play on the wall clock at this factor to realtime nodes "
                                                "(default: lockstep, as fast as the nodes follow)")
-    ap.add_argument("--out", help="run directory (default runs/<stamp>-replay)")
-    ap.add_argument("--summary-json", help="write the comparison here too")
-    ap.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: the environment's)")
+    ap.add_argument("--out", type=new_run_directory, help="run directory, new or empty (default runs/<stamp>-replay)")
+    ap.add_argument("--summary-json", type=output_file, help="write the comparison here too")
+    add_graph_options(ap)
     ap.add_argument("--quiet", action="store_true", help="no live progress line")
     args = ap.parse_args(argv)
-    if args.rate is not None and not (args.rate > 0 and math.isfinite(args.rate)):
-        ap.error(f"--rate: must be > 0, got {args.rate}")
 
     played, recorded_topics = LIVE[args.live]
     try:
@@ -120,6 +136,9 @@ def main(argv=None) -> int:
         if base is None:
             raise ParameterError(f"{args.bag} holds no parameter file: give one with --params")
         changed = apply_settings(base, args.set)
+    except yaml.YAMLError:
+        print(f"ftc-replay: error: {args.bag}: its metadata.yaml is not YAML", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except (PlaybackError, TopicNotFoundError, ParameterError, OSError, ValueError) as exc:
         print(f"ftc-replay: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -128,15 +147,10 @@ def main(argv=None) -> int:
     dt = changed["diagnoser"]["dt"]
     last = schedule.times[-1] / 1e9
     params = changed.with_overrides(lockstep=lockstep, duration=round(last / dt + 1) * dt, loop_nodes=live)
-    out = Path(args.out or Path("runs") / (datetime.now().strftime("%Y%m%d-%H%M%S") + "-replay"))
-    out.mkdir(parents=True, exist_ok=True)
+    env, _domain_lock = graph_domain(args, "ftc-replay")
+    out = make_run_directory(args.out, datetime.now().strftime("%Y%m%d-%H%M%S") + "-replay")
     params_path = out / "replay_params.yaml"
     params_path.write_text(parameters_text(params))
-    try:
-        env = graph_environment(args.domain_id)
-    except (FileNotFoundError, OSError) as exc:
-        print(f"ftc-replay: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
 
     common = ["--params-file", str(params_path)]
     node_args = common + ["-p", "wait_for_recorder:=true"]
@@ -179,12 +193,14 @@ def main(argv=None) -> int:
                recorded_switch_time=doc["recorded_detection_time"] if switched else None)
     print("\n".join(describe(doc)))
     print(f"  replayed in {outcome['wall_s']:.1f} s; bag {outcome['bag']}")
-    (out / "summary.json").write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    write_text_aside(out / "summary.json", json.dumps(doc, indent=2, allow_nan=False) + "\n")
     write_json(args.summary_json, doc)
     if outcome["returncode"]:
         print(f"ftc-replay: replay failed: {outcome['reason']}", file=sys.stderr)
     return outcome["returncode"]
 
+
+main = disk_full_is_one_line("ftc-replay", main)
 
 if __name__ == "__main__":
     sys.exit(main())

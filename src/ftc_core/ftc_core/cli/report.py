@@ -8,7 +8,6 @@ one extra fault-free simulation without measurement noise); only the paper's sta
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
@@ -19,7 +18,7 @@ import numpy as np
 
 from ftc_core.analysis import tuning
 from ftc_core.analysis.figures import envelope, write_figures
-from ftc_core.cli.common import load_or_exit
+from ftc_core.cli.common import ArgumentParser, load_or_exit, output_directory, positive_float, yaml_file
 from ftc_core.cli.tune import one_line_warnings
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_DIVERGED
 from ftc_core.parameters.schema import ParameterError, load_parameter_file
@@ -305,13 +304,13 @@ def _design_numbers(path: Path | None) -> dict | None:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="ftc-report", description=__doc__.split("\n\n")[0])
-    ap.add_argument("run_dir", help="run directory (ftc/ bag, optionally no_ftc/ and summary.json)")
-    ap.add_argument("--out", help="report directory (default RUN_DIR/report)")
+    ap = ArgumentParser(prog="ftc-report", description=__doc__.split("\n\n")[0])
+    ap.add_argument("run_dir", type=output_directory, help="run directory (ftc/ bag, optionally no_ftc/ and summary.json)")
+    ap.add_argument("--out", type=output_directory, help="report directory (default RUN_DIR/report)")
     ap.add_argument("--simulate", action="store_true", help="make the run directory with the offline simulator first")
-    ap.add_argument("--params", help="--simulate: the parameter file")
-    ap.add_argument("--duration", type=float, help="--simulate: run length [s] (default: the file's)")
-    ap.add_argument("--paper-params", help="the paper preset, for its design-check numbers "
+    ap.add_argument("--params", type=yaml_file, help="--simulate: the parameter file")
+    ap.add_argument("--duration", type=positive_float, help="--simulate: run length [s] (default: the file's)")
+    ap.add_argument("--paper-params", type=yaml_file, help="the paper preset, for its design-check numbers "
                                            "(default: paper.yaml beside the run's parameter file, if any)")
     args = ap.parse_args(argv)
     if args.simulate and not args.params:

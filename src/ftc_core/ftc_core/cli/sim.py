@@ -2,12 +2,20 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 
 import numpy as np
 
-from ftc_core.cli.common import load_or_exit, write_json
+from ftc_core.cli.common import (
+    ArgumentParser,
+    disk_full_is_one_line,
+    load_or_exit,
+    non_negative_int,
+    output_file,
+    positive_float,
+    write_json,
+    yaml_file,
+)
 from ftc_core.cli.design import design_report
 from ftc_core.graph.exit_codes import EXIT_DIVERGED
 from ftc_core.scheme.plant import Scenario
@@ -43,21 +51,19 @@ def describe(summary: dict) -> list[str]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="ftc-sim", description=__doc__)
-    ap.add_argument("--params", required=True, help="ROS 2 parameter file (config/practical.yaml, config/paper.yaml)")
-    ap.add_argument("--duration", type=float, help="scenario length [s] (default: the file's duration)")
-    ap.add_argument("--dt", type=float, help="sampling period [s] (default: the file's dt)")
+    ap = ArgumentParser(prog="ftc-sim", description=__doc__)
+    ap.add_argument("--params", required=True, type=yaml_file, help="ROS 2 parameter file (config/practical.yaml, config/paper.yaml)")
+    ap.add_argument("--duration", type=positive_float, help="scenario length [s] (default: the file's duration)")
+    ap.add_argument("--dt", type=positive_float, help="sampling period [s] (default: the file's dt)")
     ap.add_argument("--no-fault", action="store_true", help="do not inject the fault")
     ap.add_argument("--no-ftc", action="store_true", help="keep laws (10)/(30) after detection")
-    ap.add_argument("--seed", type=int, help="randomise noise and disturbance phases/amplitudes and x(0)")
-    ap.add_argument("--threshold", type=float, help="override the diagnoser's P_th")
-    ap.add_argument("--command-delay", type=int, default=0, metavar="STEPS",
+    ap.add_argument("--seed", type=non_negative_int, help="randomise noise and disturbance phases/amplitudes and x(0)")
+    ap.add_argument("--threshold", type=positive_float, help="override the diagnoser's P_th")
+    ap.add_argument("--command-delay", type=non_negative_int, default=0, metavar="STEPS",
                     help="apply each command STEPS steps late (the loop latency a realtime run may have)")
-    ap.add_argument("--summary-json", help="write the run's summary as JSON here")
+    ap.add_argument("--summary-json", type=output_file, help="write the run's summary as JSON here")
     ap.add_argument("--quiet", action="store_true", help="no design report")
     args = ap.parse_args(argv)
-    if args.command_delay < 0:
-        ap.error(f"--command-delay: must be >= 0, got {args.command_delay}")
 
     overrides = {}
     if args.dt is not None:
@@ -96,6 +102,8 @@ def main(argv=None) -> int:
     write_json(args.summary_json, summary)
     return EXIT_DIVERGED if result.diverged else 0
 
+
+main = disk_full_is_one_line("ftc-sim", main)
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -21,7 +21,17 @@ from typing import Sequence
 import numpy as np
 
 from ftc_core.analysis import tuning
-from ftc_core.cli.common import apply_settings, load_or_exit
+from ftc_core.cli.common import (
+    ArgumentParser,
+    apply_settings,
+    existing_path,
+    load_or_exit,
+    non_negative_float,
+    output_directory,
+    output_file,
+    positive_float,
+    yaml_file,
+)
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT
 from ftc_core.parameters.schema import ParameterError
 from ftc_core.recording.reader import TopicNotFoundError
@@ -271,21 +281,21 @@ def tune(runs: Sequence[tuning.TuningRun], *, windows: Sequence[float], arm_time
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="ftc-tune", description=__doc__.split("\n\n")[0])
-    ap.add_argument("bags", nargs="+", help="bags (.mcap, bag directories, or directories holding bags)")
+    ap = ArgumentParser(prog="ftc-tune", description=__doc__.split("\n\n")[0])
+    ap.add_argument("bags", nargs="+", type=existing_path, help="bags (.mcap, bag directories, or directories holding bags)")
     ap.add_argument("--windows", type=parse_windows, default=parse_windows(DEFAULT_WINDOWS),
                     help=f"windows T of (40) to try [s], comma-separated (default {DEFAULT_WINDOWS})")
-    ap.add_argument("--arm-time", type=float, help="t_arm [s] (default: each run's recorded one)")
-    ap.add_argument("--margin", type=float, default=0.0, help="P_th = sup * (1 + margin) (default 0)")
+    ap.add_argument("--arm-time", type=non_negative_float, help="t_arm [s] (default: each run's recorded one)")
+    ap.add_argument("--margin", type=non_negative_float, default=0.0, help="P_th = sup * (1 + margin) (default 0)")
     ap.add_argument("--raw", action="store_true", help="also the comparison detector on y - xhat_1")
     ap.add_argument("--reobserve", action="store_true",
                     help="rerun the observer over the recorded y, u and decision instead of using the recorded e0")
-    ap.add_argument("--params", help="--reobserve: the observer constants (default: the runs' recorded ones)")
+    ap.add_argument("--params", type=yaml_file, help="--reobserve: the observer constants (default: the runs' recorded ones)")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="--reobserve: override a constant, e.g. --set gamma0=0.8 --set 'kappa=[20.0, 5.0, 3.0, 0.2]'")
-    ap.add_argument("--choose", type=float, metavar="T", help="the window to write the snippet for (default: best)")
-    ap.add_argument("--out", default="tuning", help="output directory (default ./tuning)")
-    ap.add_argument("--json", help="JSON path (default OUT/tuning.json)")
+    ap.add_argument("--choose", type=positive_float, metavar="T", help="the window to write the snippet for (default: best)")
+    ap.add_argument("--out", default="tuning", type=output_directory, help="output directory (default ./tuning)")
+    ap.add_argument("--json", type=output_file, help="JSON path (default OUT/tuning.json)")
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
     args = ap.parse_args(argv)
