@@ -37,7 +37,9 @@ def test_bad_messages_to_the_diagnoser_are_rejected_counted_and_change_nothing(t
         clean_status = clean.latest_status(lambda s: s[2].get("next_step") == "30")
     finally:
         clean.close()
-    assert clean_status[0] == "OK" and not any(k.startswith("rejected") for k in clean_status[2])
+    # the probe, writing the observer's and the plant's topics, is a foreign writer: WARN, nothing rejected
+    assert clean_status[:2] == ("WARN", f"no fault; foreign writer on {topics.ESTIMATE}, {topics.MEASUREMENT}")
+    assert not any(k.startswith("rejected") for k in clean_status[2])
 
     rig = DiagnoserRig(tmp_path, domain_id(*DOMAINS), "disturbed")
     started = time.monotonic()
@@ -95,7 +97,7 @@ def test_bad_messages_to_the_diagnoser_are_rejected_counted_and_change_nothing(t
         rig.close()
     assert rig.probe.messages(topics.EVALUATION) == reference      # bit-identical outputs
     assert all(np.isfinite(v).all() for _, v in rig.evaluations())
-    assert level == "WARN" and message == f"no fault; {total} rejected input message(s)", (level, message)
+    assert level == "WARN" and message.startswith(f"no fault; {total} rejected input message(s); "), (level, message)
     assert {k: int(v) for k, v in values.items() if k.startswith("rejected")} == dict(expected)
     # logged once per kind (throttled to one line per kind per 5 s)
     log = rig.log
@@ -121,8 +123,8 @@ def test_bad_messages_on_every_loop_topic_leave_the_lockstep_run_bit_identical(t
             _, _, _, position, _, effort = deserialize_joint_state(data)
             assert np.isfinite(position).all() and np.isfinite(effort).all()
     for role, (level, message, values) in statuses.items():
-        assert clean_status[role][0] == "OK" or role == "plant_sim", clean_status[role]
-        assert level == "WARN" and message.endswith(f"{sum(expected[role].values())} rejected input message(s)")
+        assert clean_status[role][0] == "WARN" and "; foreign writer on " in clean_status[role][1], clean_status[role]
+        assert level == "WARN" and f"; {sum(expected[role].values())} rejected input message(s)" in message
         assert {k: int(v) for k, v in values.items() if k.startswith("rejected")} == expected[role], role
     # the WARN status is in the bag too
     warned = set()

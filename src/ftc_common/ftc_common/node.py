@@ -79,6 +79,7 @@ class LoopNode(Hosted, Node):
         self.started = False                      # start_outputs has run
         self.closing = False                      # the process is ending (signal or stop)
         self.rejections: Counter[str] = Counter()
+        self.foreign_writers: dict[str, list[str]] = {}   # loop topic -> the writers besides the expected one
         self._last_warning: dict[str, float] = {}
         self.level, self.message = OK, "starting"
         self.wall = Clock(clock_type=ClockType.STEADY_TIME)
@@ -123,6 +124,7 @@ class LoopNode(Hosted, Node):
         Rejected too (old, duplicate, future steps)."""
         names = list(names)
         layout = JointStateLayout(names)
+        self.foreign_writers.setdefault(topic, [])
 
         def callback(data: bytes) -> None:
             try:
@@ -165,6 +167,22 @@ class LoopNode(Hosted, Node):
             self._last_warning[key] = now
             self.get_logger().warning(f"rejected message on {topic} ({exc.kind}): {exc} "
                                       f"[{self.rejections[key]} so far]")
+
+    def check_writers(self) -> None:
+        """Find, from the graph, the writers of each subscribed loop topic other than its one expected
+        writer (topics.expected_writer): another node, or a second node of the expected name (another
+        graph's). Each is a WARN on /diagnostics, whether it has sent anything or not."""
+        for topic in self.foreign_writers:
+            expected = topics.expected_writer(topic, self.p["loop_nodes"])
+            writers = sorted(f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+                             for info in self.get_publishers_info_by_topic(topic))
+            if f"/{expected}" in writers:
+                writers.remove(f"/{expected}")
+            if writers != self.foreign_writers[topic]:
+                if writers:
+                    self.get_logger().warning(f"{topic}: written by {', '.join(writers)} besides /{expected}, "
+                                              f"its only expected writer")
+                self.foreign_writers[topic] = writers
 
     # --- realtime: stamps from the future, inputs that stop ---------------------------------------------
     def current_step(self) -> int | None:
@@ -279,13 +297,20 @@ class LoopNode(Hosted, Node):
         return {}
 
     def publish_diagnostics(self) -> None:
+        self.check_writers()
         level, message = self.level, self.message
         if self.rejections and level == OK:
             level, message = WARN, f"{message}; {sum(self.rejections.values())} rejected input message(s)"
+        foreign = {topic: writers for topic, writers in self.foreign_writers.items() if writers}
+        if foreign and level == OK:
+            level = WARN
+        if foreign and level in (OK, WARN):
+            message = f"{message}; foreign writer on {', '.join(sorted(foreign))}"
         if self.stale_inputs and level in (OK, WARN):
             level, message = STALE, f"{message}; stale input: {', '.join(sorted(self.stale_inputs))}"
         values = {"mode": "lockstep" if self.lockstep else "realtime", **self.diagnostic_values()}
         values.update({f"rejected {key}": count for key, count in sorted(self.rejections.items())})
+        values.update({f"foreign writers {topic}": " ".join(writers) for topic, writers in sorted(foreign.items())})
         now = time.monotonic()
         values.update({f"stale {topic}": f"{now - since:.3f}" for topic, since in sorted(self.stale_inputs.items())})
         status = DiagnosticStatus(level=level, name=self.get_fully_qualified_name().lstrip("/"),

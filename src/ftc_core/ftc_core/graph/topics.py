@@ -90,3 +90,14 @@ def qos_for(kind: str, lockstep: bool) -> QosProfile:
 
 def topic(name: str) -> Topic:
     return next(t for t in GRAPH if t.name == name)
+
+
+#: The node that writes the recorded inputs in a replay (ftc_bag's player).
+PLAYER = "player"
+
+
+def expected_writer(name: str, live_nodes) -> str:
+    """The one node that may write loop topic `name`: its publisher in GRAPH when that node is live,
+    else the player (a replay plays the recorded messages of the nodes that are not running)."""
+    publisher = topic(name).publisher
+    return publisher if publisher in live_nodes else PLAYER
