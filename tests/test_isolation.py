@@ -1,0 +1,306 @@
+"""Runs that cannot be silently wrong: every bad command-line value is one line and exit 2, a run never
+overwrites another, the launcher's graph has a ROS domain of its own, dies with the launcher, and a
+foreign writer on a loop topic is reported."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+from conftest import CONFIG, console_script
+
+from ftc_core.cli import processes
+from ftc_core.cli.common import make_run_directory
+from ftc_core.cli.processes import RTPS_DOMAIN_GAIN, RTPS_PORT_BASE, DomainInUse, claim_domain
+
+PRACTICAL = CONFIG / "practical.yaml"
+
+
+def run(tool: str, *args, timeout: float = 60) -> subprocess.CompletedProcess:
+    return subprocess.run([console_script(tool), *map(str, args)], capture_output=True, text=True, timeout=timeout,
+                          check=False)
+
+
+@pytest.fixture
+def bad_yaml(tmp_path) -> Path:
+    path = tmp_path / "broken.yaml"
+    path.write_text("plant_sim: {ros__parameters: [1, 2\n")
+    return path
+
+
+def bad_cases(tmp: Path, bad_yaml: Path):
+    """(tool, arguments, words the one line must hold)."""
+    a_file, a_dir = PRACTICAL, tmp
+    cases = []
+    for value in ("0", "-1", "nan", "inf", "abc"):
+        cases += [("ftc-launch", ["--params", a_file, "--duration", value], "--duration"),
+                  ("ftc-sim", ["--params", a_file, "--duration", value], "--duration"),
+                  ("ftc-calibrate", ["--params", a_file, "--duration", value], "--duration"),
+                  ("ftc-montecarlo", ["--params", a_file, "--runs", "2", "--no-bags", "--duration", value],
+                   "--duration")]
+    cases += [
+        ("ftc-sim", ["--params", a_file, "--dt", "nan"], "--dt"),
+        ("ftc-replay", [tmp, "--rate", "0"], "--rate"),
+        ("ftc-replay", [tmp, "--rate", "inf"], "--rate"),
+        ("ftc-montecarlo", ["--params", a_file, "--runs", "0", "--no-bags"], "--runs"),
+        ("ftc-montecarlo", ["--params", a_file, "--runs", "2.5", "--no-bags"], "--runs"),
+        ("ftc-montecarlo", ["--params", a_file, "--runs", "2", "--batch-size", "-3", "--no-bags"], "--batch-size"),
+        ("ftc-calibrate", ["--params", a_file, "--runs", "-1"], "--runs"),
+        ("ftc-sim", ["--params", a_file, "--command-delay", "-1"], "--command-delay"),
+        ("ftc-launch", ["--params", a_file, "--domain-id", "-1"], "--domain-id"),
+        # a directory where a file goes and the reverse
+        ("ftc-launch", ["--params", a_dir], "is a directory"),
+        ("ftc-sim", ["--params", a_dir], "is a directory"),
+        ("ftc-design", ["--params", a_file, "--json", a_dir], "is a directory"),
+        ("ftc-launch", ["--params", a_file, "--out", a_file], "is a file"),
+        ("ftc-montecarlo", ["--params", a_file, "--runs", "2", "--out", a_file], "is a file"),
+        ("ftc-tune", [tmp, "--out", a_file], "is a file"),
+        ("ftc-report", [a_file], "is a file"),
+        ("ftc-replay", [tmp / "missing"], "does not exist"),
+        ("ftc-tune", [tmp / "missing"], "does not exist"),
+        # YAML that is not YAML
+        ("ftc-launch", ["--params", bad_yaml], "is not YAML"),
+        ("ftc-sim", ["--params", bad_yaml], "is not YAML"),
+        ("ftc-design", ["--params", bad_yaml], "is not YAML"),
+        ("ftc-calibrate", ["--params", bad_yaml], "is not YAML"),
+    ]
+    return cases
+
+
+def test_every_bad_command_line_value_is_one_line_and_exit_2(tmp_path, bad_yaml):
+    for tool, args, words in bad_cases(tmp_path, bad_yaml):
+        proc = run(tool, *args)
+        lines = [line for line in proc.stderr.splitlines() if line.strip()]
+        assert proc.returncode == 2, (tool, args, proc.stdout, proc.stderr)
+        assert len(lines) == 1 and lines[0].startswith(f"{tool}: error: ") and words in lines[0], (tool, args, lines)
+        assert "Traceback" not in proc.stdout + proc.stderr
+
+
+def test_a_bag_whose_metadata_is_not_yaml_is_one_line(tmp_path):
+    bag = tmp_path / "run" / "ftc"
+    bag.mkdir(parents=True)
+    (bag / "metadata.yaml").write_text("rosbag2_bagfile_information: [\n")
+    proc = run("ftc-replay", bag)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and "metadata.yaml is not YAML" in lines[0], proc.stderr
+
+
+def snapshot(directory: Path) -> dict[str, tuple[bytes, int]]:
+    return {str(p.relative_to(directory)): (p.read_bytes(), p.stat().st_mtime_ns)
+            for p in sorted(directory.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("tool", ["ftc-launch", "ftc-replay"])
+def test_an_existing_out_is_refused_with_nothing_changed_in_it(tool, tmp_path):
+    out = tmp_path / "earlier_run"
+    (out / "logs").mkdir(parents=True)
+    (out / "ftc_params.yaml").write_text("earlier\n")
+    (out / "summary.json").write_text("{}\n")
+    (out / "logs" / "recorder.log").write_text("earlier log\n")
+    before = snapshot(out)
+    args = ["--params", PRACTICAL] if tool == "ftc-launch" else [tmp_path]
+    proc = run(tool, *args, "--out", out, "--quiet")
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert proc.stderr.count("\n") == 1 and "already holds files" in proc.stderr, proc.stderr
+    assert snapshot(out) == before
+
+
+def test_run_directories_are_never_shared(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    made = [make_run_directory(None, "20260101-120000") for _ in range(3)]
+    assert [p.name for p in made] == ["20260101-120000", "20260101-120000-2", "20260101-120000-3"]
+    assert all(p.is_dir() for p in made)
+    empty = tmp_path / "given"
+    empty.mkdir()
+    assert make_run_directory(str(empty), "ignored") == empty
+
+
+# --- the domain: lock file and the RTPS ports ------------------------------------------------------
+
+def port_table(path: Path, ports) -> Path:
+    rows = ["  sl  local_address rem_address   st tx_queue rx_queue tr tm->when retrnsmt   uid  timeout inode"]
+    rows += [f"  {i}: 0100007F:{port:04X} 00000000:0000 07 00000000:00000000 00:00000000 00000000  1000 0 1 2"
+             for i, port in enumerate(ports)]
+    path.write_text("\n".join(rows) + "\n")
+    return path
+
+
+def test_the_ports_of_a_domain_are_read_from_the_udp_table(tmp_path):
+    # participant 1 of domain 17 (unicast user traffic, d3 = 11), and a port of no domain
+    table = port_table(tmp_path / "udp", [RTPS_PORT_BASE + RTPS_DOMAIN_GAIN * 17 + 11 + 2, 5353])
+    ports = processes.bound_udp_ports((str(table),))
+    assert ports == {RTPS_PORT_BASE + RTPS_DOMAIN_GAIN * 17 + 13, 5353}
+    assert processes.domain_has_participants(17, ports)
+    assert not processes.domain_has_participants(16, ports) and not processes.domain_has_participants(18, ports)
+
+
+def free_domain() -> int:
+    ports = processes.bound_udp_ports()
+    return next(d for d in range(101, 1, -1) if not processes.domain_has_participants(d, ports))
+
+
+def test_an_explicit_domain_in_use_is_refused_unless_shared(tmp_path, monkeypatch):
+    monkeypatch.setattr(processes, "_LOCK_DIR", tmp_path)
+    domain = free_domain()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", RTPS_PORT_BASE + RTPS_DOMAIN_GAIN * domain + 10))   # a participant's port
+        with pytest.raises(DomainInUse, match=f"ROS_DOMAIN_ID {domain} is in use"):
+            claim_domain(domain)
+        assert claim_domain(domain, share=True)[0] == domain
+        picked, lock = claim_domain(None)
+        assert picked != domain and not processes.domain_has_participants(picked)
+        again, lock2 = claim_domain(None)           # the first pick is held: another one
+        assert again not in (domain, picked)
+        lock.close()
+        lock2.close()
+        proc = run("ftc-launch", "--params", PRACTICAL, "--domain-id", domain, "--out", tmp_path / "run")
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
+    assert f"ROS_DOMAIN_ID {domain} is in use" in proc.stderr and "--share-domain" in proc.stderr
+    assert not (tmp_path / "run").exists()
+
+
+# --- real graphs ----------------------------------------------------------------------------------
+
+rclpy = pytest.importorskip("rclpy")
+
+
+def short_params(tmp_path: Path) -> Path:
+    from ftc_core.parameters.schema import load_parameter_file
+    from ftc_core.recording.runs import parameters_text
+    params = load_parameter_file(PRACTICAL).with_overrides(duration=3.5).with_overrides(node="plant_sim",
+                                                                                       fault_time=2.0)
+    params = params.with_overrides(node="diagnoser", arm_time=1.9, threshold=0.005, raw_threshold=0.5)
+    path = tmp_path / "short.yaml"
+    path.write_text(parameters_text(params))
+    return path
+
+
+def launch(tmp_path: Path, params: Path, name: str, *extra) -> subprocess.Popen:
+    log = open(tmp_path / f"{name}.log", "w")  # noqa: SIM115 - the child keeps its own descriptor
+    try:
+        return subprocess.Popen([console_script("ftc-launch"), "--params", params, "--out", tmp_path / name,
+                                 "--summary-json", tmp_path / f"{name}.json", "--quiet", "--no-figures", *extra],
+                                stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                env=dict(os.environ, PYTHONUNBUFFERED="1"), start_new_session=True)
+    finally:
+        log.close()
+
+
+def test_two_launches_at_once_each_keep_their_own_graph(tmp_path):
+    params = short_params(tmp_path)
+    procs = {name: launch(tmp_path, params, name) for name in ("a", "b")}
+    try:
+        codes = {name: proc.wait(300) for name, proc in procs.items()}
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGINT)
+                proc.wait(30)
+    logs = {name: (tmp_path / f"{name}.log").read_text() for name in procs}
+    assert codes == {"a": 0, "b": 0}, logs
+    domains = {name: next(line for line in log.splitlines() if "graph on ROS_DOMAIN_ID" in line).split()[4]
+               for name, log in logs.items()}
+    assert domains["a"] != domains["b"], domains
+    from ftc_core.graph import topics
+    from ftc_core.recording.reader import BagReader
+    steps = 3500
+    for name in procs:
+        doc = json.loads((tmp_path / f"{name}.json").read_text())
+        assert doc["fault_time"] == pytest.approx(2.0) and doc["detection_time"] is not None, doc
+        reader = BagReader(tmp_path / name / "ftc")
+        for topic in topics.LOOP_TOPICS:           # one graph's messages: one per step, no stamp twice
+            t = reader.joint_states(topic)[0]
+            assert len(set(t.tolist())) == len(t) == reader.counts[topic], (name, topic)
+            assert steps - 1 <= len(t) <= steps + 1, (name, topic, len(t))
+
+
+def test_sigkill_of_the_launcher_takes_every_child_with_it(tmp_path):
+    params = short_params(tmp_path)
+    from ftc_core.parameters.schema import load_parameter_file
+    from ftc_core.recording.runs import parameters_text
+    long = tmp_path / "long.yaml"
+    long.write_text(parameters_text(load_parameter_file(params).with_overrides(duration=60.0)))
+    out = tmp_path / "killed"
+    proc = subprocess.Popen([console_script("ftc-launch"), "--params", long, "--out", out, "--quiet",
+                             "--no-figures"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not (out / "logs" / "ftc" / "plant_sim.log").exists():
+            assert time.monotonic() < deadline and proc.poll() is None, "the graph did not start"
+            time.sleep(0.1)
+        time.sleep(1.0)
+        alive = running_with(str(out))
+        assert len(alive) >= 5, alive              # the recorder and four node processes
+        proc.kill()
+        proc.wait(10)
+        deadline = time.monotonic() + 5
+        while running_with(str(out)) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert running_with(str(out)) == []
+    finally:
+        for pid in running_with(str(out)):
+            os.kill(pid, signal.SIGKILL)
+
+
+def running_with(text: str) -> list[int]:
+    """Live (not zombie) processes whose command line holds `text`."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = (entry / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if text in cmdline and state != "Z":
+            found.append(int(entry.name))
+    return found
+
+
+def test_a_foreign_writer_on_a_loop_topic_is_a_warn_before_it_sends(tmp_path, domain):
+    from hardening import level_of
+    from probe import Probe
+
+    from ftc_core.graph import topics
+    from ftc_core.parameters.schema import load_parameter_file
+    from ftc_core.recording.codec import deserialize
+    from ftc_core.recording.reader import BagReader
+    from ftc_core.recording.runs import parameters_text
+    params = tmp_path / "long.yaml"
+    params.write_text(parameters_text(load_parameter_file(PRACTICAL).with_overrides(duration=20.0)))
+    proc = launch(tmp_path, params, "run", "--domain-id", str(domain))
+    probe = None
+    try:
+        deadline = time.monotonic() + 60
+        while "graph on ROS_DOMAIN_ID" not in (tmp_path / "run.log").read_text():
+            assert time.monotonic() < deadline and proc.poll() is None, (tmp_path / "run.log").read_text()
+            time.sleep(0.05)
+        probe = Probe(domain, name="intruder")
+        for topic in (topics.EVALUATION, topics.COMMAND):
+            probe.publisher(topic)                     # it never sends anything
+        assert proc.wait(300) == 0, (tmp_path / "run.log").read_text()
+    finally:
+        if probe is not None:
+            probe.close()
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGINT)
+            proc.wait(30)
+    warned = {}
+    for _, _, data in BagReader(tmp_path / "run" / "ftc").messages([topics.DIAGNOSTICS]):
+        for s in deserialize("diagnostic_msgs/msg/DiagnosticArray", data).status:
+            values = {kv.key: kv.value for kv in s.values}
+            if level_of(s) == "WARN" and "foreign writer on" in s.message:
+                warned.setdefault(s.name, values)
+    # the readers of the two topics (controller, observer: evaluation; plant, observer: command)
+    assert {"controller", "plant_sim", "observer"} <= warned.keys(), warned
+    assert warned["controller"][f"foreign writers {topics.EVALUATION}"] == "/intruder"
+    assert warned["plant_sim"][f"foreign writers {topics.COMMAND}"] == "/intruder"
+    assert not any(k.startswith("rejected") for v in warned.values() for k in v)
