@@ -304,3 +304,21 @@ def test_a_foreign_writer_on_a_loop_topic_is_a_warn_before_it_sends(tmp_path, do
     assert warned["controller"][f"foreign writers {topics.EVALUATION}"] == "/intruder"
     assert warned["plant_sim"][f"foreign writers {topics.COMMAND}"] == "/intruder"
     assert not any(k.startswith("rejected") for v in warned.values() for k in v)
+
+
+def test_a_full_disk_is_one_line(tmp_path, capsys):
+    import errno
+
+    from ftc_core.cli.common import disk_full_is_one_line
+
+    def writes(_argv):
+        raise OSError(errno.ENOSPC, "No space left on device", str(tmp_path / "summary.json"))
+
+    def fails_otherwise(_argv):
+        raise OSError(errno.EACCES, "Permission denied")
+
+    assert disk_full_is_one_line("ftc-x", writes)([]) == 4
+    err = capsys.readouterr().err
+    assert err == f"ftc-x: error: no space left on the device while writing {tmp_path / 'summary.json'}\n"
+    with pytest.raises(PermissionError):               # any other OSError is not disguised as a full disk
+        disk_full_is_one_line("ftc-x", fails_otherwise)([])
