@@ -132,8 +132,10 @@ def test_runtime_parameter_changes_are_validated(rig):
     assert k == 20 and values[P_TH] == 0.5 and values[WINDOW] == 2.0
     assert rig.probe.get_parameter("diagnoser", "threshold") == 0.5
     assert "applied threshold = 0.5, window = 2.0" in rig.log
-    level, _, values = rig.latest_status(lambda s: s[2].get("P_th") == "0.5")
-    assert level == "OK" and values["window"] == "2.0"
+    level, message, values = rig.latest_status(lambda s: s[2].get("P_th") == "0.5")
+    # WARN only for the probe, a foreign writer of the diagnoser's inputs; nothing rejected
+    assert level == "WARN" and message.endswith("; foreign writer on /ftc/observer/estimate, /ftc/plant/measurement")
+    assert values["window"] == "2.0" and not any(k.startswith("rejected") for k in values)
     assert rig.proc.poll() is None
 
 
