@@ -113,12 +113,12 @@ def test_an_existing_out_is_refused_with_nothing_changed_in_it(tool, tmp_path):
 
 def test_run_directories_are_never_shared(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    made = [make_run_directory(None, "20260101-120000") for _ in range(3)]
+    made = [make_run_directory(None, "20260101-120000", "ftc-test") for _ in range(3)]
     assert [p.name for p in made] == ["20260101-120000", "20260101-120000-2", "20260101-120000-3"]
     assert all(p.is_dir() for p in made)
     empty = tmp_path / "given"
     empty.mkdir()
-    assert make_run_directory(str(empty), "ignored") == empty
+    assert make_run_directory(str(empty), "ignored", "ftc-test") == empty
 
 
 # --- the domain: lock file and the RTPS ports ------------------------------------------------------
@@ -317,8 +317,17 @@ def test_a_full_disk_is_one_line(tmp_path, capsys):
     def fails_otherwise(_argv):
         raise OSError(errno.EACCES, "Permission denied")
 
-    assert disk_full_is_one_line("ftc-x", writes)([]) == 4
+    assert disk_full_is_one_line("ftc-x")(writes)([]) == 4
     err = capsys.readouterr().err
     assert err == f"ftc-x: error: no space left on the device while writing {tmp_path / 'summary.json'}\n"
     with pytest.raises(PermissionError):               # any other OSError is not disguised as a full disk
-        disk_full_is_one_line("ftc-x", fails_otherwise)([])
+        disk_full_is_one_line("ftc-x")(fails_otherwise)([])
+
+
+def test_an_out_filled_after_the_check_is_still_refused(tmp_path, capsys):
+    out = tmp_path / "taken"
+    out.mkdir()
+    (out / "summary.json").write_text("{}\n")          # another run wrote here since the options were read
+    with pytest.raises(SystemExit) as stopped:
+        make_run_directory(str(out), "ignored", "ftc-test")
+    assert stopped.value.code == 2 and "already holds files" in capsys.readouterr().err

@@ -24,6 +24,7 @@ from ftc_core.scheme.guard import Divergence
 from ftc_core.scheme.simulation import calibrate_threshold
 
 
+@disk_full_is_one_line("ftc-calibrate")
 def main(argv=None) -> int:
     ap = ArgumentParser(prog="ftc-calibrate", description=__doc__)
     ap.add_argument("--params", required=True, type=yaml_file, help="ROS 2 parameter file")
@@ -53,8 +54,6 @@ def main(argv=None) -> int:
     write_json(args.json, cal)
     return 0
 
-
-main = disk_full_is_one_line("ftc-calibrate", main)
 
 if __name__ == "__main__":
     sys.exit(main())

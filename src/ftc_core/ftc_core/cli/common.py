@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import functools
 import itertools
 import json
 import math
@@ -173,12 +174,19 @@ def output_file(text: str) -> str:
 
 # --- run directories, written without overwriting anything ----------------------------------------
 
-def make_run_directory(out: str | None, stem: str) -> Path:
+def make_run_directory(out: str | None, stem: str, prog: str) -> Path:
     """`out` (checked empty by new_run_directory), or runs/<stem> made exclusively: runs/<stem>-2, -3, ...
     when another run already took it (two launches in the same second)."""
     if out is not None:
         path = Path(out)
-        path.mkdir(parents=True, exist_ok=True)
+        try:
+            path.mkdir(parents=True)
+        except FileExistsError:
+            try:
+                new_run_directory(out)         # still empty: no other run took it since the check
+            except argparse.ArgumentTypeError as exc:
+                print(f"{prog}: error: argument --out: {exc}", file=sys.stderr)
+                raise SystemExit(EXIT_BAD_INPUT) from None
         return path
     Path("runs").mkdir(exist_ok=True)
     for n in itertools.count(1):
@@ -198,15 +206,19 @@ def write_text_aside(path: Path, text: str) -> None:
     os.replace(aside, path)
 
 
-def disk_full_is_one_line(prog: str, main):
-    """`main(argv)` with an OSError ENOSPC (the disk filled while writing) reported in one line."""
-    def guarded(argv=None) -> int:
-        try:
-            return main(argv)
-        except OSError as exc:
-            if exc.errno != errno.ENOSPC:
-                raise
-            print(f"{prog}: error: no space left on the device while writing {exc.filename or 'output'}",
-                  file=sys.stderr)
-            return EXIT_RUN_FAILED
-    return guarded
+def disk_full_is_one_line(prog: str):
+    """A decorator of a tool's main(argv): an OSError ENOSPC (the disk filled while writing) becomes one
+    line and exit 4 instead of a traceback."""
+    def wrap(main):
+        @functools.wraps(main)
+        def guarded(argv=None) -> int:
+            try:
+                return main(argv)
+            except OSError as exc:
+                if exc.errno != errno.ENOSPC:
+                    raise
+                print(f"{prog}: error: no space left on the device while writing {exc.filename or 'output'}",
+                      file=sys.stderr)
+                return EXIT_RUN_FAILED
+        return guarded
+    return wrap

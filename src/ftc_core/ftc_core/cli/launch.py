@@ -235,6 +235,7 @@ def graph_domain(args, prog: str) -> tuple[dict, object]:
     return env, lock
 
 
+@disk_full_is_one_line("ftc-launch")
 def main(argv=None) -> int:
     ap = ArgumentParser(prog="ftc-launch", description=__doc__.split("\n\n")[0])
     ap.add_argument("--params", required=True, type=yaml_file, help="ROS 2 parameter file (config/practical.yaml)")
@@ -256,7 +257,7 @@ def main(argv=None) -> int:
     base = load_or_exit(args.params, "ftc-launch")
     duration = args.duration if args.duration is not None else base["plant_sim"]["duration"]
     env, _domain_lock = graph_domain(args, "ftc-launch")
-    out = make_run_directory(args.out, datetime.now().strftime("%Y%m%d-%H%M%S"))
+    out = make_run_directory(args.out, datetime.now().strftime("%Y%m%d-%H%M%S"), "ftc-launch")
 
     plan = [("ftc", not args.no_ftc)] + ([("no_ftc", False)] if args.compare_no_ftc and not args.no_ftc else [])
     catch_interrupts()
@@ -318,8 +319,6 @@ def write_figures_for(out: Path, runs: dict[str, RunData]) -> list[Path]:
     aside.rmdir()
     return paths
 
-
-main = disk_full_is_one_line("ftc-launch", main)
 
 if __name__ == "__main__":
     sys.exit(main())

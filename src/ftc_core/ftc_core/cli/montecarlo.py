@@ -97,6 +97,7 @@ def simulate_set(params, *, runs: int, fault: bool, rng, fault_time_range, batch
     return collected
 
 
+@disk_full_is_one_line("ftc-montecarlo")
 def main(argv=None) -> int:
     ap = ArgumentParser(prog="ftc-montecarlo", description=__doc__.split("\n\n")[0])
     ap.add_argument("--params", required=True, type=yaml_file, help="ROS 2 parameter file (config/practical.yaml)")
@@ -212,8 +213,6 @@ def main(argv=None) -> int:
              json_path=None, plots=True, quiet=args.quiet, source=f"ftc-montecarlo seed {args.seed}")
     return 0
 
-
-main = disk_full_is_one_line("ftc-montecarlo", main)
 
 if __name__ == "__main__":
     sys.exit(main())

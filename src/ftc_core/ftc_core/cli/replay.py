@@ -111,6 +111,7 @@ def describe(doc: dict) -> list[str]:
     return lines
 
 
+@disk_full_is_one_line("ftc-replay")
 def main(argv=None) -> int:
     ap = ArgumentParser(prog="ftc-replay", description=__doc__.split("\n\n")[0])
     ap.add_argument("bag", type=existing_path, help="a recorded run (bag directory or .mcap), e.g. runs/<stamp>/ftc")
@@ -148,7 +149,7 @@ def main(argv=None) -> int:
     last = schedule.times[-1] / 1e9
     params = changed.with_overrides(lockstep=lockstep, duration=round(last / dt + 1) * dt, loop_nodes=live)
     env, _domain_lock = graph_domain(args, "ftc-replay")
-    out = make_run_directory(args.out, datetime.now().strftime("%Y%m%d-%H%M%S") + "-replay")
+    out = make_run_directory(args.out, datetime.now().strftime("%Y%m%d-%H%M%S") + "-replay", "ftc-replay")
     params_path = out / "replay_params.yaml"
     params_path.write_text(parameters_text(params))
 
@@ -199,8 +200,6 @@ def main(argv=None) -> int:
         print(f"ftc-replay: replay failed: {outcome['reason']}", file=sys.stderr)
     return outcome["returncode"]
 
-
-main = disk_full_is_one_line("ftc-replay", main)
 
 if __name__ == "__main__":
     sys.exit(main())

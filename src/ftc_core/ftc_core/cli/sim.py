@@ -50,6 +50,7 @@ def describe(summary: dict) -> list[str]:
     return lines
 
 
+@disk_full_is_one_line("ftc-sim")
 def main(argv=None) -> int:
     ap = ArgumentParser(prog="ftc-sim", description=__doc__)
     ap.add_argument("--params", required=True, type=yaml_file, help="ROS 2 parameter file (config/practical.yaml, config/paper.yaml)")
@@ -102,8 +103,6 @@ def main(argv=None) -> int:
     write_json(args.summary_json, summary)
     return EXIT_DIVERGED if result.diverged else 0
 
-
-main = disk_full_is_one_line("ftc-sim", main)
 
 if __name__ == "__main__":
     sys.exit(main())
