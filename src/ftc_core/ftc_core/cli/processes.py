@@ -91,7 +91,7 @@ def graph_environment(domain_id: int | None = None, discovery: str = "localhost"
 #: The RTPS well-known ports (PB + DG * domain + offsets d0..d3, participant gain PG): every port a
 #: participant of `domain` binds is in [PB + DG * domain, PB + DG * (domain + 1)).
 RTPS_PORT_BASE, RTPS_DOMAIN_GAIN = 7400, 250
-DOMAIN_IDS = range(1, 102)          # 0 is everybody's default; above 101 the ports collide with others
+DOMAIN_IDS = range(1, 102)          # 0 is everybody's default; above 101 the ports reach the ephemeral range
 _LOCK_DIR = Path(tempfile.gettempdir())
 
 
