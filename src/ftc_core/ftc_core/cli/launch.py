@@ -235,8 +235,7 @@ def graph_domain(args, prog: str) -> tuple[dict, object]:
     return env, lock
 
 
-@disk_full_is_one_line("ftc-launch")
-def main(argv=None) -> int:
+def parse_arguments(argv):
     ap = ArgumentParser(prog="ftc-launch", description=__doc__.split("\n\n")[0])
     ap.add_argument("--params", required=True, type=yaml_file, help="ROS 2 parameter file (config/practical.yaml)")
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
@@ -252,39 +251,17 @@ def main(argv=None) -> int:
     ap.add_argument("--processes", choices=tuple(PROCESS_LAYOUTS), default="separate",
                     help="where the four loop nodes run: a process each (default), the plant apart from the other "
                          "three composed in one, or all four in one (the recorder always runs apart)")
-    args = ap.parse_args(argv)
+    return ap.parse_args(argv)
 
-    base = load_or_exit(args.params, "ftc-launch")
-    duration = args.duration if args.duration is not None else base["plant_sim"]["duration"]
-    env, _domain_lock = graph_domain(args, "ftc-launch")
-    out = make_run_directory(args.out, datetime.now().strftime("%Y%m%d-%H%M%S"), "ftc-launch")
 
-    plan = [("ftc", not args.no_ftc)] + ([("no_ftc", False)] if args.compare_no_ftc and not args.no_ftc else [])
-    catch_interrupts()
-    print(f"ftc-launch: {args.params}, {args.mode}, {duration:g} s -> {out}")
-    results, runs = {}, {}
-    try:
-        for label, ftc in plan:
-            params = base.with_overrides(lockstep=args.mode == "lockstep", duration=duration, ftc_enabled=ftc)
-            print(f"  run '{label}': 4 nodes in {len(PROCESS_LAYOUTS[args.processes])} process(es) + recorder"
-                  f"{'' if ftc else ', FTC off'}", flush=True)
-            outcome = run_graph(params, label=label, out=out, env=env, show_progress=not args.quiet,
-                                layout=args.processes)
-            results[label] = outcome
-            if outcome["reason"]:
-                print(f"  [{label}] {outcome['reason']}", file=sys.stderr if outcome["returncode"] else sys.stdout)
-            if outcome["returncode"]:
-                break
-    except Interrupted as exc:
-        print(f"\nftc-launch: {exc}: stopped every node; the bags so far are kept in {out}", file=sys.stderr)
-        return EXIT_INTERRUPTED
-
+def summarize_runs(args, results: dict, out: Path) -> None:
+    """Each run read back from its bag: printed, summary.json (and --summary-json), the figures."""
+    runs, docs = {}, {}
     for label, outcome in results.items():
         try:
             runs[label] = load_run(outcome["bag"])
         except Exception as exc:            # an empty or unreadable bag after a failure
             print(f"  [{label}] bag {outcome['bag']} not readable: {exc}", file=sys.stderr)
-    docs = {}
     for label, run in runs.items():
         failed = results[label]["returncode"] == EXIT_DIVERGED
         doc = summary(run, diverged=failed, divergence=results[label]["reason"] if failed else "",
@@ -304,6 +281,38 @@ def main(argv=None) -> int:
             main_doc["no_ftc"] = docs["no_ftc"]
         write_text_aside(out / "summary.json", json.dumps(main_doc, indent=2, allow_nan=False) + "\n")
         write_json(args.summary_json, main_doc)
+
+
+@disk_full_is_one_line("ftc-launch")
+def main(argv=None) -> int:
+    args = parse_arguments(argv)
+
+    base = load_or_exit(args.params, "ftc-launch")
+    duration = args.duration if args.duration is not None else base["plant_sim"]["duration"]
+    env, _domain_lock = graph_domain(args, "ftc-launch")
+    out = make_run_directory(args.out, datetime.now().strftime("%Y%m%d-%H%M%S"), "ftc-launch")
+
+    plan = [("ftc", not args.no_ftc)] + ([("no_ftc", False)] if args.compare_no_ftc and not args.no_ftc else [])
+    catch_interrupts()
+    print(f"ftc-launch: {args.params}, {args.mode}, {duration:g} s -> {out}")
+    results = {}
+    try:
+        for label, ftc in plan:
+            params = base.with_overrides(lockstep=args.mode == "lockstep", duration=duration, ftc_enabled=ftc)
+            print(f"  run '{label}': 4 nodes in {len(PROCESS_LAYOUTS[args.processes])} process(es) + recorder"
+                  f"{'' if ftc else ', FTC off'}", flush=True)
+            outcome = run_graph(params, label=label, out=out, env=env, show_progress=not args.quiet,
+                                layout=args.processes)
+            results[label] = outcome
+            if outcome["reason"]:
+                print(f"  [{label}] {outcome['reason']}", file=sys.stderr if outcome["returncode"] else sys.stdout)
+            if outcome["returncode"]:
+                break
+    except Interrupted as exc:
+        print(f"\nftc-launch: {exc}: stopped every node; the bags so far are kept in {out}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+    summarize_runs(args, results, out)
     code = next((r["returncode"] for r in results.values() if r["returncode"]), 0)
     if code:
         print(f"ftc-launch: run failed: {next(r['reason'] for r in results.values() if r['returncode'])}",

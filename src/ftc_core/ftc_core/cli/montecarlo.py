@@ -97,8 +97,7 @@ def simulate_set(params, *, runs: int, fault: bool, rng, fault_time_range, batch
     return collected
 
 
-@disk_full_is_one_line("ftc-montecarlo")
-def main(argv=None) -> int:
+def parse_arguments(argv):
     ap = ArgumentParser(prog="ftc-montecarlo", description=__doc__.split("\n\n")[0])
     ap.add_argument("--params", required=True, type=yaml_file, help="ROS 2 parameter file (config/practical.yaml)")
     ap.add_argument("--runs", type=positive_int, required=True, help="N: fault-free runs, and as many faulty ones")
@@ -124,6 +123,52 @@ def main(argv=None) -> int:
         ap.error("--out DIR is needed (or --no-bags)")
     if args.tune and args.out is None:
         ap.error("--tune writes into OUT/tuning: give --out")
+    return ap, args
+
+
+def threshold_comparison(sets: dict, runs: list, nominal, fresh: dict, window: float, margin: float) -> list[dict]:
+    """P_th at the file's window from the nominal run alone and from the set, per detector: its false alarms
+    on the fresh draws and in the set, and its detection delays."""
+    settings = tuning.sweep(runs, [window], margin=margin, raw=True)
+    rows = []
+    for detector, name, nominal_sup, fresh_sup in (
+            ("e0", "filtered detector (e0)", nominal.sup_P_after_arm[0], fresh["sup_per_run"]),
+            ("raw", "comparison detector (y - xhat1)", nominal.sup_P_raw_after_arm[0], fresh["raw_sup_per_run"])):
+        setting = next(s for s in settings if s.detector == detector)
+        fresh_sup = np.asarray(fresh_sup)
+        for label, threshold in (("nominal run alone", nominal_sup * (1 + margin)),
+                                 (f"{len(sets['fault_free'])} fault-free runs", setting.threshold)):
+            det = tuning.detection_times(sets["faulty"], window, threshold, raw=detector == "raw")[:, 0]
+            fault_time = np.array([r.fault_time for r in sets["faulty"]])
+            delay = det - fault_time
+            ok = np.isfinite(delay) & (delay >= 0)
+            rows.append({
+                "detector": detector, "name": name, "threshold_from": label, "threshold": float(threshold),
+                "fresh_false_alarms": int((fresh_sup > threshold).sum()), "fresh_runs": int(fresh_sup.size),
+                "set_false_alarms": int((setting.fault_free_sup > threshold).sum() + (det < fault_time).sum()),
+                "set_runs": len(runs),
+                "delay_median": float(np.median(delay[ok])) if ok.any() else None,
+                "delay_max": float(delay[ok].max()) if ok.any() else None,
+                "misses": int(np.isnan(det).sum()), "faulty_runs": int(det.size)})
+    return rows
+
+
+def print_comparison(rows: list[dict], window: float, fresh_runs: int, fresh_seed: int) -> None:
+    print(f"  P_th at T = {window:g} s from the nominal run alone vs from the set; false alarms on {fresh_runs} "
+          f"fresh fault-free draws (seed {fresh_seed}):")
+    print(f"    {'detector':<33}{'P_th from':<22}{'P_th':<13}{'fresh false alarms':>19}{'in the set':>12}"
+          f"{'delay median / max [s]':>25}{'misses':>8}")
+    for r in rows:
+        delay = f"{r['delay_median']:.3f} / {r['delay_max']:.3f}" if r["delay_median"] is not None else "-"
+        fresh_alarms = f"{r['fresh_false_alarms']}/{r['fresh_runs']}"
+        set_alarms = f"{r['set_false_alarms']}/{r['set_runs']}"
+        print(f"    {r['name']:<33}{r['threshold_from']:<22}{r['threshold']:<13.6g}{fresh_alarms:>19}"
+              f"{set_alarms:>12}{delay:>25}{r['misses']:>5}/{r['faulty_runs']}")
+
+
+@disk_full_is_one_line("ftc-montecarlo")
+def main(argv=None) -> int:
+    ap, args = parse_arguments(argv)
     one_line_warnings("ftc-montecarlo")
     overrides = {"ftc_enabled": args.ftc}
     if args.duration is not None:
@@ -166,38 +211,8 @@ def main(argv=None) -> int:
     if bags is not None:
         print(f"  wrote {len(runs)} bags: {out / 'fault_free'}/, {out / 'faulty'}/")
 
-    # the two thresholds at the file's window, on the set and on the fresh draws
-    settings = tuning.sweep(runs, [window], margin=margin, raw=True)
-    rows = []
-    for detector, name, nominal_sup, fresh_sup in (
-            ("e0", "filtered detector (e0)", nominal.sup_P_after_arm[0], fresh["sup_per_run"]),
-            ("raw", "comparison detector (y - xhat1)", nominal.sup_P_raw_after_arm[0], fresh["raw_sup_per_run"])):
-        setting = next(s for s in settings if s.detector == detector)
-        fresh_sup = np.asarray(fresh_sup)
-        for label, threshold in (("nominal run alone", nominal_sup * (1 + margin)),
-                                 (f"{len(sets['fault_free'])} fault-free runs", setting.threshold)):
-            det = tuning.detection_times(sets["faulty"], window, threshold, raw=detector == "raw")[:, 0]
-            fault_time = np.array([r.fault_time for r in sets["faulty"]])
-            delay = det - fault_time
-            ok = np.isfinite(delay) & (delay >= 0)
-            rows.append({
-                "detector": detector, "name": name, "threshold_from": label, "threshold": float(threshold),
-                "fresh_false_alarms": int((fresh_sup > threshold).sum()), "fresh_runs": int(fresh_sup.size),
-                "set_false_alarms": int((setting.fault_free_sup > threshold).sum() + (det < fault_time).sum()),
-                "set_runs": len(runs),
-                "delay_median": float(np.median(delay[ok])) if ok.any() else None,
-                "delay_max": float(delay[ok].max()) if ok.any() else None,
-                "misses": int(np.isnan(det).sum()), "faulty_runs": int(det.size)})
-    print(f"  P_th at T = {window:g} s from the nominal run alone vs from the set; false alarms on {fresh_runs} "
-          f"fresh fault-free draws (seed {fresh_seed}):")
-    print(f"    {'detector':<33}{'P_th from':<22}{'P_th':<13}{'fresh false alarms':>19}{'in the set':>12}"
-          f"{'delay median / max [s]':>25}{'misses':>8}")
-    for r in rows:
-        delay = f"{r['delay_median']:.3f} / {r['delay_max']:.3f}" if r["delay_median"] is not None else "-"
-        fresh_alarms = f"{r['fresh_false_alarms']}/{r['fresh_runs']}"
-        set_alarms = f"{r['set_false_alarms']}/{r['set_runs']}"
-        print(f"    {r['name']:<33}{r['threshold_from']:<22}{r['threshold']:<13.6g}{fresh_alarms:>19}"
-              f"{set_alarms:>12}{delay:>25}{r['misses']:>5}/{r['faulty_runs']}")
+    rows = threshold_comparison(sets, runs, nominal, fresh, window, margin)
+    print_comparison(rows, window, fresh_runs, fresh_seed)
     doc = {"params": args.params, "runs": args.runs, "seed": args.seed, "duration": duration, "ftc": args.ftc,
            "fault_time_range": list(args.fault_time_range) if args.fault_time_range else None,
            "window": window, "margin": margin, "fresh_seed": fresh_seed, "fresh_runs": fresh_runs,

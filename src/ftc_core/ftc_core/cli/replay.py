@@ -112,8 +112,7 @@ def describe(doc: dict) -> list[str]:
     return lines
 
 
-@disk_full_is_one_line("ftc-replay")
-def main(argv=None) -> int:
+def parse_arguments(argv):
     ap = ArgumentParser(prog="ftc-replay", description=__doc__.split("\n\n")[0])
     ap.add_argument("bag", type=existing_path, help="a recorded run (bag directory or .mcap), e.g. runs/<stamp>/ftc")
     ap.add_argument("--params", type=yaml_file, help="parameter file for the live nodes (default: the one recorded in the bag)")
@@ -128,32 +127,29 @@ def main(argv=None) -> int:
     ap.add_argument("--summary-json", type=output_file, help="write the comparison here too")
     add_graph_options(ap)
     ap.add_argument("--quiet", action="store_true", help="no live progress line")
-    args = ap.parse_args(argv)
+    return ap.parse_args(argv)
 
-    played, recorded_topics = LIVE[args.live]
+
+def read_recording(args):
+    """(reader, schedule, parameters with --set applied) of the bag, or an exit code after one line."""
+    played, _ = LIVE[args.live]
     try:
         reader = BagReader(args.bag)
         schedule = Playback.from_bag(args.bag, played)
         base = load_or_exit(args.params, "ftc-replay") if args.params else recorded_parameters(reader)
         if base is None:
             raise ParameterError(f"{args.bag} holds no parameter file: give one with --params")
-        changed = apply_settings(base, args.set)
+        return reader, schedule, apply_settings(base, args.set)
     except yaml.YAMLError:
         print(f"ftc-replay: error: {args.bag}: its metadata.yaml is not YAML", file=sys.stderr)
-        return EXIT_BAD_INPUT
     except (PlaybackError, TopicNotFoundError, ParameterError, OSError, ValueError) as exc:
         print(f"ftc-replay: error: {' '.join(str(exc).split())}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    live = ["observer", "diagnoser"] if args.live == "observer" else ["diagnoser"]
-    lockstep = args.rate is None
-    dt = changed["diagnoser"]["dt"]
-    last = schedule.times[-1] / 1e9
-    params = changed.with_overrides(lockstep=lockstep, duration=round(last / dt + 1) * dt, loop_nodes=live)
-    env, _domain_lock = graph_domain(args, "ftc-replay")
-    out = make_run_directory(args.out, datetime.now().strftime("%Y%m%d-%H%M%S") + "-replay", "ftc-replay")
-    params_path = out / "replay_params.yaml"
-    params_path.write_text(parameters_text(params))
+    return EXIT_BAD_INPUT
 
+
+def process_arguments(args, live: list[str], lockstep: bool, params_path: Path, last: float):
+    """The ROS arguments of the live nodes, the recorder and the player."""
+    played, recorded_topics = LIVE[args.live]
     common = ["--params-file", str(params_path)]
     node_args = common + ["-p", "wait_for_recorder:=true"]
     outputs = recorded_topics + (topics.CLOCK,)
@@ -167,6 +163,26 @@ def main(argv=None) -> int:
         player_args += ["-p", f"follow:={topics.EVALUATION}"]
     else:   # realtime nodes do not hold their first outputs: give DDS time to match them with the recorder
         player_args += ["-p", f"rate:={args.rate!r}", "-p", "delay:=2.0"]
+    return recorder_args, [*((role, node_args) for role in live), ("player", player_args)]
+
+
+@disk_full_is_one_line("ftc-replay")
+def main(argv=None) -> int:
+    args = parse_arguments(argv)
+    recording = read_recording(args)
+    if isinstance(recording, int):
+        return recording
+    reader, schedule, changed = recording
+    live = ["observer", "diagnoser"] if args.live == "observer" else ["diagnoser"]
+    lockstep = args.rate is None
+    dt = changed["diagnoser"]["dt"]
+    last = schedule.times[-1] / 1e9
+    params = changed.with_overrides(lockstep=lockstep, duration=round(last / dt + 1) * dt, loop_nodes=live)
+    env, _domain_lock = graph_domain(args, "ftc-replay")
+    out = make_run_directory(args.out, datetime.now().strftime("%Y%m%d-%H%M%S") + "-replay", "ftc-replay")
+    params_path = out / "replay_params.yaml"
+    params_path.write_text(parameters_text(params))
+    recorder_args, nodes = process_arguments(args, live, lockstep, params_path, last)
     pace = "lockstep" if lockstep else f"rate {args.rate:g}"
     print(f"ftc-replay: {args.bag} -> {out}: {len(schedule)} steps, live {' + '.join(live)}, {pace}"
           + (f", {', '.join(args.set)}" if args.set else ""))
@@ -175,12 +191,16 @@ def main(argv=None) -> int:
 
     catch_interrupts()
     try:
-        outcome = run_processes(label="replay", out=out, env=env, recorder_args=recorder_args,
-                                nodes=[*((role, node_args) for role in live), ("player", player_args)],
+        outcome = run_processes(label="replay", out=out, env=env, recorder_args=recorder_args, nodes=nodes,
                                 duration=last, show_progress=not args.quiet, recorder_ends_itself=lockstep)
     except Interrupted as exc:
         print(f"\nftc-replay: {exc}: stopped every node; the bag so far is kept in {out}", file=sys.stderr)
         return EXIT_INTERRUPTED
+    return report(args, reader, live, lockstep, out, outcome)
+
+
+def report(args, reader, live: list[str], lockstep: bool, out: Path, outcome: dict) -> int:
+    """The replay's decisions beside the recording's, printed and written to summary.json."""
     if outcome["reason"]:
         print(f"  {outcome['reason']}", file=sys.stderr if outcome["returncode"] else sys.stdout)
     try:
