@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 from conftest import CONFIG, console_script
+from hardening import processes_mentioning
 
 from ftc_core.cli import processes
 from ftc_core.cli.common import make_run_directory
@@ -251,18 +252,7 @@ def test_sigkill_of_the_launcher_takes_every_child_with_it(tmp_path):
 
 def running_with(text: str) -> list[int]:
     """Live (not zombie) processes whose command line holds `text`."""
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit() or int(entry.name) == os.getpid():
-            continue
-        try:
-            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            state = (entry / "stat").read_text().rsplit(")", 1)[1].split()[0]
-        except OSError:
-            continue
-        if text in cmdline and state != "Z":
-            found.append(int(entry.name))
-    return found
+    return [pid for pid, _ in processes_mentioning(text)]
 
 
 def test_a_foreign_writer_on_a_loop_topic_is_a_warn_before_it_sends(tmp_path, domain):
