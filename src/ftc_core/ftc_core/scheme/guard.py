@@ -4,6 +4,7 @@ stops the run with one line saying what, where and when (the nodes, the simulato
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 
 class Divergence(RuntimeError):
@@ -15,10 +16,19 @@ def guard_message(block: str, name: str, value: float, bound: float, t: float, s
             f"{'not finite' if not np.isfinite(value) else f'outside |.| <= {bound:g}'}")
 
 
+@njit(cache=True, error_model="numpy")
+def within_bound(values, bound):
+    """The guard's test: every entry finite and |.| <= bound (False for NaN)."""
+    for v in values:
+        if not abs(v) <= bound:
+            return False
+    return True
+
+
 def check_bound(block: str, names, values: np.ndarray, bound: float, t: float, step: int) -> str | None:
     """The guard: a message for the first entry that is non-finite or beyond `bound`, else None."""
-    values = np.atleast_1d(values)
-    if np.abs(values).max() <= bound:      # also False for NaN
+    values = np.atleast_1d(np.asarray(values, float))
+    if within_bound(values, float(bound)):
         return None
     bad = ~np.isfinite(values) | (np.abs(values) > bound)
     if not bad.any():

@@ -19,7 +19,7 @@ from numba import njit, prange
 from ftc_core.parameters.schema import ParameterSet
 from ftc_core.scheme.backstepping import BacksteppingController, control_command, filters_advance
 from ftc_core.scheme.evaluation import Diagnoser, latch, trailing_rms_update
-from ftc_core.scheme.guard import Divergence, check_bound
+from ftc_core.scheme.guard import Divergence, check_bound, within_bound
 from ftc_core.scheme.observer import Observer, observer_estimate, observer_step
 from ftc_core.scheme.plant import MODELS, Scenario, plant_measure, plant_step
 
@@ -106,15 +106,6 @@ def _finite_or_none(v) -> float | None:
     return v if np.isfinite(v) else None
 
 
-@njit(cache=True, error_model="numpy")
-def _within(values, bound):
-    """The guard's test: every entry finite and |.| <= bound (False for NaN)."""
-    for v in values:
-        if not abs(v) <= bound:
-            return False
-    return True
-
-
 @njit(cache=True, error_model="numpy", parallel=True)
 def _run_steps(k_begin, k_end, last, dt, ftc, bounds, plant, observer, controller, diagnosis, raw_diagnosis,
                pending, u_last, diverged_step, sups, series):
@@ -157,7 +148,7 @@ def _run_steps(k_begin, k_end, last, dt, ftc, bounds, plant, observer, controlle
             u_last[b] = u
             if record:
                 _record(series, k, b, x[b], y, s, nn, norms, e0, P, P_raw, fault_flag, raw_fault_flag, u)
-            if not (_within(x[b], bounds[0]) and _within(s, bounds[0]) and abs(u) <= bounds[1]):
+            if not (within_bound(x[b], bounds[0]) and within_bound(s, bounds[0]) and abs(u) <= bounds[1]):
                 diverged_step[b] = k
                 break
             if k == last:

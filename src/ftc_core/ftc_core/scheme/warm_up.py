@@ -13,6 +13,7 @@ import numpy as np
 from ftc_core.parameters.schema import ParameterSet, parse_parameters
 from ftc_core.scheme.backstepping import BacksteppingController
 from ftc_core.scheme.evaluation import Diagnoser
+from ftc_core.scheme.guard import check_bound
 from ftc_core.scheme.observer import Observer
 from ftc_core.scheme.plant import Plant, Scenario
 from ftc_core.scheme.simulation import simulate
@@ -34,6 +35,7 @@ def warm_up(params: ParameterSet) -> None:
         observer.rate(t, y, u, flag)
         observer.step(t, y, u, flag)
         controller.advance()
+        check_bound("plant state", ["x1"], plant.x[0], 1.0e6, t, k)      # the nodes' divergence guard
     plant.rate(0.0, np.zeros(1))
     plant.model.drift(plant.x)
     plant.model.fault(plant.x)
