@@ -89,7 +89,7 @@ class ControllerNode(LoopNode):
 
     def restart(self, k: int) -> None:
         self.controller, self.faulty, self.latest_fault = BacksteppingController(self.p), False, False
-        self.law_pub.publish(String(data=LAWS[False]))
+        self.on_start()
 
     def on_evaluation(self, k: int, values) -> None:
         fault = bool(values[FAULT] > 0.5)

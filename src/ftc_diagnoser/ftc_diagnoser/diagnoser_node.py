@@ -82,7 +82,7 @@ class DiagnoserNode(LoopNode):
 
     def restart(self, k: int) -> None:
         self.diagnoser, self.flag, self.message = Diagnoser(self.p), False, "no fault"
-        self.flag_pub.publish(Bool(data=False))
+        self.on_start()
 
     def on_estimate(self, k: int, estimate) -> None:
         if not self.lockstep:

@@ -53,8 +53,7 @@ class ObserverNode(LoopNode):
         self.observer, self.faulty, self.k = Observer(self.p), False, k
         self.latest.update(u=0.0, fault=False)
         self.message = f"observer {LAWS[False]}"
-        self.mode_pub.publish(String(data=LAWS[False]))
-        self.publish_estimate()
+        self.on_start()
 
     def publish_estimate(self) -> None:
         self.publish_vector(self.estimate_pub, self.k, self.names, self.observer.estimate().to_vector())
