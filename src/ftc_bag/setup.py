@@ -24,6 +24,7 @@ setup(
         'console_scripts': [
             'recorder_node = ftc_bag.recorder_node:main',
             'player_node = ftc_bag.player_node:main',
+            'snapshot_node = ftc_bag.snapshot_node:main',
         ],
     },
 )

@@ -141,8 +141,9 @@ def failure_reason(child: Child) -> str:
 
 
 def run_graph(params, *, label: str, out: Path, env: dict, show_progress: bool = True,
-              layout: str = "separate") -> dict:
-    """One run of the graph; returns {'returncode', 'reason', 'bag', 'wall_s'}."""
+              layout: str = "separate", snapshots: bool = False) -> dict:
+    """One run of the graph; returns {'returncode', 'reason', 'bag', 'wall_s'}. `snapshots`: with a
+    snapshot node writing fault snapshots to out/snapshots_<label>/."""
     p = params["plant_sim"]
     dt, steps = p["dt"], int(round(p["duration"] / p["dt"]))
     params_path = out / f"{label}_params.yaml"
@@ -152,8 +153,10 @@ def run_graph(params, *, label: str, out: Path, env: dict, show_progress: bool =
     mode = "lockstep" if p["lockstep"] else "realtime"
     recorder_args = common + recorder_end_args(topics.LOOP_TOPICS + (topics.CLOCK,), (steps - 1) * dt) + [
         "-p", f"graph_mode:={mode}", "-p", f"metadata_file:={params_path}"]
+    snapshot = [("snapshot", common + ["-p", f"output_dir:={out / f'snapshots_{label}'}",
+                                       "-p", f"graph_mode:={mode}"])] if snapshots else []
     return run_processes(label=label, out=out, env=env, recorder_args=recorder_args,
-                         nodes=[(group_name(group), node_args) for group in PROCESS_LAYOUTS[layout]],
+                         nodes=snapshot + [(group_name(group), node_args) for group in PROCESS_LAYOUTS[layout]],
                          duration=p["duration"],
                          show_progress=show_progress)
 
@@ -248,6 +251,9 @@ def parse_arguments(argv):
     ap.add_argument("--no-figures", action="store_true")
     add_graph_options(ap)
     ap.add_argument("--quiet", action="store_true", help="no live progress line")
+    ap.add_argument("--snapshots", action="store_true",
+                    help="also run the snapshot node: a bag around each detected fault in OUT/snapshots_<run>/ "
+                         "(window and memory bound: the parameter file's snapshot: section)")
     ap.add_argument("--processes", choices=tuple(PROCESS_LAYOUTS), default="separate",
                     help="where the four loop nodes run: a process each (default), the plant apart from the other "
                          "three composed in one, or all four in one (the recorder always runs apart)")
@@ -302,7 +308,7 @@ def main(argv=None) -> int:
             print(f"  run '{label}': 4 nodes in {len(PROCESS_LAYOUTS[args.processes])} process(es) + recorder"
                   f"{'' if ftc else ', FTC off'}", flush=True)
             outcome = run_graph(params, label=label, out=out, env=env, show_progress=not args.quiet,
-                                layout=args.processes)
+                                layout=args.processes, snapshots=args.snapshots)
             results[label] = outcome
             if outcome["reason"]:
                 print(f"  [{label}] {outcome['reason']}", file=sys.stderr if outcome["returncode"] else sys.stdout)

@@ -23,6 +23,7 @@ ROLES = {
     "controller": Role("ftc_controller", "controller_node", "ControllerNode"),
     "recorder": Role("ftc_bag", "recorder_node", "Recorder"),
     "player": Role("ftc_bag", "player_node", "Player"),
+    "snapshot": Role("ftc_bag", "snapshot_node", "SnapshotNode"),
 }
 #: Several roles composed in one process.
 CONTAINER = Role("ftc_common", "container", "")

@@ -27,7 +27,7 @@ import yaml
 SHARED = "/**"
 NODES = ("plant_sim", "observer", "diagnoser", "controller")
 # Sections a parameter file may hold besides the loop nodes (tools with parameters of their own).
-TOOL_SECTIONS = ("recorder", "player")
+TOOL_SECTIONS = ("recorder", "player", "snapshot")
 
 N = "n"        # array of length order
 N1 = "n+1"     # array of length order + 1

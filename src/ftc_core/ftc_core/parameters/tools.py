@@ -43,4 +43,18 @@ PLAYER = [
                                           "the followed topic to advance before giving up", min=0.0),
 ]
 
-TOOLS = {"recorder": RECORDER, "player": PLAYER}
+SNAPSHOT = [
+    Param("output_dir", "string", "", "directory the snapshots go to (created), one bag each, "
+                                      "named by the detection time (snapshot_t0002.808000s.mcap); required"),
+    Param("before", "double", 5.0, "simulated seconds kept before the detection", positive=True),
+    Param("after", "double", 2.0, "simulated seconds written after the detection", min=0.0),
+    Param("max_bytes", "integer", 64 << 20, "memory bound of the ring [bytes]: serialized sizes plus "
+                                            "ENTRY_OVERHEAD per message (ftc_core.recording.snapshots)",
+          min=1_000_000),
+    Param("graph_mode", "string", "lockstep", "the QoS of the graph's topics to subscribe with",
+          choices=("lockstep", "realtime")),
+    Param("metadata_file", "string", "", "parameter file whose text goes into each snapshot's 'ftc_ros' "
+                                         "metadata record; empty: the --params-file of the command line, if any"),
+]
+
+TOOLS = {"recorder": RECORDER, "player": PLAYER, "snapshot": SNAPSHOT}
