@@ -1,11 +1,13 @@
 """The graph split across two hosts, made here as two network namespaces joined by a veth pair: plant_sim
 and controller on host A, observer, diagnoser and recorder on host B. DDS runs over UDP only
-(config/fastdds_udp_only.xml: no shared-memory transport, which would bypass the link) with discovery
-the ROS 2 way (ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET, multicast over the link).
+(config/fastdds_udp_only.xml: no shared-memory transport, which could otherwise join processes of one
+machine whatever their network namespace; the link byte counters show the samples crossed it) with discovery
+the ROS 2 way (ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET, multicast over the link; or LOCALHOST with ROS_STATIC_PEERS).
 
 - lockstep: the two-host recording equals the one-host one (ftc-launch) step for step, and the
   messages crossed the link (its byte counters);
-- realtime: the link cut for a second is reported STALE by the nodes of host B, and the loop resumes.
+- realtime: the link cut for half a second is reported STALE by the nodes of host B, and the loop
+  resumes (a whole second open-loop can drive the scheme out of its bound: see the test).
 
 Group `netns` (pytest.ini), deselected by default: it needs root and iproute2, changes the network
 configuration of the machine while it runs (two namespaces, removed afterwards), and its realtime half
@@ -87,6 +89,9 @@ class Hosts:
     def command(self, host: str, cmd: list) -> list:
         return ["ip", "netns", "exec", self.ns[host], *map(str, cmd)]
 
+    def address(self, host: str) -> str:
+        return SUBNET.format(self.net, list(HOSTS).index(host) + 1).split("/")[0]
+
     def link(self, up: bool) -> None:
         self._check("-n", self.ns["a"], "link", "set", self.dev["a"], "up" if up else "down")
 
@@ -111,10 +116,16 @@ def hosts():
         h.close()
 
 
-def two_host_env() -> dict[str, str]:
-    env = ros_env(DOMAIN, ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET",
-                  FASTRTPS_DEFAULT_PROFILES_FILE=str(CONFIG / "fastdds_udp_only.xml"))
+def host_env(hosts: Hosts, host: str, discovery: str) -> dict[str, str]:
+    """`subnet`: multicast discovery over the link; `static_peers`: this host's own nodes and the other host
+    only (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, ROS_STATIC_PEERS=its address), no multicast."""
+    env = ros_env(DOMAIN, FASTRTPS_DEFAULT_PROFILES_FILE=str(CONFIG / "fastdds_udp_only.xml"))
     env.pop("ROS_STATIC_PEERS", None)
+    if discovery == "subnet":
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SUBNET"
+    else:
+        other = next(h for h in HOSTS if h != host)
+        env.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_STATIC_PEERS=hosts.address(other))
     return env
 
 
@@ -125,25 +136,27 @@ def recorded_until(log: Path) -> float:
     return max(times, default=-1.0)
 
 
-def run_split_graph(hosts: Hosts, params_path: Path, out: Path, mode: str, during=None) -> Path:
+def run_split_graph(hosts: Hosts, params_path: Path, out: Path, mode: str, during=None,
+                    discovery: str = "subnet") -> Path:
     """Recorder and observer, diagnoser on host b, controller and plant (last: it drives) on host a,
     as ftc-launch starts them; `during(hosts)` runs once the recorder has passed t = 3 s (after the
     start-up transient). The bag."""
     params = load_parameter_file(params_path)
     p = params["plant_sim"]
     end = (round(p["duration"] / p["dt"]) - 1) * p["dt"]
-    env, bag = two_host_env(), out / "bag"
+    env = {h: host_env(hosts, h, discovery) for h in HOSTS}
+    bag = out / "bag"
     common = ["--ros-args", "--params-file", params_path]
     recorder = [NODES["recorder"], *common, "-p", f"output:={bag}", "-p", f"graph_mode:={mode}",
                 "-p", f"metadata_file:={params_path}", "-p", f"end_time:={end!r}",
                 "-p", "end_topics:=[" + ",".join(topics.LOOP_TOPICS + (topics.CLOCK,)) + "]"]
-    procs = [start(hosts.command("b", recorder), env, log=out / "recorder.log")]
+    procs = [start(hosts.command("b", recorder), env["b"], log=out / "recorder.log")]
     try:
         assert wait_for_line(out / "recorder.log", f"recording {topics.COMMAND}", 30, procs[0])
         for host in ("b", "a"):
             for role in HOSTS[host][::-1]:
                 cmd = [NODES[role], *common, "-p", "wait_for_recorder:=true"]
-                procs.append(start(hosts.command(host, cmd), env, log=out / f"{role}.log"))
+                procs.append(start(hosts.command(host, cmd), env[host], log=out / f"{role}.log"))
         if during is not None:
             deadline = time.monotonic() + 60
             while recorded_until(out / "recorder.log") < 3.0:   # progress lines come every 2 s of wall time
@@ -166,20 +179,29 @@ def _logs(out: Path) -> str:
     return "\n".join(f"--- {p.name}\n{p.read_text(errors='replace')[-1500:]}" for p in sorted(out.glob("*.log")))
 
 
-def test_lockstep_split_across_two_hosts_equals_one_host(hosts, tmp_path):
-    params_path, _ = short_params(tmp_path)
-    proc, one_host, _ = launch(tmp_path, params_path, name="one_host")
+@pytest.fixture(scope="module")
+def one_host(tmp_path_factory):
+    """The short lockstep scenario through ftc-launch on one host: (its parameter file, its bag)."""
+    if _why_not():
+        pytest.skip(_why_not())
+    tmp = tmp_path_factory.mktemp("one_host")
+    params_path, _ = short_params(tmp)
+    proc, out, _ = launch(tmp, params_path, name="one_host")
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    out = tmp_path / "two_hosts"
-    out.mkdir()
+    return params_path, out / "ftc"
+
+
+@pytest.mark.parametrize("discovery", ["subnet", "static_peers"])
+def test_lockstep_split_across_two_hosts_equals_one_host(one_host, hosts, tmp_path, discovery):
+    params_path, one_host_bag = one_host
     sent_before = hosts.bytes_sent("a")
-    bag = run_split_graph(hosts, params_path, out, "lockstep")
-    a, b = load_run(one_host / "ftc"), load_run(bag)
+    bag = run_split_graph(hosts, params_path, tmp_path, "lockstep", discovery=discovery)
+    a, b = load_run(one_host_bag), load_run(bag)
     diff = compare(a, b)
     assert diff["same_steps"] and a.steps == 3500 and diff["detection_agrees"], diff
     assert diff["max"] == 0.0, diff
     # what host b recorded of host a's topics (clock, state, measurement, command) came over the link
-    assert hosts.bytes_sent("a") - sent_before > 4 * 3500 * 60
+    assert hosts.bytes_sent("a") - sent_before > 2_000_000       # 7.5 MB measured
 
 
 def realtime_params(tmp_path: Path) -> Path:
