@@ -59,6 +59,20 @@ def test_ring_window_keeps_latched_values_from_before_it():
     assert snapshot_name(window.detection_ns) == "snapshot_t0000.250000s.mcap"
 
 
+def test_ring_starts_again_when_the_loop_time_goes_back():
+    ring = SnapshotRing(before_s=0.010, after_s=0.0, max_bytes=1 << 20, latched=LATCHED, end_topics=("/a",))
+    ring.add(topics.FAULT_DETECTED, b"false", 0)
+    for k in range(300):
+        ring.add("/a", b"old", k * MS)
+    for k in range(20):                          # a restarted plant: its steps from 0 again
+        ring.add("/a", b"new", k * MS)
+    assert ring.restarts == 1
+    ring.detect(15 * MS)
+    _, messages = ring.take()
+    assert messages[0] == (0, topics.FAULT_DETECTED, b"false")
+    assert [(t, d) for t, _, d in messages[1:]] == [(k * MS, b"new") for k in range(5, 16)]
+
+
 @pytest.fixture(scope="module")
 def offline_bag(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("snapshot_offline")

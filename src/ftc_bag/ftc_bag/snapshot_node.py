@@ -121,7 +121,7 @@ class SnapshotNode(Hosted, Node):
     def _publish_diagnostics(self) -> None:
         ring = self._ring
         values = {"ring_bytes": ring.bytes, "max_bytes": ring.max_bytes, "window_open": ring.window is not None,
-                  "evicted_early": ring.evicted_early, "snapshots": len(self.written),
+                  "evicted_early": ring.evicted_early, "restarts": ring.restarts, "snapshots": len(self.written),
                   "last_snapshot": self.written[-1].name if self.written else ""}
         level = DiagnosticStatus.WARN if ring.evicted_early else DiagnosticStatus.OK
         message = f"{len(self.written)} snapshot(s)" + ("; ring full: window start lost" if ring.evicted_early else "")

@@ -7,7 +7,8 @@ the `before` window (counted in `evicted_early`). Besides the ring, the last mes
 topic that left it is kept (a few hundred bytes), so that a snapshot starts with the fault flag, the
 law and the observer mode as they were when its window opened.
 
-Time is simulated time in ns: the header stamp of a stamped message, else the newest /clock.
+Time is simulated time in ns: the header stamp of a stamped message, else the newest /clock. When it
+goes back on a loop topic (a realtime plant restarted) with no window open, the ring starts again.
 """
 
 from __future__ import annotations
@@ -52,13 +53,28 @@ class SnapshotRing:
         self._latched_before: dict[str, tuple[int, bytes]] = {}
         self._newest = {topic: None for topic in end_topics}
         self.window: Window | None = None
+        self.restarts = 0               # times the loop's time went back (the ring started again)
 
     def add(self, topic: str, data: bytes, log_ns: int) -> None:
+        newest = self._newest.get(topic, -1)
+        if newest is not None and log_ns < newest - self.before_ns - MARGIN_NS and self.window is None:
+            self._restart()
         self._entries.append((log_ns, topic, data))
         self.bytes += len(data) + ENTRY_OVERHEAD
         if topic in self._newest and (self._newest[topic] is None or log_ns > self._newest[topic]):
             self._newest[topic] = log_ns
         self._trim(self.newest_ns())
+
+    def _restart(self) -> None:
+        """Time went back on a loop topic (a realtime plant restarted): what the ring holds is of the run
+        before, and its stamps would trim every new message. Start again, keeping the latched values."""
+        for log_ns, topic, data in self._entries:
+            if topic in self._latched:
+                self._latched_before[topic] = (log_ns, data)
+        self._entries.clear()
+        self.bytes = 0
+        self._newest = dict.fromkeys(self._newest)
+        self.restarts += 1
 
     def newest_ns(self) -> int:
         stamps = [t for t in self._newest.values() if t is not None]
