@@ -132,7 +132,7 @@ def write_snapshot(directory: Path, window: Window, messages, topics: dict[str, 
                                 "window_start": f"{window.start_ns / 1e9:.9f}",
                                 "window_end": f"{window.end_ns / 1e9:.9f}", **meta.get("ftc_ros_snapshot", {})}
     with BagWriter(aside, metadata=meta, flush_interval=None) as writer:
-        for topic in sorted({topic for _, topic, _ in messages}):
+        for topic in sorted(topics):         # every channel, even one that sent nothing in the window
             writer.add_topic(topic, *topics[topic])
         for log_ns, topic, data in messages:
             writer.write(topic, data, log_ns)
