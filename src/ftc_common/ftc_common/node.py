@@ -33,6 +33,9 @@ from .qos import graph_qos
 OK, WARN, ERROR, STALE = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
                           DiagnosticStatus.STALE)
 LEVEL_NAMES = {OK: "OK", WARN: "WARN", ERROR: "ERROR", STALE: "STALE"}
+# rmw names a writer so until its node's announcement arrives; one that stays so is a plain DDS writer
+UNDISCOVERED_NODE = "_NODE_NAME_UNKNOWN_"
+UNDISCOVERED_GRACE_S = 3.0
 
 
 class NodeStopped(Exception):
@@ -80,6 +83,7 @@ class LoopNode(Hosted, Node):
         self.closing = False                      # the process is ending (signal or stop)
         self.rejections: Counter[str] = Counter()
         self.foreign_writers: dict[str, list[str]] = {}   # loop topic -> the writers besides the expected one
+        self.undiscovered_since: dict[str, float] = {}    # loop topic -> when a writer of no known node appeared
         self._last_warning: dict[str, float] = {}
         self.level, self.message = OK, "starting"
         self.wall = Clock(clock_type=ClockType.STEADY_TIME)
@@ -175,8 +179,10 @@ class LoopNode(Hosted, Node):
         graph's). Each is a WARN on /diagnostics, whether it has sent anything or not."""
         for topic in self.foreign_writers:
             expected = topics.expected_writer(topic, self.p["loop_nodes"])
+            infos = self.get_publishers_info_by_topic(topic)
             writers = sorted(f"{info.node_namespace.rstrip('/')}/{info.node_name}"
-                             for info in self.get_publishers_info_by_topic(topic))
+                             for info in infos if info.node_name != UNDISCOVERED_NODE)
+            writers += self._undiscovered_writers(topic, sum(info.node_name == UNDISCOVERED_NODE for info in infos))
             if f"/{expected}" in writers:
                 writers.remove(f"/{expected}")
             if writers != self.foreign_writers[topic]:
@@ -184,6 +190,15 @@ class LoopNode(Hosted, Node):
                     self.get_logger().warning(f"{topic}: written by {', '.join(writers)} besides /{expected}, "
                                               f"its only expected writer")
                 self.foreign_writers[topic] = writers
+
+    def _undiscovered_writers(self, topic: str, count: int) -> list[str]:
+        """Writers of no known node: named once they stay so past UNDISCOVERED_GRACE_S (a plain DDS writer),
+        not while their node's announcement is merely on its way (start-up)."""
+        if not count:
+            self.undiscovered_since.pop(topic, None)
+            return []
+        since = self.undiscovered_since.setdefault(topic, time.monotonic())
+        return [f"{count} writer(s) of no ROS node"] if time.monotonic() - since > UNDISCOVERED_GRACE_S else []
 
     # --- realtime: stamps from the future, inputs that stop ---------------------------------------------
     def current_step(self) -> int | None:
