@@ -122,7 +122,7 @@ def test_mcap_records_follow_rosbag2(sample_bag: Path) -> None:
         assert header.profile == "ros2" and header.library.startswith("ftc_ros/")
         assert summary.statistics.message_count == 2 + 2 * N_STEPS + 5
         assert summary.chunk_indexes and all(c.compression == "zstd" for c in summary.chunk_indexes)
-        assert {m.name for m in summary.metadata_indexes} == {"ftc_ros", "rosbag2"}
+        assert {m.name for m in summary.metadata_indexes} == {"ftc_ros", "ftc_ros_completion", "rosbag2"}
         schemas = {s.name: s for s in summary.schemas.values()}
         assert set(schemas) == {CLOCK, JS, BOOL, DIAG}
         for name, s in schemas.items():

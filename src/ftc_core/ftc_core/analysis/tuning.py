@@ -62,6 +62,7 @@ class TuningRun:
     ftc: bool = False              # the recorded run switched to (44)/(51) at its detection
     params: ParameterSet | None = None
     truncated: bool = False
+    incomplete: str = ""           # why the recording does not hold the whole run ('' when it does)
 
     @property
     def steps(self) -> int:
@@ -84,7 +85,8 @@ class TuningRun:
                    u=run.u, flag=run.flag, fault_time=run.fault_time, arm_time=run.arm_time,
                    recorded_window=float(run.window[0]) if run.steps else math.nan,
                    recorded_threshold=float(run.P_th[-1]) if run.steps else math.nan,
-                   recorded_detection=run.detection_time, ftc=ftc, params=run.params, truncated=run.truncated)
+                   recorded_detection=run.detection_time, ftc=ftc, params=run.params, truncated=run.truncated,
+                   incomplete=run.incomplete)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -119,15 +121,17 @@ def _parameters(reader: BagReader) -> ParameterSet | None:
     return _PARAMETERS[key]
 
 
-def load_tuning_run(path: str | Path) -> TuningRun:
+def load_tuning_run(path: str | Path, allow_incomplete: bool = True) -> TuningRun:
     """Read what tuning needs from a bag (the same values as :func:`ftc_core.recording.runs.load_run`,
     the same alignment: :func:`ftc_core.recording.alignment.align_steps`, without the plant state).
 
     An unfinished file (recorder killed) is read up to its last complete chunk, with a warning
     naming it (``truncated``); a missing loop topic raises :class:`TopicNotFoundError` (one line);
-    steps missing on some topic are dropped with a warning.
+    steps missing on some topic are dropped with a warning. An incomplete recording: as in
+    :func:`ftc_core.recording.runs.load_run` (IncompleteRunError, or a warning with ``allow_incomplete``).
     """
     reader = BagReader(path)
+    incomplete = reader.check_complete(allow_incomplete)
     file = reader.path
     params = _parameters(reader)
     steps = align_steps(reader, NEEDED, params["observer"]["dt"] if params is not None else None)
@@ -148,14 +152,15 @@ def load_tuning_run(path: str | Path) -> TuningRun:
                      recorded_threshold=float(ev[-1, 0]),
                      recorded_detection=float(t[int(np.argmax(flag))]) if flag.any() else math.nan,
                      ftc=bool(params["observer"]["ftc_enabled"]) if params is not None else False,
-                     params=params, truncated=reader.truncated)
+                     params=params, truncated=reader.truncated, incomplete=incomplete)
 
 
-def load_runs(paths: Iterable[str | Path], progress: Progress = None) -> list[TuningRun]:
+def load_runs(paths: Iterable[str | Path], progress: Progress = None, allow_incomplete: bool = True
+              ) -> list[TuningRun]:
     paths = list(paths)
     runs = []
     for i, p in enumerate(paths):
-        runs.append(load_tuning_run(p))
+        runs.append(load_tuning_run(p, allow_incomplete))
         if progress is not None:
             progress(i + 1, len(paths))
     return runs

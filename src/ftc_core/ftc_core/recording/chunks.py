@@ -1,9 +1,12 @@
 """The messages of some channels of a finished MCAP file, read chunk by chunk through its chunk index and
-message indexes: much faster than mcap's generic reader, which orders every message through a heap."""
+message indexes: much faster than mcap's generic reader, which orders every message through a heap.
+Each chunk's data is checked against its CRC (:func:`damaged_chunks`), and a damaged one is skipped by
+the readers here, never read as if it were whole."""
 
 from __future__ import annotations
 
 import struct
+import zlib
 from typing import Any
 
 import numpy as np
@@ -12,6 +15,7 @@ _CHUNK_HEAD = struct.Struct("<QQQI")       # message start/end time, uncompresse
 _RECORD_HEAD = struct.Struct("<BQ")        # opcode, record length
 _MESSAGE_HEAD = struct.Struct("<HIQ")      # channel id, sequence, log time (then publish time, data)
 _MESSAGE = 0x05
+_MESSAGE_INDEX = 0x07
 _DATA = 9 + _MESSAGE_HEAD.size + 8         # message data offset in its record (after the publish time)
 
 Messages = dict[str, tuple[np.ndarray, list[bytes]]]
@@ -76,12 +80,72 @@ def _chunk_records(chunk: bytes) -> bytes:
     return _decompress(compression, chunk[off + 8:off + 8 + length], size)
 
 
-def chunked_messages(f: Any, summary: Any, topics: list[str]) -> Messages:
+def chunk_problem(chunk: bytes) -> str:
+    """Why the chunk record ``chunk`` cannot be read ('' when it is whole)."""
+    try:
+        _, _, size, crc = _CHUNK_HEAD.unpack_from(chunk, 9)
+        records = _chunk_records(chunk)
+    except Exception:  # noqa: BLE001 - a damaged header or compressed stream, whatever the codec says
+        return "does not decompress"
+    if len(records) != size:
+        return "wrong size"
+    if crc and zlib.crc32(records) != crc:
+        return "CRC mismatch"
+    return ""
+
+
+def indexed_counts(f: Any, index: Any) -> dict[int, int] | None:
+    """Messages per channel id of one chunk, from its message index records (None: unreadable)."""
+    counts = {}
+    try:
+        for cid, offset in index.message_index_offsets.items():
+            f.seek(offset)
+            head = f.read(9 + 2 + 4)
+            opcode, _ = _RECORD_HEAD.unpack_from(head)
+            if opcode != _MESSAGE_INDEX or int.from_bytes(head[9:11], "little") != cid:
+                return None
+            counts[cid] = int.from_bytes(head[11:15], "little") // 16
+    except (struct.error, OSError):
+        return None
+    return counts
+
+
+def _counted(records: bytes) -> dict[int, int]:
+    """Messages per channel id of a chunk's uncompressed records."""
+    counts: dict[int, int] = {}
+    pos, end = 0, len(records)
+    while pos < end:
+        opcode, length = _RECORD_HEAD.unpack_from(records, pos)
+        if opcode == _MESSAGE:
+            cid = int.from_bytes(records[pos + 9:pos + 11], "little")
+            counts[cid] = counts.get(cid, 0) + 1
+        pos += 9 + length
+    return counts
+
+
+def chunk_health(f: Any, summary: Any) -> list[tuple[str, Any, dict[int, int] | None]]:
+    """(problem ('' if whole), chunk index, messages per channel (None: not known)) of every chunk in
+    chunk-index order. A whole chunk whose message index is damaged is counted from its records."""
+    found = []
+    for index in summary.chunk_indexes:
+        f.seek(index.chunk_start_offset)
+        chunk = f.read(index.chunk_length)
+        problem = chunk_problem(chunk)
+        counts = indexed_counts(f, index)
+        if counts is None and not problem:
+            counts = _counted(_chunk_records(chunk))
+        found.append((problem, index, counts))
+    return found
+
+
+def chunked_messages(f: Any, summary: Any, topics: list[str], skip: frozenset[int] = frozenset()) -> Messages:
     """(log times (N,) int64, data) per topic in file order, from the open file ``f`` and its mcap
-    ``summary`` (which must have chunk indexes)."""
+    ``summary`` (which must have chunk indexes); the chunks at the positions ``skip`` are left out."""
     channels = {cid: ch.topic for cid, ch in summary.channels.items() if ch.topic in topics}
     out: _Parts = {topic: ([], []) for topic in topics}
-    for index in summary.chunk_indexes:
+    for i, index in enumerate(summary.chunk_indexes):
+        if i in skip:
+            continue
         f.seek(index.chunk_start_offset)
         records = _chunk_records(f.read(index.chunk_length))
         offsets = index.message_index_offsets
@@ -93,3 +157,26 @@ def chunked_messages(f: Any, summary: Any, topics: list[str]) -> Messages:
             _walk(records, channels, out)
     return {topic: (np.concatenate(times) if times else np.empty(0, np.int64), datas)
             for topic, (times, datas) in out.items()}
+
+
+def ordered_messages(f: Any, summary: Any, topics: list[str] | None, skip: frozenset[int]
+                     ) -> list[tuple[int, str, bytes]]:
+    """(log time, topic, data) of ``topics`` (None: all) in log-time order, ties in file order, the
+    chunks at the positions ``skip`` left out."""
+    channels = {cid: ch.topic for cid, ch in summary.channels.items() if topics is None or ch.topic in topics}
+    found: list[tuple[int, str, bytes]] = []
+    for i, index in enumerate(summary.chunk_indexes):
+        if i in skip:
+            continue
+        f.seek(index.chunk_start_offset)
+        records = _chunk_records(f.read(index.chunk_length))
+        pos, end = 0, len(records)
+        while pos < end:
+            opcode, length = _RECORD_HEAD.unpack_from(records, pos)
+            if opcode == _MESSAGE:
+                cid, _, log_time = _MESSAGE_HEAD.unpack_from(records, pos + 9)
+                if cid in channels:
+                    found.append((log_time, channels[cid], records[pos + _DATA:pos + 9 + length]))
+            pos += 9 + length
+    found.sort(key=lambda m: m[0])
+    return found

@@ -1,4 +1,5 @@
-"""Reading rosbag2 MCAP recordings (see ftc_core.recording.writer), also unfinished ones."""
+"""Reading rosbag2 MCAP recordings (see ftc_core.recording.writer), also unfinished or damaged ones, and
+saying so (:attr:`BagReader.completeness`)."""
 
 from __future__ import annotations
 
@@ -13,12 +14,14 @@ import numpy as np
 import yaml
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
+from mcap.records import Channel, Chunk, Footer, Message, MessageIndex, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 from ftc_core.graph.cdr import deserialize_joint_state
 from ftc_core.graph.qos import QosProfile
-from ftc_core.recording.chunks import chunked_messages
+from ftc_core.graph.topics import CLOCK, PLANT_STATE
+from ftc_core.recording.chunks import chunk_health, chunked_messages, ordered_messages
+from ftc_core.recording.completion import MARK_RECORD, Completeness, DamagedChunk, IncompleteRunError
 from ftc_core.recording.offered_qos import parse_offered_qos
 
 
@@ -67,10 +70,12 @@ class BagReader:
     ``path``: a bag directory (its single .mcap file, from metadata.yaml if present) or a .mcap
     file. A finished file is read through its summary; an unfinished one (no footer, e.g. the
     recorder was SIGKILLed) is read record by record up to the last complete chunk, with
-    ``truncated = True`` and one warning.
+    ``truncated = True`` and one warning. A chunk whose data does not match its CRC is left out
+    (never read as whole) and listed in ``damaged`` with the steps it held, with one warning;
+    :attr:`completeness` says whether the file holds its whole run.
 
     ``topics``: {topic: (type_name, [QosProfile])}; ``metadata``: {record name: {key: value}};
-    ``counts``: {topic: number of messages}.
+    ``counts``: {topic: number of messages readable (a damaged chunk's are not counted)}.
     """
 
     def __init__(self, path: str | os.PathLike):
@@ -79,6 +84,9 @@ class BagReader:
         self.metadata: dict[str, dict[str, str]] = {}
         self.counts: dict[str, int] = {}
         self.truncated = False
+        self.damaged: list[DamagedChunk] = []
+        self._skip: frozenset[int] = frozenset()     # positions of the damaged chunks in the chunk index
+        self._completeness: Completeness | None = None
         self._recovered: list[tuple[int, str, bytes]] | None = None
         self._summary: Any = None
         with open(self.path, "rb") as f:
@@ -91,6 +99,8 @@ class BagReader:
                 self._read_summary(f, summary)
             else:
                 self._recover(f)
+        if self.damaged:
+            warnings.warn("; ".join(d.describe(self.path) for d in self.damaged), stacklevel=2)
 
     @staticmethod
     def _mcap_file(path: Path) -> Path:
@@ -125,6 +135,61 @@ class BagReader:
         f.seek(0)
         for record in make_reader(f).iter_metadata():
             self.metadata[record.name] = dict(record.metadata)
+        if summary.chunk_indexes:
+            self._check_chunks(f, summary)
+
+    def step_topic(self) -> str | None:
+        """The topic with one message per step: the mark's, else the plant state or /clock."""
+        named = self.metadata.get(MARK_RECORD, {}).get("step_topic", "")
+        return next((t for t in (named, PLANT_STATE, CLOCK) if t and t in self.topics), None)
+
+    def _check_chunks(self, f: Any, summary: Any) -> None:
+        """Every chunk against its CRC; the damaged ones left out of the counts and of every read."""
+        step_topic = self.step_topic()
+        step_ids = {cid for cid, ch in summary.channels.items() if ch.topic == step_topic}
+        chunks = chunk_health(f, summary)
+        steps_before = 0
+        for i, (problem, index, counts) in enumerate(chunks):
+            steps = sum(counts.get(cid, 0) for cid in step_ids) if counts is not None else None
+            if problem:
+                if counts is not None:
+                    for cid, n in counts.items():
+                        topic = summary.channels[cid].topic
+                        self.counts[topic] = max(self.counts[topic] - n, 0)
+                first = steps_before + 1 if steps else None
+                self.damaged.append(DamagedChunk(
+                    index=i + 1, chunks=len(chunks), problem=problem, first_step=first,
+                    last_step=steps_before + steps if steps else None, start_ns=index.message_start_time,
+                    end_ns=index.message_end_time, messages=sum(counts.values()) if counts is not None else -1))
+            steps_before += steps or 0
+        self._skip = frozenset(d.index - 1 for d in self.damaged)
+
+    @property
+    def completeness(self) -> Completeness:
+        """Whether the file holds its whole run: the writer's mark (none in an unfinished file), the
+        steps it has and the damaged chunks (:mod:`ftc_core.recording.completion`)."""
+        if self._completeness is None:
+            mark = None if self.truncated else self.metadata.get(MARK_RECORD)
+            found = Completeness.from_metadata(mark)
+            topic = self.step_topic()
+            if (not found.marked or found.recorded is None) and topic is not None:
+                times = self.topic_messages([topic])[topic][0]   # what there is to read
+                found.recorded = int(times.size)
+                found.first_ns, found.last_ns = (int(times[0]), int(times[-1])) if times.size else (None, None)
+                found.step_topic = topic
+            found.damaged = list(self.damaged)
+            self._completeness = found
+        return self._completeness
+
+    def check_complete(self, allow_incomplete: bool = True) -> str:
+        """'' for a complete recording; else its one line (:meth:`Completeness.describe`), raised as
+        :class:`IncompleteRunError` or, with ``allow_incomplete``, warned and returned."""
+        line = self.completeness.describe(self.path)
+        if line and not allow_incomplete:
+            raise IncompleteRunError(line)
+        if line:
+            warnings.warn(line, stacklevel=3)
+        return line
 
     def _recover(self, f: Any) -> None:
         """Stream the complete records of an unfinished file; keep the messages of whole chunks."""
@@ -139,6 +204,11 @@ class BagReader:
         messages: list[tuple[int, str, bytes]] = []
         chunks = 0
         finished = False
+
+        def step_topic() -> str:   # no mark to name it before the end of the file
+            return PLANT_STATE if PLANT_STATE in self.topics else CLOCK
+
+        lost: list[list] = []          # [chunk number, problem, start, end, steps before, steps lost]
 
         def take(record: Any) -> bool:
             if isinstance(record, Schema):
@@ -157,10 +227,20 @@ class BagReader:
         try:
             for record in StreamReader(_Bounded(f, end), emit_chunks=True).records:
                 if isinstance(record, Chunk):
-                    inner = breakup_chunk(record, validate_crc=True)  # raises on a damaged chunk
+                    chunks += 1
+                    try:
+                        inner = breakup_chunk(record, validate_crc=True)  # raises on a damaged chunk
+                    except Exception:  # noqa: BLE001 - its records are lost, the next ones may be whole
+                        steps = self.counts.get(step_topic(), 0)
+                        lost.append([chunks, "CRC mismatch", record.message_start_time,
+                                     record.message_end_time, steps, 0])
+                        continue
                     if not all(take(r) for r in inner):
                         break
-                    chunks += 1
+                elif isinstance(record, MessageIndex):
+                    channel = channels.get(record.channel_id)
+                    if lost and lost[-1][0] == chunks and channel is not None and channel.topic == step_topic():
+                        lost[-1][5] = len(record.records)
                 elif isinstance(record, Metadata):
                     self.metadata[record.name] = dict(record.metadata)
                 elif isinstance(record, Footer):
@@ -173,6 +253,9 @@ class BagReader:
         messages.sort(key=lambda m: m[0])  # stable: file order among equal log times
         self._recovered = messages
         self.truncated = not finished
+        self.damaged = [DamagedChunk(index=n, chunks=chunks, problem=problem, first_step=before + 1 if count else None,
+                                     last_step=before + count if count else None, start_ns=start, end_ns=end,
+                                     messages=-1) for n, problem, start, end, before, count in lost]
         if finished:  # complete, merely without a summary section
             return
         warnings.warn(f"{self.path}: unfinished MCAP file (no summary/footer); recovered "
@@ -199,6 +282,11 @@ class BagReader:
                 if keep is None or topic in keep:
                     yield topic, log_time, data
             return
+        if self._skip:                      # the generic reader would read the damaged chunks too
+            with open(self.path, "rb") as f:
+                for log_time, topic, data in ordered_messages(f, self._summary, wanted, self._skip):
+                    yield topic, log_time, data
+            return
         with open(self.path, "rb") as f:
             for _, channel, message in make_reader(f).iter_messages(topics=wanted,
                                                                     log_time_order=True):
@@ -213,7 +301,7 @@ class BagReader:
         if self._summary is not None and self._summary.chunk_indexes:
             try:
                 with open(self.path, "rb") as f:
-                    found = chunked_messages(f, self._summary, wanted)
+                    found = chunked_messages(f, self._summary, wanted, self._skip)
             except Exception:  # noqa: BLE001 - anything unusual: the generic reader decides
                 found = None
         if found is None:

@@ -101,6 +101,7 @@ class RunData:
     params: ParameterSet | None = None
     path: str = ""
     truncated: bool = False
+    incomplete: str = ""           # why the recording does not hold the whole run ('' when it does)
     # --- beyond the recorded vectors
     raw_detection_time: float = math.nan
     arm_time: float = math.inf     # decision logic armed from here (inf: never armed, unknown)
@@ -206,7 +207,7 @@ def recorded_parameters(reader: BagReader) -> ParameterSet | None:
 # Reading
 
 
-def load_run(path: str | Path) -> RunData:
+def load_run(path: str | Path, allow_incomplete: bool = True) -> RunData:
     """Read a recorded run (bag directory or .mcap file) into a :class:`RunData`, the loop topics
     aligned by :func:`ftc_core.recording.alignment.align_steps`.
 
@@ -214,9 +215,13 @@ def load_run(path: str | Path) -> RunData:
     a loop topic is missing, ValueError when a topic lacks an entry or no step is complete.
     Warns when steps were dropped (present on some loop topics only) and, through BagReader,
     when the file is unfinished (``truncated``). ``/ftc/plant/fault`` missing: fault_time = +inf,
-    with a warning.
+    with a warning. A recording that does not hold its whole run (no completion mark, ended early,
+    damaged chunks: :attr:`BagReader.completeness`) raises
+    :class:`ftc_core.recording.completion.IncompleteRunError` naming it, or with ``allow_incomplete``
+    warns, and the run's ``incomplete`` says why.
     """
     reader = BagReader(path)
+    incomplete = reader.check_complete(allow_incomplete)
     params = recorded_parameters(reader)
     steps = align_steps(reader, LOOP, params["observer"]["dt"] if params is not None else None)
     file, t = reader.path, steps.t
@@ -235,6 +240,7 @@ def load_run(path: str | Path) -> RunData:
         P=P, P_th=P_th, flag=flag, P_raw=P_raw, P_raw_th=P_raw_th, raw_flag=raw_flag,
         u=steps.entries(T.COMMAND, T.COMMAND_NAMES)[:, 0], fault_time=steps.fault_time,
         detection_time=first_time(t, flag), params=params, path=str(file), truncated=reader.truncated,
+        incomplete=incomplete,
         raw_detection_time=first_time(t, raw_flag), arm_time=recorded_arm_time(params, t, armed), dt=steps.dt,
         stamp_ns=steps.stamp_ns.copy(), window=window, armed=armed)
 
@@ -275,7 +281,7 @@ def write_run_bag(path: str | Path, run: RunData, params_text: str | None = None
     true_msg, false_msg = serialize(T.BOOL, {"data": True}), serialize(T.BOOL, {"data": False})
 
     with BagWriter(path, metadata=meta, chunk_size=chunk_size, compression=compression,
-                   flush_interval=None) as w:
+                   flush_interval=None, step_topic=T.PLANT_STATE, expected_steps=K) as w:
         for topic in T.GRAPH:
             if topic.name in (T.CLOCK, *LOOP, T.PLANT_FAULT, T.FAULT_DETECTED):
                 w.add_topic(topic.name, topic.type, [T.qos_for(topic.qos, lockstep)])

@@ -10,7 +10,10 @@ encoding ``ros2msg``, named ``pkg/msg/Type``, whose data is the concatenated .ms
 (see :mod:`ftc_core.recording.msgdefs`); channels with ``message_encoding: cdr`` and the metadata
 ``offered_qos_profiles`` (YAML as rosbag2 writes it) and ``topic_type_hash``; log/publish time in
 ns; a ``rosbag2`` metadata record with ``serialized_metadata`` (the bag metadata, version 9), our
-own ``ftc_ros`` metadata record, zstd chunks, statistics, chunk/message/metadata indexes.
+own ``ftc_ros`` metadata record, zstd chunks (each with its uncompressed CRC), statistics,
+chunk/message/metadata indexes, and on close the completion mark of
+:mod:`ftc_core.recording.completion` (``ftc_ros_completion``: how the run ended, steps expected and
+recorded on ``step_topic``).
 
 Crash safety: the mcap writer keeps the open chunk in memory and writes it (compressed, followed
 by its message indexes) when it exceeds ``chunk_size`` bytes or on :meth:`BagWriter.flush`. We give
@@ -35,6 +38,7 @@ from mcap.writer import __version__ as _MCAP_VERSION
 
 from ftc_core.graph.qos import QosProfile
 from ftc_core.recording.codec import full_type
+from ftc_core.recording.completion import FINISHED, MARK_RECORD, Completeness
 from ftc_core.recording.msgdefs import message_definition, type_hash
 from ftc_core.recording.offered_qos import offered_qos_yaml
 
@@ -120,11 +124,14 @@ class BagWriter:
     ``flush_interval`` bounds the wall time). Thread-safe. Use as a context manager or call
     :meth:`close` (a recorder should turn SIGINT/SIGTERM into an exception or a flag that leads to
     :meth:`close`; never call it from a signal handler while another write may be running).
+    ``step_topic``: the topic with one message per step (its count and first/last log time go into the
+    completion mark); ``expected_steps``: how many the run is to have (None: not known).
     """
 
     def __init__(self, path: str | os.PathLike, *, compression: str | None = "zstd",
                  chunk_size: int = 1 << 19, metadata: Mapping[str, Mapping[str, str]] | None = None,
-                 flush_interval: float | None = 1.0):
+                 flush_interval: float | None = 1.0, step_topic: str | None = None,
+                 expected_steps: int | None = None):
         path = Path(path)
         if compression not in _COMPRESSION:
             raise ValueError(f"compression={compression!r}: expected 'zstd', 'lz4' or 'none'")
@@ -140,6 +147,8 @@ class BagWriter:
         self.compression = "" if compression in (None, "", "none") else compression
         self.stats = WriterStats()
         self._flush_interval = flush_interval
+        self.step_topic, self.expected_steps = step_topic, expected_steps
+        self._first_step_ns: int | None = None
         self._lock = threading.RLock()
         self._topics: dict[str, _Topic] = {}
         self._schemas: dict[str, int] = {}
@@ -149,8 +158,8 @@ class BagWriter:
                               compression=_COMPRESSION[compression])
         self._writer.start(profile="ros2", library=LIBRARY)
         records = {k: dict(v) for k, v in (metadata or {}).items()}
-        if "rosbag2" in records:
-            raise ValueError("metadata record name 'rosbag2' is reserved (written on close)")
+        if "rosbag2" in records or MARK_RECORD in records:
+            raise ValueError(f"metadata record names 'rosbag2' and {MARK_RECORD!r} are reserved (written on close)")
         records["ftc_ros"] = {"version": _FTC_VERSION, "writer": LIBRARY,
                               **records.get("ftc_ros", {})}
         for name in ["ftc_ros", *(k for k in records if k != "ftc_ros")]:
@@ -206,6 +215,8 @@ class BagWriter:
             if t.last_log_time is not None and log_time_ns < t.last_log_time:
                 s.out_of_order[topic] += 1
             t.last_log_time = log_time_ns
+            if topic == self.step_topic and self._first_step_ns is None:
+                self._first_step_ns = log_time_ns
             s.first_log_time = log_time_ns if s.first_log_time is None else min(s.first_log_time,
                                                                                log_time_ns)
             s.last_log_time = log_time_ns if s.last_log_time is None else max(s.last_log_time,
@@ -260,14 +271,26 @@ class BagWriter:
             "custom_data": {}, "ros_distro": os.environ.get("ROS_DISTRO") or "jazzy",
         }
 
-    def close(self) -> None:
-        """Write the ``rosbag2`` metadata record, the summary (statistics, indexes) and the footer;
-        in directory mode also ``metadata.yaml``. Idempotent."""
+    def completeness(self, ended: str = FINISHED) -> Completeness:
+        """The completion mark of what has been written so far, the run having ended as ``ended``."""
+        topic = self._topics.get(self.step_topic or "")
+        recorded = self.stats.per_topic.get(self.step_topic) if topic is not None else None
+        return Completeness(marked=True, ended=ended, expected=self.expected_steps, recorded=recorded,
+                            first_ns=self._first_step_ns, last_ns=topic.last_log_time if topic else None,
+                            step_topic=self.step_topic or "")
+
+    def close(self, ended: str = FINISHED) -> None:
+        """Write the completion mark (the run ended as ``ended``: FINISHED when normally), the
+        ``rosbag2`` metadata record, the summary (statistics, indexes) and the footer; in directory
+        mode also ``metadata.yaml``. Idempotent."""
         with self._lock:
             if self._closed:
                 return
             try:
+                mark = self.completeness(ended).to_metadata()
+                self._writer.add_metadata(MARK_RECORD, mark)
                 meta = self.bag_metadata()
+                meta["custom_data"] = {f"{MARK_RECORD}.{k}": v for k, v in mark.items()}
                 self._writer.add_metadata(
                     "rosbag2", {"serialized_metadata": yaml.safe_dump(meta, sort_keys=False)})
                 self._writer.finish()
@@ -290,7 +313,8 @@ class BagWriter:
     def __enter__(self) -> "BagWriter":
         return self
 
-    def __exit__(self, *exc: Any) -> None:
-        self.close()
+    def __exit__(self, kind: Any, exc: Any, tb: Any) -> None:
+        # an exception (Ctrl-C, divergence, ...) before the end: marked as not finished
+        self.close(FINISHED if kind is None else f"interrupted ({kind.__name__})")
 
 

@@ -1,0 +1,104 @@
+"""Whether a recording holds its whole run: the completion mark a writer leaves in a bag, and what a
+reader makes of it and of the chunks it could not read.
+
+The mark is the MCAP metadata record ``ftc_ros_completion`` (also copied into the ``custom_data`` of a
+bag directory's metadata.yaml), written when the writer closes: why it ended (``finished`` for a run
+that ended normally), the steps expected (empty: not known) and recorded, the topic that counts the
+steps and the log times of its first and last step. A file without the mark (its writer was killed,
+or its disk filled before the summary) is incomplete by definition.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Mapping
+
+MARK_RECORD = "ftc_ros_completion"
+FINISHED = "finished"
+NO_MARK = "no completion mark (the writer did not finish: killed, or its disk filled)"
+
+
+class IncompleteRunError(ValueError):
+    """A tool was given a recording that does not hold its whole run (the message names it)."""
+
+
+@dataclass(frozen=True)
+class DamagedChunk:
+    """A chunk whose data does not match its CRC (or does not decompress): its messages are lost."""
+    index: int                 # 1-based, in file order
+    chunks: int                # chunks in the file
+    problem: str               # "CRC mismatch", "does not decompress", ...
+    first_step: int | None     # 1-based ordinals of the lost steps on the step topic (None: none lost)
+    last_step: int | None
+    start_ns: int              # log times the chunk covers
+    end_ns: int
+    messages: int              # messages lost (-1: unknown)
+
+    def describe(self, path) -> str:
+        steps = ((f"{self.messages:,} messages lost" if self.messages > 0 else "its steps unknown")
+                 if self.first_step is None else
+                 f"step {self.first_step:,} lost" if self.first_step == self.last_step else
+                 f"steps {self.first_step:,}-{self.last_step:,} lost")
+        return (f"chunk {self.index} of {self.chunks} of {path} is damaged ({self.problem}): {steps} "
+                f"(t = {self.start_ns / 1e9:.3f}-{self.end_ns / 1e9:.3f} s)")
+
+
+@dataclass
+class Completeness:
+    """What a reader knows of a recording's completeness (``BagReader.completeness``)."""
+    marked: bool                         # the writer left its mark
+    ended: str                           # FINISHED, or why it stopped
+    expected: int | None                 # steps the run was to have (None: not known)
+    recorded: int | None                 # steps written (the mark), or readable (no mark)
+    first_ns: int | None                 # log time of the first and the last step
+    last_ns: int | None
+    step_topic: str = ""
+    damaged: list[DamagedChunk] = field(default_factory=list)
+
+    @property
+    def complete(self) -> bool:
+        short = self.expected is not None and (self.recorded or 0) < self.expected
+        return self.marked and self.ended == FINISHED and not short and not self.damaged
+
+    @property
+    def steps_lost(self) -> int:
+        return sum(d.last_step - d.first_step + 1 for d in self.damaged if d.first_step is not None)
+
+    def describe(self, path) -> str:
+        """One line: what the recording holds and why it is incomplete ('' when complete)."""
+        if self.complete:
+            return ""
+        why = []
+        if not self.marked:
+            why.append(NO_MARK)
+        elif self.ended != FINISHED:
+            why.append(f"the run ended: {self.ended}")
+        readable = max((self.recorded or 0) - self.steps_lost, 0)
+        holds = f"{readable:,}" + (f" of {self.expected:,}" if self.expected is not None else "") + " steps"
+        if readable and self.first_ns is not None and self.last_ns is not None:
+            holds += f" (t = {self.first_ns / 1e9:.3f}-{self.last_ns / 1e9:.3f} s)"
+        why += [d.describe(path) for d in self.damaged]
+        return f"{path}: incomplete run, {holds}; {'; '.join(why) or 'fewer steps than expected'}"
+
+    def to_metadata(self) -> dict[str, str]:
+        def text(v):
+            return "" if v is None else str(v)
+        return {"ended": self.ended, "steps_expected": text(self.expected), "steps_recorded": text(self.recorded),
+                "step_topic": self.step_topic, "first_step_ns": text(self.first_ns),
+                "last_step_ns": text(self.last_ns)}
+
+    @classmethod
+    def from_metadata(cls, record: Mapping[str, str] | None) -> "Completeness":
+        """The mark as written (a missing record: unmarked, nothing known)."""
+        if not record:
+            return cls(marked=False, ended=NO_MARK, expected=None, recorded=None, first_ns=None, last_ns=None)
+
+        def number(key):
+            try:
+                return int(record.get(key, ""))
+            except ValueError:
+                return None
+        return cls(marked=True, ended=record.get("ended", "") or "not said", expected=number("steps_expected"),
+                   recorded=number("steps_recorded"), first_ns=number("first_step_ns"),
+                   last_ns=number("last_step_ns"), step_topic=record.get("step_topic", ""))
+
