@@ -219,9 +219,16 @@ def test_truncated_bag_is_read_and_reported(tmp_path, bag_runs):
     assert part.truncated and 100 < part.steps < free.steps
     np.testing.assert_array_equal(part.e0, free.e0[:part.steps])
     others = [r.path for r in bag_runs if r.path != free.path]
-    proc = run_cli("ftc-tune", cut, *others, "--windows", "1", "--out", tmp_path / "t", "--no-plots", "--quiet")
+    refused = run_cli("ftc-tune", cut, *others, "--windows", "1", "--out", tmp_path / "r", "--no-plots", "--quiet")
+    assert refused.returncode == 2 and refused.stderr.count("\n") == 1, refused.stderr
+    assert refused.stderr.startswith(f"ftc-tune: error: {cut}: incomplete run, {part.steps:,} of") and \
+        "no completion mark" in refused.stderr
+    assert not (tmp_path / "r" / "tuning.json").exists()
+    proc = run_cli("ftc-tune", cut, *others, "--windows", "1", "--out", tmp_path / "t", "--no-plots", "--quiet",
+                   "--allow-incomplete")
     assert proc.returncode == 0, proc.stderr
     assert f"ftc-tune: warning: {cut}: unfinished MCAP file" in proc.stderr
+    assert f"ftc-tune: warning: {cut}: incomplete run" in proc.stderr
     assert "truncated bags" in proc.stdout and str(cut) in proc.stdout
 
 

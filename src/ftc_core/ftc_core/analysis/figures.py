@@ -20,6 +20,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from ftc_core.recording.runs import RunData
+from ftc_core.recording.aside import save_figure
 
 __all__ = ["write_figures", "envelope", "DOWNSAMPLE_ABOVE", "ENVELOPE_BINS", "DPI"]
 
@@ -92,8 +93,7 @@ def _new(rows: int = 1, height: float = 3.6, width: float = 9.0):
 
 
 def _save(fig, path: Path) -> Path:
-    fig.savefig(path, dpi=DPI)
-    return path
+    return save_figure(fig, path, dpi=DPI)
 
 
 def _focus(ax, t: np.ndarray, series: Sequence[np.ndarray], after: float, factor: float = 8.0) -> bool:

@@ -12,6 +12,7 @@ import numpy as np
 
 from ftc_core.analysis import tuning
 from ftc_core.analysis.figures import envelope, write_figures
+from ftc_core.recording.aside import save_figure, write_text_aside
 from ftc_core.recording.runs import RunData, first_time, summary
 from ftc_core.scheme.simulation import simulate
 
@@ -111,8 +112,7 @@ def comparison_figure(path: Path, run: RunData, noise_free: dict) -> Path:
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.22), fontsize=7, ncol=2, framealpha=0.85)
     for a in axes:
         a.grid(True, lw=0.4, alpha=0.5)
-    fig.savefig(path)
-    return path
+    return save_figure(fig, path)
 
 
 def _t(v: float, unit: str = " s", spec: str = ".3f") -> str:
@@ -286,8 +286,8 @@ def write_report(out: Path, run_dir: Path, doc: dict, ftc: RunData, no_ftc: RunD
         warnings.simplefilter("ignore")          # matplotlib's glyph warnings are not the user's concern
         figures = write_figures(out, ftc, no_ftc)
         figures.insert(-1, comparison_figure(out / "fig13-15_comparison_inputs.png", ftc, noise_free))
-    (out / "report.md").write_text(markdown(run_dir, doc, ours, theirs, noise_free, figures, design))
+    write_text_aside(out / "report.md", markdown(run_dir, doc, ours, theirs, noise_free, figures, design))
     numbers = {"paper": PAPER, "ftc": ours, "no_ftc": theirs, "noise_free": noise_free, "design_paper": design,
                "summary": summary(ftc)}
-    (out / "report.json").write_text(json.dumps(_json_safe(numbers), indent=1, allow_nan=False) + "\n")
+    write_text_aside(out / "report.json", json.dumps(_json_safe(numbers), indent=1, allow_nan=False) + "\n")
     return figures

@@ -11,6 +11,7 @@ import numpy as np
 
 from ftc_core.analysis import tuning
 from ftc_core.analysis.running_maxima import evaluation_series
+from ftc_core.recording.aside import save_figure
 
 
 def _fmt(v: float, spec: str = ".3f") -> str:
@@ -99,8 +100,7 @@ def plot_runs(path: Path, runs: Sequence[tuning.TuningRun], setting: tuning.Sett
     for ax in (top, bottom):
         ax.set_ylabel("P")
         ax.legend(loc="upper right", fontsize=8, framealpha=0.85)
-    fig.savefig(path)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_delay_vs_window(path: Path, settings: Sequence[tuning.Setting]) -> Path:
@@ -126,8 +126,7 @@ def plot_delay_vs_window(path: Path, settings: Sequence[tuning.Setting]) -> Path
     ax.set_ylabel("detection delay [s]")
     ax.legend(loc="best", fontsize=8)
     ax.set_title("Detection delay against the window T (P_th = sup over the fault-free runs)", fontsize=10)
-    fig.savefig(path)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_tradeoff(path: Path, settings: Sequence[tuning.Setting], chosen: tuning.Setting) -> Path:
@@ -149,8 +148,7 @@ def plot_tradeoff(path: Path, settings: Sequence[tuning.Setting], chosen: tuning
     ax.legend(loc="best", fontsize=8, ncol=2)
     ax.set_title("Trade-off over the threshold (marker: P_th = sup over the fault-free runs; square: chosen)",
                  fontsize=10)
-    fig.savefig(path)
-    return path
+    return save_figure(fig, path)
 
 
 def write_plots(out: Path, runs, settings, chosen) -> list[Path]:

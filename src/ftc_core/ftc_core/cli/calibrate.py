@@ -16,6 +16,7 @@ from ftc_core.cli.common import (
     output_file,
     positive_float,
     positive_int,
+    refuse_existing_outputs,
     write_json,
     yaml_file,
 )
@@ -36,6 +37,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=output_file, help="write the calibration (per-run sups too) as JSON here")
     args = ap.parse_args(argv)
     params = load_or_exit(args.params, "ftc-calibrate")
+    if args.json:
+        refuse_existing_outputs("ftc-calibrate", args.json)
     print(f"ftc-calibrate: {args.runs} fault-free runs of {args.params}, seed {args.seed}", flush=True)
     try:
         cal = calibrate_threshold(params, args.runs, seed=args.seed, duration=args.duration, margin=args.margin,

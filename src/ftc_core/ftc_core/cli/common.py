@@ -5,13 +5,14 @@ directories that never overwrite another run."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import errno
 import functools
 import itertools
 import json
 import math
-import os
 import sys
+import warnings
 from pathlib import Path
 from typing import Sequence
 
@@ -24,6 +25,7 @@ from ftc_core.parameters.schema import (
     load_parameter_file,
     parse_yaml,
 )
+from ftc_core.recording.aside import refuse_existing, write_text_aside  # noqa: F401 - the tools' writer
 
 
 def load_or_exit(path: str, prog: str, **overrides) -> ParameterSet:
@@ -182,11 +184,30 @@ def make_run_directory(out: str | None, stem: str, prog: str) -> Path:
     raise AssertionError("unreachable")
 
 
-def write_text_aside(path: Path, text: str) -> None:
-    """Write `path` whole or not at all: into a file beside it, then renamed over it."""
-    aside = path.with_name(f".{path.name}.part")
-    aside.write_text(text)
-    os.replace(aside, path)
+def refuse_existing_outputs(prog: str, *paths: Path) -> None:
+    """One line and exit 2 when one of a tool's outputs is already there, before anything is written."""
+    for path in paths:
+        try:
+            refuse_existing(Path(path))
+        except FileExistsError as exc:
+            print(f"{prog}: error: {exc}", file=sys.stderr)
+            raise SystemExit(EXIT_BAD_INPUT) from None
+
+
+def add_incomplete_option(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--allow-incomplete", action="store_true",
+                    help="go on with a recording that does not hold its whole run (interrupted, cut short, damaged "
+                         "chunks), with a warning naming it and the steps it has (default: refuse it)")
+
+
+@contextlib.contextmanager
+def warnings_if_it_succeeds():
+    """The warnings of the block shown only when it ends without an exception: a refusal stays one line."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        yield
+    for w in caught:
+        warnings.showwarning(w.message, w.category, w.filename, w.lineno)
 
 
 def disk_full_is_one_line(prog: str):

@@ -29,6 +29,8 @@ from ftc_core.cli.common import (
     output_directory,
     positive_float,
     positive_int,
+    refuse_existing_outputs,
+    write_text_aside,
     yaml_file,
 )
 from ftc_core.cli.progress import ProgressBar
@@ -182,6 +184,9 @@ def main(argv=None) -> int:
     bags = None if args.no_bags else out
     if args.fault_time_range and args.fault_time_range[1] >= duration:
         ap.error(f"--fault-time-range must end before the run does ({duration:g} s)")
+    if out is not None:
+        refuse_existing_outputs("ftc-montecarlo", out / "montecarlo.json", *(
+            [out / "fault_free", out / "faulty"] if bags else []), *([out / "tuning"] if args.tune else []))
     print(f"ftc-montecarlo: {args.runs} fault-free + {args.runs} faulty runs of {args.params}, {duration:g} s, "
           f"seed {args.seed}, FTC {'on' if args.ftc else 'off'}"
           + (f", fault at U[{args.fault_time_range[0]:g}, {args.fault_time_range[1]:g}] s" if args.fault_time_range
@@ -219,7 +224,7 @@ def main(argv=None) -> int:
            "comparison": rows, "bags": str(out) if bags else None}
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        (out / "montecarlo.json").write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n")
+        write_text_aside(out / "montecarlo.json", json.dumps(doc, indent=1, allow_nan=False) + "\n", replace=False)
         print(f"  JSON: {out / 'montecarlo.json'}")
     if args.tune:
         print()

@@ -33,6 +33,7 @@ from ftc_core.cli.common import (
     new_run_directory,
     output_file,
     positive_float,
+    refuse_existing_outputs,
     write_json,
     write_text_aside,
     yaml_file,
@@ -173,6 +174,8 @@ def main(argv=None) -> int:
     if isinstance(recording, int):
         return recording
     reader, schedule, changed = recording
+    if args.summary_json:
+        refuse_existing_outputs("ftc-replay", args.summary_json)
     live = ["observer", "diagnoser"] if args.live == "observer" else ["diagnoser"]
     lockstep = args.rate is None
     dt = changed["diagnoser"]["dt"]

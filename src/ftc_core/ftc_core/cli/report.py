@@ -15,7 +15,17 @@ from pathlib import Path
 import numpy as np
 
 from ftc_core.analysis.report import write_report
-from ftc_core.cli.common import ArgumentParser, load_or_exit, output_directory, positive_float, yaml_file
+from ftc_core.cli.common import (
+    ArgumentParser,
+    add_incomplete_option,
+    load_or_exit,
+    output_directory,
+    positive_float,
+    refuse_existing_outputs,
+    warnings_if_it_succeeds,
+    write_text_aside,
+    yaml_file,
+)
 from ftc_core.cli.tune import one_line_warnings
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_DIVERGED
 from ftc_core.parameters.schema import ParameterError, load_parameter_file
@@ -40,7 +50,7 @@ def simulate_run_dir(run_dir: Path, params_path: str, duration: float | None) ->
         docs[label] = dict(result.summary(), params=params_path, mode="offline simulator", ftc=ftc,
                            bag=str(run_dir / label))
     main_doc = dict(docs["ftc"], no_ftc=docs["no_ftc"])
-    (run_dir / "summary.json").write_text(json.dumps(main_doc, indent=2, allow_nan=False) + "\n")
+    write_text_aside(run_dir / "summary.json", json.dumps(main_doc, indent=2, allow_nan=False) + "\n", replace=False)
 
 
 def _design_numbers(path: Path | None) -> dict | None:
@@ -64,18 +74,22 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=positive_float, help="--simulate: run length [s] (default: the file's)")
     ap.add_argument("--paper-params", type=yaml_file, help="the paper preset, for its design-check numbers "
                                            "(default: paper.yaml beside the run's parameter file, if any)")
+    add_incomplete_option(ap)
     args = ap.parse_args(argv)
     if args.simulate and not args.params:
         ap.error("--simulate needs --params")
     one_line_warnings("ftc-report")
     run_dir = Path(args.run_dir)
     out = Path(args.out) if args.out else run_dir / "report"
+    refuse_existing_outputs("ftc-report", out / "report.md", out / "report.json",
+                            *((run_dir / n for n in ("ftc", "no_ftc", "summary.json")) if args.simulate else ()))
     if args.simulate:
         print(f"ftc-report: simulating {args.params} into {run_dir}", flush=True)
         simulate_run_dir(run_dir, args.params, args.duration)
     try:
-        ftc = load_run(run_dir / "ftc")
-        no_ftc = load_run(run_dir / "no_ftc") if (run_dir / "no_ftc").exists() else None
+        with warnings_if_it_succeeds():
+            ftc = load_run(run_dir / "ftc", args.allow_incomplete)
+            no_ftc = load_run(run_dir / "no_ftc", args.allow_incomplete) if (run_dir / "no_ftc").exists() else None
     except (FileNotFoundError, ValueError) as exc:
         print(f"ftc-report: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -23,6 +23,7 @@ from ftc_core.analysis.observer_replay import reobserved
 from ftc_core.analysis.tuning_report import table, tuning_document, write_plots
 from ftc_core.cli.common import (
     ArgumentParser,
+    add_incomplete_option,
     apply_settings,
     existing_path,
     load_or_exit,
@@ -30,6 +31,9 @@ from ftc_core.cli.common import (
     output_directory,
     output_file,
     positive_float,
+    refuse_existing_outputs,
+    warnings_if_it_succeeds,
+    write_text_aside,
     yaml_file,
 )
 from ftc_core.cli.progress import ProgressBar
@@ -92,12 +96,16 @@ def tune(runs: Sequence[tuning.TuningRun], *, windows: Sequence[float], arm_time
     truncated = [r.path for r in runs if r.truncated]
     if truncated:
         say(f"  truncated bags (read up to their last complete chunk): {', '.join(truncated)}")
+    incomplete = [r.incomplete for r in runs if r.incomplete]
+    if incomplete:
+        say(f"  {len(incomplete)} incomplete runs, tuned on the steps they have (--allow-incomplete):")
+        say("    " + "\n    ".join(incomplete))
     raw_match = next((s for s in settings if s.detector == "raw" and s.window == chosen.window), None)
     snippet = tuning.diagnoser_snippet(
         chosen, raw_match, comment=f"ftc-tune: T = {chosen.window:g} s, P_th = sup of P after t_arm over "
                                    f"{len(free)} fault-free runs{f' x (1 + {margin:g})' if margin else ''}")
     out.mkdir(parents=True, exist_ok=True)
-    (out / "diagnoser.yaml").write_text(snippet)
+    write_text_aside(out / "diagnoser.yaml", snippet, replace=False)
     say(f"  chosen: {chosen.detector}, T = {chosen.window:g} s"
         + ("" if choose is not None else " (fewest false alarms and leave-one-out false alarms, then misses, "
                                          "then the shortest delay)")
@@ -107,7 +115,7 @@ def tune(runs: Sequence[tuning.TuningRun], *, windows: Sequence[float], arm_time
                           wall_s=wall)
     json_file = Path(json_path) if json_path else out / "tuning.json"
     json_file.parent.mkdir(parents=True, exist_ok=True)
-    json_file.write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    write_text_aside(json_file, json.dumps(doc, indent=1, allow_nan=False) + "\n", replace=False)
     say(f"  JSON: {json_file}")
     if plots:
         paths = write_plots(out, runs, settings, chosen)
@@ -133,16 +141,20 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=output_file, help="JSON path (default OUT/tuning.json)")
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_incomplete_option(ap)
     args = ap.parse_args(argv)
     if (args.params or args.set) and not args.reobserve:
         ap.error("--params and --set only apply with --reobserve")
     if args.choose is not None and not any(abs(w - args.choose) < 1e-9 for w in args.windows):
         args.windows.append(args.choose)
     one_line_warnings("ftc-tune")
+    refuse_existing_outputs("ftc-tune", Path(args.json) if args.json else Path(args.out) / "tuning.json",
+                            Path(args.out) / "diagnoser.yaml")
     try:
         paths = tuning.bag_paths(args.bags)
         bar = ProgressBar("reading", not args.quiet)
-        runs = tuning.load_runs(paths, bar)
+        with warnings_if_it_succeeds():
+            runs = tuning.load_runs(paths, bar, args.allow_incomplete)
         bar.done()
         source = f"{len(paths)} bags"
         if args.reobserve:

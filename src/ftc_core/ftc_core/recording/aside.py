@@ -62,3 +62,11 @@ def write_text_aside(path: Path, text: str, replace: bool = True) -> None:
     """Write ``path`` whole or not at all."""
     with written_aside(Path(path), replace=replace) as aside:
         aside.write_text(text, encoding="utf-8")
+
+
+def save_figure(fig, path: Path, **savefig_options) -> Path:
+    """A matplotlib figure saved whole or not at all (the format from the final name's suffix)."""
+    path = Path(path)
+    with written_aside(path, replace=True) as aside:
+        fig.savefig(aside, format=path.suffix.lstrip(".") or None, **savefig_options)
+    return path

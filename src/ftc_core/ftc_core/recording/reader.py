@@ -140,7 +140,7 @@ class BagReader:
 
     def step_topic(self) -> str | None:
         """The topic with one message per step: the mark's, else the plant state or /clock."""
-        named = self.metadata.get(MARK_RECORD, {}).get("step_topic", "")
+        named = (self.metadata.get(MARK_RECORD) or self.metadata.get("ftc_ros", {})).get("step_topic", "")
         return next((t for t in (named, PLANT_STATE, CLOCK) if t and t in self.topics), None)
 
     def _check_chunks(self, f: Any, summary: Any) -> None:
@@ -171,6 +171,8 @@ class BagReader:
         if self._completeness is None:
             mark = None if self.truncated else self.metadata.get(MARK_RECORD)
             found = Completeness.from_metadata(mark)
+            if not found.marked:              # said at the start of the file
+                found.expected = Completeness.from_metadata(self.metadata.get("ftc_ros")).expected
             topic = self.step_topic()
             if (not found.marked or found.recorded is None) and topic is not None:
                 times = self.topic_messages([topic])[topic][0]   # what there is to read

@@ -251,7 +251,7 @@ def load_run(path: str | Path, allow_incomplete: bool = True) -> RunData:
 
 def write_run_bag(path: str | Path, run: RunData, params_text: str | None = None, *,
                   chunk_size: int = 1 << 19, compression: str | None = "zstd",
-                  lockstep: bool | None = None) -> Path:
+                  lockstep: bool | None = None, aside: bool = True) -> Path:
     """Write ``run`` as the node graph's recorder would (the inverse of :func:`load_run`).
 
     ``path``: a bag directory or a ``.mcap`` file (see :class:`ftc_core.recording.writer.BagWriter`).
@@ -261,7 +261,9 @@ def write_run_bag(path: str | Path, run: RunData, params_text: str | None = None
     loop topics at every step (log time = stamp); /ftc/plant/fault (False at the first step, True
     at ``fault_time`` rounded to ns, if finite); /ftc/fault_detected (False, then True at the
     detection step). Not written: the observer-mode and controller-law strings and /diagnostics
-    (RunData does not hold them). Returns the .mcap file's path.
+    (RunData does not hold them). Returns the .mcap file's path. ``aside`` (default): the bag appears
+    under ``path`` only once complete (an interrupted one stays ``<stem>.partial<suffix>``, marked as
+    interrupted), and an existing ``path`` is refused (FileExistsError) before anything is written.
     """
     if params_text is None:
         params_text = parameters_text(run.params) if run.params is not None else ""
@@ -281,7 +283,7 @@ def write_run_bag(path: str | Path, run: RunData, params_text: str | None = None
     true_msg, false_msg = serialize(T.BOOL, {"data": True}), serialize(T.BOOL, {"data": False})
 
     with BagWriter(path, metadata=meta, chunk_size=chunk_size, compression=compression,
-                   flush_interval=None, step_topic=T.PLANT_STATE, expected_steps=K) as w:
+                   flush_interval=None, step_topic=T.PLANT_STATE, expected_steps=K, aside=aside) as w:
         for topic in T.GRAPH:
             if topic.name in (T.CLOCK, *LOOP, T.PLANT_FAULT, T.FAULT_DETECTED):
                 w.add_topic(topic.name, topic.type, [T.qos_for(topic.qos, lockstep)])

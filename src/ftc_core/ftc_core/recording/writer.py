@@ -37,6 +37,7 @@ from mcap.writer import CompressionType, Writer
 from mcap.writer import __version__ as _MCAP_VERSION
 
 from ftc_core.graph.qos import QosProfile
+from ftc_core.recording.aside import partial_path, publish, refuse_existing
 from ftc_core.recording.codec import full_type
 from ftc_core.recording.completion import FINISHED, MARK_RECORD, Completeness
 from ftc_core.recording.msgdefs import message_definition, type_hash
@@ -126,15 +127,21 @@ class BagWriter:
     :meth:`close`; never call it from a signal handler while another write may be running).
     ``step_topic``: the topic with one message per step (its count and first/last log time go into the
     completion mark); ``expected_steps``: how many the run is to have (None: not known).
+    ``aside``: write under ``<stem>.partial<suffix>`` (:mod:`ftc_core.recording.aside`) and rename to
+    ``path`` only on a close that says the run finished; an existing ``path`` is refused at once.
     """
 
     def __init__(self, path: str | os.PathLike, *, compression: str | None = "zstd",
                  chunk_size: int = 1 << 19, metadata: Mapping[str, Mapping[str, str]] | None = None,
                  flush_interval: float | None = 1.0, step_topic: str | None = None,
-                 expected_steps: int | None = None):
+                 expected_steps: int | None = None, aside: bool = False):
         path = Path(path)
         if compression not in _COMPRESSION:
             raise ValueError(f"compression={compression!r}: expected 'zstd', 'lz4' or 'none'")
+        self._final: Path | None = None
+        if aside:
+            refuse_existing(path)
+            self._final, path = path, partial_path(path)
         if path.suffix == ".mcap":
             self.bag_dir: Path | None = None
             self.mcap_path = path
@@ -143,7 +150,8 @@ class BagWriter:
                 raise FileExistsError(f"bag directory {path} exists and is not empty")
             path.mkdir(parents=True, exist_ok=True)
             self.bag_dir = path
-            self.mcap_path = path / f"{path.name}_0.mcap"
+            name = (self._final or path).name         # the file keeps its final name inside the directory
+            self.mcap_path = path / f"{name}_0.mcap"
         self.compression = "" if compression in (None, "", "none") else compression
         self.stats = WriterStats()
         self._flush_interval = flush_interval
@@ -160,8 +168,10 @@ class BagWriter:
         records = {k: dict(v) for k, v in (metadata or {}).items()}
         if "rosbag2" in records or MARK_RECORD in records:
             raise ValueError(f"metadata record names 'rosbag2' and {MARK_RECORD!r} are reserved (written on close)")
-        records["ftc_ros"] = {"version": _FTC_VERSION, "writer": LIBRARY,
-                              **records.get("ftc_ros", {})}
+        # what the run is to hold, said at the start too: a file whose writer was killed still tells
+        expected = {"steps_expected": str(expected_steps)} if expected_steps is not None else {}
+        records["ftc_ros"] = {"version": _FTC_VERSION, "writer": LIBRARY, **expected,
+                              **({"step_topic": step_topic} if step_topic else {}), **records.get("ftc_ros", {})}
         for name in ["ftc_ros", *(k for k in records if k != "ftc_ros")]:
             self.add_metadata(name, records[name])
         self._mark = (self._sink.tell(), time.monotonic())
@@ -301,6 +311,17 @@ class BagWriter:
             if self.bag_dir is not None:
                 text = yaml.safe_dump({"rosbag2_bagfile_information": meta}, sort_keys=False)
                 (self.bag_dir / "metadata.yaml").write_text(text, encoding="utf-8")
+            if self._final is not None and ended == FINISHED:
+                self._publish()
+
+    def _publish(self) -> None:
+        """The finished aside under its final name."""
+        written = self.bag_dir if self.bag_dir is not None else self.mcap_path
+        publish(written, self._final)
+        if self.bag_dir is not None:
+            self.bag_dir, self.mcap_path = self._final, self._final / self.mcap_path.name
+        else:
+            self.mcap_path = self._final
 
     @property
     def closed(self) -> bool:
