@@ -16,7 +16,9 @@ Start: once every played topic has a matched subscriber (and the followed topic 
 ``delay`` seconds; or after ``wait_timeout`` seconds anyway, with a warning. End: after the last step
 (follow: once the followed topic has reached it). Exit codes: 0 played to the end or stopped by
 SIGINT/SIGTERM, 2 bad parameter or unplayable bag (one line naming it), 4 the followed topic stalled
-for ``wait_timeout`` seconds.
+for ``wait_timeout`` seconds. An incomplete recording (:attr:`BagReader.completeness`) is played as far
+as it goes, with a warning naming it; in follow mode only up to its first damaged chunk, since lockstep
+nodes would wait for the lost steps for ever.
 
 Stdout: ``player: t=<sim s> steps=<i>/<n>`` every ~2 s of wall time and ``player: played <n> steps
 (<m> messages) in <s> s`` at the end.
@@ -68,13 +70,13 @@ class Player(Hosted, Node):
         super().__init__(NODE_NAME)
         self.p = self._read_parameters()
         try:
-            self.playback = Playback.from_bag(self.p["bag"], self.p["topics"])
+            # lockstep nodes cannot step over missing steps: played up to the first damaged chunk
+            self.playback = Playback.from_bag(self.p["bag"], self.p["topics"], until_gap=bool(self.p["follow"]))
         except (PlaybackError, OSError, ValueError) as e:
             raise ParameterProblem(f"bag: {e}") from None
         pb = self.playback
-        if pb.truncated:
-            self.get_logger().warning(f"{self.p['bag']}: unfinished recording; playing its "
-                                      f"{len(pb)} complete steps")
+        if pb.incomplete:
+            self.get_logger().warning(pb.describe())
         self.outputs = {}
         for topic in self.p["topics"]:
             events = PublisherEventCallbacks(incompatible_qos=lambda info, topic=topic: self._incompatible(topic, info))

@@ -8,8 +8,12 @@ messages without a stamp get the last /clock value (before any /clock: the newes
 ``graph_mode``, where /clock always comes). Nothing is deserialized.
 
 Metadata: the ``ftc_ros`` record (written first) holds the parameter file text (``parameters``),
-its path, the mode, versions and the command line; a last ``ftc_ros_recorder`` record says what
-ended the recording and how many messages DDS reported lost.
+its path, the mode, versions, the command line and the steps expected; a last ``ftc_ros_recorder``
+record says what ended the recording and how many messages DDS reported lost, and the completion
+mark (:mod:`ftc_core.recording.completion`) whether the run was recorded to its end (the end criterion
+met) or not (a signal, a failed write), with the steps recorded on the plant state (else the first end
+topic). A write that fails (a full disk) ends the recording with one line and exit 4; the bag then has
+no mark (no room for it) and reads as incomplete.
 
 Parameters: see ``ftc_core.parameters.tools.RECORDER`` (and docs/parameters.md). Exit codes: 0 after
 the end criterion or SIGINT/SIGTERM (the bag is finalized either way), 2 on a bad parameter (one line
@@ -40,7 +44,9 @@ from ftc_common import process
 from ftc_common.process import Hosted
 from ftc_common.qos import from_rclpy, graph_qos
 from ftc_core.graph import topics as graph
+from ftc_core.graph.exit_codes import EXIT_RUN_FAILED
 from ftc_core.parameters.tools import RECORDER
+from ftc_core.recording.completion import FINISHED
 from ftc_core.recording.msgdefs import MsgDefinitionError
 from ftc_core.recording.writer import BagWriter
 
@@ -90,6 +96,25 @@ def _mode_of(text: str) -> str:
     return "lockstep" if lockstep else "realtime"
 
 
+def _dt_of(text: str) -> float | None:
+    """The sampling period dt of a parameter file (shared section first; None if not said)."""
+    try:
+        data = yaml.safe_load(text)
+        sections = [data.get("/**", {})] + [v for k, v in data.items() if k != "/**"]
+        return next(float(s["ros__parameters"]["dt"]) for s in sections
+                    if isinstance(s, dict) and "dt" in s.get("ros__parameters", {}))
+    except Exception:  # noqa: BLE001 - a file we cannot read that way says nothing
+        return None
+
+
+def expected_steps(end_ns: int | None, params_text: str) -> int | None:
+    """Steps stamped 0, dt, ..., end_time: how many a run that reaches the end criterion records."""
+    dt = _dt_of(params_text) if params_text else None
+    if end_ns is None or not dt or dt <= 0:
+        return None
+    return round(end_ns / (dt * 1e9)) + 1
+
+
 def _offer_with_depth(topic: str, offered):
     """DDS discovery carries no history/depth (Fast DDS reports history 'unknown', depth 0). For the
     ftc_ros graph topics we know what the nodes offer (ftc_core.graph.topics): fill history and depth in
@@ -130,6 +155,7 @@ class Recorder(Hosted, Node):
         self._subs: dict[str, Any] = {}
         self._skipped: set[str] = set()
         self._lost: dict[str, int] = {}   # samples DDS reports lost, per topic
+        self._write_failed = ""           # why a write failed (then the recording stops)
 
         self._writer = self._open_writer(p, argv if argv is not None else sys.argv)
 
@@ -177,6 +203,8 @@ class Recorder(Hosted, Node):
         if self._end_ns is not None:
             meta.update(end_time=str(p["end_time"]), end_topics=",".join(p["end_topics"]))
         path = self._out_path
+        end_topics = p["end_topics"] if self._end_ns is not None else []
+        step_topic = graph.PLANT_STATE if graph.PLANT_STATE in end_topics else next(iter(end_topics), None)
         try:
             if path.suffix == ".mcap":
                 if path.exists():
@@ -184,8 +212,8 @@ class Recorder(Hosted, Node):
                 path.parent.mkdir(parents=True, exist_ok=True)
             compression = p["compression"] or "none"
             # flush_interval=None: the wall timer below finishes chunks (also when idle)
-            return BagWriter(path, compression=compression, metadata={"ftc_ros": meta},
-                             flush_interval=None)
+            return BagWriter(path, compression=compression, metadata={"ftc_ros": meta}, flush_interval=None,
+                             step_topic=step_topic, expected_steps=expected_steps(self._end_ns, meta.get("parameters", "")))
         except (OSError, ValueError) as e:
             raise ParameterProblem(f"output: {e}") from None
 
@@ -259,6 +287,8 @@ class Recorder(Hosted, Node):
         is_clock = topic == graph.CLOCK
 
         def on_message(data: bytes) -> None:
+            if self._write_failed:
+                return
             stamp = header_stamp_ns(data) if stamped else None   # a malformed (short) one: None
             if stamp is not None:
                 t = stamp
@@ -268,7 +298,13 @@ class Recorder(Hosted, Node):
                     self._now = t
             else:
                 t = self._now
-            write(topic, data, t)
+            try:
+                write(topic, data, t)
+            except OSError as exc:                # a full disk: stop recording, say so once
+                self._write_failed = f"cannot write {self._writer.mcap_path}: {exc.strerror or exc}"
+                print(f"recorder: error: {self._write_failed}; recording stopped at t = {self._now / 1e9:.3f} s",
+                      file=sys.stderr, flush=True)
+                return
             if counts is not None:
                 counts[topic] += 1
             if watch and t >= end_ns and topic in self._end_pending:
@@ -328,10 +364,12 @@ class Recorder(Hosted, Node):
     # -- finishing
 
     def exit_code(self) -> int | None:
+        if self._write_failed:
+            return EXIT_RUN_FAILED
         return 0 if self.done else None
 
     def finish(self, signal_name: str | None) -> None:
-        self.finalize("end_time" if self.done else signal_name or "error")
+        self.finalize("end_time" if self.done else "write failed" if self._write_failed else signal_name or "error")
 
     def finalize(self, reason: str) -> None:
         """Close the bag (idempotent) and say where it went. ``reason``: why the recording ended,
@@ -339,10 +377,16 @@ class Recorder(Hosted, Node):
         if self._writer.closed:
             return
         lost = sum(self._lost.values())
-        self._writer.add_metadata("ftc_ros_recorder", {
-            "ended_by": reason, "sim_time_end_ns": self._now, "lost_total": lost,
-            **{f"lost {t}": n for t, n in self._lost.items()}})
-        self._writer.close()
+        try:
+            self._writer.add_metadata("ftc_ros_recorder", {
+                "ended_by": reason, "sim_time_end_ns": self._now, "lost_total": lost,
+                **{f"lost {t}": n for t, n in self._lost.items()}})
+            self._writer.close(FINISHED if reason == "end_time" else f"interrupted ({reason})")
+        except OSError as exc:                    # no room for the summary: the file reads as unfinished
+            self._writer.abandon()
+            print(f"recorder: error: could not finish {self._writer.mcap_path} ({exc.strerror or exc}); it has no "
+                  f"summary and reads as incomplete, up to its last whole chunk", file=sys.stderr, flush=True)
+            return
         s = self._writer.stats
         path = self._writer.bag_dir if self._writer.bag_dir is not None else self._writer.mcap_path
         if lost:

@@ -210,19 +210,21 @@ def warnings_if_it_succeeds():
         warnings.showwarning(w.message, w.category, w.filename, w.lineno)
 
 
+FULL = {errno.ENOSPC: "no space left on the device", errno.EFBIG: "the file size limit was reached"}
+
+
 def disk_full_is_one_line(prog: str):
-    """A decorator of a tool's main(argv): an OSError ENOSPC (the disk filled while writing) becomes one
-    line and exit 4 instead of a traceback."""
+    """A decorator of a tool's main(argv): an OSError ENOSPC (the disk filled while writing) or EFBIG (the
+    file size limit) becomes one line and exit 4 instead of a traceback."""
     def wrap(main):
         @functools.wraps(main)
         def guarded(argv=None) -> int:
             try:
                 return main(argv)
             except OSError as exc:
-                if exc.errno != errno.ENOSPC:
+                if exc.errno not in FULL:
                     raise
-                print(f"{prog}: error: no space left on the device while writing {exc.filename or 'output'}",
-                      file=sys.stderr)
+                print(f"{prog}: error: {FULL[exc.errno]} while writing {exc.filename or 'output'}", file=sys.stderr)
                 return EXIT_RUN_FAILED
         return guarded
     return wrap

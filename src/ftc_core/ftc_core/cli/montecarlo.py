@@ -40,7 +40,7 @@ from ftc_core.cli.tune import (
     parse_windows,
     tune,
 )
-from ftc_core.graph.exit_codes import EXIT_DIVERGED
+from ftc_core.graph.exit_codes import EXIT_DIVERGED, EXIT_INTERRUPTED
 from ftc_core.recording.runs import RunData, write_run_bag
 from ftc_core.scheme.guard import Divergence
 from ftc_core.scheme.plant import Scenario
@@ -206,6 +206,11 @@ def main(argv=None) -> int:
     except Divergence as exc:
         print(f"ftc-montecarlo: {exc}", file=sys.stderr)
         return EXIT_DIVERGED
+    except KeyboardInterrupt:
+        print("\nftc-montecarlo: interrupted; the bags written so far are kept" + (
+            f" in {out} (the one being written stays *.partial.mcap, marked as interrupted)" if bags else ""),
+            file=sys.stderr)
+        return EXIT_INTERRUPTED
     finally:
         if pool is not None:
             pool.shutdown()

@@ -16,6 +16,7 @@ after it the recorded command came from law (51).
 from __future__ import annotations
 
 import json
+import signal
 import sys
 from datetime import datetime
 from pathlib import Path
@@ -47,7 +48,7 @@ from ftc_core.cli.launch import (
     run_processes,
 )
 from ftc_core.graph import topics
-from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED
+from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_RUN_FAILED
 from ftc_core.parameters.schema import ParameterError
 from ftc_core.recording.alignment import grid_time
 from ftc_core.recording.playback import Playback, PlaybackError
@@ -59,6 +60,7 @@ LIVE = {   # the live nodes -> (the topics the player plays, the topics recorded
                  (topics.ESTIMATE, topics.EVALUATION, topics.OBSERVER_MODE, topics.FAULT_DETECTED)),
     "diagnoser": ((topics.ESTIMATE, topics.MEASUREMENT), (topics.EVALUATION, topics.FAULT_DETECTED)),
 }
+DEFAULT_TIMEOUT = 600.0   # s wall: far more than a replay of the presets takes (a few tens of seconds)
 FAULT = topics.EVALUATION_NAMES.index("fault")
 P = topics.EVALUATION_NAMES.index("P")
 P_TH = topics.EVALUATION_NAMES.index("P_th")
@@ -126,6 +128,8 @@ def parse_arguments(argv):
                                                "(default: lockstep, as fast as the nodes follow)")
     ap.add_argument("--out", type=new_run_directory, help="run directory, new or empty (default runs/<stamp>-replay)")
     ap.add_argument("--summary-json", type=output_file, help="write the comparison here too")
+    ap.add_argument("--timeout", type=positive_float, default=DEFAULT_TIMEOUT,
+                    help=f"give up (stop every node, exit 4) after this many wall seconds (default {DEFAULT_TIMEOUT:g})")
     add_graph_options(ap)
     ap.add_argument("--quiet", action="store_true", help="no live progress line")
     return ap.parse_args(argv)
@@ -136,7 +140,7 @@ def read_recording(args):
     played, _ = LIVE[args.live]
     try:
         reader = BagReader(args.bag)
-        schedule = Playback.from_bag(args.bag, played)
+        schedule = Playback.from_bag(args.bag, played, until_gap=args.rate is None)   # as the player reads it
         base = load_or_exit(args.params, "ftc-replay") if args.params else recorded_parameters(reader)
         if base is None:
             raise ParameterError(f"{args.bag} holds no parameter file: give one with --params")
@@ -189,17 +193,34 @@ def main(argv=None) -> int:
     pace = "lockstep" if lockstep else f"rate {args.rate:g}"
     print(f"ftc-replay: {args.bag} -> {out}: {len(schedule)} steps, live {' + '.join(live)}, {pace}"
           + (f", {', '.join(args.set)}" if args.set else ""))
-    if schedule.truncated:
-        print(f"  {reader.path} is unfinished (recorder killed?): replaying its {len(schedule)} complete steps")
+    if schedule.incomplete:
+        print(f"ftc-replay: warning: {schedule.describe()}", file=sys.stderr)
 
     catch_interrupts()
+    previous_alarm = signal.signal(signal.SIGALRM, _time_is_up)
+    signal.alarm(max(1, round(args.timeout)))
     try:
         outcome = run_processes(label="replay", out=out, env=env, recorder_args=recorder_args, nodes=nodes,
                                 duration=last, show_progress=not args.quiet, recorder_ends_itself=lockstep)
     except Interrupted as exc:
         print(f"\nftc-replay: {exc}: stopped every node; the bag so far is kept in {out}", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except ReplayTimeout:
+        print(f"\nftc-replay: error: the replay did not finish within --timeout {args.timeout:g} s: stopped every "
+              f"node; the bag so far is kept in {out}", file=sys.stderr)
+        return EXIT_RUN_FAILED
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous_alarm)
     return report(args, reader, live, lockstep, out, outcome)
+
+
+class ReplayTimeout(Exception):
+    """--timeout wall seconds went by before the replay finished."""
+
+
+def _time_is_up(_signum, _frame):
+    raise ReplayTimeout
 
 
 def report(args, reader, live: list[str], lockstep: bool, out: Path, outcome: dict) -> int:

@@ -34,11 +34,14 @@ class Playback:
     qos: dict[str, list]                                    # topic -> recorded offered QoS profiles
     truncated: bool = False
     counts: dict[str, int] = field(default_factory=dict)    # topic -> messages to play
+    incomplete: str = ""                                    # why the recording is not whole ('' if it is)
+    dropped: int = 0                                        # steps after a gap, not played
 
     @classmethod
-    def from_bag(cls, path, topics=DEFAULT_TOPICS) -> "Playback":
+    def from_bag(cls, path, topics=DEFAULT_TOPICS, until_gap: bool = False) -> "Playback":
         """Read the messages to play. Raises PlaybackError naming the bag when a topic is not in it or
-        there is nothing to play."""
+        there is nothing to play. ``until_gap``: only the steps before the first damaged chunk (lockstep
+        nodes cannot step over missing steps: they would wait for them for ever)."""
         reader = BagReader(path)
         topics = list(dict.fromkeys(topics))
         missing = [t for t in topics if t not in reader.topics]
@@ -50,7 +53,12 @@ class Playback:
         times: list[int] = []
         groups: list[list[tuple[str, bytes]]] = []
         counts = dict.fromkeys(topics, 0)
+        gap = reader.damaged[0].start_ns if until_gap and reader.damaged else None
+        dropped: set[int] = set()
         for topic, log_time, data in reader.messages(topics):
+            if gap is not None and log_time >= gap:
+                dropped.add(log_time)
+                continue
             if not times or log_time != times[-1]:
                 times.append(log_time)
                 groups.append([])
@@ -59,7 +67,17 @@ class Playback:
         if not times:
             raise PlaybackError(f"{reader.path}: no message on {', '.join(topics)}")
         return cls(times, groups, {t: reader.topics[t][0] for t in topics},
-                   {t: reader.topics[t][1] for t in topics}, reader.truncated, counts)
+                   {t: reader.topics[t][1] for t in topics}, reader.truncated, counts,
+                   reader.completeness.describe(reader.path), len(dropped))
+
+    def describe(self) -> str:
+        """What of an incomplete recording is played ('' for a complete one)."""
+        if not self.incomplete:
+            return ""
+        played = f"playing its {len(self)} steps up to t = {self.times[-1] / 1e9:.3f} s"
+        if self.dropped:
+            played += f" and not the {self.dropped} after the first damaged chunk"
+        return f"{self.incomplete}; {played}"
 
     def __len__(self) -> int:
         return len(self.times)

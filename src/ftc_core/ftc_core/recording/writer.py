@@ -323,6 +323,12 @@ class BagWriter:
         else:
             self.mcap_path = self._final
 
+    def abandon(self) -> None:
+        """Close the file as it is, without a summary (after a write failed: it reads as unfinished)."""
+        with self._lock:
+            self._closed = True
+            self._sink.close()
+
     @property
     def closed(self) -> bool:
         return self._closed

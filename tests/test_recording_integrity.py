@@ -1,0 +1,300 @@
+"""Recordings that are complete or say they are not (issue 12, items 3 and 4), against real processes and real
+files: Ctrl-C during ftc-montecarlo, SIGKILL of ftc-launch, a damaged chunk, a full disk; and tools' outputs
+that appear only when complete, never over an existing one."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import resource
+import signal
+import subprocess
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import CONFIG, console_script
+
+from ftc_core.graph import topics as T
+from ftc_core.parameters.schema import load_parameter_file
+from ftc_core.recording.aside import written_aside
+from ftc_core.recording.completion import FINISHED, IncompleteRunError
+from ftc_core.recording.reader import BagReader
+from ftc_core.recording.runs import RunData, load_run, parameters_text, write_run_bag
+from ftc_core.scheme.simulation import simulate
+
+DT_NS = 1_000_000
+
+
+def run_cli(name, *args, timeout=300, **kwargs):
+    return subprocess.run([console_script(name), *map(str, args)], capture_output=True, text=True, timeout=timeout,
+                          **kwargs)
+
+
+def params_file(tmp_path: Path, duration: float, **plant) -> Path:
+    params = load_parameter_file(CONFIG / "practical.yaml").with_overrides(duration=duration)
+    if plant:
+        params = params.with_overrides(node="plant_sim", **plant)
+    path = tmp_path / f"practical_{duration:g}s.yaml"
+    path.write_text(parameters_text(params))
+    return path
+
+
+def step_stamps(path: Path) -> np.ndarray:
+    """The plant-state stamps that can be read from a bag, quietly."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        reader = BagReader(path)
+        return reader.topic_messages([T.PLANT_STATE])[T.PLANT_STATE][0]
+
+
+def assert_every_written_step_readable(path: Path, recorded: int) -> None:
+    """Steps 0, dt, ..., (recorded - 1) dt, none missing, and each decodes on every loop topic."""
+    stamps = step_stamps(path)
+    np.testing.assert_array_equal(stamps, np.arange(recorded) * DT_NS)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        run = load_run(path)
+    assert run.steps >= recorded - 1 and np.isfinite(run.x).all()      # the last step may lack its command
+
+
+# --- the completion mark ----------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def short_run():
+    params = load_parameter_file(CONFIG / "practical.yaml").with_overrides(duration=3.0)
+    return RunData.from_sim(simulate(params, ftc=True), 0, params)
+
+
+def test_a_finished_bag_is_marked_complete_and_appears_only_then(tmp_path, short_run):
+    path = write_run_bag(tmp_path / "run.mcap", short_run)
+    c = BagReader(path).completeness
+    assert c.complete and c.marked and c.ended == FINISHED
+    assert (c.expected, c.recorded, c.first_ns, c.last_ns) == (3000, 3000, 0, 2999 * DT_NS)
+    assert c.describe(path) == ""
+    assert not (tmp_path / "run.partial.mcap").exists()
+    with pytest.raises(FileExistsError):                         # never over an existing bag
+        write_run_bag(path, short_run)
+    bag_dir = write_run_bag(tmp_path / "ftc", short_run)         # a bag directory, renamed whole
+    assert bag_dir == tmp_path / "ftc" / "ftc_0.mcap" and BagReader(tmp_path / "ftc").completeness.complete
+    assert not (tmp_path / "ftc.partial").exists()
+
+
+def test_an_exception_while_writing_leaves_a_partial_bag_marked_with_its_steps(tmp_path, short_run, monkeypatch):
+    stopped_at = 1234
+    cut = short_run.select(slice(0, stopped_at))
+
+    class Stop(Exception):
+        pass
+
+    import ftc_core.recording.runs as runs
+    real = runs.serialize_joint_state
+    calls = [0]
+
+    def failing(*args, **kwargs):   # a Ctrl-C of the tool, at the plant state of step `stopped_at` (5 a step)
+        calls[0] += 1
+        if calls[0] > 5 * stopped_at:
+            raise Stop
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(runs, "serialize_joint_state", failing)
+    with pytest.raises(Stop):
+        write_run_bag(tmp_path / "run.mcap", short_run)
+    monkeypatch.undo()
+    assert not (tmp_path / "run.mcap").exists()
+    partial = tmp_path / "run.partial.mcap"
+    reader = BagReader(partial)
+    c = reader.completeness
+    assert not c.complete and c.marked and c.ended == "interrupted (Stop)"
+    assert (c.expected, c.recorded, c.first_ns, c.last_ns) == (3000, stopped_at, 0, (stopped_at - 1) * DT_NS)
+    assert c.describe(partial).startswith(f"{partial}: incomplete run, {stopped_at:,} of 3,000 steps (t = 0.000-1.233 s)")
+    with pytest.raises(IncompleteRunError, match="interrupted"):
+        load_run(partial, allow_incomplete=False)
+    with pytest.warns(UserWarning, match="incomplete run"):
+        run = load_run(partial)
+    np.testing.assert_array_equal(run.x, cut.x)                  # every step written before is there
+    assert run.incomplete
+
+
+def test_a_killed_writer_leaves_no_mark_and_the_expected_steps(tmp_path, short_run):
+    path = write_run_bag(tmp_path / "run.mcap", short_run, chunk_size=1 << 14)
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:len(data) // 2])
+    with pytest.warns(UserWarning, match="unfinished"):
+        reader = BagReader(cut)
+    c = reader.completeness
+    assert not c.complete and not c.marked and c.expected == 3000 and 0 < c.recorded < 3000
+    assert "no completion mark" in c.describe(cut)
+    assert_every_written_step_readable(cut, c.recorded)
+
+
+def test_written_aside_removes_a_failed_output_and_refuses_an_existing_one(tmp_path):
+    target = tmp_path / "tuning.json"
+    with pytest.raises(ZeroDivisionError):
+        with written_aside(target) as aside:
+            aside.write_text("{")
+            1 / 0
+    assert list(tmp_path.iterdir()) == []
+    with written_aside(target) as aside:
+        aside.write_text("{}")
+    assert target.read_text() == "{}"
+    with pytest.raises(FileExistsError):
+        with written_aside(target) as aside:
+            raise AssertionError("the block must not run")
+
+
+# --- a damaged chunk ---------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def damaged_run(tmp_path_factory):
+    """A run directory as ftc-report --simulate writes it, 4 KiB of random bytes written into the middle of
+    its ftc bag. Fault-free, so that ftc-tune can set a threshold from it."""
+    tmp = tmp_path_factory.mktemp("damaged")
+    params = load_parameter_file(CONFIG / "practical.yaml").with_overrides(duration=5.0).with_overrides(
+        node="plant_sim", fault_time=100.0).with_overrides(node="diagnoser", arm_time=1.0)
+    run = RunData.from_sim(simulate(params, ftc=True), 0, params)
+    run_dir = tmp / "run"
+    write_run_bag(run_dir / "ftc", run, chunk_size=1 << 16)
+    mcap = run_dir / "ftc" / "ftc_0.mcap"
+    data = bytearray(mcap.read_bytes())
+    middle = len(data) // 2
+    data[middle:middle + 4096] = np.random.default_rng(7).integers(0, 256, 4096, dtype=np.uint8).tobytes()
+    mcap.write_bytes(bytes(data))
+    return run_dir, mcap, run
+
+
+def test_a_damaged_chunk_is_reported_with_the_steps_lost(damaged_run):
+    _, mcap, run = damaged_run
+    with pytest.warns(UserWarning, match="is damaged"):
+        reader = BagReader(mcap)
+    assert len(reader.damaged) >= 1
+    readable = reader.topic_messages([T.PLANT_STATE])[T.PLANT_STATE][0]
+    lost = np.setdiff1d(run.stamp_ns, readable)               # what the file held and no longer gives
+    first, last = reader.damaged[0].first_step, reader.damaged[-1].last_step
+    np.testing.assert_array_equal(lost, run.stamp_ns[first - 1:last])
+    assert all(d.first_step is not None for d in reader.damaged)
+    # the counts do not lie: what iteration gives, on every topic
+    for topic in (T.CLOCK, T.PLANT_STATE, T.COMMAND):
+        assert reader.counts[topic] == sum(1 for _ in reader.messages([topic])) == run.steps - lost.size
+    c = reader.completeness
+    assert not c.complete and c.marked and c.ended == FINISHED and c.steps_lost == lost.size
+    line = c.describe(mcap)
+    d = reader.damaged[0]
+    assert f"chunk {d.index} of {d.chunks} of {mcap} is damaged" in line
+    assert f"steps {first:,}-{d.last_step:,} lost" in line
+
+
+def test_report_and_tune_refuse_a_damaged_bag_by_name(damaged_run, tmp_path):
+    run_dir, mcap, _ = damaged_run
+    report = run_cli("ftc-report", run_dir, "--out", tmp_path / "report")
+    assert report.returncode == 2, report.stdout + report.stderr
+    assert report.stderr.count("\n") == 1 and report.stderr.startswith(f"ftc-report: error: {mcap}: incomplete run")
+    assert "is damaged" in report.stderr and not (tmp_path / "report").exists()
+    tune = run_cli("ftc-tune", run_dir / "ftc", "--out", tmp_path / "tuning", "--quiet", "--no-plots")
+    assert tune.returncode == 2 and tune.stderr.count("\n") == 1, tune.stderr
+    assert tune.stderr.startswith(f"ftc-tune: error: {mcap}: incomplete run") and "is damaged" in tune.stderr
+    assert not (tmp_path / "tuning" / "tuning.json").exists()
+    allowed = run_cli("ftc-tune", run_dir / "ftc", "--out", tmp_path / "tuning", "--quiet", "--no-plots",
+                      "--allow-incomplete")
+    assert allowed.returncode == 0, allowed.stderr
+    assert f"ftc-tune: warning: {mcap}: incomplete run" in allowed.stderr
+    assert "1 incomplete runs, tuned on the steps they have" in allowed.stdout
+    again = run_cli("ftc-tune", run_dir / "ftc", "--out", tmp_path / "tuning", "--quiet", "--no-plots",
+                    "--allow-incomplete")
+    assert again.returncode == 2 and "exists: an output is never overwritten" in again.stderr
+
+
+# --- Ctrl-C during ftc-montecarlo ---------------------------------------------------------------------
+
+def writing(directory: Path) -> int:
+    """Bytes in the bag being written there (0: none)."""
+    sizes = []
+    for p in directory.glob("*.partial.mcap"):
+        with contextlib.suppress(FileNotFoundError):    # renamed meanwhile
+            sizes.append(p.stat().st_size)
+    return max(sizes, default=0)
+
+
+def test_ctrl_c_during_montecarlo_leaves_the_bag_being_written_marked(tmp_path):
+    params = params_file(tmp_path, 10.0)
+    out = tmp_path / "set"
+    proc = subprocess.Popen([console_script("ftc-montecarlo"), "--params", params, "--runs", "30", "--out", out,
+                             "--batch-size", "2", "--jobs", "0", "--quiet"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        # SIGINT in the middle of writing a bag (its .partial.mcap has some chunks) after one was finished
+        while not (list(out.glob("fault_free/run_*[0-9].mcap")) and writing(out / "fault_free") > 300_000):
+            assert time.monotonic() < deadline and proc.poll() is None, proc.communicate()
+            time.sleep(0.002)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines()[-1].startswith("ftc-montecarlo: interrupted; the bags written so far are kept")
+    assert "Traceback" not in err
+    partial = list(out.glob("fault_free/*.partial.mcap"))
+    assert len(partial) == 1, partial
+    reader = BagReader(partial[0])
+    c = reader.completeness
+    assert c.marked and c.ended == "interrupted (KeyboardInterrupt)" and not c.complete
+    assert c.expected == 10000 and 0 < c.recorded < 10000 and c.first_ns == 0
+    assert c.last_ns == (c.recorded - 1) * DT_NS
+    assert_every_written_step_readable(partial[0], c.recorded)
+    for bag in out.glob("fault_free/run_*[0-9].mcap"):         # the finished ones are whole
+        assert BagReader(bag).completeness.complete
+    assert not (out / "montecarlo.json").exists()
+    tune = run_cli("ftc-tune", out, "--out", tmp_path / "t", "--quiet", "--no-plots")
+    assert tune.returncode == 2 and f"{partial[0]}: incomplete run" in tune.stderr, tune.stderr
+
+
+# --- a full disk -------------------------------------------------------------------------------------
+
+@contextlib.contextmanager
+def small_disk(tmp_path: Path, size: str = "2m"):
+    """A small tmpfs (as root), else None: then the caller limits the file size (RLIMIT_FSIZE) instead."""
+    mount = tmp_path / "disk"
+    mount.mkdir()
+    mounted = os.geteuid() == 0 and subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", mount],
+                                                   capture_output=True).returncode == 0
+    try:
+        yield mount, mounted
+    finally:
+        if mounted:
+            subprocess.run(["umount", "-l", mount], capture_output=True)
+
+
+def limited_file_size(limit: int):
+    def preexec():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)     # a write past the limit fails (EFBIG) instead
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+    return preexec
+
+
+def test_a_full_disk_during_montecarlo_is_one_line_and_leaves_nothing_that_reads_as_finished(tmp_path):
+    params = params_file(tmp_path, 5.0)                       # bags of about 1.5 MB
+    with small_disk(tmp_path, "4m") as (disk, mounted):
+        out = disk / "set"
+        proc = run_cli("ftc-montecarlo", "--params", params, "--runs", "20", "--out", out, "--batch-size", "2",
+                       "--jobs", "0", "--quiet", timeout=300,
+                       preexec_fn=None if mounted else limited_file_size(1_000_000))
+        reason = "no space left on the device" if mounted else "the file size limit was reached"
+        assert proc.returncode == 4, proc.stderr
+        assert proc.stderr.strip().splitlines()[-1].startswith(f"ftc-montecarlo: error: {reason} while writing")
+        assert "Traceback" not in proc.stderr
+        finished = sorted(out.glob("*/run_*[0-9].mcap"))
+        partial = sorted(out.glob("*/*.partial.mcap"))
+        assert len(partial) == 1 and (finished or not mounted), (finished, partial)
+        for bag in finished:
+            assert BagReader(bag).completeness.complete
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            c = BagReader(partial[0]).completeness
+        assert not c.complete and not c.marked and c.expected == 5000 and c.recorded < 5000
+        assert_every_written_step_readable(partial[0], c.recorded)
+        assert not (out / "montecarlo.json").exists()
