@@ -51,8 +51,10 @@ def test_launcher_signal_stops_everything_and_finalizes_the_bag(signals, when, t
         reader = BagReader(out / "ftc")
         assert not reader.truncated
         assert reader.metadata["ftc_ros_recorder"]["ended_by"] == "SIGINT"
+        marked = reader.completeness
+        assert not marked.complete and marked.ended == "interrupted (SIGINT)" and marked.expected == 30000
         if when == "running":
-            assert reader.counts[topics.COMMAND] > 0
+            assert reader.counts[topics.COMMAND] > 0 and 0 < marked.recorded < 30000
     finally:
         kill_pids(processes_mentioning(str(out)))
         stop(proc)

@@ -191,6 +191,9 @@ def test_end_time_finalizes_and_exits(graph, tmp_path):
     assert meta["version"] and meta["ftc_core_version"]
     assert reader.metadata["ftc_ros_recorder"]["ended_by"] == "end_time"
     assert reader.metadata["ftc_ros_recorder"]["lost_total"] == "0"
+    done = reader.completeness         # end_time and the file's dt: 0, dt, ..., end_time
+    assert done.complete and (done.expected, done.recorded, done.step_topic) == (steps, steps, STATE)
+    assert (done.first_ns, done.last_ns) == (0, (steps - 1) * DT_NS)
 
     # rosbags, on the bag directory
     from rosbags.highlevel import AnyReader
@@ -235,6 +238,9 @@ def test_signal_finalizes(graph, tmp_path, sig):
     assert not reader.truncated
     assert set(reader.topics) == {CLOCK, STATE, FAULT}    # the `topics` filter
     assert reader.metadata["ftc_ros_recorder"]["ended_by"] == sig.name
+    stopped = reader.completeness      # no end criterion: a signal is not the run's normal end
+    assert not stopped.complete and stopped.ended == f"interrupted ({sig.name})" and stopped.expected is None
+    assert stopped.recorded == steps and f"{steps:,} steps" in stopped.describe(out)
     _check_complete(reader, steps, diagnostics=False)
     _check_qos(reader)
 

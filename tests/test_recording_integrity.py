@@ -30,7 +30,7 @@ DT_NS = 1_000_000
 
 def run_cli(name, *args, timeout=300, **kwargs):
     return subprocess.run([console_script(name), *map(str, args)], capture_output=True, text=True, timeout=timeout,
-                          **kwargs)
+                          check=False, **kwargs)
 
 
 def params_file(tmp_path: Path, duration: float, **plant) -> Path:
@@ -89,7 +89,7 @@ def test_an_exception_while_writing_leaves_a_partial_bag_marked_with_its_steps(t
     class Stop(Exception):
         pass
 
-    import ftc_core.recording.runs as runs
+    from ftc_core.recording import runs
     real = runs.serialize_joint_state
     calls = [0]
 
@@ -133,17 +133,15 @@ def test_a_killed_writer_leaves_no_mark_and_the_expected_steps(tmp_path, short_r
 
 def test_written_aside_removes_a_failed_output_and_refuses_an_existing_one(tmp_path):
     target = tmp_path / "tuning.json"
-    with pytest.raises(ZeroDivisionError):
-        with written_aside(target) as aside:
-            aside.write_text("{")
-            1 / 0
+    with pytest.raises(ZeroDivisionError), written_aside(target) as aside:
+        aside.write_text("{")
+        raise ZeroDivisionError
     assert list(tmp_path.iterdir()) == []
     with written_aside(target) as aside:
         aside.write_text("{}")
     assert target.read_text() == "{}"
-    with pytest.raises(FileExistsError):
-        with written_aside(target) as aside:
-            raise AssertionError("the block must not run")
+    with pytest.raises(FileExistsError), written_aside(target):
+        raise AssertionError("the block must not run")
 
 
 # --- a damaged chunk ---------------------------------------------------------------------------------
@@ -261,12 +259,12 @@ def small_disk(tmp_path: Path, size: str = "2m"):
     mount = tmp_path / "disk"
     mount.mkdir()
     mounted = os.geteuid() == 0 and subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", mount],
-                                                   capture_output=True).returncode == 0
+                                                   capture_output=True, check=False).returncode == 0
     try:
         yield mount, mounted
     finally:
         if mounted:
-            subprocess.run(["umount", "-l", mount], capture_output=True)
+            subprocess.run(["umount", "-l", mount], capture_output=True, check=False)
 
 
 def limited_file_size(limit: int):

@@ -19,8 +19,8 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from ftc_core.recording.runs import RunData
 from ftc_core.recording.aside import save_figure
+from ftc_core.recording.runs import RunData
 
 __all__ = ["write_figures", "envelope", "DOWNSAMPLE_ABOVE", "ENVELOPE_BINS", "DPI"]
 

@@ -25,7 +25,7 @@ from ftc_core.parameters.schema import (
     load_parameter_file,
     parse_yaml,
 )
-from ftc_core.recording.aside import refuse_existing, write_text_aside  # noqa: F401 - the tools' writer
+from ftc_core.recording.aside import refuse_existing, write_text_aside
 
 
 def load_or_exit(path: str, prog: str, **overrides) -> ParameterSet:

@@ -10,8 +10,8 @@ or its disk filled before the summary) is incomplete by definition.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Mapping
 
 MARK_RECORD = "ftc_ros_completion"
 FINISHED = "finished"
@@ -88,7 +88,7 @@ class Completeness:
                 "last_step_ns": text(self.last_ns)}
 
     @classmethod
-    def from_metadata(cls, record: Mapping[str, str] | None) -> "Completeness":
+    def from_metadata(cls, record: Mapping[str, str] | None) -> Completeness:
         """The mark as written (a missing record: unmarked, nothing known)."""
         if not record:
             return cls(marked=False, ended=NO_MARK, expected=None, recorded=None, first_ns=None, last_ns=None)

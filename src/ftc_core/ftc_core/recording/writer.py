@@ -340,7 +340,7 @@ class BagWriter:
     def __enter__(self) -> "BagWriter":
         return self
 
-    def __exit__(self, kind: Any, exc: Any, tb: Any) -> None:
+    def __exit__(self, kind: type[BaseException] | None, exc: object, tb: object) -> None:
         # an exception (Ctrl-C, divergence, ...) before the end: marked as not finished
         self.close(FINISHED if kind is None else f"interrupted ({kind.__name__})")
 
