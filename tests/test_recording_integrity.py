@@ -296,3 +296,92 @@ def test_a_full_disk_during_montecarlo_is_one_line_and_leaves_nothing_that_reads
         assert not c.complete and not c.marked and c.expected == 5000 and c.recorded < 5000
         assert_every_written_step_readable(partial[0], c.recorded)
         assert not (out / "montecarlo.json").exists()
+
+
+# --- the graph: SIGKILL of ftc-launch, a full disk under the recorder, ftc-replay of a damaged bag ----------
+
+def graph_env() -> dict:
+    return dict(os.environ, PYTHONUNBUFFERED="1", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+
+
+def test_sigkill_of_the_launcher_leaves_a_marked_bag_with_every_step_written_before(tmp_path, domain):
+    from hardening import kill_pids, processes_mentioning, recorded_time
+    params = params_file(tmp_path, 60.0)
+    out = tmp_path / "killed"
+    proc = subprocess.Popen([console_script("ftc-launch"), "--params", params, "--out", out, "--quiet", "--no-figures",
+                             "--domain-id", str(domain)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env=graph_env(), start_new_session=True)
+    try:
+        deadline = time.monotonic() + 90
+        while recorded_time(out) < 1.0:
+            assert time.monotonic() < deadline and proc.poll() is None, "the run did not start"
+            time.sleep(0.1)
+        proc.kill()
+        proc.wait(10)
+        deadline = time.monotonic() + 20              # the recorder finishes on the SIGTERM of PDEATHSIG
+        while processes_mentioning(str(out)) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert processes_mentioning(str(out)) == []
+    finally:
+        kill_pids(processes_mentioning(str(out)))
+    reader = BagReader(out / "ftc")
+    c = reader.completeness
+    assert c.marked and c.ended == "interrupted (SIGTERM)" and not c.complete, c
+    assert c.expected == 60000 and 1000 <= c.recorded < 60000 and c.first_ns == 0
+    assert c.last_ns == (c.recorded - 1) * DT_NS
+    assert_every_written_step_readable(out / "ftc", c.recorded)
+    report = run_cli("ftc-report", out)
+    assert report.returncode == 2 and "interrupted (SIGTERM)" in report.stderr, report.stderr
+    assert f"{c.recorded:,} of 60,000 steps" in report.stderr
+
+
+def test_a_full_disk_under_the_recorder_is_one_line_and_the_bag_reads_as_incomplete(tmp_path, domain):
+    params = params_file(tmp_path, 60.0)
+    with small_disk(tmp_path, "1m") as (disk, mounted):
+        if not mounted:
+            pytest.skip("needs root to mount a small tmpfs (the recorder is a ROS node: no RLIMIT through the launcher)")
+        out = disk / "run"
+        proc = run_cli("ftc-launch", "--params", params, "--out", out, "--quiet", "--no-figures",
+                       "--domain-id", domain, timeout=240, env=graph_env())
+        assert proc.returncode == 4, proc.stdout + proc.stderr
+        lines = proc.stderr.splitlines()
+        assert any(line.startswith("  [ftc] recorder failed (code 4): recorder: error: cannot write") and
+                   "No space left on device; recording stopped at t = " in line and "reads as incomplete" in line
+                   for line in lines), proc.stderr
+        # the launcher's own summary then finds no room either
+        assert lines[-1].startswith("ftc-launch: error: no space left on the device while writing"), proc.stderr
+        assert "Traceback" not in proc.stdout + proc.stderr
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            c = BagReader(out / "ftc").completeness
+        assert not c.marked and not c.complete and c.expected == 60000 and 0 < c.recorded < 60000
+        assert_every_written_step_readable(out / "ftc", c.recorded)
+
+
+def test_replay_of_a_damaged_bag_finishes_and_says_what_it_played(damaged_run, tmp_path, domain):
+    _, mcap, run = damaged_run
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        gap = BagReader(mcap).damaged[0]
+    proc = run_cli("ftc-replay", mcap.parent, "--out", tmp_path / "replay", "--domain-id", domain, "--quiet",
+                   timeout=240, env=graph_env())
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    warned = [line for line in proc.stderr.splitlines() if line.startswith("ftc-replay: warning:")]
+    assert warned and "is damaged" in warned[0] and "after the first damaged chunk" in warned[0], proc.stderr
+    played = gap.start_ns // DT_NS                  # the steps stamped before the damaged chunk begins
+    assert played in (gap.first_step - 1, gap.first_step - 2)    # (its first may hold the last command before)
+    assert f"playing its {played} steps" in warned[0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        replayed = BagReader(tmp_path / "replay" / "replay")
+    assert replayed.completeness.complete, replayed.completeness
+    assert replayed.counts[T.EVALUATION] == played
+
+
+def test_replay_gives_up_after_its_timeout_with_one_line(damaged_run, tmp_path, domain):
+    _, mcap, _ = damaged_run
+    proc = run_cli("ftc-replay", mcap.parent, "--out", tmp_path / "replay", "--domain-id", domain, "--quiet",
+                   "--timeout", "3", timeout=120, env=graph_env())
+    assert proc.returncode == 4, proc.stdout + proc.stderr
+    assert "ftc-replay: error: the replay did not finish within --timeout 3 s" in proc.stderr
+    assert "Traceback" not in proc.stderr

@@ -300,10 +300,8 @@ class Recorder(Hosted, Node):
                 t = self._now
             try:
                 write(topic, data, t)
-            except OSError as exc:                # a full disk: stop recording, say so once
-                self._write_failed = f"cannot write {self._writer.mcap_path}: {exc.strerror or exc}"
-                print(f"recorder: error: {self._write_failed}; recording stopped at t = {self._now / 1e9:.3f} s",
-                      file=sys.stderr, flush=True)
+            except OSError as exc:
+                self._stop_writing(exc)
                 return
             if counts is not None:
                 counts[topic] += 1
@@ -333,8 +331,18 @@ class Recorder(Hosted, Node):
             self._progress_pub.publish(UInt64(data=recorded))
 
     def _flush(self) -> None:
-        if not self._writer.closed:
-            self._writer.flush()
+        if not self._writer.closed and not self._write_failed:
+            try:
+                self._writer.flush()
+            except OSError as exc:
+                self._stop_writing(exc)
+
+    def _stop_writing(self, exc: OSError) -> None:
+        """A write failed (a full disk): stop recording and say so, once; the process then exits 4."""
+        if not self._write_failed:
+            self._write_failed = f"cannot write {self._writer.mcap_path}: {exc.strerror or exc}"
+            print(f"recorder: error: {self._write_failed}; recording stopped at t = {self._now / 1e9:.3f} s",
+                  file=sys.stderr, flush=True)
 
     def _progress(self) -> None:
         s = self._writer.stats
@@ -384,7 +392,9 @@ class Recorder(Hosted, Node):
             self._writer.close(FINISHED if reason == "end_time" else f"interrupted ({reason})")
         except OSError as exc:                    # no room for the summary: the file reads as unfinished
             self._writer.abandon()
-            print(f"recorder: error: could not finish {self._writer.mcap_path} ({exc.strerror or exc}); it has no "
+            why = self._write_failed or f"could not finish {self._writer.mcap_path} ({exc.strerror or exc})"
+            # the last line, the one a launcher quotes
+            print(f"recorder: error: {why}; recording stopped at t = {self._now / 1e9:.3f} s; the bag has no "
                   f"summary and reads as incomplete, up to its last whole chunk", file=sys.stderr, flush=True)
             return
         s = self._writer.stats
