@@ -46,7 +46,7 @@ from ftc_common.qos import from_rclpy, graph_qos
 from ftc_core.graph import topics as graph
 from ftc_core.graph.exit_codes import EXIT_RUN_FAILED
 from ftc_core.parameters.tools import RECORDER
-from ftc_core.recording.completion import FINISHED
+from ftc_core.recording.completion import FINISHED, expected_steps
 from ftc_core.recording.msgdefs import MsgDefinitionError
 from ftc_core.recording.writer import BagWriter
 
@@ -94,25 +94,6 @@ def _mode_of(text: str) -> str:
     except Exception:  # noqa: BLE001 - any file we cannot read that way simply says nothing
         return ""
     return "lockstep" if lockstep else "realtime"
-
-
-def _dt_of(text: str) -> float | None:
-    """The sampling period dt of a parameter file (shared section first; None if not said)."""
-    try:
-        data = yaml.safe_load(text)
-        sections = [data.get("/**", {})] + [v for k, v in data.items() if k != "/**"]
-        return next(float(s["ros__parameters"]["dt"]) for s in sections
-                    if isinstance(s, dict) and "dt" in s.get("ros__parameters", {}))
-    except Exception:  # noqa: BLE001 - a file we cannot read that way says nothing
-        return None
-
-
-def expected_steps(end_ns: int | None, params_text: str) -> int | None:
-    """Steps stamped 0, dt, ..., end_time: how many a run that reaches the end criterion records."""
-    dt = _dt_of(params_text) if params_text else None
-    if end_ns is None or not dt or dt <= 0:
-        return None
-    return round(end_ns / (dt * 1e9)) + 1
 
 
 def _offer_with_depth(topic: str, offered):

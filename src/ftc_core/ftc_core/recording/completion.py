@@ -13,9 +13,30 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
+import yaml
+
 MARK_RECORD = "ftc_ros_completion"
 FINISHED = "finished"
 NO_MARK = "no completion mark (the writer did not finish: killed, or its disk filled)"
+
+
+def _dt_of(text: str) -> float | None:
+    """The sampling period dt of a parameter file (shared section first; None if not said)."""
+    try:
+        data = yaml.safe_load(text)
+        sections = [data.get("/**", {})] + [v for k, v in data.items() if k != "/**"]
+        return next(float(s["ros__parameters"]["dt"]) for s in sections
+                    if isinstance(s, dict) and "dt" in s.get("ros__parameters", {}))
+    except Exception:  # noqa: BLE001 - a file we cannot read that way says nothing
+        return None
+
+
+def expected_steps(end_ns: int | None, params_text: str) -> int | None:
+    """Steps stamped 0, dt, ..., end_ns: how many a recording that meets its end criterion holds."""
+    dt = _dt_of(params_text) if params_text else None
+    if end_ns is None or not dt or dt <= 0:
+        return None
+    return round(end_ns / (dt * 1e9)) + 1
 
 
 class IncompleteRunError(ValueError):
