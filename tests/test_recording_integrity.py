@@ -185,6 +185,23 @@ def test_a_damaged_chunk_is_reported_with_the_steps_lost(damaged_run):
     assert f"steps {first:,}-{d.last_step:,} lost" in line
 
 
+def test_a_damaged_chunk_of_an_unfinished_file_is_skipped_and_the_rest_read(damaged_run, tmp_path):
+    _, mcap, run = damaged_run
+    data = mcap.read_bytes()
+    cut = tmp_path / "cut.mcap"                                # no summary: read record by record
+    cut.write_bytes(data[:len(data) * 3 // 4])
+    with pytest.warns(UserWarning, match="unfinished"):
+        reader = BagReader(cut)
+    assert reader.truncated and len(reader.damaged) >= 1
+    d = reader.damaged[0]
+    readable = reader.topic_messages([T.PLANT_STATE])[T.PLANT_STATE][0]
+    assert readable[-1] > d.end_ns                             # the chunks after the damaged one are read
+    lost = np.setdiff1d(run.stamp_ns[:np.searchsorted(run.stamp_ns, readable[-1])], readable)
+    np.testing.assert_array_equal(lost, run.stamp_ns[d.first_step - 1:reader.damaged[-1].last_step])
+    line = reader.completeness.describe(cut)
+    assert "no completion mark" in line and f"steps {d.first_step:,}-" in line
+
+
 def test_report_and_tune_refuse_a_damaged_bag_by_name(damaged_run, tmp_path):
     run_dir, mcap, _ = damaged_run
     report = run_cli("ftc-report", run_dir, "--out", tmp_path / "report")

@@ -201,67 +201,22 @@ class BagReader:
             raise ValueError(f"{self.path} is not an MCAP file")
         end = _complete_prefix(f, size)
         f.seek(0)
-        schemas: dict[int, Schema] = {}
-        channels: dict[int, Channel] = {}
-        messages: list[tuple[int, str, bytes]] = []
-        chunks = 0
-        finished = False
-
-        def step_topic() -> str:   # no mark to name it before the end of the file
-            return PLANT_STATE if PLANT_STATE in self.topics else CLOCK
-
-        lost: list[list] = []          # [chunk number, problem, start, end, steps before, steps lost]
-
-        def take(record: Any) -> bool:
-            if isinstance(record, Schema):
-                schemas[record.id] = record
-            elif isinstance(record, Channel):
-                channels[record.id] = record
-                self._add_channel(record, schemas)
-            elif isinstance(record, Message):
-                channel = channels.get(record.channel_id)
-                if channel is None:
-                    return False
-                messages.append((record.log_time, channel.topic, record.data))
-                self.counts[channel.topic] += 1
-            return True
-
+        got = _Recovery(self)
         try:
             for record in StreamReader(_Bounded(f, end), emit_chunks=True).records:
-                if isinstance(record, Chunk):
-                    chunks += 1
-                    try:
-                        inner = breakup_chunk(record, validate_crc=True)  # raises on a damaged chunk
-                    except Exception:  # noqa: BLE001 - its records are lost, the next ones may be whole
-                        steps = self.counts.get(step_topic(), 0)
-                        lost.append([chunks, "CRC mismatch", record.message_start_time,
-                                     record.message_end_time, steps, 0])
-                        continue
-                    if not all(take(r) for r in inner):
-                        break
-                elif isinstance(record, MessageIndex):
-                    channel = channels.get(record.channel_id)
-                    if lost and lost[-1][0] == chunks and channel is not None and channel.topic == step_topic():
-                        lost[-1][5] = len(record.records)
-                elif isinstance(record, Metadata):
-                    self.metadata[record.name] = dict(record.metadata)
-                elif isinstance(record, Footer):
-                    finished = True
-                    break
-                elif not take(record):
+                if not got.feed(record):
                     break
         except Exception:  # noqa: BLE001 - anything after the last good record is garbage
             pass
-        messages.sort(key=lambda m: m[0])  # stable: file order among equal log times
-        self._recovered = messages
-        self.truncated = not finished
-        self.damaged = [DamagedChunk(index=n, chunks=chunks, problem=problem, first_step=before + 1 if count else None,
-                                     last_step=before + count if count else None, start_ns=start, end_ns=end,
-                                     messages=-1) for n, problem, start, end, before, count in lost]
-        if finished:  # complete, merely without a summary section
+        got.messages.sort(key=lambda m: m[0])  # stable: file order among equal log times
+        self._recovered = got.messages
+        self.truncated = not got.finished
+        self.damaged = got.damaged()
+        if got.finished:  # complete, merely without a summary section
             return
         warnings.warn(f"{self.path}: unfinished MCAP file (no summary/footer); recovered "
-                      f"{len(messages)} messages from {chunks} complete chunks", stacklevel=3)
+                      f"{len(got.messages)} messages from {got.chunks - len(self.damaged)} complete chunks",
+                      stacklevel=3)
 
     def check_topics(self, topics: Iterable[str] | str | None) -> list[str] | None:
         """The topics as a list; :class:`TopicNotFoundError` (one line) for the first one not recorded."""
@@ -363,3 +318,68 @@ class BagReader:
     def __exit__(self, *exc: Any) -> None:
         pass
 
+
+class _Recovery:
+    """What a record-by-record read of an unfinished file keeps: the messages of whole chunks, and the
+    damaged chunks with the steps they held (counted on the plant state, else /clock: no mark names the
+    step topic before the end of such a file)."""
+
+    def __init__(self, reader: BagReader):
+        self.reader = reader
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, Channel] = {}
+        self.messages: list[tuple[int, str, bytes]] = []
+        self.chunks = 0
+        self.finished = False
+        self.lost: list[list] = []      # [chunk number, problem, start, end, steps before it, steps in it]
+
+    def step_topic(self) -> str:
+        return PLANT_STATE if PLANT_STATE in self.reader.topics else CLOCK
+
+    def feed(self, record: Any) -> bool:
+        """Take one record; False: stop reading (the footer, or a record that makes no sense)."""
+        if isinstance(record, Chunk):
+            return self.chunk(record)
+        if isinstance(record, MessageIndex):
+            channel = self.channels.get(record.channel_id)
+            if self.lost and self.lost[-1][0] == self.chunks and channel is not None \
+                    and channel.topic == self.step_topic():
+                self.lost[-1][5] = len(record.records)        # the damaged chunk's steps
+        elif isinstance(record, Metadata):
+            self.reader.metadata[record.name] = dict(record.metadata)
+        elif isinstance(record, Footer):
+            self.finished = True
+            return False
+        else:
+            return self.take(record)
+        return True
+
+    def chunk(self, record: Chunk) -> bool:
+        self.chunks += 1
+        try:
+            inner = breakup_chunk(record, validate_crc=True)
+        except Exception as exc:  # noqa: BLE001 - its records are lost, the next ones may be whole
+            problem = "CRC mismatch" if "crc" in str(exc).lower() else "does not decompress"
+            self.lost.append([self.chunks, problem, record.message_start_time, record.message_end_time,
+                              self.reader.counts.get(self.step_topic(), 0), 0])
+            return True
+        return all(self.take(r) for r in inner)
+
+    def take(self, record: Any) -> bool:
+        if isinstance(record, Schema):
+            self.schemas[record.id] = record
+        elif isinstance(record, Channel):
+            self.channels[record.id] = record
+            self.reader._add_channel(record, self.schemas)
+        elif isinstance(record, Message):
+            channel = self.channels.get(record.channel_id)
+            if channel is None:
+                return False
+            self.messages.append((record.log_time, channel.topic, record.data))
+            self.reader.counts[channel.topic] += 1
+        return True
+
+    def damaged(self) -> list[DamagedChunk]:
+        return [DamagedChunk(index=n, chunks=self.chunks, problem=problem, first_step=before + 1 if count else None,
+                             last_step=before + count if count else None, start_ns=start, end_ns=end, messages=-1)
+                for n, problem, start, end, before, count in self.lost]

@@ -33,7 +33,7 @@ from ftc_core.parameters.schema import (
 from ftc_core.recording.alignment import align_steps
 from ftc_core.recording.codec import serialize
 from ftc_core.recording.reader import BagReader
-from ftc_core.recording.writer import BagWriter
+from ftc_core.recording.writer import BagWriter, ctrl_c_between_steps
 from ftc_core.scheme.simulation import SimResult, summarize
 
 __all__ = ["RunData", "load_run", "write_run_bag", "summary", "compare", "parameters_text",
@@ -282,8 +282,9 @@ def write_run_bag(path: str | Path, run: RunData, params_text: str | None = None
     fault_ns = int(round(run.fault_time * 1e9)) if math.isfinite(run.fault_time) else None
     true_msg, false_msg = serialize(T.BOOL, {"data": True}), serialize(T.BOOL, {"data": False})
 
-    with BagWriter(path, metadata=meta, chunk_size=chunk_size, compression=compression,
-                   flush_interval=None, step_topic=T.PLANT_STATE, expected_steps=K, aside=aside) as w:
+    with ctrl_c_between_steps() as step_done, BagWriter(
+            path, metadata=meta, chunk_size=chunk_size, compression=compression, flush_interval=None,
+            step_topic=T.PLANT_STATE, expected_steps=K, aside=aside) as w:
         for topic in T.GRAPH:
             if topic.name in (T.CLOCK, *LOOP, T.PLANT_FAULT, T.FAULT_DETECTED):
                 w.add_topic(topic.name, topic.type, [T.qos_for(topic.qos, lockstep)])
@@ -306,6 +307,7 @@ def write_run_bag(path: str | Path, run: RunData, params_text: str | None = None
                 w.write(T.FAULT_DETECTED, true_msg, ns)
                 detected = True
             w.write(T.COMMAND, serialize_joint_state(ns, T.COMMAND_NAMES, (), effort=[run.u[k]]), ns)
+            step_done()
         if not fault_written:   # fault after the last step: kept, so that the run reads back the same
             w.write(T.PLANT_FAULT, true_msg, fault_ns)
     return w.mcap_path

@@ -25,7 +25,9 @@ unfinished file record by record up to the last complete chunk.
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
 import threading
 import time
 from dataclasses import dataclass, field
@@ -48,10 +50,35 @@ try:
 except ImportError:  # package init not there (yet)
     _FTC_VERSION = "0.0.0+unknown"
 
-__all__ = ["BagWriter", "WriterStats", "LIBRARY", "ROSBAG2_METADATA_VERSION"]
+__all__ = ["BagWriter", "WriterStats", "LIBRARY", "ROSBAG2_METADATA_VERSION", "ctrl_c_between_steps"]
 
 LIBRARY = f"ftc_ros/{_FTC_VERSION} (mcap-python/{_MCAP_VERSION})"
 ROSBAG2_METADATA_VERSION = 9  # Jazzy: QoS policies as strings
+
+@contextlib.contextmanager
+def ctrl_c_between_steps():
+    """``with ctrl_c_between_steps() as step_done: ... step_done() after each step``: a Ctrl-C while a bag
+    is written takes effect at the next ``step_done()``, not in the middle of one of the mcap writer's
+    records, so that the writer still closes a consistent file, marked as interrupted, holding every step
+    it counted. Only where Python's own SIGINT handler is in force (a tool's main thread)."""
+    pending: list[int] = []
+
+    def step_done() -> None:
+        if pending:
+            pending.clear()
+            raise KeyboardInterrupt
+
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
+        yield lambda: None
+        return
+    previous = signal.signal(signal.SIGINT, lambda signum, _frame: pending.append(signum))
+    try:
+        yield step_done
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    step_done()                     # one that came while the file was being closed: now
+
 
 class _RawFile:
     """Unbuffered write-only file for the mcap writer: each write goes straight to the OS, so
