@@ -273,7 +273,8 @@ def test_topic_messages_are_the_messages_by_topic(tmp_path: Path, compression: s
     with open(reader.path, "rb") as f:                # the chunk path itself, not its fallback
         summary = make_reader(f).get_summary()
         assert len(summary.chunk_indexes) > 5
-        raw = chunked_messages(f, summary, ["/js", "/flag"])
+        raw, damaged = chunked_messages(f, summary, ["/js", "/flag"])
+    assert damaged == {}
     assert raw["/js"][0].tolist() == [(k ^ 1) * DT_NS for k in range(300)]
     assert [codec.deserialize(BOOL, d).data for d in raw["/flag"][1]] == [True, False] * 3
     _assert_topic_messages_as_messages(reader, ["/js", "/flag"])

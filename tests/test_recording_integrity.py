@@ -166,10 +166,10 @@ def damaged_run(tmp_path_factory):
 
 def test_a_damaged_chunk_is_reported_with_the_steps_lost(damaged_run):
     _, mcap, run = damaged_run
-    with pytest.warns(UserWarning, match="is damaged"):
-        reader = BagReader(mcap)
+    reader = BagReader(mcap)
+    with pytest.warns(UserWarning, match="is damaged"):    # once, when the chunks are first read
+        readable = reader.topic_messages([T.PLANT_STATE])[T.PLANT_STATE][0]
     assert len(reader.damaged) >= 1
-    readable = reader.topic_messages([T.PLANT_STATE])[T.PLANT_STATE][0]
     lost = np.setdiff1d(run.stamp_ns, readable)               # what the file held and no longer gives
     first, last = reader.damaged[0].first_step, reader.damaged[-1].last_step
     np.testing.assert_array_equal(lost, run.stamp_ns[first - 1:last])
@@ -179,6 +179,8 @@ def test_a_damaged_chunk_is_reported_with_the_steps_lost(damaged_run):
         assert reader.counts[topic] == sum(1 for _ in reader.messages([topic])) == run.steps - lost.size
     c = reader.completeness
     assert not c.complete and c.marked and c.ended == FINISHED and c.steps_lost == lost.size
+    with pytest.warns(UserWarning, match="is damaged"):    # found without a read too
+        assert BagReader(mcap).counts[T.PLANT_STATE] == run.steps - lost.size
     line = c.describe(mcap)
     d = reader.damaged[0]
     assert f"chunk {d.index} of {d.chunks} of {mcap} is damaged" in line

@@ -131,10 +131,10 @@ def load_tuning_run(path: str | Path, allow_incomplete: bool = True) -> TuningRu
     :func:`ftc_core.recording.runs.load_run` (IncompleteRunError, or a warning with ``allow_incomplete``).
     """
     reader = BagReader(path)
-    incomplete = reader.check_complete(allow_incomplete)
     file = reader.path
     params = _parameters(reader)
     steps = align_steps(reader, NEEDED, params["observer"]["dt"] if params is not None else None)
+    incomplete = reader.check_complete(allow_incomplete)    # after the read, which checked the chunks
     n = (len(steps.names[T.ESTIMATE]) - 6) // 4
     if params is not None and params["observer"]["order"] != n:
         raise ValueError(f"{file}: the estimate has order {n}, the parameters {params['observer']['order']}")

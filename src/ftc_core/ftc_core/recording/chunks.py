@@ -1,7 +1,7 @@
 """The messages of some channels of a finished MCAP file, read chunk by chunk through its chunk index and
 message indexes: much faster than mcap's generic reader, which orders every message through a heap.
-Each chunk's data is checked against its CRC (:func:`damaged_chunks`), and a damaged one is skipped by
-the readers here, never read as if it were whole."""
+Each chunk's data is checked against its CRC as it is decompressed (:func:`checked_records`): the readers
+here skip a damaged chunk, never reading it as if it were whole, and say which they skipped."""
 
 from __future__ import annotations
 
@@ -80,18 +80,29 @@ def _chunk_records(chunk: bytes) -> bytes:
     return _decompress(compression, chunk[off + 8:off + 8 + length], size)
 
 
-def chunk_problem(chunk: bytes) -> str:
-    """Why the chunk record ``chunk`` cannot be read ('' when it is whole)."""
+def checked_records(chunk: bytes) -> tuple[bytes | None, str]:
+    """(uncompressed records, '') of the chunk record ``chunk``; (None, why) when it is damaged."""
     try:
         _, _, size, crc = _CHUNK_HEAD.unpack_from(chunk, 9)
         records = _chunk_records(chunk)
     except Exception:  # noqa: BLE001 - a damaged header or compressed stream, whatever the codec says
-        return "does not decompress"
+        return None, "does not decompress"
     if len(records) != size:
-        return "wrong size"
+        return None, "wrong size"
     if crc and zlib.crc32(records) != crc:
-        return "CRC mismatch"
-    return ""
+        return None, "CRC mismatch"
+    return records, ""
+
+
+def chunk_problems(f: Any, summary: Any) -> dict[int, str]:
+    """{position in the chunk index: why} of the damaged chunks."""
+    problems = {}
+    for i, index in enumerate(summary.chunk_indexes):
+        f.seek(index.chunk_start_offset)
+        _, problem = checked_records(f.read(index.chunk_length))
+        if problem:
+            problems[i] = problem
+    return problems
 
 
 def indexed_counts(f: Any, index: Any) -> dict[int, int] | None:
@@ -123,31 +134,36 @@ def _counted(records: bytes) -> dict[int, int]:
     return counts
 
 
-def chunk_health(f: Any, summary: Any) -> list[tuple[str, Any, dict[int, int] | None]]:
-    """(problem ('' if whole), chunk index, messages per channel (None: not known)) of every chunk in
-    chunk-index order. A whole chunk whose message index is damaged is counted from its records."""
+def chunk_counts(f: Any, summary: Any) -> list[dict[int, int] | None]:
+    """Messages per channel id of every chunk (None: not known), from its message index records, or
+    for a whole chunk whose message index is damaged, from its records."""
     found = []
     for index in summary.chunk_indexes:
-        f.seek(index.chunk_start_offset)
-        chunk = f.read(index.chunk_length)
-        problem = chunk_problem(chunk)
         counts = indexed_counts(f, index)
-        if counts is None and not problem:
-            counts = _counted(_chunk_records(chunk))
-        found.append((problem, index, counts))
+        if counts is None:
+            f.seek(index.chunk_start_offset)
+            records, _ = checked_records(f.read(index.chunk_length))
+            counts = _counted(records) if records is not None else None
+        found.append(counts)
     return found
 
 
-def chunked_messages(f: Any, summary: Any, topics: list[str], skip: frozenset[int] = frozenset()) -> Messages:
+def chunked_messages(f: Any, summary: Any, topics: list[str], skip: frozenset[int] = frozenset()
+                     ) -> tuple[Messages, dict[int, str]]:
     """(log times (N,) int64, data) per topic in file order, from the open file ``f`` and its mcap
-    ``summary`` (which must have chunk indexes); the chunks at the positions ``skip`` are left out."""
+    ``summary`` (which must have chunk indexes), the chunks at the positions ``skip`` left out; and the
+    damaged chunks found on the way ({position: why}, also left out)."""
     channels = {cid: ch.topic for cid, ch in summary.channels.items() if ch.topic in topics}
     out: _Parts = {topic: ([], []) for topic in topics}
+    problems = {}
     for i, index in enumerate(summary.chunk_indexes):
         if i in skip:
             continue
         f.seek(index.chunk_start_offset)
-        records = _chunk_records(f.read(index.chunk_length))
+        records, problem = checked_records(f.read(index.chunk_length))
+        if problem:
+            problems[i] = problem
+            continue
         offsets = index.message_index_offsets
         if offsets and index.message_index_length:
             base = min(offsets.values())
@@ -156,7 +172,7 @@ def chunked_messages(f: Any, summary: Any, topics: list[str], skip: frozenset[in
         else:
             _walk(records, channels, out)
     return {topic: (np.concatenate(times) if times else np.empty(0, np.int64), datas)
-            for topic, (times, datas) in out.items()}
+            for topic, (times, datas) in out.items()}, problems
 
 
 def ordered_messages(f: Any, summary: Any, topics: list[str] | None, skip: frozenset[int]
@@ -169,7 +185,9 @@ def ordered_messages(f: Any, summary: Any, topics: list[str] | None, skip: froze
         if i in skip:
             continue
         f.seek(index.chunk_start_offset)
-        records = _chunk_records(f.read(index.chunk_length))
+        records, problem = checked_records(f.read(index.chunk_length))
+        if problem:                        # skip lists every damaged chunk: not reached
+            continue
         pos, end = 0, len(records)
         while pos < end:
             opcode, length = _RECORD_HEAD.unpack_from(records, pos)

@@ -20,7 +20,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from ftc_core.graph.cdr import deserialize_joint_state
 from ftc_core.graph.qos import QosProfile
 from ftc_core.graph.topics import CLOCK, PLANT_STATE
-from ftc_core.recording.chunks import chunk_health, chunked_messages, ordered_messages
+from ftc_core.recording.chunks import chunk_counts, chunk_problems, chunked_messages, ordered_messages
 from ftc_core.recording.completion import MARK_RECORD, Completeness, DamagedChunk, IncompleteRunError
 from ftc_core.recording.offered_qos import parse_offered_qos
 
@@ -71,7 +71,8 @@ class BagReader:
     file. A finished file is read through its summary; an unfinished one (no footer, e.g. the
     recorder was SIGKILLed) is read record by record up to the last complete chunk, with
     ``truncated = True`` and one warning. A chunk whose data does not match its CRC is left out
-    (never read as whole) and listed in ``damaged`` with the steps it held, with one warning;
+    (never read as whole) and listed in ``damaged`` with the steps it held, with one warning, when
+    the chunks are first read (or ``damaged``, ``counts`` or :attr:`completeness` first asked for);
     :attr:`completeness` says whether the file holds its whole run.
 
     ``topics``: {topic: (type_name, [QosProfile])}; ``metadata``: {record name: {key: value}};
@@ -82,10 +83,10 @@ class BagReader:
         self.path = self._mcap_file(Path(path))
         self.topics: dict[str, tuple[str, list[QosProfile]]] = {}
         self.metadata: dict[str, dict[str, str]] = {}
-        self.counts: dict[str, int] = {}
+        self._counts: dict[str, int] = {}
         self.truncated = False
-        self.damaged: list[DamagedChunk] = []
-        self._skip: frozenset[int] = frozenset()     # positions of the damaged chunks in the chunk index
+        self._damaged: list[DamagedChunk] = []
+        self._problems: dict[int, str] | None = None   # damaged chunks by position (None: not checked yet)
         self._completeness: Completeness | None = None
         self._recovered: list[tuple[int, str, bytes]] | None = None
         self._summary: Any = None
@@ -99,8 +100,6 @@ class BagReader:
                 self._read_summary(f, summary)
             else:
                 self._recover(f)
-        if self.damaged:
-            warnings.warn("; ".join(d.describe(self.path) for d in self.damaged), stacklevel=2)
 
     @staticmethod
     def _mcap_file(path: Path) -> Path:
@@ -123,7 +122,7 @@ class BagReader:
         schema = schemas.get(channel.schema_id)
         qos = parse_offered_qos(channel.metadata.get("offered_qos_profiles", ""))
         self.topics[channel.topic] = (schema.name if schema else "", qos)
-        self.counts.setdefault(channel.topic, 0)
+        self._counts.setdefault(channel.topic, 0)
 
     def _read_summary(self, f: Any, summary: Any) -> None:
         self._summary = summary
@@ -131,38 +130,63 @@ class BagReader:
             self._add_channel(channel, summary.schemas)
         if summary.statistics is not None:
             for cid, n in summary.statistics.channel_message_counts.items():
-                self.counts[summary.channels[cid].topic] = n
+                self._counts[summary.channels[cid].topic] = n
         f.seek(0)
         for record in make_reader(f).iter_metadata():
             self.metadata[record.name] = dict(record.metadata)
-        if summary.chunk_indexes:
-            self._check_chunks(f, summary)
+        if not summary.chunk_indexes:
+            self._problems = {}
+
+    @property
+    def counts(self) -> dict[str, int]:
+        self._check_chunks()
+        return self._counts
+
+    @property
+    def damaged(self) -> list[DamagedChunk]:
+        self._check_chunks()
+        return self._damaged
+
+    @property
+    def _skip(self) -> frozenset[int]:
+        return frozenset(self._problems or ())
 
     def step_topic(self) -> str | None:
         """The topic with one message per step: the mark's, else the plant state or /clock."""
         named = (self.metadata.get(MARK_RECORD) or self.metadata.get("ftc_ros", {})).get("step_topic", "")
         return next((t for t in (named, PLANT_STATE, CLOCK) if t and t in self.topics), None)
 
-    def _check_chunks(self, f: Any, summary: Any) -> None:
-        """Every chunk against its CRC; the damaged ones left out of the counts and of every read."""
+    def _check_chunks(self) -> None:
+        """Every chunk against its CRC, once (unless a read of every chunk has done it)."""
+        if self._problems is None:
+            with open(self.path, "rb") as f:
+                problems = chunk_problems(f, self._summary)
+            self._note_problems(problems)
+
+    def _note_problems(self, problems: dict[int, str]) -> None:
+        """The damaged chunks: numbered with the steps they held, taken off the counts, warned about."""
+        self._problems = problems
+        if not problems:
+            return
+        summary = self._summary
         step_topic = self.step_topic()
         step_ids = {cid for cid, ch in summary.channels.items() if ch.topic == step_topic}
-        chunks = chunk_health(f, summary)
         steps_before = 0
-        for i, (problem, index, counts) in enumerate(chunks):
+        with open(self.path, "rb") as f:
+            per_chunk = chunk_counts(f, summary)
+        for i, (index, counts) in enumerate(zip(summary.chunk_indexes, per_chunk)):
             steps = sum(counts.get(cid, 0) for cid in step_ids) if counts is not None else None
-            if problem:
-                if counts is not None:
-                    for cid, n in counts.items():
-                        topic = summary.channels[cid].topic
-                        self.counts[topic] = max(self.counts[topic] - n, 0)
-                first = steps_before + 1 if steps else None
-                self.damaged.append(DamagedChunk(
-                    index=i + 1, chunks=len(chunks), problem=problem, first_step=first,
-                    last_step=steps_before + steps if steps else None, start_ns=index.message_start_time,
-                    end_ns=index.message_end_time, messages=sum(counts.values()) if counts is not None else -1))
+            if i in problems:
+                for cid, n in (counts or {}).items():
+                    topic = summary.channels[cid].topic
+                    self._counts[topic] = max(self._counts[topic] - n, 0)
+                self._damaged.append(DamagedChunk(
+                    index=i + 1, chunks=len(summary.chunk_indexes), problem=problems[i],
+                    first_step=steps_before + 1 if steps else None, last_step=steps_before + steps if steps else None,
+                    start_ns=index.message_start_time, end_ns=index.message_end_time,
+                    messages=sum(counts.values()) if counts is not None else -1))
             steps_before += steps or 0
-        self._skip = frozenset(d.index - 1 for d in self.damaged)
+        warnings.warn("; ".join(d.describe(self.path) for d in self._damaged), stacklevel=4)
 
     @property
     def completeness(self) -> Completeness:
@@ -211,11 +235,13 @@ class BagReader:
         got.messages.sort(key=lambda m: m[0])  # stable: file order among equal log times
         self._recovered = got.messages
         self.truncated = not got.finished
-        self.damaged = got.damaged()
+        self._damaged, self._problems = got.damaged(), {}
+        if self._damaged:
+            warnings.warn("; ".join(d.describe(self.path) for d in self._damaged), stacklevel=3)
         if got.finished:  # complete, merely without a summary section
             return
         warnings.warn(f"{self.path}: unfinished MCAP file (no summary/footer); recovered "
-                      f"{len(got.messages)} messages from {got.chunks - len(self.damaged)} complete chunks",
+                      f"{len(got.messages)} messages from {got.chunks - len(self._damaged)} complete chunks",
                       stacklevel=3)
 
     def check_topics(self, topics: Iterable[str] | str | None) -> list[str] | None:
@@ -239,6 +265,7 @@ class BagReader:
                 if keep is None or topic in keep:
                     yield topic, log_time, data
             return
+        self._check_chunks()
         if self._skip:                      # the generic reader would read the damaged chunks too
             with open(self.path, "rb") as f:
                 for log_time, topic, data in ordered_messages(f, self._summary, wanted, self._skip):
@@ -254,13 +281,15 @@ class BagReader:
         topic. A finished file is read straight from its chunks (:mod:`ftc_core.recording.chunks`), several
         times faster than :meth:`messages`."""
         wanted = self.check_topics(topics)
-        found = None
+        found = problems = None
         if self._summary is not None and self._summary.chunk_indexes:
             try:
                 with open(self.path, "rb") as f:
-                    found = chunked_messages(f, self._summary, wanted, self._skip)
+                    found, problems = chunked_messages(f, self._summary, wanted, self._skip)
             except Exception:  # noqa: BLE001 - anything unusual: the generic reader decides
                 found = None
+        if problems is not None and self._problems is None:   # every chunk was read: checked on the way
+            self._note_problems(problems)
         if found is None:
             lists: dict[str, tuple[list[int], list[bytes]]] = {topic: ([], []) for topic in wanted}
             for topic, log_time, data in self.messages(wanted):
@@ -361,7 +390,7 @@ class _Recovery:
         except Exception as exc:  # noqa: BLE001 - its records are lost, the next ones may be whole
             problem = "CRC mismatch" if "crc" in str(exc).lower() else "does not decompress"
             self.lost.append([self.chunks, problem, record.message_start_time, record.message_end_time,
-                              self.reader.counts.get(self.step_topic(), 0), 0])
+                              self.reader._counts.get(self.step_topic(), 0), 0])
             return True
         return all(self.take(r) for r in inner)
 
@@ -376,7 +405,7 @@ class _Recovery:
             if channel is None:
                 return False
             self.messages.append((record.log_time, channel.topic, record.data))
-            self.reader.counts[channel.topic] += 1
+            self.reader._counts[channel.topic] += 1
         return True
 
     def damaged(self) -> list[DamagedChunk]:

@@ -221,9 +221,9 @@ def load_run(path: str | Path, allow_incomplete: bool = True) -> RunData:
     warns, and the run's ``incomplete`` says why.
     """
     reader = BagReader(path)
-    incomplete = reader.check_complete(allow_incomplete)
     params = recorded_parameters(reader)
     steps = align_steps(reader, LOOP, params["observer"]["dt"] if params is not None else None)
+    incomplete = reader.check_complete(allow_incomplete)    # after the read, which checked the chunks
     file, t = reader.path, steps.t
     state_names = steps.names[T.PLANT_STATE]
     n = len(state_names)
