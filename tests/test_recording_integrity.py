@@ -400,7 +400,7 @@ def test_replay_of_a_damaged_bag_finishes_and_says_what_it_played(damaged_run, t
 def test_replay_gives_up_after_its_timeout_with_one_line(damaged_run, tmp_path, domain):
     _, mcap, _ = damaged_run
     proc = run_cli("ftc-replay", mcap.parent, "--out", tmp_path / "replay", "--domain-id", domain, "--quiet",
-                   "--timeout", "3", timeout=120, env=graph_env())
+                   "--timeout", "1", timeout=120, env=graph_env())     # less than the graph takes to start
     assert proc.returncode == 4, proc.stdout + proc.stderr
-    assert "ftc-replay: error: the replay did not finish within --timeout 3 s" in proc.stderr
+    assert "ftc-replay: error: the replay did not finish within --timeout 1 s" in proc.stderr
     assert "Traceback" not in proc.stderr

@@ -257,7 +257,7 @@ class Player(Hosted, Node):
         values = {"state": self.state, "bag": self.p["bag"], "steps_played": self.sent,
                   "steps_total": len(self.playback), "messages_played": self.messages,
                   "followed_time": "" if self.followed_ns is None else f"{self.followed_ns / 1e9:.6f}",
-                  "truncated_bag": self.playback.truncated}
+                  "truncated_bag": self.playback.truncated, "incomplete_bag": bool(self.playback.incomplete)}
         status = DiagnosticStatus(level=level, name=NODE_NAME, message=f"{self.state}: {self.sent} of "
                                   f"{len(self.playback)} steps", hardware_id="ftc_ros",
                                   values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])

@@ -55,6 +55,7 @@ __all__ = ["BagWriter", "WriterStats", "LIBRARY", "ROSBAG2_METADATA_VERSION", "c
 LIBRARY = f"ftc_ros/{_FTC_VERSION} (mcap-python/{_MCAP_VERSION})"
 ROSBAG2_METADATA_VERSION = 9  # Jazzy: QoS policies as strings
 
+
 @contextlib.contextmanager
 def ctrl_c_between_steps():
     """``with ctrl_c_between_steps() as step_done: ... step_done() after each step``: a Ctrl-C while a bag
