@@ -404,3 +404,33 @@ def test_replay_gives_up_after_its_timeout_with_one_line(damaged_run, tmp_path, 
     assert proc.returncode == 4, proc.stdout + proc.stderr
     assert "ftc-replay: error: the replay did not finish within --timeout 1 s" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def snapshot(directory: Path) -> dict[str, tuple[bytes, int]]:
+    return {str(p.relative_to(directory)): (p.read_bytes(), p.stat().st_mtime_ns)
+            for p in sorted(directory.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("tool, existing", [
+    ("ftc-montecarlo", "set/montecarlo.json"),
+    ("ftc-montecarlo", "set/fault_free/run_0000.mcap"),
+    ("ftc-tune", "tuning/tuning.json"),
+    ("ftc-tune", "tuning/diagnoser.yaml"),
+    ("ftc-calibrate", "calibration.json"),
+    ("ftc-report", "run/report/report.md"),
+])
+def test_an_existing_output_of_a_tool_is_refused_before_anything_is_written(tool, existing, tmp_path, damaged_run):
+    params = params_file(tmp_path, 2.0)
+    work = tmp_path / "work"
+    (work / existing).parent.mkdir(parents=True)
+    (work / existing).write_text("earlier\n")
+    before = snapshot(work)
+    args = {"ftc-montecarlo": ["--params", params, "--runs", "2", "--out", work / "set", "--quiet"],
+            "ftc-tune": [damaged_run[0] / "ftc", "--out", work / "tuning", "--quiet", "--allow-incomplete"],
+            "ftc-calibrate": ["--params", params, "--runs", "2", "--json", work / "calibration.json"],
+            "ftc-report": [work / "run", "--simulate", "--params", params]}[tool]
+    proc = run_cli(tool, *args)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    named = work / ("set/fault_free" if existing.endswith(".mcap") else existing)   # a bag set: its directory
+    assert proc.stderr == f"{tool}: error: {named} exists: an output is never overwritten\n"
+    assert snapshot(work) == before
