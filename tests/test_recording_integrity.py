@@ -5,6 +5,7 @@ that appear only when complete, never over an existing one."""
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import resource
 import signal
@@ -378,7 +379,7 @@ def test_a_full_disk_under_the_recorder_is_one_line_and_the_bag_reads_as_incompl
 
 
 def test_replay_of_a_damaged_bag_finishes_and_says_what_it_played(damaged_run, tmp_path, domain):
-    _, mcap, run = damaged_run
+    _, mcap, _ = damaged_run
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         gap = BagReader(mcap).damaged[0]
@@ -395,6 +396,8 @@ def test_replay_of_a_damaged_bag_finishes_and_says_what_it_played(damaged_run, t
         replayed = BagReader(tmp_path / "replay" / "replay")
     assert replayed.completeness.complete, replayed.completeness
     assert replayed.counts[T.EVALUATION] == played
+    summary = json.loads((tmp_path / "replay" / "summary.json").read_text())
+    assert summary["steps_compared"] == summary["steps_replayed"] == played
 
 
 def test_replay_gives_up_after_its_timeout_with_one_line(damaged_run, tmp_path, domain):
