@@ -173,7 +173,10 @@ def test_sigkill_of_the_recorder_leaves_a_readable_truncated_bag(tmp_path, domai
     assert "ftc_ros_recorder" not in reader.metadata and "ftc_ros" in reader.metadata
     tune = subprocess.run([console_script("ftc-tune"), str(out / "ftc"), "--out", str(tmp_path / "tune")],
                           capture_output=True, text=True, timeout=120)
-    assert "unfinished MCAP file" in tune.stdout + tune.stderr
+    # no completion mark: refused by name, with the steps it has of the steps expected
+    assert tune.returncode == 2 and tune.stderr.count("\n") == 1, tune.stderr
+    assert f"{reader.path}: incomplete run" in tune.stderr and "of 30,000 steps" in tune.stderr
+    assert "no completion mark" in tune.stderr
     assert "unfinished MCAP file" in output
 
 
