@@ -51,8 +51,10 @@ def test_launcher_signal_stops_everything_and_finalizes_the_bag(signals, when, t
         reader = BagReader(out / "ftc")
         assert not reader.truncated
         assert reader.metadata["ftc_ros_recorder"]["ended_by"] == "SIGINT"
+        marked = reader.completeness
+        assert not marked.complete and marked.ended == "interrupted (SIGINT)" and marked.expected == 30000
         if when == "running":
-            assert reader.counts[topics.COMMAND] > 0
+            assert reader.counts[topics.COMMAND] > 0 and 0 < marked.recorded < 30000
     finally:
         kill_pids(processes_mentioning(str(out)))
         stop(proc)
@@ -171,7 +173,10 @@ def test_sigkill_of_the_recorder_leaves_a_readable_truncated_bag(tmp_path, domai
     assert "ftc_ros_recorder" not in reader.metadata and "ftc_ros" in reader.metadata
     tune = subprocess.run([console_script("ftc-tune"), str(out / "ftc"), "--out", str(tmp_path / "tune")],
                           capture_output=True, text=True, timeout=120)
-    assert "unfinished MCAP file" in tune.stdout + tune.stderr
+    # no completion mark: refused by name, with the steps it has of the steps expected
+    assert tune.returncode == 2 and tune.stderr.count("\n") == 1, tune.stderr
+    assert f"{reader.path}: incomplete run" in tune.stderr and "of 30,000 steps" in tune.stderr
+    assert "no completion mark" in tune.stderr
     assert "unfinished MCAP file" in output
 
 

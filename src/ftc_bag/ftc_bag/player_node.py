@@ -16,7 +16,9 @@ Start: once every played topic has a matched subscriber (and the followed topic 
 ``delay`` seconds; or after ``wait_timeout`` seconds anyway, with a warning. End: after the last step
 (follow: once the followed topic has reached it). Exit codes: 0 played to the end or stopped by
 SIGINT/SIGTERM, 2 bad parameter or unplayable bag (one line naming it), 4 the followed topic stalled
-for ``wait_timeout`` seconds.
+for ``wait_timeout`` seconds. An incomplete recording (:attr:`BagReader.completeness`) is played as far
+as it goes, with a warning naming it; in follow mode only up to its first damaged chunk, since lockstep
+nodes would wait for the lost steps for ever.
 
 Stdout: ``player: t=<sim s> steps=<i>/<n>`` every ~2 s of wall time and ``player: played <n> steps
 (<m> messages) in <s> s`` at the end.
@@ -68,13 +70,13 @@ class Player(Hosted, Node):
         super().__init__(NODE_NAME)
         self.p = self._read_parameters()
         try:
-            self.playback = Playback.from_bag(self.p["bag"], self.p["topics"])
+            # lockstep nodes cannot step over missing steps: played up to the first damaged chunk
+            self.playback = Playback.from_bag(self.p["bag"], self.p["topics"], until_gap=bool(self.p["follow"]))
         except (PlaybackError, OSError, ValueError) as e:
             raise ParameterProblem(f"bag: {e}") from None
         pb = self.playback
-        if pb.truncated:
-            self.get_logger().warning(f"{self.p['bag']}: unfinished recording; playing its "
-                                      f"{len(pb)} complete steps")
+        if pb.incomplete:
+            self.get_logger().warning(pb.describe())
         self.outputs = {}
         for topic in self.p["topics"]:
             events = PublisherEventCallbacks(incompatible_qos=lambda info, topic=topic: self._incompatible(topic, info))
@@ -255,7 +257,7 @@ class Player(Hosted, Node):
         values = {"state": self.state, "bag": self.p["bag"], "steps_played": self.sent,
                   "steps_total": len(self.playback), "messages_played": self.messages,
                   "followed_time": "" if self.followed_ns is None else f"{self.followed_ns / 1e9:.6f}",
-                  "truncated_bag": self.playback.truncated}
+                  "truncated_bag": self.playback.truncated, "incomplete_bag": bool(self.playback.incomplete)}
         status = DiagnosticStatus(level=level, name=NODE_NAME, message=f"{self.state}: {self.sent} of "
                                   f"{len(self.playback)} steps", hardware_id="ftc_ros",
                                   values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])

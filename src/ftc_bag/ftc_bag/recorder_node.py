@@ -8,8 +8,12 @@ messages without a stamp get the last /clock value (before any /clock: the newes
 ``graph_mode``, where /clock always comes). Nothing is deserialized.
 
 Metadata: the ``ftc_ros`` record (written first) holds the parameter file text (``parameters``),
-its path, the mode, versions and the command line; a last ``ftc_ros_recorder`` record says what
-ended the recording and how many messages DDS reported lost.
+its path, the mode, versions, the command line and the steps expected; a last ``ftc_ros_recorder``
+record says what ended the recording and how many messages DDS reported lost, and the completion
+mark (:mod:`ftc_core.recording.completion`) whether the run was recorded to its end (the end criterion
+met) or not (a signal, a failed write), with the steps recorded on the plant state (else the first end
+topic). A write that fails (a full disk) ends the recording with one line and exit 4; the bag then has
+no mark (no room for it) and reads as incomplete.
 
 Parameters: see ``ftc_core.parameters.tools.RECORDER`` (and docs/parameters.md). Exit codes: 0 after
 the end criterion or SIGINT/SIGTERM (the bag is finalized either way), 2 on a bad parameter (one line
@@ -40,7 +44,9 @@ from ftc_common import process
 from ftc_common.process import Hosted
 from ftc_common.qos import from_rclpy, graph_qos
 from ftc_core.graph import topics as graph
+from ftc_core.graph.exit_codes import EXIT_RUN_FAILED
 from ftc_core.parameters.tools import RECORDER
+from ftc_core.recording.completion import FINISHED, expected_steps
 from ftc_core.recording.msgdefs import MsgDefinitionError
 from ftc_core.recording.writer import BagWriter
 
@@ -130,6 +136,7 @@ class Recorder(Hosted, Node):
         self._subs: dict[str, Any] = {}
         self._skipped: set[str] = set()
         self._lost: dict[str, int] = {}   # samples DDS reports lost, per topic
+        self._write_failed = ""           # why a write failed (then the recording stops)
 
         self._writer = self._open_writer(p, argv if argv is not None else sys.argv)
 
@@ -177,6 +184,8 @@ class Recorder(Hosted, Node):
         if self._end_ns is not None:
             meta.update(end_time=str(p["end_time"]), end_topics=",".join(p["end_topics"]))
         path = self._out_path
+        end_topics = p["end_topics"] if self._end_ns is not None else []
+        step_topic = graph.PLANT_STATE if graph.PLANT_STATE in end_topics else next(iter(end_topics), None)
         try:
             if path.suffix == ".mcap":
                 if path.exists():
@@ -184,8 +193,8 @@ class Recorder(Hosted, Node):
                 path.parent.mkdir(parents=True, exist_ok=True)
             compression = p["compression"] or "none"
             # flush_interval=None: the wall timer below finishes chunks (also when idle)
-            return BagWriter(path, compression=compression, metadata={"ftc_ros": meta},
-                             flush_interval=None)
+            return BagWriter(path, compression=compression, metadata={"ftc_ros": meta}, flush_interval=None,
+                             step_topic=step_topic, expected_steps=expected_steps(self._end_ns, meta.get("parameters", "")))
         except (OSError, ValueError) as e:
             raise ParameterProblem(f"output: {e}") from None
 
@@ -259,6 +268,8 @@ class Recorder(Hosted, Node):
         is_clock = topic == graph.CLOCK
 
         def on_message(data: bytes) -> None:
+            if self._write_failed:
+                return
             stamp = header_stamp_ns(data) if stamped else None   # a malformed (short) one: None
             if stamp is not None:
                 t = stamp
@@ -268,7 +279,11 @@ class Recorder(Hosted, Node):
                     self._now = t
             else:
                 t = self._now
-            write(topic, data, t)
+            try:
+                write(topic, data, t)
+            except OSError as exc:
+                self._stop_writing(exc)
+                return
             if counts is not None:
                 counts[topic] += 1
             if watch and t >= end_ns and topic in self._end_pending:
@@ -297,8 +312,18 @@ class Recorder(Hosted, Node):
             self._progress_pub.publish(UInt64(data=recorded))
 
     def _flush(self) -> None:
-        if not self._writer.closed:
-            self._writer.flush()
+        if not self._writer.closed and not self._write_failed:
+            try:
+                self._writer.flush()
+            except OSError as exc:
+                self._stop_writing(exc)
+
+    def _stop_writing(self, exc: OSError) -> None:
+        """A write failed (a full disk): stop recording and say so, once; the process then exits 4."""
+        if not self._write_failed:
+            self._write_failed = f"cannot write {self._writer.mcap_path}: {exc.strerror or exc}"
+            print(f"recorder: error: {self._write_failed}; recording stopped at t = {self._now / 1e9:.3f} s",
+                  file=sys.stderr, flush=True)
 
     def _progress(self) -> None:
         s = self._writer.stats
@@ -328,10 +353,12 @@ class Recorder(Hosted, Node):
     # -- finishing
 
     def exit_code(self) -> int | None:
+        if self._write_failed:
+            return EXIT_RUN_FAILED
         return 0 if self.done else None
 
     def finish(self, signal_name: str | None) -> None:
-        self.finalize("end_time" if self.done else signal_name or "error")
+        self.finalize("end_time" if self.done else "write failed" if self._write_failed else signal_name or "error")
 
     def finalize(self, reason: str) -> None:
         """Close the bag (idempotent) and say where it went. ``reason``: why the recording ended,
@@ -339,10 +366,18 @@ class Recorder(Hosted, Node):
         if self._writer.closed:
             return
         lost = sum(self._lost.values())
-        self._writer.add_metadata("ftc_ros_recorder", {
-            "ended_by": reason, "sim_time_end_ns": self._now, "lost_total": lost,
-            **{f"lost {t}": n for t, n in self._lost.items()}})
-        self._writer.close()
+        try:
+            self._writer.add_metadata("ftc_ros_recorder", {
+                "ended_by": reason, "sim_time_end_ns": self._now, "lost_total": lost,
+                **{f"lost {t}": n for t, n in self._lost.items()}})
+            self._writer.close(FINISHED if reason == "end_time" else f"interrupted ({reason})")
+        except OSError as exc:                    # no room for the summary: the file reads as unfinished
+            self._writer.abandon()
+            why = self._write_failed or f"could not finish {self._writer.mcap_path} ({exc.strerror or exc})"
+            # the last line, the one a launcher quotes
+            print(f"recorder: error: {why}; recording stopped at t = {self._now / 1e9:.3f} s; the bag has no "
+                  f"summary and reads as incomplete, up to its last whole chunk", file=sys.stderr, flush=True)
+            return
         s = self._writer.stats
         path = self._writer.bag_dir if self._writer.bag_dir is not None else self._writer.mcap_path
         if lost:

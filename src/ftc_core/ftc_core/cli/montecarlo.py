@@ -29,6 +29,8 @@ from ftc_core.cli.common import (
     output_directory,
     positive_float,
     positive_int,
+    refuse_existing_outputs,
+    write_text_aside,
     yaml_file,
 )
 from ftc_core.cli.progress import ProgressBar
@@ -38,7 +40,7 @@ from ftc_core.cli.tune import (
     parse_windows,
     tune,
 )
-from ftc_core.graph.exit_codes import EXIT_DIVERGED
+from ftc_core.graph.exit_codes import EXIT_DIVERGED, EXIT_INTERRUPTED
 from ftc_core.recording.runs import RunData, write_run_bag
 from ftc_core.scheme.guard import Divergence
 from ftc_core.scheme.plant import Scenario
@@ -182,6 +184,9 @@ def main(argv=None) -> int:
     bags = None if args.no_bags else out
     if args.fault_time_range and args.fault_time_range[1] >= duration:
         ap.error(f"--fault-time-range must end before the run does ({duration:g} s)")
+    if out is not None:
+        refuse_existing_outputs("ftc-montecarlo", out / "montecarlo.json", *(
+            [out / "fault_free", out / "faulty"] if bags else []), *([out / "tuning"] if args.tune else []))
     print(f"ftc-montecarlo: {args.runs} fault-free + {args.runs} faulty runs of {args.params}, {duration:g} s, "
           f"seed {args.seed}, FTC {'on' if args.ftc else 'off'}"
           + (f", fault at U[{args.fault_time_range[0]:g}, {args.fault_time_range[1]:g}] s" if args.fault_time_range
@@ -201,6 +206,11 @@ def main(argv=None) -> int:
     except Divergence as exc:
         print(f"ftc-montecarlo: {exc}", file=sys.stderr)
         return EXIT_DIVERGED
+    except KeyboardInterrupt:
+        print("\nftc-montecarlo: interrupted; the bags written so far are kept" + (
+            f" in {out} (the one being written stays *.partial.mcap, marked as interrupted)" if bags else ""),
+            file=sys.stderr)
+        return EXIT_INTERRUPTED
     finally:
         if pool is not None:
             pool.shutdown()
@@ -219,7 +229,7 @@ def main(argv=None) -> int:
            "comparison": rows, "bags": str(out) if bags else None}
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        (out / "montecarlo.json").write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n")
+        write_text_aside(out / "montecarlo.json", json.dumps(doc, indent=1, allow_nan=False) + "\n", replace=False)
         print(f"  JSON: {out / 'montecarlo.json'}")
     if args.tune:
         print()

@@ -33,7 +33,7 @@ from ftc_core.parameters.schema import (
 from ftc_core.recording.alignment import align_steps
 from ftc_core.recording.codec import serialize
 from ftc_core.recording.reader import BagReader
-from ftc_core.recording.writer import BagWriter
+from ftc_core.recording.writer import BagWriter, ctrl_c_between_steps
 from ftc_core.scheme.simulation import SimResult, summarize
 
 __all__ = ["RunData", "load_run", "write_run_bag", "summary", "compare", "parameters_text",
@@ -101,6 +101,7 @@ class RunData:
     params: ParameterSet | None = None
     path: str = ""
     truncated: bool = False
+    incomplete: str = ""           # why the recording does not hold the whole run ('' when it does)
     # --- beyond the recorded vectors
     raw_detection_time: float = math.nan
     arm_time: float = math.inf     # decision logic armed from here (inf: never armed, unknown)
@@ -206,7 +207,7 @@ def recorded_parameters(reader: BagReader) -> ParameterSet | None:
 # Reading
 
 
-def load_run(path: str | Path) -> RunData:
+def load_run(path: str | Path, allow_incomplete: bool = True) -> RunData:
     """Read a recorded run (bag directory or .mcap file) into a :class:`RunData`, the loop topics
     aligned by :func:`ftc_core.recording.alignment.align_steps`.
 
@@ -214,11 +215,15 @@ def load_run(path: str | Path) -> RunData:
     a loop topic is missing, ValueError when a topic lacks an entry or no step is complete.
     Warns when steps were dropped (present on some loop topics only) and, through BagReader,
     when the file is unfinished (``truncated``). ``/ftc/plant/fault`` missing: fault_time = +inf,
-    with a warning.
+    with a warning. A recording that does not hold its whole run (no completion mark, ended early,
+    damaged chunks: :attr:`BagReader.completeness`) raises
+    :class:`ftc_core.recording.completion.IncompleteRunError` naming it, or with ``allow_incomplete``
+    warns, and the run's ``incomplete`` says why.
     """
     reader = BagReader(path)
     params = recorded_parameters(reader)
     steps = align_steps(reader, LOOP, params["observer"]["dt"] if params is not None else None)
+    incomplete = reader.check_complete(allow_incomplete)    # after the read, which checked the chunks
     file, t = reader.path, steps.t
     state_names = steps.names[T.PLANT_STATE]
     n = len(state_names)
@@ -235,6 +240,7 @@ def load_run(path: str | Path) -> RunData:
         P=P, P_th=P_th, flag=flag, P_raw=P_raw, P_raw_th=P_raw_th, raw_flag=raw_flag,
         u=steps.entries(T.COMMAND, T.COMMAND_NAMES)[:, 0], fault_time=steps.fault_time,
         detection_time=first_time(t, flag), params=params, path=str(file), truncated=reader.truncated,
+        incomplete=incomplete,
         raw_detection_time=first_time(t, raw_flag), arm_time=recorded_arm_time(params, t, armed), dt=steps.dt,
         stamp_ns=steps.stamp_ns.copy(), window=window, armed=armed)
 
@@ -245,7 +251,7 @@ def load_run(path: str | Path) -> RunData:
 
 def write_run_bag(path: str | Path, run: RunData, params_text: str | None = None, *,
                   chunk_size: int = 1 << 19, compression: str | None = "zstd",
-                  lockstep: bool | None = None) -> Path:
+                  lockstep: bool | None = None, aside: bool = True) -> Path:
     """Write ``run`` as the node graph's recorder would (the inverse of :func:`load_run`).
 
     ``path``: a bag directory or a ``.mcap`` file (see :class:`ftc_core.recording.writer.BagWriter`).
@@ -255,7 +261,9 @@ def write_run_bag(path: str | Path, run: RunData, params_text: str | None = None
     loop topics at every step (log time = stamp); /ftc/plant/fault (False at the first step, True
     at ``fault_time`` rounded to ns, if finite); /ftc/fault_detected (False, then True at the
     detection step). Not written: the observer-mode and controller-law strings and /diagnostics
-    (RunData does not hold them). Returns the .mcap file's path.
+    (RunData does not hold them). Returns the .mcap file's path. ``aside`` (default): the bag appears
+    under ``path`` only once complete (an interrupted one stays ``<stem>.partial<suffix>``, marked as
+    interrupted), and an existing ``path`` is refused (FileExistsError) before anything is written.
     """
     if params_text is None:
         params_text = parameters_text(run.params) if run.params is not None else ""
@@ -274,8 +282,9 @@ def write_run_bag(path: str | Path, run: RunData, params_text: str | None = None
     fault_ns = int(round(run.fault_time * 1e9)) if math.isfinite(run.fault_time) else None
     true_msg, false_msg = serialize(T.BOOL, {"data": True}), serialize(T.BOOL, {"data": False})
 
-    with BagWriter(path, metadata=meta, chunk_size=chunk_size, compression=compression,
-                   flush_interval=None) as w:
+    with ctrl_c_between_steps() as step_done, BagWriter(
+            path, metadata=meta, chunk_size=chunk_size, compression=compression, flush_interval=None,
+            step_topic=T.PLANT_STATE, expected_steps=K, aside=aside) as w:
         for topic in T.GRAPH:
             if topic.name in (T.CLOCK, *LOOP, T.PLANT_FAULT, T.FAULT_DETECTED):
                 w.add_topic(topic.name, topic.type, [T.qos_for(topic.qos, lockstep)])
@@ -298,6 +307,7 @@ def write_run_bag(path: str | Path, run: RunData, params_text: str | None = None
                 w.write(T.FAULT_DETECTED, true_msg, ns)
                 detected = True
             w.write(T.COMMAND, serialize_joint_state(ns, T.COMMAND_NAMES, (), effort=[run.u[k]]), ns)
+            step_done()
         if not fault_written:   # fault after the last step: kept, so that the run reads back the same
             w.write(T.PLANT_FAULT, true_msg, fault_ns)
     return w.mcap_path

@@ -10,7 +10,10 @@ encoding ``ros2msg``, named ``pkg/msg/Type``, whose data is the concatenated .ms
 (see :mod:`ftc_core.recording.msgdefs`); channels with ``message_encoding: cdr`` and the metadata
 ``offered_qos_profiles`` (YAML as rosbag2 writes it) and ``topic_type_hash``; log/publish time in
 ns; a ``rosbag2`` metadata record with ``serialized_metadata`` (the bag metadata, version 9), our
-own ``ftc_ros`` metadata record, zstd chunks, statistics, chunk/message/metadata indexes.
+own ``ftc_ros`` metadata record, zstd chunks (each with its uncompressed CRC), statistics,
+chunk/message/metadata indexes, and on close the completion mark of
+:mod:`ftc_core.recording.completion` (``ftc_ros_completion``: how the run ended, steps expected and
+recorded on ``step_topic``).
 
 Crash safety: the mcap writer keeps the open chunk in memory and writes it (compressed, followed
 by its message indexes) when it exceeds ``chunk_size`` bytes or on :meth:`BagWriter.flush`. We give
@@ -22,7 +25,9 @@ unfinished file record by record up to the last complete chunk.
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
 import threading
 import time
 from dataclasses import dataclass, field
@@ -34,7 +39,9 @@ from mcap.writer import CompressionType, Writer
 from mcap.writer import __version__ as _MCAP_VERSION
 
 from ftc_core.graph.qos import QosProfile
+from ftc_core.recording.aside import partial_path, publish, refuse_existing
 from ftc_core.recording.codec import full_type
+from ftc_core.recording.completion import FINISHED, MARK_RECORD, Completeness
 from ftc_core.recording.msgdefs import message_definition, type_hash
 from ftc_core.recording.offered_qos import offered_qos_yaml
 
@@ -43,10 +50,36 @@ try:
 except ImportError:  # package init not there (yet)
     _FTC_VERSION = "0.0.0+unknown"
 
-__all__ = ["BagWriter", "WriterStats", "LIBRARY", "ROSBAG2_METADATA_VERSION"]
+__all__ = ["BagWriter", "WriterStats", "LIBRARY", "ROSBAG2_METADATA_VERSION", "ctrl_c_between_steps"]
 
 LIBRARY = f"ftc_ros/{_FTC_VERSION} (mcap-python/{_MCAP_VERSION})"
 ROSBAG2_METADATA_VERSION = 9  # Jazzy: QoS policies as strings
+
+
+@contextlib.contextmanager
+def ctrl_c_between_steps():
+    """``with ctrl_c_between_steps() as step_done: ... step_done() after each step``: a Ctrl-C while a bag
+    is written takes effect at the next ``step_done()``, not in the middle of one of the mcap writer's
+    records, so that the writer still closes a consistent file, marked as interrupted, holding every step
+    it counted. Only where Python's own SIGINT handler is in force (a tool's main thread)."""
+    pending: list[int] = []
+
+    def step_done() -> None:
+        if pending:
+            pending.clear()
+            raise KeyboardInterrupt
+
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
+        yield lambda: None
+        return
+    previous = signal.signal(signal.SIGINT, lambda signum, _frame: pending.append(signum))
+    try:
+        yield step_done
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    step_done()                     # one that came while the file was being closed: now
+
 
 class _RawFile:
     """Unbuffered write-only file for the mcap writer: each write goes straight to the OS, so
@@ -120,14 +153,23 @@ class BagWriter:
     ``flush_interval`` bounds the wall time). Thread-safe. Use as a context manager or call
     :meth:`close` (a recorder should turn SIGINT/SIGTERM into an exception or a flag that leads to
     :meth:`close`; never call it from a signal handler while another write may be running).
+    ``step_topic``: the topic with one message per step (its count and first/last log time go into the
+    completion mark); ``expected_steps``: how many the run is to have (None: not known).
+    ``aside``: write under ``<stem>.partial<suffix>`` (:mod:`ftc_core.recording.aside`) and rename to
+    ``path`` only on a close that says the run finished; an existing ``path`` is refused at once.
     """
 
     def __init__(self, path: str | os.PathLike, *, compression: str | None = "zstd",
                  chunk_size: int = 1 << 19, metadata: Mapping[str, Mapping[str, str]] | None = None,
-                 flush_interval: float | None = 1.0):
+                 flush_interval: float | None = 1.0, step_topic: str | None = None,
+                 expected_steps: int | None = None, aside: bool = False):
         path = Path(path)
         if compression not in _COMPRESSION:
             raise ValueError(f"compression={compression!r}: expected 'zstd', 'lz4' or 'none'")
+        self._final: Path | None = None
+        if aside:
+            refuse_existing(path)
+            self._final, path = path, partial_path(path)
         if path.suffix == ".mcap":
             self.bag_dir: Path | None = None
             self.mcap_path = path
@@ -136,10 +178,13 @@ class BagWriter:
                 raise FileExistsError(f"bag directory {path} exists and is not empty")
             path.mkdir(parents=True, exist_ok=True)
             self.bag_dir = path
-            self.mcap_path = path / f"{path.name}_0.mcap"
+            name = (self._final or path).name         # the file keeps its final name inside the directory
+            self.mcap_path = path / f"{name}_0.mcap"
         self.compression = "" if compression in (None, "", "none") else compression
         self.stats = WriterStats()
         self._flush_interval = flush_interval
+        self.step_topic, self.expected_steps = step_topic, expected_steps
+        self._first_step_ns: int | None = None
         self._lock = threading.RLock()
         self._topics: dict[str, _Topic] = {}
         self._schemas: dict[str, int] = {}
@@ -149,10 +194,12 @@ class BagWriter:
                               compression=_COMPRESSION[compression])
         self._writer.start(profile="ros2", library=LIBRARY)
         records = {k: dict(v) for k, v in (metadata or {}).items()}
-        if "rosbag2" in records:
-            raise ValueError("metadata record name 'rosbag2' is reserved (written on close)")
-        records["ftc_ros"] = {"version": _FTC_VERSION, "writer": LIBRARY,
-                              **records.get("ftc_ros", {})}
+        if "rosbag2" in records or MARK_RECORD in records:
+            raise ValueError(f"metadata record names 'rosbag2' and {MARK_RECORD!r} are reserved (written on close)")
+        # what the run is to hold, said at the start too: a file whose writer was killed still tells
+        expected = {"steps_expected": str(expected_steps)} if expected_steps is not None else {}
+        records["ftc_ros"] = {"version": _FTC_VERSION, "writer": LIBRARY, **expected,
+                              **({"step_topic": step_topic} if step_topic else {}), **records.get("ftc_ros", {})}
         for name in ["ftc_ros", *(k for k in records if k != "ftc_ros")]:
             self.add_metadata(name, records[name])
         self._mark = (self._sink.tell(), time.monotonic())
@@ -206,6 +253,8 @@ class BagWriter:
             if t.last_log_time is not None and log_time_ns < t.last_log_time:
                 s.out_of_order[topic] += 1
             t.last_log_time = log_time_ns
+            if topic == self.step_topic and self._first_step_ns is None:
+                self._first_step_ns = log_time_ns
             s.first_log_time = log_time_ns if s.first_log_time is None else min(s.first_log_time,
                                                                                log_time_ns)
             s.last_log_time = log_time_ns if s.last_log_time is None else max(s.last_log_time,
@@ -260,14 +309,26 @@ class BagWriter:
             "custom_data": {}, "ros_distro": os.environ.get("ROS_DISTRO") or "jazzy",
         }
 
-    def close(self) -> None:
-        """Write the ``rosbag2`` metadata record, the summary (statistics, indexes) and the footer;
-        in directory mode also ``metadata.yaml``. Idempotent."""
+    def completeness(self, ended: str = FINISHED) -> Completeness:
+        """The completion mark of what has been written so far, the run having ended as ``ended``."""
+        topic = self._topics.get(self.step_topic or "")
+        recorded = self.stats.per_topic.get(self.step_topic) if topic is not None else None
+        return Completeness(marked=True, ended=ended, expected=self.expected_steps, recorded=recorded,
+                            first_ns=self._first_step_ns, last_ns=topic.last_log_time if topic else None,
+                            step_topic=self.step_topic or "")
+
+    def close(self, ended: str = FINISHED) -> None:
+        """Write the completion mark (the run ended as ``ended``: FINISHED when normally), the
+        ``rosbag2`` metadata record, the summary (statistics, indexes) and the footer; in directory
+        mode also ``metadata.yaml``. Idempotent."""
         with self._lock:
             if self._closed:
                 return
             try:
+                mark = self.completeness(ended).to_metadata()
+                self._writer.add_metadata(MARK_RECORD, mark)
                 meta = self.bag_metadata()
+                meta["custom_data"] = {f"{MARK_RECORD}.{k}": v for k, v in mark.items()}
                 self._writer.add_metadata(
                     "rosbag2", {"serialized_metadata": yaml.safe_dump(meta, sort_keys=False)})
                 self._writer.finish()
@@ -278,6 +339,23 @@ class BagWriter:
             if self.bag_dir is not None:
                 text = yaml.safe_dump({"rosbag2_bagfile_information": meta}, sort_keys=False)
                 (self.bag_dir / "metadata.yaml").write_text(text, encoding="utf-8")
+            if self._final is not None and ended == FINISHED:
+                self._publish()
+
+    def _publish(self) -> None:
+        """The finished aside under its final name."""
+        written = self.bag_dir if self.bag_dir is not None else self.mcap_path
+        publish(written, self._final)
+        if self.bag_dir is not None:
+            self.bag_dir, self.mcap_path = self._final, self._final / self.mcap_path.name
+        else:
+            self.mcap_path = self._final
+
+    def abandon(self) -> None:
+        """Close the file as it is, without a summary (after a write failed: it reads as unfinished)."""
+        with self._lock:
+            self._closed = True
+            self._sink.close()
 
     @property
     def closed(self) -> bool:
@@ -290,7 +368,8 @@ class BagWriter:
     def __enter__(self) -> "BagWriter":
         return self
 
-    def __exit__(self, *exc: Any) -> None:
-        self.close()
+    def __exit__(self, kind: type[BaseException] | None, exc: object, tb: object) -> None:
+        # an exception (Ctrl-C, divergence, ...) before the end: marked as not finished
+        self.close(FINISHED if kind is None else f"interrupted ({kind.__name__})")
 
 
