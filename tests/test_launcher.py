@@ -18,6 +18,7 @@ from rosgraph import stop, wait_for_line
 
 from ftc_core.cli.processes import participant_segments, remove_stale_shared_memory
 from ftc_core.graph import topics
+from ftc_core.graph.roles import RECORDER_READY
 from ftc_core.recording.codec import deserialize
 from ftc_core.recording.reader import BagReader
 
@@ -39,8 +40,8 @@ def test_launcher_signal_stops_everything_and_finalizes_the_bag(signals, when, t
                 assert time.monotonic() < deadline and proc.poll() is None, "the run did not start"
                 time.sleep(0.1)
         else:
-            assert wait_for_line(tmp_path / f"{out.name}.log", "run 'ftc'", 30, proc)
-            time.sleep(1.2)           # the recorder is up, the nodes are being started
+            # the recorder has its bag open: from that line on the launcher starts the nodes
+            assert wait_for_line(out / "logs" / "ftc" / "recorder.log", f"recorder: {RECORDER_READY} ", 60, proc)
         for sig in signals:
             os.kill(proc.pid, sig)
             time.sleep(0.05)

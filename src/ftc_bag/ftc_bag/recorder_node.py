@@ -45,6 +45,7 @@ from ftc_common.process import Hosted
 from ftc_common.qos import from_rclpy, graph_qos
 from ftc_core.graph import topics as graph
 from ftc_core.graph.exit_codes import EXIT_RUN_FAILED
+from ftc_core.graph.roles import RECORDER_READY
 from ftc_core.parameters.tools import RECORDER
 from ftc_core.recording.completion import FINISHED, expected_steps
 from ftc_core.recording.msgdefs import MsgDefinitionError
@@ -152,6 +153,7 @@ class Recorder(Hosted, Node):
         if p["graph_mode"]:
             self._subscribe_graph(p["graph_mode"])
         self._discover()
+        print(f"recorder: {RECORDER_READY} {self._writer.mcap_path}", flush=True)
 
     # -- parameters
 

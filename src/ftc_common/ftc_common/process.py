@@ -129,12 +129,11 @@ def run(node_classes: Sequence[type], argv: list[str] | None = None) -> int:
         return failed
     nodes: list = []
     ended_by: list[int] = []
-    constructing = [True]
 
+    # a signal during construction is kept, not raised: a node half made (the recorder with its bag open
+    # and no mark yet) is still finished and cleaned up; construction waits for nothing, so it is short
     def on_signal(signum, _frame):
         ended_by.append(signum)
-        if constructing[0]:
-            raise KeyboardInterrupt
         for node in nodes:
             node.closing = True
 
@@ -147,7 +146,8 @@ def run(node_classes: Sequence[type], argv: list[str] | None = None) -> int:
             except ParameterError as exc:
                 _one_line(node_class, exc)
                 return EXIT_BAD_INPUT
-        constructing[0] = False
+        for node in nodes if ended_by else ():
+            node.closing = True
         share_clock(nodes)
         code = _spin(nodes, ended_by)
     except (KeyboardInterrupt, ExternalShutdownException):

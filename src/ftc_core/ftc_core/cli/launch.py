@@ -52,8 +52,11 @@ from ftc_core.cli.processes import (
 from ftc_core.cli.sim import describe
 from ftc_core.graph import topics
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_INTERRUPTED, EXIT_RUN_FAILED
+from ftc_core.graph.roles import RECORDER_READY
 from ftc_core.recording.runs import RunData, load_run, parameters_text, summary
 
+#: How long the recorder may take to open its bag (a loaded machine, a cold numba cache) before the run fails.
+RECORDER_START_S = 60.0
 
 class Interrupted(Exception):
     pass
@@ -100,6 +103,7 @@ class Progress:
         self.child, self.duration, self.label, self.show = child, duration, label, show
         self.t = 0.0
         self.started = time.monotonic()
+        self.ready = threading.Event()
         self.thread = threading.Thread(target=self._read, daemon=True)
         self.thread.start()
 
@@ -108,6 +112,8 @@ class Progress:
             for line in self.child.process.stdout:
                 log.write(line)
                 log.flush()
+                if line.startswith(f"recorder: {RECORDER_READY} "):
+                    self.ready.set()
                 if line.startswith("recorder: t="):
                     try:
                         self.t = float(line.split("t=", 1)[1].split()[0])
@@ -117,6 +123,14 @@ class Progress:
                         rate = self.t / max(time.monotonic() - self.started, 1e-9)
                         print(f"\r  [{self.label}] t = {self.t:7.2f} / {self.duration:g} s  "
                               f"({rate:.2f}x real time)", end="", flush=True)
+
+    def wait_ready(self, timeout: float) -> bool:
+        """Until the recorder says its bag is open; False if it exited or said nothing within `timeout`."""
+        deadline = time.monotonic() + timeout
+        while not self.ready.wait(0.05):
+            if self.child.returncode is not None or time.monotonic() > deadline:
+                return False
+        return True
 
     def done(self) -> None:
         self.thread.join(timeout=2.0)
@@ -183,7 +197,11 @@ def run_processes(*, label: str, out: Path, env: dict, recorder_args: list[str],
                                 node_command("recorder", [*recorder_args, "-p", f"output:={bag}"], env), env, logs,
                                 pipe=True)
         progress = Progress(recorder, duration, label, show_progress)
-        time.sleep(1.0)                       # let the recorder come up before the loop starts
+        if not progress.wait_ready(RECORDER_START_S):
+            why = (f"exited with {exit_text(recorder.returncode)}: {failure_reason(recorder)}"
+                   if recorder.returncode is not None else f"did not open its bag within {RECORDER_START_S:g} s")
+            return {"returncode": EXIT_RUN_FAILED, "reason": f"recorder {why}", "bag": bag,
+                    "wall_s": time.monotonic() - started}
         for role, args in nodes:
             _start_child(children, role, node_command(role, args, env), env, logs)
         driver = children[-1]

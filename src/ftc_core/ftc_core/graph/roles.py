@@ -29,3 +29,6 @@ ROLES = {
 CONTAINER = Role("ftc_common", "container", "")
 #: The roles a container can host (the player paces a replay and runs alone).
 COMPOSABLE = ("plant_sim", "observer", "diagnoser", "controller", "recorder")
+#: What the recorder prints on stdout (then the bag's path) once its bag is open and it subscribes to the
+#: graph; ftc-launch starts the loop nodes after it, so that a signal from then on finds a bag to finalize.
+RECORDER_READY = "recording to"
