@@ -23,6 +23,8 @@ from rclpy.signals import SignalHandlerOptions
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_OK
 from ftc_core.parameters.schema import ParameterError
 
+from . import realtime
+
 #: After a node finished by itself, how long its last messages and diagnostics get to leave the process.
 LINGER_S = 0.2
 #: How often the spin loop asks its nodes whether they finished (and lets the player check for a stall).
@@ -121,9 +123,22 @@ def share_clock(nodes: list) -> None:
         simulated[0]._time_source.attach_clock(node.get_clock())
 
 
+def prioritize_if_realtime(nodes: list, priority: int) -> None:
+    """A process hosting realtime loop nodes runs ahead of the machine's other work (ftc_common.realtime)."""
+    if any(getattr(node, "lockstep", True) is False for node in nodes):
+        realtime.hand_over_quickly()
+        granted = realtime.prioritize_process(priority)
+        nodes[0].get_logger().info(f"realtime process: {granted}, switch interval {sys.getswitchinterval() * 1e6:.0f} us")
+
+
 def run(node_classes: Sequence[type], argv: list[str] | None = None) -> int:
     """main() of a process hosting `node_classes` (each constructed with argv): init, spin, clean up."""
     argv = sys.argv if argv is None else argv
+    try:
+        priority = realtime.requested_priority()
+    except ValueError as exc:
+        _one_line(node_classes[0], exc)
+        return EXIT_BAD_INPUT
     failed = _start_rclpy(node_classes, argv)
     if failed is not None:
         return failed
@@ -149,6 +164,7 @@ def run(node_classes: Sequence[type], argv: list[str] | None = None) -> int:
                 return EXIT_BAD_INPUT
         constructing[0] = False
         share_clock(nodes)
+        prioritize_if_realtime(nodes, priority)
         code = _spin(nodes, ended_by)
     except (KeyboardInterrupt, ExternalShutdownException):
         code = EXIT_OK

@@ -17,19 +17,18 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, UInt64
 
-from ftc_common import process
+from ftc_common import process, realtime
 from ftc_common.node import OK, STALE, LoopNode, Rejected
 from ftc_common.qos import graph_qos
 from ftc_core.graph import topics
 from ftc_core.graph.cdr import serialize_clock
 from ftc_core.graph.exit_codes import EXIT_DIVERGED
 from ftc_core.graph.lockstep import RECORDER_LAG
-
-RECORDER_WAIT_S = 30.0    # after the last step: how long a lockstep plant waits for the recorder to have it all
 from ftc_core.scheme.guard import check_bound
 from ftc_core.scheme.plant import Plant, Scenario
 
 LATE_FRACTION = 0.2      # realtime: a step later than 0.2 dt counts as late
+RECORDER_WAIT_S = 30.0    # after the last step: how long a lockstep plant waits for the recorder to have it all
 
 
 class PlantSimNode(LoopNode):
@@ -64,6 +63,7 @@ class PlantSimNode(LoopNode):
         # recorded and a realtime run does not tick through its first seconds alone
         self.start_timer = self.create_timer(0.02, self.start_when_matched, clock=self.wall)
         self.waiting_logged = time.monotonic()
+        self.scheduling = "lockstep (no ticker)"
         if not self.lockstep:
             self.lock = threading.Lock()
 
@@ -171,12 +171,12 @@ class PlantSimNode(LoopNode):
         """Tick at 1/dt on the monotonic clock; count ticks that start later than 0.2 dt, and skip the
         periods missed by a stall (an rcl timer does the same): a burst of catch-up steps would reach
         the other nodes faster than they can follow and add its length to the loop's latency."""
+        self.scheduling = realtime.raise_priority(realtime.requested_priority())
+        self.get_logger().info(f"realtime ticker at {1 / self.dt:g} Hz: {self.scheduling}")
         self.ticker_started = tick = time.monotonic()
         try:
             while self.stopped is None and not self.closing:
-                delay = tick - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)       # sleeping releases the GIL for the executor thread
+                realtime.sleep_until(tick)
                 lateness = time.monotonic() - tick
                 self.max_lateness = max(self.max_lateness, lateness)
                 if lateness > LATE_FRACTION * self.dt:
@@ -212,7 +212,8 @@ class PlantSimNode(LoopNode):
         real_time_factor = self.k * self.dt / elapsed if elapsed > 0 else 1.0   # simulated / wall time
         return {"step": self.k, "t": f"{self.k * self.dt:.6f}", "late_steps": self.late_steps,
                 "max_lateness_s": f"{self.max_lateness:.6f}", "skipped_periods": self.skipped_periods,
-                "real_time_factor": f"{real_time_factor:.4f}", "stale_steps": self.stale_steps}
+                "real_time_factor": f"{real_time_factor:.4f}", "stale_steps": self.stale_steps,
+                "scheduling": self.scheduling}
 
 
 def main(argv=None):
