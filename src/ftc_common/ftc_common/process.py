@@ -21,7 +21,8 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_OK
-from ftc_core.parameters.schema import ParameterError
+from ftc_core.parameters.schema import ParameterError, parse_parameters
+from ftc_core.scheme.warm_up import warm_up
 
 from . import realtime
 
@@ -123,9 +124,12 @@ def share_clock(nodes: list) -> None:
         simulated[0]._time_source.attach_clock(node.get_clock())
 
 
-def prioritize_if_realtime(nodes: list, priority: int) -> None:
-    """A process hosting realtime loop nodes runs ahead of the machine's other work (ftc_common.realtime)."""
+def prepare_if_realtime(nodes: list, priority: int) -> None:
+    """A process hosting realtime loop nodes loads every compiled kernel before the loop starts (numba
+    loads each from its cache at its first call: a stall of a tenth of a second in the first steps,
+    seen here as stale inputs), and runs ahead of the machine's other work (ftc_common.realtime)."""
     if any(getattr(node, "lockstep", True) is False for node in nodes):
+        warm_up(parse_parameters({}))
         realtime.hand_over_quickly()
         granted = realtime.prioritize_process(priority)
         nodes[0].get_logger().info(f"realtime process: {granted}, switch interval {sys.getswitchinterval() * 1e6:.0f} us")
@@ -164,7 +168,7 @@ def run(node_classes: Sequence[type], argv: list[str] | None = None) -> int:
                 return EXIT_BAD_INPUT
         constructing[0] = False
         share_clock(nodes)
-        prioritize_if_realtime(nodes, priority)
+        prepare_if_realtime(nodes, priority)
         code = _spin(nodes, ended_by)
     except (KeyboardInterrupt, ExternalShutdownException):
         code = EXIT_OK
