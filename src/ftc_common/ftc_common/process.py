@@ -19,6 +19,7 @@ from typing import Sequence
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_OK
 from ftc_core.parameters.schema import ParameterError, parse_parameters
@@ -49,7 +50,7 @@ class Hosted:
         return None
 
     def on_spin(self) -> None:
-        """Called after every spin of the executor."""
+        """Called every CHECK_PERIOD_S while the process spins."""
 
     def finish(self, signal_name: str | None) -> None:
         """Clean-up before the node is destroyed; `signal_name` when a signal ended the process."""
@@ -93,16 +94,13 @@ def _spin(nodes: list, ended_by: list[int]) -> int:
     executor = make_executor()
     for node in nodes:
         executor.add_node(node)
-    next_check = 0.0
-    # spin_once in a loop: EventsExecutor.spin() of the PyPI Jazzy wheels never dispatches (seen here).
-    # One spin_once runs one callback; the nodes are asked how they are every CHECK_PERIOD_S, not after
-    # each callback (at thousands of callbacks a second that asking cost a tenth of the process's time).
+    # The executor dispatches callbacks in its own loop for CHECK_PERIOD_S at a time (waiting on a future
+    # that never completes), then the nodes are asked how they are. EventsExecutor.spin() of the PyPI
+    # Jazzy wheels never dispatches (seen here), and a Python loop of spin_once costs 3-4 us more
+    # CPU per callback (bench/executor_ring.py).
+    never = Future()
     while not ended_by:
-        executor.spin_once(timeout_sec=0.1)
-        now = time.monotonic()
-        if now < next_check:
-            continue
-        next_check = now + CHECK_PERIOD_S
+        executor.spin_until_future_complete(never, timeout_sec=CHECK_PERIOD_S)
         if not rclpy.ok():
             break
         for node in nodes:
