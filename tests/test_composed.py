@@ -15,6 +15,7 @@ from rosgraph import domain_id, executable, ros_env, start, stop, wait_for_line
 from test_graph import launch, short_params
 
 from ftc_core.graph import topics
+from ftc_core.recording.codec import deserialize
 from ftc_core.recording.reader import BagReader
 from ftc_core.recording.runs import RunData, compare, load_run
 from ftc_core.scheme.simulation import simulate
@@ -33,6 +34,16 @@ def recorded(bag) -> dict:
     return per_topic
 
 
+def health_stamps(bag) -> dict[str, list[int]]:
+    """Per node, the header stamps of its /diagnostics (taken from its get_clock(): simulated time)."""
+    stamps: dict[str, list[int]] = {}
+    for _, _, data in BagReader(bag).messages([topics.DIAGNOSTICS]):
+        array = deserialize("diagnostic_msgs/msg/DiagnosticArray", data)
+        for status in array.status:
+            stamps.setdefault(status.name, []).append(array.header.stamp.sec * 10**9 + array.header.stamp.nanosec)
+    return stamps
+
+
 def test_separate_two_process_and_one_process_runs_record_the_same_bytes(tmp_path):
     path, params = short_params(tmp_path, duration=1.5)
     recordings = {}
@@ -40,6 +51,10 @@ def test_separate_two_process_and_one_process_runs_record_the_same_bytes(tmp_pat
         proc, out, _ = launch(tmp_path, path, "--processes", layout, name=layout)
         assert proc.returncode == 0, proc.stdout + proc.stderr
         recordings[layout] = recorded(out / "ftc")
+        # every loop node's clock follows /clock, however many nodes share the process's one subscription
+        stamps = health_stamps(out / "ftc")
+        for node in ("plant_sim", "observer", "diagnoser", "controller"):
+            assert max(stamps[node]) > 0 and all(0 <= t <= 1.5e9 for t in stamps[node]), (layout, node, stamps[node])
     reference = recordings["separate"]
     assert len(reference[topics.COMMAND]) == 1500
     for layout in ("plant-apart", "one"):
