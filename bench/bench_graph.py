@@ -5,18 +5,20 @@
    4 hops (one per node), both the plain rclpy way and the raw + EventsExecutor way the ftc_ros nodes use;
 2. the lockstep graph (four node processes), without and with the recorder, in steps/s, its ratios to
    the rings (target >= 0.6), and the CPU time each node process spends per step; with the recorder also
-   with the loop nodes composed (the plant apart from the other three, and all four in one process);
-3. realtime at 1 kHz and 200 Hz, for each of those layouts: the fraction of late plant steps (later than 0.2 dt; target < 1 %),
-   beside the same figure for a bare Python loop sleeping to the same deadlines with no ROS at all (what
-   this machine's scheduler allows), and the periods the plant skipped after stalls.
+   with the loop nodes composed (the plant apart from the other three, and all four in one process), and
+   the CPU per step of each process there (what holds on a shared machine, where steps/s do not);
+3. realtime at 1 kHz (--realtime-seconds, 40 s by default) and 200 Hz (5 s), for each of those layouts:
+   the fraction of late plant steps (later than 0.2 dt; target: within 1 point of the floor), beside the
+   same figure for a bare Python loop sleeping to the same deadlines with no ROS at all (what this
+   machine's scheduler allows), the real-time factor (target >= 0.99), whether the run diverged and when,
+   and the periods the plant skipped after stalls.
 
-    python bench/bench_graph.py [--steps 5000]
+    python bench/bench_graph.py [--steps 5000] [--realtime-seconds 40]
 """
 
 from __future__ import annotations
 
 import argparse
-import itertools
 import os
 import re
 import subprocess
@@ -79,7 +81,8 @@ def lockstep_graph(steps: int, tmp: Path) -> tuple[float, dict[str, float]]:
 
 
 def bare_timer_loop(dt: float, seconds: float) -> float:
-    """The fraction of ticks later than 0.2 dt of a bare Python loop sleeping to absolute deadlines (no ROS)."""
+    """The fraction of ticks later than 0.2 dt of a bare Python loop sleeping to absolute deadlines (no ROS,
+    ordinary scheduling: the floor the issue compares with)."""
     late = 0
     ticks = int(seconds / dt)
     tick = time.monotonic()
@@ -92,12 +95,54 @@ def bare_timer_loop(dt: float, seconds: float) -> float:
     return late / ticks
 
 
-def launched(steps_or_duration: float, tmp: Path, name: str, *extra: str) -> Path:
+def descendants(pid: int) -> list[int]:
+    """The live processes below `pid` (from /proc)."""
+    parents = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                parents[int(entry.name)] = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                pass
+    found, frontier = [], [pid]
+    while frontier:
+        children = [child for child, parent in parents.items() if parent in frontier]
+        found += children
+        frontier = children
+    return found
+
+
+def process_name(pid: int) -> str:
+    """'recorder', 'plant_sim', 'observer+diagnoser+controller', ... from the process's command line."""
+    words = Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace").split("\0")
+    exe = Path(words[1] if len(words) > 1 and "python" in Path(words[0]).name else words[0]).name
+    if exe == "container":
+        return "+".join(words[2:words.index("--ros-args")] if "--ros-args" in words else words[2:])
+    return exe.removesuffix("_node")
+
+
+def launched(seconds: float, tmp: Path, name: str, *extra: str, params: Path | None = None) -> tuple[Path, int, dict]:
+    """An ftc-launch run: its run directory, exit code and the CPU seconds of each of its Python processes
+    (sampled every 0.1 s, so the last tenth of a second of each is missing)."""
     out = tmp / name
-    subprocess.run([str(Path(sys.executable).parent / "ftc-launch"), "--params", str(ROOT / "config" / "practical.yaml"),
-                    "--duration", str(steps_or_duration), "--out", str(out), "--quiet", "--no-figures",
-                    "--domain-id", str(domain_id(62, 71)), *extra], capture_output=True, text=True, timeout=900)
-    return out
+    launcher = start([str(Path(sys.executable).parent / "ftc-launch"), "--params", str(params or ROOT / "config" / "practical.yaml"),
+                      "--duration", str(seconds), "--out", str(out), "--quiet", "--no-figures",
+                      "--domain-id", str(domain_id(62, 71)), *extra], ros_env(0))
+    names: dict[int, str] = {}
+    cpu: dict[int, float] = {}
+    deadline = time.monotonic() + 900
+    while launcher.poll() is None and time.monotonic() < deadline:
+        for pid in descendants(launcher.pid):
+            try:
+                names[pid] = names.get(pid) or process_name(pid)   # empty while the process execs
+                cpu[pid] = cpu_seconds(pid)
+            except (OSError, ValueError, IndexError):
+                pass
+        time.sleep(0.1)
+    stop(launcher)                                        # only if it overran the deadline
+    # the `ros2 run` wrappers (when the ROS CLI is installed) only start their node
+    per_name = {names[pid]: seconds for pid, seconds in cpu.items() if names.get(pid) not in ("", None, "ros2")}
+    return out, launcher.returncode, per_name
 
 
 def plant_rate(logs: Path) -> float:
@@ -120,6 +165,7 @@ def plant_figures(out: Path) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--steps", type=int, default=5000)
+    ap.add_argument("--realtime-seconds", type=float, default=40.0, help="length of each 1 kHz realtime run")
     args = ap.parse_args()
     print(f"machine: {os.cpu_count()} cores")
     rings = {(h, s): ring(h, 3000, s) for h in (3, 4) for s in ("plain", "fast")}
@@ -134,28 +180,41 @@ def main() -> None:
         print("    CPU per step (observer, diagnoser, controller): "
               + ", ".join(f"{exe.split('_')[0]} {seconds * 1e3:.2f} ms" for exe, seconds in cpu.items()))
         for layout in LAYOUTS:
-            out = launched(args.steps * 1e-3, tmp, f"rec-{layout}", "--processes", layout)
+            out, _, cpu = launched(args.steps * 1e-3, tmp, f"rec-{layout}", "--processes", layout)
             rate = plant_rate(out / "logs" / "ftc")
             print(f"lockstep graph with the recorder (ftc-launch --processes {layout}): {rate:.0f} steps/s "
-                  f"(ratio {rate / rings[(4, 'fast')]:.2f} to the fast 4-hop ring)")
-        for (dt, label), layout in itertools.product(((0.001, "1 kHz"), (0.005, "200 Hz")), LAYOUTS):
-            params = load_parameter_file(ROOT / "config" / "practical.yaml").with_overrides(dt=dt)
-            path = tmp / f"rt_{label.replace(' ', '')}.yaml"
-            path.write_text(parameters_text(params))
-            out = tmp / f"rt{dt}-{layout}"
-            run = subprocess.run([str(Path(sys.executable).parent / "ftc-launch"), "--params", str(path),
-                                  "--duration", "5", "--mode", "realtime", "--out", str(out), "--quiet",
-                                  "--no-figures", "--domain-id", str(domain_id(62, 71)), "--processes", layout],
-                                 capture_output=True, text=True, timeout=300)
-            figures = plant_figures(out)
-            steps = int(figures.get("step", 0)) or 1
-            late = int(figures.get("late_steps", 0))
-            floor = bare_timer_loop(dt, 5.0)
-            print(f"realtime {label}, --processes {layout}: {late}/{steps} late steps ({100 * late / steps:.1f} %, target < 1 %; "
-                  f"a bare Python timer loop here: {100 * floor:.1f} %), skipped periods "
-                  f"{figures.get('skipped_periods')}, real-time factor {figures.get('real_time_factor')}, "
-                  f"stale {figures.get('stale_steps')}, max lateness "
-                  f"{float(figures.get('max_lateness_s', 'nan')) * 1e3:.1f} ms, ftc-launch exit {run.returncode}")
+                  f"(ratio {rate / rings[(4, 'fast')]:.2f} to the fast 4-hop ring); CPU per step, start-up "
+                  "included: " + ", ".join(f"{name} {seconds / args.steps * 1e3:.2f} ms" for name, seconds in cpu.items()))
+        for dt, label, seconds in ((0.001, "1 kHz", args.realtime_seconds), (0.005, "200 Hz", 5.0)):
+            for layout in LAYOUTS:
+                realtime_run(dt, label, seconds, layout, tmp)
+
+
+def realtime_run(dt: float, label: str, seconds: float, layout: str, tmp: Path) -> None:
+    params = load_parameter_file(ROOT / "config" / "practical.yaml").with_overrides(dt=dt)
+    path = tmp / f"rt_{label.replace(' ', '')}.yaml"
+    path.write_text(parameters_text(params))
+    out, code, _ = launched(seconds, tmp, f"rt{dt}-{layout}", "--mode", "realtime", "--processes", layout, params=path)
+    figures = plant_figures(out)
+    steps = int(figures.get("step", 0)) or 1
+    late = int(figures.get("late_steps", 0))
+    floor = bare_timer_loop(dt, min(seconds, 10.0))
+    diverged = divergence(out / "logs" / "ftc")
+    result = f"diverged at t = {diverged} s" if diverged else ("completed" if code == 0 else "failed")
+    print(f"realtime {label}, --processes {layout}, {seconds:g} s: {late}/{steps} late steps ({100 * late / steps:.1f} %; "
+          f"a bare Python timer loop here: {100 * floor:.1f} %), real-time factor {figures.get('real_time_factor')}, "
+          f"{result} (ftc-launch exit {code}); skipped periods {figures.get('skipped_periods')}, stale "
+          f"{figures.get('stale_steps')}, max lateness {float(figures.get('max_lateness_s', 'nan')) * 1e3:.1f} ms, "
+          f"ticker {figures.get('scheduling')}")
+
+
+def divergence(logs: Path) -> str | None:
+    """The simulated time of the first divergence a node logged, if any."""
+    for log in sorted(logs.glob("*.log")):
+        match = re.search(r"diverged at t = ([0-9.]+) s", log.read_text())
+        if match:
+            return match.group(1)
+    return None
 
 
 if __name__ == "__main__":
