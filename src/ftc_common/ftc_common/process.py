@@ -19,9 +19,13 @@ from typing import Sequence
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_OK
-from ftc_core.parameters.schema import ParameterError
+from ftc_core.parameters.schema import ParameterError, parse_parameters
+from ftc_core.scheme.warm_up import warm_up
+
+from . import realtime
 
 #: After a node finished by itself, how long its last messages and diagnostics get to leave the process.
 LINGER_S = 0.2
@@ -46,7 +50,7 @@ class Hosted:
         return None
 
     def on_spin(self) -> None:
-        """Called after every spin of the executor."""
+        """Called every CHECK_PERIOD_S while the process spins."""
 
     def finish(self, signal_name: str | None) -> None:
         """Clean-up before the node is destroyed; `signal_name` when a signal ended the process."""
@@ -90,16 +94,13 @@ def _spin(nodes: list, ended_by: list[int]) -> int:
     executor = make_executor()
     for node in nodes:
         executor.add_node(node)
-    next_check = 0.0
-    # spin_once in a loop: EventsExecutor.spin() of the PyPI Jazzy wheels never dispatches (seen here).
-    # One spin_once runs one callback; the nodes are asked how they are every CHECK_PERIOD_S, not after
-    # each callback (at thousands of callbacks a second that asking cost a tenth of the process's time).
+    # The executor dispatches callbacks in its own loop for CHECK_PERIOD_S at a time (waiting on a future
+    # that never completes), then the nodes are asked how they are. EventsExecutor.spin() of the PyPI
+    # Jazzy wheels never dispatches (seen here), and a Python loop of spin_once costs 3-4 us more
+    # CPU per callback (bench/executor_ring.py).
+    never = Future()
     while not ended_by:
-        executor.spin_once(timeout_sec=0.1)
-        now = time.monotonic()
-        if now < next_check:
-            continue
-        next_check = now + CHECK_PERIOD_S
+        executor.spin_until_future_complete(never, timeout_sec=CHECK_PERIOD_S)
         if not rclpy.ok():
             break
         for node in nodes:
@@ -121,9 +122,25 @@ def share_clock(nodes: list) -> None:
         simulated[0]._time_source.attach_clock(node.get_clock())
 
 
+def prepare_if_realtime(nodes: list, priority: int) -> None:
+    """A process hosting realtime loop nodes loads every compiled kernel before the loop starts (numba
+    loads each from its cache at its first call: a stall of a tenth of a second in the first steps,
+    seen here as stale inputs), and runs ahead of the machine's other work (ftc_common.realtime)."""
+    if any(getattr(node, "lockstep", True) is False for node in nodes):
+        warm_up(parse_parameters({}))
+        realtime.hand_over_quickly()
+        granted = realtime.prioritize_process(priority)
+        nodes[0].get_logger().info(f"realtime process: {granted}, switch interval {sys.getswitchinterval() * 1e6:.0f} us")
+
+
 def run(node_classes: Sequence[type], argv: list[str] | None = None) -> int:
     """main() of a process hosting `node_classes` (each constructed with argv): init, spin, clean up."""
     argv = sys.argv if argv is None else argv
+    try:
+        priority = realtime.requested_priority()
+    except ValueError as exc:
+        _one_line(node_classes[0], exc)
+        return EXIT_BAD_INPUT
     failed = _start_rclpy(node_classes, argv)
     if failed is not None:
         return failed
@@ -149,6 +166,7 @@ def run(node_classes: Sequence[type], argv: list[str] | None = None) -> int:
         for node in nodes if ended_by else ():
             node.closing = True
         share_clock(nodes)
+        prepare_if_realtime(nodes, priority)
         code = _spin(nodes, ended_by)
     except (KeyboardInterrupt, ExternalShutdownException):
         code = EXIT_OK
