@@ -32,6 +32,7 @@ from ftc_core.parameters.schema import (
     check_consistency,
     check_value,
     load_parameter_file,
+    model_name,
     node_params,
 )
 
@@ -103,10 +104,13 @@ def declare_node_parameters(node, schema_node: str, argv: list[str]) -> dict[str
     """Check and declare every parameter of `schema_node`; return the values. Raises ParameterError."""
     for path in params_files(argv):
         load_parameter_file(path)                       # the offline validator: same verdict everywhere
-    specs = node_params(schema_node)
+    overrides = getattr(node, "_parameter_overrides", {}) or {}
+    model = None
+    if schema_node == "plant_sim":                      # the model's own parameters join the plant's
+        model = model_name({"model": overrides["model"].value} if "model" in overrides else {})
+    specs = node_params(schema_node, model)
     # rclpy hands every node the whole /** section: shared keys a node does not use are fine
     known = {p.name for p in specs} | {p.name for p in SCHEMA[SHARED]} | {"use_sim_time"}
-    overrides = getattr(node, "_parameter_overrides", {}) or {}
     for key in overrides:
         if key not in known:
             raise ParameterError(f"parameter '{key}': unknown key for node '{node.get_name()}'")

@@ -8,6 +8,7 @@ import sys
 from ftc_core.parameters.constraints import constraints
 from ftc_core.parameters.schema import NODES, SCHEMA, SHARED, SHARED_USE, Param
 from ftc_core.parameters.tools import TOOLS
+from ftc_core.scheme.models import builtin_models
 
 COMMAND = "python -m ftc_core.parameters.docs > docs/parameters.md"
 
@@ -62,6 +63,11 @@ def render() -> str:
     lines += _table(SCHEMA[SHARED], "*", shared=True)
     for node in NODES:
         lines += ["", f"## {node}", ""] + _table(SCHEMA[node], node)
+    for name, model in builtin_models().items():
+        if model.parameters:
+            lines += ["", f"## plant_sim, model `{name}`", "",
+                      f"The {name} model's own `plant_sim` entries (with `model: {name}` only).", ""]
+            lines += _table(list(model.parameters), "plant_sim")
     for tool, params in TOOLS.items():
         lines += ["", f"## {tool} (bag tool)", "",
                   f"Given with `-p key:=value` or a `{tool}:` section of a parameter file; all read-only.", ""]

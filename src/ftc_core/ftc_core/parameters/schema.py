@@ -78,7 +78,8 @@ _SHARED = [
 ]
 
 _PLANT = [
-    _p("model", "string", "one_link_robot", "plant model of (1)", choices=("one_link_robot", "integrator_chain")),
+    _p("model", "string", "one_link_robot", "plant model of (1): one_link_robot, integrator_chain, flexible_joint, "
+       "a name registered in the entry point group ftc_ros.models, or module:Class (docs/models.md)"),
     _p("inertia", "double", 1.0, "one-link robot T [kg m^2] of (52)", positive=True),
     _p("friction", "double", 0.1, "one-link robot R [N m s/rad] of (52)", min=0.0),
     _p("gravity", "double", 10.0, "one-link robot E of (52)"),
@@ -160,10 +161,30 @@ SHARED_USE = {
 OVERRIDE_LENGTHS = {"faulty_kappa": N1, "faulty_rho": N1, "faulty_dsc_lambda": N}
 
 
-def node_params(node: str) -> list[Param]:
-    """Every parameter a node declares: its shared ones first, then its own."""
+def node_params(node: str, model: str | None = None) -> list[Param]:
+    """Every parameter a node declares: its shared ones first, then its own, then (plant_sim) those of
+    the plant model named `model`."""
     shared = {p.name: p for p in _SHARED}
-    return [shared[name] for name in SHARED_USE[node]] + SCHEMA[node]
+    extra = list(model_class(model).parameters) if node == "plant_sim" and model is not None else []
+    return [shared[name] for name in SHARED_USE[node]] + SCHEMA[node] + extra
+
+
+def model_class(name: str):
+    """The Model subclass `name` names (scheme/models.py); ParameterError when there is none."""
+    from ftc_core.scheme.models import resolve_model  # the scheme imports this module
+    return resolve_model(name)
+
+
+def check_model_order(model: str, order: int) -> None:
+    fixed = model_class(model).order
+    if fixed is not None and order != fixed:
+        raise ParameterError(f"parameter 'order': the {model} model has order {fixed}, got {order}")
+
+
+def model_name(section: Mapping[str, Any]) -> str:
+    """The `model` a plant_sim section gives (checked as a string), or the default."""
+    param = next(p for p in _PLANT if p.name == "model")
+    return check_value(param, section.get("model", param.default), 1, "plant_sim.")
 
 
 def _expected_length(param: Param, order: int) -> int | None:
@@ -236,7 +257,8 @@ RELATIONS = {
     ("*", "dt"): "a whole number of nanoseconds",
     ("diagnoser", "window"): "<= max_window and >= dt",
     ("observer", "rbf_centers"): "at least one entry",
-    ("plant_sim", "order"): "3 for the one_link_robot model",
+    ("plant_sim", "order"): "the model's order (3: one_link_robot, 4: flexible_joint)",
+    ("plant_sim", "model"): "a Model subclass that can be imported",
 }
 
 
@@ -253,8 +275,9 @@ def check_consistency(node: str, values: Mapping[str, Any]) -> None:
         raise ParameterError(f"parameter 'window': {values['window']} is shorter than dt {values['dt']}")
     if node == "observer" and len(values["rbf_centers"]) == 0:
         raise ParameterError("parameter 'rbf_centers': needs at least one centre")
-    if node == "plant_sim" and values["model"] == "one_link_robot" and order != 3:
-        raise ParameterError(f"parameter 'order': the one_link_robot model has order 3, got {order}")
+    if node == "plant_sim":
+        check_model_order(values["model"], order)
+        model_class(values["model"]).check(values)
     dt_ns = values["dt"] * 1e9
     if abs(dt_ns - round(dt_ns)) > 1e-6:
         raise ParameterError(f"parameter 'dt': must be a whole number of nanoseconds, got {values['dt']}")
@@ -280,7 +303,7 @@ class ParameterSet:
             if not targets:
                 raise ParameterError(f"parameter '{name}': no node has it")
             for target in targets:
-                param = next((p for p in node_params(target) if p.name == name), None)
+                param = next((p for p in node_params(target, sections[target].get("model")) if p.name == name), None)
                 if param is None:
                     raise ParameterError(f"parameter '{target}.{name}': unknown")
                 sections[target][name] = check_value(param, value, sections[target]["order"], f"{target}.",
@@ -314,12 +337,16 @@ def parse_parameters(document: Any, source: str = "", path: str = "") -> Paramet
     for node in NODES:
         own = dict(raw.get(node, {}))
         own.pop("use_sim_time", None)
-        known = {p.name: p for p in node_params(node)}
+        model = model_name(own) if node == "plant_sim" else None
+        if model is not None:
+            check_model_order(model, order)          # before the arrays it sizes
+        specs = node_params(node, model)
+        known = {p.name: p for p in specs}
         for key in own:
             if key not in known:
                 raise ParameterError(f"parameter '{node}.{key}': unknown key")
         values: dict[str, Any] = {}
-        for param in node_params(node):
+        for param in specs:
             if param.name in own:
                 value, where = own[param.name], f"{node}."
             elif param.name in shared_raw:

@@ -1,7 +1,7 @@
 """The strict-feedback plant (1) with disturbances, measurement noise and the sudden fault (3).
 
-The example is the one-link robot (52): x1 = p, x2 = pdot, x3 = tau; the integrator chain has f_i = 0
-for any order n. The compiled kernels work on one run; the Plant class steps a batch of B independent
+The models (scheme/models.py) give f_i, eta and the fault's onset: the one-link robot (52), x1 = p,
+x2 = pdot, x3 = tau; the integrator chain, f_i = 0 for any order n; the flexible joint (flexible_joint.py). The compiled kernels work on one run; the Plant class steps a batch of B independent
 runs (Monte Carlo calibration), every array with a leading batch axis.
 """
 
@@ -13,27 +13,16 @@ import numpy as np
 from numba import njit
 
 from ftc_core.scheme.integrate import RK4_NODES, rk4_combine, rk4_stage
-
-# model kinds of the compiled drift; constants: (fault_bias, fault_amplitude, model constants...)
-INTEGRATOR_CHAIN, ONE_LINK_ROBOT = 0, 1
+from ftc_core.scheme.models import Model, drift_function, resolve_model
 
 
-@njit(cache=True, error_model="numpy")
-def model_fault(constants, x):
-    """eta(x) = bias + amplitude sin(x_1 + ... + x_n) of Section 4."""
-    return constants[0] + constants[1] * np.sin(np.sum(x))
-
-
-@njit(cache=True, error_model="numpy")
-def model_drift(kind, constants, x, out):
-    """(f_1(x1), ..., f_n(x1..xn)) into out."""
-    if kind == ONE_LINK_ROBOT:                   # (52), constants[2:] = R/T, E/T, Km/W, Q/W
-        x1, x2, x3 = x[0], x[1], x[2]
-        out[0] = 0.1 * np.sin(x1)
-        out[1] = -constants[2] * x2 - constants[3] * np.sin(x1)
-        out[2] = -constants[4] * x2 - constants[5] * x3 + np.sin(x1 * x2 * x3)
-    else:
-        out[:] = 0.0
+@drift_function
+def one_link_robot_drift(constants, x, out):
+    """f_i of (52), constants[2:] = R/T, E/T, Km/W, Q/W."""
+    x1, x2, x3 = x[0], x[1], x[2]
+    out[0] = 0.1 * np.sin(x1)
+    out[1] = -constants[2] * x2 - constants[3] * np.sin(x1)
+    out[2] = -constants[4] * x2 - constants[5] * x3 + np.sin(x1 * x2 * x3)
 
 
 @njit(cache=True, error_model="numpy")
@@ -44,18 +33,20 @@ def sinusoids(t, amplitude, frequency, phase, out):
 
 
 @njit(cache=True, error_model="numpy")
-def plant_rate(x, u, kind, constants, disturbance, fault_on, out):
+def plant_rate(x, u, kernels, constants, disturbance, since_fault, out):
     """xdot of (1): x_{i+1} + f_i + d_sigma_i, the last row u + f_n + beta eta + d_sigma_n, with
-    disturbance = (d_sigma0, ..., d_sigma_n) and fault_on = beta(t - t_x) of (3) at the time of the rate."""
+    disturbance = (d_sigma0, ..., d_sigma_n), since_fault = t - t_x at the time of the rate and
+    kernels = the model's (drift, fault, onset)."""
+    drift, fault, onset = kernels
     n = x.size
-    model_drift(kind, constants, x, out)
+    drift(constants, x, out)
     for i in range(n):
         out[i] += disturbance[i + 1]
     for i in range(n - 1):
         out[i] += x[i + 1]
     out[n - 1] += u
-    if fault_on:
-        out[n - 1] += model_fault(constants, x)
+    if since_fault >= 0.0:                       # beta(t - t_x) of (3)
+        out[n - 1] += onset(constants, since_fault) * fault(constants, x)
 
 
 @njit(cache=True, error_model="numpy")
@@ -65,7 +56,7 @@ def plant_measure(t, x, amplitude, frequency, phase):
 
 
 @njit(cache=True, error_model="numpy")
-def plant_step(t, h, x, u, kind, constants, amplitude, frequency, phase, fault_time, rates, stage, disturbance):
+def plant_step(t, h, x, u, kernels, constants, amplitude, frequency, phase, fault_time, rates, stage, disturbance):
     """One RK4 step of x over [t, t + h] with u held; rates (4, n), stage (n,) and disturbance (3, n+1),
     the sinusoids at t, t + h/2 and t + h, are work space."""
     for j in range(3):
@@ -75,17 +66,17 @@ def plant_step(t, h, x, u, kind, constants, amplitude, frequency, phase, fault_t
             stage[:] = x
         else:
             rk4_stage(x, rates[j - 1], RK4_NODES[j], h, stage)
-        plant_rate(stage, u, kind, constants, disturbance[(j + 1) // 2], t + RK4_NODES[j] * h >= fault_time,
+        plant_rate(stage, u, kernels, constants, disturbance[(j + 1) // 2], t + RK4_NODES[j] * h - fault_time,
                    rates[j])
     rk4_combine(x, rates, h, x)
 
 
 @njit(cache=True, error_model="numpy")
-def plant_step_batch(t, h, x, u, kind, constants, amplitude, frequency, phase, fault_time):
+def plant_step_batch(t, h, x, u, kernels, constants, amplitude, frequency, phase, fault_time):
     n = x.shape[1]
     rates, stage, disturbance = np.empty((4, n)), np.empty(n), np.empty((3, n + 1))
     for b in range(x.shape[0]):
-        plant_step(t, h, x[b], u[b], kind, constants, amplitude[b], frequency, phase[b], fault_time[b],
+        plant_step(t, h, x[b], u[b], kernels, constants, amplitude[b], frequency, phase[b], fault_time[b],
                    rates, stage, disturbance)
 
 
@@ -97,51 +88,20 @@ def plant_measure_batch(t, x, amplitude, frequency, phase):
     return y
 
 
-class SineSumFault:
-    """The example's fault function eta(x) = bias + amplitude sin(x_1 + ... + x_n) of Section 4."""
+class OneLinkRobot(Model):
+    """The one-link robot (52) written in the form (1)."""
 
-    kind = INTEGRATOR_CHAIN
-
-    def __init__(self, p: dict):
-        self.constants = np.array([p["fault_bias"], p["fault_amplitude"]], float)
-
-    def fault(self, x: np.ndarray) -> np.ndarray:
-        """eta(x), shape (B,)."""
-        return np.array([model_fault(self.constants, row) for row in np.asarray(x, float)])
-
-    def drift(self, x: np.ndarray) -> np.ndarray:
-        """(f_1(x1), ..., f_n(x1, ..., xn)) for x of shape (B, n)."""
-        x = np.asarray(x, float)
-        out = np.empty_like(x)
-        for b in range(x.shape[0]):
-            model_drift(self.kind, self.constants, x[b], out[b])
-        return out
-
-
-class OneLinkRobot(SineSumFault):
-    """f_i of the one-link robot (52) written in the form (1)."""
-
-    kind = ONE_LINK_ROBOT
     order = 3
     state_names = ("position", "velocity", "torque")
+    drift_kernel = one_link_robot_drift
 
-    def __init__(self, p: dict):
-        super().__init__(p)
-        self.constants = np.append(self.constants, [p["friction"] / p["inertia"], p["gravity"] / p["inertia"],
-                                                    p["back_emf"] / p["inductance"],
-                                                    p["resistance"] / p["inductance"]])
+    def model_constants(self, p: dict) -> list[float]:
+        return [p["friction"] / p["inertia"], p["gravity"] / p["inertia"], p["back_emf"] / p["inductance"],
+                p["resistance"] / p["inductance"]]
 
 
-class IntegratorChain(SineSumFault):
+class IntegratorChain(Model):
     """f_i = 0 for any order n: a chain of integrators (general-order tests and demos)."""
-
-    def __init__(self, p: dict):
-        super().__init__(p)
-        self.order = p["order"]
-        self.state_names = tuple(f"x{i}" for i in range(1, self.order + 1))
-
-
-MODELS = {"one_link_robot": OneLinkRobot, "integrator_chain": IntegratorChain}
 
 
 @dataclass
@@ -200,7 +160,7 @@ class Plant:
 
     def __init__(self, plant_params: dict, dt: float, scenario: Scenario):
         p = plant_params
-        self.model = MODELS[p["model"]](p)
+        self.model = resolve_model(p["model"])(p)
         self.dt = dt
         self.scenario = scenario
         self.x = scenario.initial_state.astype(float).copy()
@@ -221,12 +181,12 @@ class Plant:
         out, disturbance = np.empty_like(self.x), np.empty(self.n + 1)
         for b in range(self.x.shape[0]):
             sinusoids(t, s.amplitude[b], s.frequency, s.phase[b], disturbance)
-            plant_rate(self.x[b], float(u[b]), self.model.kind, self.model.constants, disturbance,
-                       t >= s.fault_time[b], out[b])
+            plant_rate(self.x[b], float(u[b]), self.model.kernels, self.model.constants, disturbance,
+                       t - s.fault_time[b], out[b])
         return out
 
     def step(self, t: float, u: np.ndarray) -> None:
         """One RK4 step over [t, t + dt] with u held (zero-order hold)."""
         s = self.scenario
-        plant_step_batch(t, self.dt, self.x, np.asarray(u, float), self.model.kind, self.model.constants,
+        plant_step_batch(t, self.dt, self.x, np.asarray(u, float), self.model.kernels, self.model.constants,
                          s.amplitude, s.frequency, s.phase, s.fault_time)

@@ -20,8 +20,9 @@ from ftc_core.parameters.schema import ParameterSet
 from ftc_core.scheme.backstepping import BacksteppingController, control_command, filters_advance
 from ftc_core.scheme.evaluation import Diagnoser, latch, trailing_rms_update
 from ftc_core.scheme.guard import Divergence, check_bound, within_bound
+from ftc_core.scheme.models import resolve_model
 from ftc_core.scheme.observer import Observer, observer_estimate, observer_step
-from ftc_core.scheme.plant import MODELS, Scenario, plant_measure, plant_step
+from ftc_core.scheme.plant import Scenario, plant_measure, plant_step
 
 # The series a full recording keeps (name -> width); calibration keeps none.
 SERIES = ("t", "x", "y", "x0", "xhat", "dhat", "nn", "fault_nn", "weight_norms", "e0", "P", "P_raw", "flag",
@@ -111,7 +112,7 @@ def _run_steps(k_begin, k_end, last, dt, ftc, bounds, plant, observer, controlle
                pending, u_last, diverged_step, sups, series):
     """Steps k_begin..k_end-1 of every run not yet stopped, in place; a run stops at the step where the
     guard fails (diverged_step[b] = k) or at step `last`, in both cases before its blocks advance."""
-    kind, plant_constants, amplitude, frequency, phase, fault_time, x = plant
+    kernels, plant_constants, amplitude, frequency, phase, fault_time, x = plant
     observer_c, states = observer
     laws, filtered = controller
     arm_time, segments, ring, sums, previous, threshold, flag, detection_time = diagnosis
@@ -157,7 +158,7 @@ def _run_steps(k_begin, k_end, last, dt, ftc, bounds, plant, observer, controlle
             if delay:
                 applied = pending[b, k % delay]      # u_{k-d}, 0 for k < d
                 pending[b, k % delay] = u
-            plant_step(t, dt, x[b], applied, kind, plant_constants, amplitude[b], frequency, phase[b],
+            plant_step(t, dt, x[b], applied, kernels, plant_constants, amplitude[b], frequency, phase[b],
                        fault_time[b], plant_rates, plant_stage, disturbance)
             observer_step(t, dt, s, y, applied, faulty, observer_c, rates, stage, basis, nn, gains)
             filters_advance(dt, filtered[b], inputs, laws[2][1 if faulty else 0], filter_rates, filter_stage)
@@ -193,9 +194,9 @@ class _Loop:
                  command_delay: int, series: dict):
         plant_p, obs_p, diag_p, ctrl_p = (params[n] for n in ("plant_sim", "observer", "diagnoser", "controller"))
         B = scenario.batch
-        model = MODELS[plant_p["model"]](plant_p)
+        model = resolve_model(plant_p["model"])(plant_p)
         self.x = np.array(scenario.initial_state, float)
-        self.plant = (model.kind, model.constants) + tuple(
+        self.plant = (model.kernels, model.constants) + tuple(
             np.ascontiguousarray(a, float)
             for a in (scenario.amplitude, scenario.frequency, scenario.phase, scenario.fault_time)) + (self.x,)
         self.observer = Observer(obs_p, B)

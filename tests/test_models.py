@@ -1,0 +1,170 @@
+"""Plant models as plug-ins (scheme/models.py): a model from a module outside the package, found by
+`module:Class` and through the entry point group, validated, run by ftc-sim and by a lockstep graph."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+
+import numpy as np
+import pytest
+from conftest import CONFIG, console_script
+from rosgraph import domain_id
+
+from ftc_core.parameters.schema import ParameterError, load_parameter_file, parse_parameters, parse_yaml
+from ftc_core.recording.runs import RunData, compare, load_run, parameters_text
+from ftc_core.scheme.models import ENTRY_POINT_GROUP, resolve_model
+from ftc_core.scheme.simulation import simulate
+
+# The one-link robot with Coulomb friction on the link and a constant fault that ramps in: a plant the
+# package does not know, in the user's own module.
+PLANT_MODULE = '''
+import numpy as np
+from ftc_core.parameters.schema import Param, ParameterError
+from ftc_core.scheme.models import Model, drift_function, fault_function, onset_function
+
+
+@drift_function
+def coulomb_drift(constants, x, out):
+    out[0] = 0.1 * np.sin(x[0])
+    out[1] = -0.1 * x[1] - 10.0 * np.sin(x[0]) - constants[2] * np.tanh(50.0 * x[1])
+    out[2] = -0.2 * x[1] - x[2] + np.sin(x[0] * x[1] * x[2])
+
+
+@fault_function
+def constant_fault(constants, x):
+    return constants[0]
+
+
+@onset_function
+def ramp(constants, elapsed):
+    return min(1.0, elapsed / constants[3])
+
+
+class CoulombRobot(Model):
+    order = 3
+    state_names = ("angle", "rate", "torque")
+    drift_kernel = coulomb_drift
+    fault_kernel = constant_fault
+    onset_kernel = ramp
+    parameters = (Param("coulomb_friction", "double", 0.5, "Coulomb friction torque", min=0.0),
+                  Param("fault_ramp", "double", 0.5, "fault ramp time [s]", positive=True))
+
+    def model_constants(self, p):
+        return [p["coulomb_friction"], p["fault_ramp"]]
+
+    @classmethod
+    def check(cls, values):
+        if values["coulomb_friction"] > 5.0:
+            raise ParameterError("parameter 'coulomb_friction': above 5.0 the link sticks")
+
+
+class NotAModel:
+    pass
+'''
+
+SECTION = "plant_sim:\n  ros__parameters:\n"
+
+
+@pytest.fixture
+def user_plants(tmp_path, monkeypatch):
+    """A package `user_plants` in a tmp dir on the path, registered in the entry point group as `coulomb`."""
+    root = tmp_path / "site"
+    (root / "user_plants").mkdir(parents=True)
+    (root / "user_plants" / "__init__.py").write_text("")
+    (root / "user_plants" / "coulomb.py").write_text(PLANT_MODULE)
+    info = root / "user_plants-0.1.dist-info"
+    info.mkdir()
+    info.joinpath("METADATA").write_text("Metadata-Version: 2.1\nName: user_plants\nVersion: 0.1\n")
+    info.joinpath("entry_points.txt").write_text(f"[{ENTRY_POINT_GROUP}]\ncoulomb = user_plants.coulomb:CoulombRobot\n")
+    monkeypatch.syspath_prepend(str(root))
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH")])))
+    resolve_model.cache_clear()
+    yield root
+    resolve_model.cache_clear()
+
+
+def user_params(tmp_path, model="user_plants.coulomb:CoulombRobot", duration=4.0, **plant):
+    """config/practical.yaml with the user's model, a fault at 2 s and a detector for it, as one file."""
+    base = load_parameter_file(CONFIG / "practical.yaml")
+    text = parameters_text(base.with_overrides(duration=duration).with_overrides(
+        node="diagnoser", arm_time=1.9, threshold=0.012, raw_threshold=0.5))
+    document = parse_yaml(text)
+    document["plant_sim"]["ros__parameters"].update(model=model, fault_time=2.0, fault_bias=8.0, **plant)
+    params = parse_parameters(document)
+    path = tmp_path / "user.yaml"
+    path.write_text(parameters_text(params))
+    return path, params
+
+
+def test_model_found_by_module_path_and_by_entry_point(user_plants):
+    by_path = resolve_model("user_plants.coulomb:CoulombRobot")
+    assert resolve_model("coulomb") is by_path and by_path.__name__ == "CoulombRobot"
+    params = parse_parameters({"plant_sim": {"ros__parameters": {"model": "coulomb", "coulomb_friction": 0.25}}})
+    model = by_path(params["plant_sim"])
+    x = np.array([[0.3, 0.2, -0.1]])
+    f2 = -0.1 * 0.2 - 10.0 * np.sin(0.3) - 0.25 * np.tanh(50.0 * 0.2)
+    assert model.drift(x)[0, 1] == pytest.approx(f2, rel=1e-14)
+    assert model.fault(x)[0] == params["plant_sim"]["fault_bias"]
+    assert model.onset(0.25) == pytest.approx(0.5) and model.onset(2.0) == 1.0
+    assert model.names == ("angle", "rate", "torque")
+
+
+@pytest.mark.parametrize("plant, message", [
+    ({"coulomb_friction": "much"}, "parameter 'plant_sim.coulomb_friction': expected a number"),
+    ({"coulomb_friction": -1.0}, "must be >= 0.0"),
+    ({"coulomb_friction": 6.0}, "above 5.0 the link sticks"),
+    ({"inertia_typo": 1.0}, "parameter 'plant_sim.inertia_typo': unknown key"),
+    ({"model": "no_such_plant"}, "is no known model (known: coulomb, flexible_joint, integrator_chain, one_link_robot;"),
+    ({"model": "user_plants.missing:Plant"}, "cannot import user_plants.missing (ModuleNotFoundError"),
+    ({"model": "user_plants.coulomb:Missing"}, "user_plants.coulomb has no Missing"),
+    ({"model": "user_plants.coulomb:NotAModel"}, "is not a subclass of ftc_core.scheme.models.Model"),
+])
+def test_model_parameters_validated_like_the_rest(user_plants, plant, message):
+    section = {"model": "coulomb", **plant}
+    with pytest.raises(ParameterError) as caught:
+        parse_parameters({"plant_sim": {"ros__parameters": section}})
+    assert message in str(caught.value) and "\n" not in str(caught.value)
+
+
+def test_model_order_must_match(user_plants):
+    with pytest.raises(ParameterError, match="the coulomb model has order 3, got 4"):
+        parse_parameters({"/**": {"ros__parameters": {"order": 4}},
+                          "plant_sim": {"ros__parameters": {"model": "coulomb"}}})
+
+
+def test_ftc_sim_runs_a_user_model_and_refuses_a_bad_one(user_plants, tmp_path):
+    path, params = user_params(tmp_path)
+    summary = tmp_path / "summary.json"
+    proc = subprocess.run([console_script("ftc-sim"), "--params", str(path), "--summary-json", str(summary)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(summary.read_text())
+    here = simulate(params).summary()
+    assert doc["rms_x1_last_10s"] == here["rms_x1_last_10s"] and doc["detection_time"] == here["detection_time"]
+    assert doc["detection_time"] is not None and 2.0 < doc["detection_time"] < 4.0
+    # the model is what ran: the package's own robot gives another trajectory
+    robot = simulate(params.with_overrides(node="plant_sim", model="one_link_robot")).summary()
+    assert robot["rms_x1_last_10s"] != here["rms_x1_last_10s"]
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(path.read_text().replace("user_plants.coulomb:CoulombRobot", "user_plants.coulomb:Missing"))
+    proc = subprocess.run([console_script("ftc-sim"), "--params", str(bad)], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 2 and "user_plants.coulomb has no Missing" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
+
+
+def test_lockstep_graph_runs_a_user_model_like_the_offline_simulator(user_plants, tmp_path):
+    path, params = user_params(tmp_path, model="coulomb")
+    out, summary = tmp_path / "run", tmp_path / "run.json"
+    proc = subprocess.run([console_script("ftc-launch"), "--params", str(path), "--out", str(out),
+                           "--summary-json", str(summary), "--domain-id", str(domain_id(10, 39)), "--quiet",
+                           "--no-figures"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    graph = load_run(out / "ftc")
+    diff = compare(graph, RunData.from_sim(simulate(params), params=params))
+    assert diff["same_steps"] and diff["detection_agrees"], diff
+    assert diff["max"] <= 1e-9, diff
+    assert json.loads(summary.read_text())["detection_time"] is not None
+
