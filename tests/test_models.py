@@ -91,7 +91,8 @@ def user_params(tmp_path, model="user_plants.coulomb:CoulombRobot", duration=4.0
     text = parameters_text(base.with_overrides(duration=duration).with_overrides(
         node="diagnoser", arm_time=1.9, threshold=0.012, raw_threshold=0.5))
     document = parse_yaml(text)
-    document["plant_sim"]["ros__parameters"].update(model=model, fault_time=2.0, fault_bias=8.0, **plant)
+    document["plant_sim"]["ros__parameters"].update(model=model, fault_time=2.0, fault_bias=8.0, coulomb_friction=0.4,
+                                                   **plant)
     params = parse_parameters(document)
     path = tmp_path / "user.yaml"
     path.write_text(parameters_text(params))
@@ -136,6 +137,7 @@ def test_model_order_must_match(user_plants):
 
 def test_ftc_sim_runs_a_user_model_and_refuses_a_bad_one(user_plants, tmp_path):
     path, params = user_params(tmp_path)
+    assert load_parameter_file(path)["plant_sim"]["coulomb_friction"] == 0.4     # the model's own, written
     summary = tmp_path / "summary.json"
     proc = subprocess.run([console_script("ftc-sim"), "--params", str(path), "--summary-json", str(summary)],
                           capture_output=True, text=True, timeout=300)

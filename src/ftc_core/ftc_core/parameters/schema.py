@@ -162,11 +162,15 @@ OVERRIDE_LENGTHS = {"faulty_kappa": N1, "faulty_rho": N1, "faulty_dsc_lambda": N
 
 
 def node_params(node: str, model: str | None = None) -> list[Param]:
-    """Every parameter a node declares: its shared ones first, then its own, then (plant_sim) those of
-    the plant model named `model`."""
+    """Every parameter a node declares: its shared ones first, then its own (own_params)."""
     shared = {p.name: p for p in _SHARED}
+    return [shared[name] for name in SHARED_USE[node]] + own_params(node, model)
+
+
+def own_params(node: str, model: str | None = None) -> list[Param]:
+    """A node's own section of the schema and, for plant_sim, the parameters of the model named `model`."""
     extra = list(model_class(model).parameters) if node == "plant_sim" and model is not None else []
-    return [shared[name] for name in SHARED_USE[node]] + SCHEMA[node] + extra
+    return SCHEMA[node] + extra
 
 
 def model_class(name: str):

@@ -27,6 +27,7 @@ from ftc_core.parameters.schema import (
     SHARED_USE,
     ParameterError,
     ParameterSet,
+    own_params,
     parse_parameters,
     parse_yaml,
 )
@@ -181,7 +182,7 @@ def parameters_text(params: ParameterSet) -> str:
             for node, v in zip(users, values):
                 own[node][p.name] = v
     for node in NODES:
-        for p in SCHEMA[node]:
+        for p in own_params(node, params[node].get("model")):
             own[node][p.name] = params[node][p.name]
         doc[node] = {"ros__parameters": own[node]}
     for name, values in params.extra.items():

@@ -1,0 +1,148 @@
+"""A search for design constants that run: l, kappa, rho, the DSC lambdas and lambda_3/lambda_4.
+
+From a parameter file's constants (the starting point), candidates are drawn by multiplying every
+constant by a log-normal factor around the best sets so far, the spread shrinking each round. A
+candidate is judged on
+- the design check (Lemma 2.3 and the conditions after (37), scheme/design.py): each failure counts;
+- a fault-free simulation of `duration`: it must not diverge; |u| after arming within `command_limit`;
+- the latency margin: the same run with every command applied `delay` samples late (ftc-sim
+  --command-delay) must not diverge and keep rms x1 within `LATENCY_TOLERANCE` of the prompt run;
+and ranked by (diverged, how long it ran before diverging, failures, rms of x1 over the last half of
+the run): a start that diverges is improved towards running first. Pure numpy, no ROS.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ftc_core.parameters.schema import ParameterError, ParameterSet
+from ftc_core.scheme.design import DesignReport, check_design
+from ftc_core.scheme.plant import Scenario
+from ftc_core.scheme.simulation import simulate
+
+# (node that holds it, name); l and kappa are shared: every node that uses them gets the new value
+SEARCHED = (("observer", "l"), ("observer", "kappa"), ("controller", "rho"), ("controller", "dsc_lambda"),
+            ("observer", "lambda_3"), ("observer", "lambda_4"))
+LATENCY_TOLERANCE = 2.0      # a delayed run may have up to twice the prompt run's rms x1
+DSC_LAMBDA_MAX = 0.8         # 1/lambda_i > 5/4 of (37)
+
+
+def design_report(params: ParameterSet) -> DesignReport:
+    """check_design on the observer and controller constants of a parameter set."""
+    obs, ctrl = params["observer"], params["controller"]
+    return check_design(
+        order=obs["order"], l=obs["l"], kappa=obs["kappa"], gamma0=obs["gamma0"],
+        theta_amplitude=obs["theta_amplitude"], theta_max=ctrl["theta_max"],
+        lambda_1=obs["lambda_1"], lambda_2=obs["lambda_2"], lambda_3=obs["lambda_3"], lambda_4=obs["lambda_4"],
+        dsc_lambda=ctrl["dsc_lambda"], rho=ctrl["rho"],
+        rbf_centers=obs["rbf_centers"], rbf_width=obs["rbf_width"],
+    )
+
+
+@dataclass
+class Candidate:
+    values: dict                      # name -> value of the SEARCHED constants
+    params: ParameterSet
+    report: DesignReport
+    rms_x1: float = np.inf            # fault-free, last half of the run
+    max_abs_u: float = np.inf         # after arm_time
+    diverged: bool = True
+    survived: float = 0.0             # [s] before the guard stopped the prompt run (its duration if none)
+    delayed_rms_x1: float = np.inf
+    checks: dict = field(default_factory=dict)     # the simulation's checks: name -> holds
+
+    @property
+    def failures(self) -> list[str]:
+        return [c.key for c in self.report.failures] + [name for name, holds in self.checks.items() if not holds]
+
+    @property
+    def score(self) -> tuple:
+        return (self.diverged, -self.survived, len(self.failures), self.rms_x1)
+
+    def format(self) -> str:
+        constants = "  ".join(f"{k}={_short(v)}" for k, v in self.values.items())
+        met = [c.key for c in self.report.conditions if c.holds] + [k for k, v in self.checks.items() if v]
+        run = f"diverged at {self.survived:g} s" if self.diverged else f"rms x1 {self.rms_x1:.4g}, max |u| {self.max_abs_u:.4g}"
+        return (f"{constants}\n    {run}; delayed rms x1 {self.delayed_rms_x1:.4g}\n"
+                f"    meets: {', '.join(met) or '-'}\n    fails: {', '.join(self.failures) or '-'}")
+
+
+def _short(value) -> str:
+    if isinstance(value, list):
+        return "[" + ", ".join(f"{v:.4g}" for v in value) + "]"
+    return f"{value:.4g}"
+
+
+def _fault_free(params: ParameterSet, duration: float, delay: int):
+    scenario = Scenario.nominal(params["plant_sim"], fault=False)
+    return simulate(params, duration=duration, scenario=scenario, command_delay=delay, ftc=False)
+
+
+def _tail_rms(result) -> float:
+    x1 = result.series["x"][:, 0, 0]
+    return float(np.sqrt(np.mean(x1[x1.size // 2:] ** 2)))
+
+
+def evaluate(base: ParameterSet, values: dict, *, duration: float, delay: int, command_limit: float) -> Candidate:
+    """One candidate: its design report and its fault-free runs, prompt and `delay` samples late."""
+    params = base.with_overrides(**values)
+    candidate = Candidate(values, params, design_report(params))
+    prompt = _fault_free(params, duration, 0)
+    candidate.survived = prompt.diverged_at if prompt.diverged else duration
+    if prompt.diverged:
+        return candidate
+    summary = prompt.summary()
+    candidate.diverged = False
+    candidate.rms_x1, candidate.max_abs_u = _tail_rms(prompt), summary["max_abs_u_after_arm"]
+    late = _fault_free(params, duration, delay)
+    candidate.delayed_rms_x1 = np.inf if late.diverged else _tail_rms(late)
+    candidate.checks = {
+        "bounded_u": candidate.max_abs_u <= command_limit,
+        f"latency_{delay}_samples": candidate.delayed_rms_x1 <= LATENCY_TOLERANCE * max(candidate.rms_x1, 1e-9),
+    }
+    return candidate
+
+
+def _perturbed(values: dict, rng: np.random.Generator, spread: float) -> dict:
+    """Every constant times exp(N(0, spread)), kept in its admissible range."""
+    out = {}
+    for name, value in values.items():
+        factor = np.exp(rng.normal(0.0, spread, size=np.shape(value)))
+        new = np.asarray(value, float) * factor
+        if name == "l":
+            new = max(1.0, float(new))
+        elif name == "dsc_lambda":
+            new = np.minimum(new, 0.95 * DSC_LAMBDA_MAX).tolist()
+        else:
+            new = new.tolist()
+        out[name] = new
+    return out
+
+
+def search(base: ParameterSet, *, trials: int, seed: int, duration: float, delay: int = 2,
+           command_limit: float = 50.0, spread: float = 0.5, keep: int = 5, progress=None) -> dict:
+    """Rounds of candidates around the best `keep` so far, starting from `base`'s own constants.
+    Returns {"best": [Candidate, ...] best first, "evaluated": count, "wall_s": seconds}."""
+    start = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    first = {name: base[node][name] for node, name in SEARCHED}
+    pool = [evaluate(base, first, duration=duration, delay=delay, command_limit=command_limit)]
+    rounds = max(1, int(np.ceil((trials - 1) / (4 * keep))))
+    for r in range(rounds):
+        parents = sorted(pool, key=lambda c: c.score)[:keep]
+        width = spread * (1.0 - 0.7 * r / rounds)
+        for i in range(4 * keep):
+            if len(pool) >= trials:
+                break
+            values = _perturbed(parents[i % len(parents)].values, rng, width)
+            try:
+                pool.append(evaluate(base, values, duration=duration, delay=delay, command_limit=command_limit))
+            except ParameterError:
+                continue                      # a draw outside the schema's ranges
+            if progress is not None:
+                progress(len(pool), trials)
+    best = sorted(pool, key=lambda c: c.score)[:keep]
+    return {"best": best, "evaluated": len(pool), "wall_s": time.perf_counter() - start}
