@@ -21,7 +21,7 @@ plant_sim:
     motor_inertia: 1.0
     joint_stiffness: 1.0
     link_mgl: 1.0
-    torque_fault_bias: 5.0
+    torque_fault_bias: 1.0
     torque_fault_amplitude: 0.3
     fault_rise_time: 0.2
     initial_state: [0.5, 0.0, -0.479425538604203, 0.0]     # at rest, q1 = q2 = 0.5 rad
@@ -57,7 +57,7 @@ diagnoser:
   ros__parameters:
     window: 1.0
     max_window: 10.0
-    arm_time: 5.0
+    arm_time: 8.0
     threshold: 0.01
     raw_threshold: 0.5
 

@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 import scipy.integrate
 
-from ftc_core.parameters.schema import ParameterError, parse_parameters
+from conftest import CONFIG
+
+from ftc_core.parameters.schema import ParameterError, parse_parameters, parse_yaml
 from ftc_core.scheme.flexible_joint import FlexibleJointRobot
 from ftc_core.scheme.plant import Plant, Scenario
 
@@ -15,10 +17,11 @@ CONSTANTS = {"link_inertia": 0.8, "motor_inertia": 0.4, "joint_stiffness": 6.0, 
 
 
 def robot_params(**plant):
-    section = {"model": "flexible_joint", "noise_amplitude": 0.0, "disturbance_amplitude": [0.0] * 4,
-               "disturbance_frequency": [0.0] * 4, "disturbance_phase": [0.0] * 4, "fault_time": 1.0,
-               "initial_state": [0.0] * 4, **CONSTANTS, **plant}
-    return parse_parameters({"/**": {"ros__parameters": {"order": 4}}, "plant_sim": {"ros__parameters": section}})
+    """config/flexible_joint.yaml without noise or disturbances, the fault at 1 s, the constants above."""
+    document = parse_yaml((CONFIG / "flexible_joint.yaml").read_text())
+    document["plant_sim"]["ros__parameters"].update(
+        noise_amplitude=0.0, disturbance_amplitude=[0.0] * 4, fault_time=1.0, **{**CONSTANTS, **plant})
+    return parse_parameters(document)
 
 
 def physical_rate(t, q, torque):

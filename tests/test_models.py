@@ -9,7 +9,7 @@ import subprocess
 
 import numpy as np
 import pytest
-from conftest import CONFIG, console_script
+from conftest import CONFIG, REPO, console_script
 from rosgraph import domain_id
 
 from ftc_core.parameters.schema import ParameterError, load_parameter_file, parse_parameters, parse_yaml
@@ -17,55 +17,9 @@ from ftc_core.recording.runs import RunData, compare, load_run, parameters_text
 from ftc_core.scheme.models import ENTRY_POINT_GROUP, resolve_model
 from ftc_core.scheme.simulation import simulate
 
-# The one-link robot with Coulomb friction on the link and a constant fault that ramps in: a plant the
-# package does not know, in the user's own module.
-PLANT_MODULE = '''
-import numpy as np
-from ftc_core.parameters.schema import Param, ParameterError
-from ftc_core.scheme.models import Model, drift_function, fault_function, onset_function
-
-
-@drift_function
-def coulomb_drift(constants, x, out):
-    out[0] = 0.1 * np.sin(x[0])
-    out[1] = -0.1 * x[1] - 10.0 * np.sin(x[0]) - constants[2] * np.tanh(50.0 * x[1])
-    out[2] = -0.2 * x[1] - x[2] + np.sin(x[0] * x[1] * x[2])
-
-
-@fault_function
-def constant_fault(constants, x):
-    return constants[0]
-
-
-@onset_function
-def ramp(constants, elapsed):
-    return min(1.0, elapsed / constants[3])
-
-
-class CoulombRobot(Model):
-    order = 3
-    state_names = ("angle", "rate", "torque")
-    drift_kernel = coulomb_drift
-    fault_kernel = constant_fault
-    onset_kernel = ramp
-    parameters = (Param("coulomb_friction", "double", 0.5, "Coulomb friction torque", min=0.0),
-                  Param("fault_ramp", "double", 0.5, "fault ramp time [s]", positive=True))
-
-    def model_constants(self, p):
-        return [p["coulomb_friction"], p["fault_ramp"]]
-
-    @classmethod
-    def check(cls, values):
-        if values["coulomb_friction"] > 5.0:
-            raise ParameterError("parameter 'coulomb_friction': above 5.0 the link sticks")
-
-
-class NotAModel:
-    pass
-'''
-
-SECTION = "plant_sim:\n  ros__parameters:\n"
-
+# The worked example of docs/models.md (a one-link robot with Coulomb friction and a ramped fault): a
+# plant the package does not know, in the user's own module.
+PLANT_MODULE = (REPO / "docs" / "models.md").read_text().split("```python\n", 1)[1].split("```", 1)[0]
 
 @pytest.fixture
 def user_plants(tmp_path, monkeypatch):
@@ -73,7 +27,7 @@ def user_plants(tmp_path, monkeypatch):
     root = tmp_path / "site"
     (root / "user_plants").mkdir(parents=True)
     (root / "user_plants" / "__init__.py").write_text("")
-    (root / "user_plants" / "coulomb.py").write_text(PLANT_MODULE)
+    (root / "user_plants" / "coulomb.py").write_text(PLANT_MODULE + "\n\nclass NotAModel:\n    pass\n")
     info = root / "user_plants-0.1.dist-info"
     info.mkdir()
     info.joinpath("METADATA").write_text("Metadata-Version: 2.1\nName: user_plants\nVersion: 0.1\n")

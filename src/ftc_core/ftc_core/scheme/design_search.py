@@ -7,8 +7,11 @@ candidate is judged on
 - a fault-free simulation of `duration`: it must not diverge; |u| after arming within `command_limit`;
 - the latency margin: the same run with every command applied `delay` samples late (ftc-sim
   --command-delay) must not diverge and keep rms x1 within `LATENCY_TOLERANCE` of the prompt run;
+- a faulty run (the fault at half the duration, FTC on, P_th = `THRESHOLD_FACTOR` times the fault-free
+  sup of P): the fault detected, |u| within `command_limit`, and rms x1 after the fault below
+  `FTC_GAIN` times that of the same run without FTC;
 and ranked by (diverged, how long it ran before diverging, failures, rms of x1 over the last half of
-the run): a start that diverges is improved towards running first. Pure numpy, no ROS.
+both runs): a start that diverges is improved towards running first. Pure numpy, no ROS.
 """
 
 from __future__ import annotations
@@ -27,6 +30,8 @@ from ftc_core.scheme.simulation import simulate
 SEARCHED = (("observer", "l"), ("observer", "kappa"), ("controller", "rho"), ("controller", "dsc_lambda"),
             ("observer", "lambda_3"), ("observer", "lambda_4"))
 LATENCY_TOLERANCE = 2.0      # a delayed run may have up to twice the prompt run's rms x1
+THRESHOLD_FACTOR = 3.0       # the faulty run's P_th over the fault-free run's sup of P
+FTC_GAIN = 0.5               # FTC must at least halve rms x1 after the fault
 DSC_LAMBDA_MAX = 0.8         # 1/lambda_i > 5/4 of (37)
 
 
@@ -48,7 +53,8 @@ class Candidate:
     params: ParameterSet
     report: DesignReport
     rms_x1: float = np.inf            # fault-free, last half of the run
-    max_abs_u: float = np.inf         # after arm_time
+    faulty_rms_x1: float = np.inf     # with the fault and FTC, last half of the run (after the fault)
+    max_abs_u: float = np.inf         # after arm_time, both runs
     diverged: bool = True
     survived: float = 0.0             # [s] before the guard stopped the prompt run (its duration if none)
     delayed_rms_x1: float = np.inf
@@ -60,12 +66,13 @@ class Candidate:
 
     @property
     def score(self) -> tuple:
-        return (self.diverged, -self.survived, len(self.failures), self.rms_x1)
+        return (self.diverged, -self.survived, len(self.failures), self.rms_x1 + self.faulty_rms_x1)
 
     def format(self) -> str:
         constants = "  ".join(f"{k}={_short(v)}" for k, v in self.values.items())
         met = [c.key for c in self.report.conditions if c.holds] + [k for k, v in self.checks.items() if v]
-        run = f"diverged at {self.survived:g} s" if self.diverged else f"rms x1 {self.rms_x1:.4g}, max |u| {self.max_abs_u:.4g}"
+        run = (f"diverged at {self.survived:g} s" if self.diverged else
+               f"rms x1 {self.rms_x1:.4g} (faulty, FTC: {self.faulty_rms_x1:.4g}), max |u| {self.max_abs_u:.4g}")
         return (f"{constants}\n    {run}; delayed rms x1 {self.delayed_rms_x1:.4g}\n"
                 f"    meets: {', '.join(met) or '-'}\n    fails: {', '.join(self.failures) or '-'}")
 
@@ -81,6 +88,12 @@ def _fault_free(params: ParameterSet, duration: float, delay: int):
     return simulate(params, duration=duration, scenario=scenario, command_delay=delay, ftc=False)
 
 
+def _faulty(params: ParameterSet, duration: float, threshold: float, ftc: bool):
+    scenario = Scenario.nominal(params["plant_sim"], fault=True)
+    scenario.fault_time[:] = duration / 2
+    return simulate(params, duration=duration, scenario=scenario, ftc=ftc, threshold=threshold)
+
+
 def _tail_rms(result) -> float:
     x1 = result.series["x"][:, 0, 0]
     return float(np.sqrt(np.mean(x1[x1.size // 2:] ** 2)))
@@ -94,14 +107,24 @@ def evaluate(base: ParameterSet, values: dict, *, duration: float, delay: int, c
     candidate.survived = prompt.diverged_at if prompt.diverged else duration
     if prompt.diverged:
         return candidate
-    summary = prompt.summary()
     candidate.diverged = False
-    candidate.rms_x1, candidate.max_abs_u = _tail_rms(prompt), summary["max_abs_u_after_arm"]
+    candidate.rms_x1 = _tail_rms(prompt)
     late = _fault_free(params, duration, delay)
     candidate.delayed_rms_x1 = np.inf if late.diverged else _tail_rms(late)
+    threshold = THRESHOLD_FACTOR * max(float(prompt.sup_P_after_arm[0]), 1e-12)
+    faulty = _faulty(params, duration, threshold, ftc=True)
+    detected = not faulty.diverged and faulty.detection_time[0] >= faulty.fault_time[0]
+    if not faulty.diverged:
+        candidate.faulty_rms_x1 = _tail_rms(faulty)
+    uncorrected = _faulty(params, duration, threshold, ftc=False)
+    uncorrected_rms = np.inf if uncorrected.diverged else _tail_rms(uncorrected)
+    candidate.max_abs_u = max(prompt.summary()["max_abs_u_after_arm"] or 0.0,
+                              np.inf if faulty.diverged else faulty.summary()["max_abs_u_after_arm"] or 0.0)
     candidate.checks = {
         "bounded_u": candidate.max_abs_u <= command_limit,
         f"latency_{delay}_samples": candidate.delayed_rms_x1 <= LATENCY_TOLERANCE * max(candidate.rms_x1, 1e-9),
+        "detects_fault": bool(detected),
+        "ftc_helps": bool(detected and candidate.faulty_rms_x1 < FTC_GAIN * uncorrected_rms),
     }
     return candidate
 
