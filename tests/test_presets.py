@@ -149,3 +149,44 @@ def test_practical_loop_tolerates_about_5_ms_of_command_latency(practical):
     late = run(0.001, 12)                                   # 12 ms: the loop is lost, and the guard says so
     assert late.diverged and "command u = " in late.divergence
     assert not run(0.005, 1).diverged and run(0.005, 2).diverged   # dt = 5 ms: one step of latency, not two
+
+
+# --- config/flexible_joint.yaml: the same claims for the flexible-joint robot (n = 4, docs/presets.md) ---
+
+@pytest.fixture(scope="module")
+def flexible():
+    from ftc_core.parameters.schema import load_parameter_file
+    return load_parameter_file(CONFIG / "flexible_joint.yaml")
+
+
+@pytest.fixture(scope="module")
+def flexible_with_ftc(flexible):
+    scenario = Scenario.nominal(flexible["plant_sim"], batch=2)
+    scenario.fault_time[0] = np.inf
+    return simulate(flexible, scenario=scenario)
+
+
+@pytest.fixture(scope="module")
+def flexible_without_ftc(flexible):
+    return simulate(flexible, ftc=False)
+
+
+def test_flexible_joint_no_false_alarm_on_fresh_draws(flexible, flexible_with_ftc):
+    rng = np.random.default_rng(FRESH_SEED)
+    fresh = simulate(flexible, scenario=Scenario.randomized(flexible["plant_sim"], rng, 8, fault=False), record=False)
+    assert not fresh.diverged and not flexible_with_ftc.diverged
+    assert np.isnan(flexible_with_ftc.detection_time[0])
+    assert np.isnan(fresh.detection_time).all(), fresh.sup_P_after_arm
+
+
+def test_flexible_joint_detects_its_actuator_fault(flexible_with_ftc):
+    summary = flexible_with_ftc.summary(1)
+    assert summary["fault_time"] == 20.0 and not summary["false_alarm"]
+    assert summary["detection_time"] is not None and 20.0 <= summary["detection_time"] <= FLEXIBLE_DETECTION_BY
+
+
+def test_flexible_joint_ftc_recovers(flexible_with_ftc, flexible_without_ftc):
+    rms_ftc = flexible_with_ftc.summary(1)["rms_x1_last_10s"]
+    rms_no_ftc = flexible_without_ftc.summary()["rms_x1_last_10s"]
+    assert not flexible_without_ftc.diverged
+    assert rms_ftc < FLEXIBLE_FTC_RATIO * rms_no_ftc, (rms_ftc, rms_no_ftc)

@@ -1,4 +1,5 @@
-"""A search for design constants that run: l, kappa, rho, the DSC lambdas and lambda_3/lambda_4.
+"""A search for design constants that run: l, kappa, rho, the DSC lambdas, lambda_3/lambda_4 and the
+fault network's Gaussian width (which decides whether the FTC law (51) can act, docs/presets.md).
 
 From a parameter file's constants (the starting point), candidates are drawn by multiplying every
 constant by a log-normal factor around the best sets so far, the spread shrinking each round. A
@@ -28,7 +29,7 @@ from ftc_core.scheme.simulation import simulate
 
 # (node that holds it, name); l and kappa are shared: every node that uses them gets the new value
 SEARCHED = (("observer", "l"), ("observer", "kappa"), ("controller", "rho"), ("controller", "dsc_lambda"),
-            ("observer", "lambda_3"), ("observer", "lambda_4"))
+            ("observer", "lambda_3"), ("observer", "lambda_4"), ("observer", "fault_rbf_width"))
 LATENCY_TOLERANCE = 2.0      # a delayed run may have up to twice the prompt run's rms x1
 THRESHOLD_FACTOR = 3.0       # the faulty run's P_th over the fault-free run's sup of P
 FTC_GAIN = 0.5               # FTC must at least halve rms x1 after the fault
@@ -137,6 +138,8 @@ def _perturbed(values: dict, rng: np.random.Generator, spread: float) -> dict:
         new = np.asarray(value, float) * factor
         if name == "l":
             new = max(1.0, float(new))
+        elif np.ndim(value) == 0:
+            new = float(new)
         elif name == "dsc_lambda":
             new = np.minimum(new, 0.95 * DSC_LAMBDA_MAX).tolist()
         else:
