@@ -1,5 +1,7 @@
 # Flexible-joint preset: a single-link robot with a flexible joint (n = 4) and an actuator fault
-# (docs/presets.md, docs/models.md). Draft constants; see the header of the found file.
+# (docs/presets.md, docs/models.md). l, kappa, rho, the DSC lambdas, lambda_3/4 and the psi width were
+# found by ftc-design --search (docs/design-search.md), in rounds starting from a hand-written draft:
+#   --trials 100 --seed 1 --duration 10, then 300/2/20, 300/3/20, 200/4/24, 200/5/24, 120/6/40.
 /**:
   ros__parameters:
     use_sim_time: true
@@ -9,8 +11,8 @@
     duration: 40.0
     ftc_enabled: true
     gamma0: 1.0
-    l: 1.0
-    kappa: [16.7, 6.0, 4.0, 1.0, 0.1]
+    l: 1.957
+    kappa: [2.405, 6.199, 6.895, 0.7304, 0.008743]
     theta_max: 1.1
     state_bound: 1.0e+6
 
@@ -45,23 +47,28 @@ observer:
     theta_phase: [1.5707963267948966, 0.0, 1.5707963267948966, 0.0]
     lambda_1: [1.5, 1.5, 1.5, 1.5]
     lambda_2: [3.0, 3.0, 3.0, 3.0]
-    lambda_3: [0.5, 0.5, 0.5, 0.5, 0.5]
-    lambda_4: [10.0, 10.0, 10.0, 10.0, 10.0]
+    lambda_3: [0.644, 0.1286, 0.1024, 0.3346, 1.124]
+    lambda_4: [23.16, 38.21, 155.0, 10.19, 23.93]
     chi_1: 0.01
-    chi_2: 1000.0
+    chi_2: 3000.0                 # fault-network gain: with 1000 FTC barely moves x1 here
     rbf_centers: [4.0, 3.0, 2.0, 1.0, 0.0, -1.0, -2.0, -3.0, -4.0, -5.0]
     rbf_width: [0.1, 0.1, 0.1, 0.1]
-    fault_rbf_width: 3.0
+    fault_rbf_width: 30.0          # a wide psi: with 3 the FTC law (51) changes nothing here
 
 diagnoser:
   ros__parameters:
     window: 1.0
     max_window: 10.0
     arm_time: 8.0
-    threshold: 0.01
-    raw_threshold: 0.5
+    # P_th = sup of P after arm_time over 100 randomised fault-free runs, plus 25 % (P has a longer
+    # tail here than for the one-link robot), produced by
+    #   ftc-calibrate --params config/flexible_joint.yaml --runs 100 --seed 1 --margin 0.25
+    # (run with this threshold in the file: a calibration run that alarms switches to FTC and is no
+    # longer fault-free; the tests check fresh draws with other seeds)
+    threshold: 0.0528672
+    raw_threshold: 0.319423
 
 controller:
   ros__parameters:
-    rho: [1.05, 0.4, 5.0, 5.0, 0.1]
-    dsc_lambda: [0.25, 0.15, 0.1, 0.075]
+    rho: [0.4558, 0.3304, 65.27, 90.06, 0.03809]
+    dsc_lambda: [0.2523, 0.5075, 0.1523, 0.00106]

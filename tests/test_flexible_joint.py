@@ -2,15 +2,20 @@
 
 from __future__ import annotations
 
+import subprocess
+
 import numpy as np
 import pytest
 import scipy.integrate
 
-from conftest import CONFIG
+from conftest import CONFIG, console_script
+from rosgraph import domain_id
 
-from ftc_core.parameters.schema import ParameterError, parse_parameters, parse_yaml
+from ftc_core.parameters.schema import ParameterError, load_parameter_file, parse_parameters, parse_yaml
+from ftc_core.recording.runs import RunData, compare, load_run, parameters_text
 from ftc_core.scheme.flexible_joint import FlexibleJointRobot
 from ftc_core.scheme.plant import Plant, Scenario
+from ftc_core.scheme.simulation import simulate
 
 CONSTANTS = {"link_inertia": 0.8, "motor_inertia": 0.4, "joint_stiffness": 6.0, "link_mgl": 3.0,
              "torque_fault_bias": 0.7, "torque_fault_amplitude": 0.3, "fault_rise_time": 0.25}
@@ -79,3 +84,18 @@ def test_the_flexible_joint_has_order_4_and_its_own_parameters():
         robot_params(joint_stiffness=0.0)
     with pytest.raises(ParameterError, match="'plant_sim.joint_stiffness': unknown key"):
         parse_parameters({"plant_sim": {"ros__parameters": {"joint_stiffness": 1.0}}})
+
+
+def test_lockstep_graph_runs_the_flexible_joint_like_the_offline_simulator(tmp_path):
+    params = load_parameter_file(CONFIG / "flexible_joint.yaml").with_overrides(duration=2.0)
+    path = tmp_path / "flexible.yaml"
+    path.write_text(parameters_text(params))
+    out = tmp_path / "run"
+    proc = subprocess.run([console_script("ftc-launch"), "--params", str(path), "--out", str(out), "--domain-id",
+                           str(domain_id(10, 39)), "--quiet", "--no-figures"], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    graph = load_run(out / "ftc")
+    diff = compare(graph, RunData.from_sim(simulate(params), params=params))
+    assert diff["same_steps"] and graph.steps == 2000, diff
+    assert diff["max"] <= 1e-9, diff
