@@ -23,11 +23,14 @@ def test_perturbed_constants_stay_admissible():
     assert _perturbed(start, again, 1.0) == draws[0]                      # and reproducibly
 
 
+def searched_values(params) -> dict:
+    return {name: params[node][name] for node, name in SEARCHED}
+
+
 def test_a_set_that_diverges_ranks_below_one_that_runs(paper, practical):
-    kwargs = dict(duration=12.0, delay=2, command_limit=50.0)
-    values = lambda p: {name: p[node][name] for node, name in SEARCHED}       # noqa: E731
-    runs = evaluate(practical, values(practical), **kwargs)
-    diverges = evaluate(paper, values(paper), **kwargs)
+    kwargs = {"duration": 12.0, "delay": 2, "command_limit": 50.0}
+    runs = evaluate(practical, searched_values(practical), **kwargs)
+    diverges = evaluate(paper, searched_values(paper), **kwargs)
     assert diverges.diverged and diverges.survived == 0.0
     assert not runs.diverged and runs.checks["detects_fault"] and runs.checks["latency_2_samples"]
     assert runs.score < diverges.score
@@ -48,7 +51,7 @@ def test_search_improves_on_its_start_and_writes_a_file_that_loads(tmp_path):
     assert header[0].startswith("# found by: ftc-design --params") and header[1].startswith("# fails: ")
     # the file holds the best set: evaluating it again gives the first line's verdict
     paper = load_parameter_file(CONFIG / "paper.yaml")
-    best = evaluate(paper, {name: found[node][name] for node, name in SEARCHED}, duration=12.0, delay=2,
+    best = evaluate(paper, searched_values(found), duration=12.0, delay=2,
                     command_limit=50.0)
     first = text.split("#1 ", 1)[1].split("\n#2", 1)[0]
     assert ("diverged at" in first) == best.diverged

@@ -7,7 +7,6 @@ import subprocess
 import numpy as np
 import pytest
 import scipy.integrate
-
 from conftest import CONFIG, console_script
 from rosgraph import domain_id
 
