@@ -73,7 +73,6 @@ class Model:
 
     order: n, or None for any order (the `order` parameter). state_names: what x_1..x_n are.
     parameters: the model's own `plant_sim` entries (validated like the rest, declared by the node).
-    state_bound: a bound on |x_i| the model is meant for (informative; the guard uses `state_bound`).
     """
 
     order: int | None = None
