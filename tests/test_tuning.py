@@ -71,7 +71,7 @@ def test_montecarlo_bags_comparison_and_tuning(montecarlo, bag_runs):
     assert doc["comparison"][3]["threshold"] == settings[1].threshold
     chosen = json.loads((out / "tuning" / "tuning.json").read_text())["chosen"]["window"]
     for name in ("diagnoser.yaml", "tuning.json", f"tune_P_T{chosen:g}.png", "tune_delay_vs_window.png",
-                 "tune_tradeoff.png"):
+                 "tune_tradeoff.png", "tune_operating_curve.png"):
         assert (out / "tuning" / name).stat().st_size > 0, name
 
 

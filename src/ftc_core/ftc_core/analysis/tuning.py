@@ -2,11 +2,12 @@
 
 Definitions (docs/scheme.md, the threshold):
 - a run is *faulty* when its recorded ground truth (/ftc/plant/fault) rises within the recording;
-- P_th of a setting = sup of P over the fault-free runs at t >= t_arm, times (1 + margin);
+- P_th of a setting = sup of P over the fault-free runs at t >= t_arm, times (1 + margin); or, for a
+  requested false-alarm rate R, their (a+1)-th largest sup, a = floor(R n) (:mod:`ftc_core.analysis.rates`);
 - a run *detects* at the first t >= t_arm with P > P_th; before the fault time that is a false alarm,
   no detection in a faulty run is a miss;
-- leave-one-out: for each fault-free run i, P_th from the other fault-free runs; run i counts when its
-  own sup exceeds it (an estimate of the false-alarm rate on fresh draws).
+- leave-one-out: for each fault-free run i, P_th from the other fault-free runs by the same rule; run i
+  counts when its own sup exceeds it (an estimate of the false-alarm rate on fresh draws).
 
 P is recomputed from the recorded e0 (or the raw residual y - xhat_1 of the comparison detector), every
 run and every window in one batch (:mod:`ftc_core.analysis.running_maxima`), or from the observer rerun
@@ -24,6 +25,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from ftc_core.analysis import rates
 from ftc_core.analysis.running_maxima import Progress, running_maxima
 from ftc_core.graph import topics as T
 from ftc_core.parameters.schema import SCHEMA, ParameterSet
@@ -173,15 +175,11 @@ def _common_dt(runs: Sequence[TuningRun]) -> float:
     return dts.pop()
 
 
-def leave_one_out(sups: np.ndarray, margin: float = 0.0) -> np.ndarray:
-    """For each fault-free run i: its sup exceeds (sup over the other runs) * (1 + margin)."""
+def leave_one_out(sups: np.ndarray, margin: float = 0.0, false_alarm_rate: float | None = None) -> np.ndarray:
+    """For each fault-free run i: its sup exceeds the threshold the rule sets from the other runs (their
+    sup, or their quantile for a requested rate) times (1 + margin)."""
     sups = np.asarray(sups, float)
-    if sups.size < 2:
-        return np.zeros(sups.size, bool)
-    top = int(np.argmax(sups))
-    others = np.full(sups.size, sups[top])
-    others[top] = np.max(np.delete(sups, top))
-    return sups > others * (1.0 + margin)
+    return sups > rates.leave_one_out_thresholds(sups, false_alarm_rate) * (1.0 + margin)
 
 
 def _finite(v) -> float | None:
@@ -194,7 +192,7 @@ class Setting:
     """One detector setting (residual, window) and how the fault-free runs' threshold does on the runs."""
     detector: str                  # 'e0' (the filtered detector) or 'raw' (y - xhat_1, comparison)
     window: float
-    threshold: float               # sup * (1 + margin)
+    threshold: float               # sup (or the requested rate's quantile) * (1 + margin)
     sup: float                     # sup of P over the fault-free runs after t_arm
     sup_run: str                   # the fault-free run that sets it
     margin: float
@@ -207,6 +205,7 @@ class Setting:
     loo_alarm: np.ndarray          # (F0,) bool
     past_switch: int               # detections after the recorded FTC switch (not exact)
     tradeoff: list[dict] = field(default_factory=list)
+    false_alarm_rate: float | None = None   # requested; None: the sup rule
 
     @property
     def delay(self) -> np.ndarray:
@@ -254,12 +253,19 @@ class Setting:
             "detection_time": [_finite(v) for v in self.detection_time],
             "delay": [_finite(v) for v in self.delay],
             "tradeoff": self.tradeoff,
+            "rates": self.rates(),
         }
+
+    def rates(self) -> dict:
+        return rates.setting_rates(fault_free_sup=self.fault_free_sup, threshold=self.threshold,
+                                   loo_alarm=self.loo_alarm, detection_time=self.detection_time,
+                                   fault_time=self.fault_time, requested=self.false_alarm_rate)
 
 
 def _tradeoff(thresholds: np.ndarray, sups: np.ndarray, det_t: np.ndarray, fault_time: np.ndarray) -> list[dict]:
     """Per threshold: false alarms (fault-free runs above it + faulty runs alarming before their
-    fault), their fraction of all runs, and the delays over the faulty runs."""
+    fault), their fraction of all runs, the fault-free runs' alarm rate with its interval, and the
+    delays over the faulty runs (median and percentiles)."""
     total = sups.size + fault_time.size
     out = []
     for j, th in enumerate(thresholds):
@@ -267,10 +273,13 @@ def _tradeoff(thresholds: np.ndarray, sups: np.ndarray, det_t: np.ndarray, fault
         delay = det_t[:, j] - fault_time
         delay = delay[np.isfinite(delay) & (delay >= 0)]
         alarms = int((sups > th).sum() + early.sum())
+        spread = rates.delay_distribution(delay)
         out.append({"threshold": float(th), "false_alarms": alarms,
                     "false_alarm_rate": alarms / total if total else 0.0,
+                    "fault_free": rates.rate(int((sups > th).sum()), sups.size),
                     "misses": int(np.isnan(det_t[:, j]).sum()),
                     "delay_median": _finite(np.median(delay)) if delay.size else None,
+                    "delay_p5": spread["p5"], "delay_p95": spread["p95"],
                     "delay_max": _finite(delay.max()) if delay.size else None})
     return out
 
@@ -282,10 +291,11 @@ def recorded_max_window(runs: Sequence[TuningRun]) -> float:
 
 
 def sweep(runs: Sequence[TuningRun], windows, *, arm_time: float | None = None, margin: float = 0.0,
-          raw: bool = False, tradeoff_points: int = 25, progress: Progress = None) -> list[Setting]:
-    """Every window (and with ``raw`` the comparison detector too): P_th from the fault-free runs,
-    the detections of the faulty runs, leave-one-out and the trade-off curve. ``arm_time`` None:
-    each run's recorded one."""
+          raw: bool = False, tradeoff_points: int = 25, progress: Progress = None,
+          false_alarm_rate: float | None = None) -> list[Setting]:
+    """Every window (and with ``raw`` the comparison detector too): P_th from the fault-free runs (their
+    sup, or for ``false_alarm_rate`` R their (a+1)-th largest sup, a = floor(R n)), the detections of
+    the faulty runs, leave-one-out and the trade-off curve. ``arm_time`` None: each run's recorded one."""
     dt = _common_dt(runs)
     windows = np.unique(np.asarray(windows, float))
     effective = np.rint(windows / dt) * dt                          # TrailingRMS's whole segments
@@ -311,10 +321,11 @@ def sweep(runs: Sequence[TuningRun], windows, *, arm_time: float | None = None, 
             if not np.isfinite(sups).any():
                 raise ValueError("no fault-free run reaches t_arm: nothing to set P_th from")
             top = int(np.nanargmax(sups))
-            threshold = float(sups[top]) * (1.0 + margin)
+            base = float(sups[top]) if false_alarm_rate is None else rates.threshold_for_rate(sups, false_alarm_rate)[0]
+            threshold = base * (1.0 + margin)
             finite = sups[np.isfinite(sups)]
             grid = np.unique(np.concatenate([np.geomspace(0.5 * finite.min(), 2.0 * finite.max(), tradeoff_points),
-                                             [threshold]]))
+                                             rates.grid_for_rates(finite), [threshold]]))
             det_t = np.full((len(faulty), grid.size), np.nan)
             for row, i in enumerate(faulty):
                 steps = maxima.first_steps(column(i), grid)
@@ -327,8 +338,8 @@ def sweep(runs: Sequence[TuningRun], windows, *, arm_time: float | None = None, 
                 sup_run=runs[free[top]].path, margin=margin, arm_time=common_arm,
                 fault_free=[runs[i].path for i in free], faulty=[runs[i].path for i in faulty],
                 fault_free_sup=sups, fault_time=fault_time, detection_time=detection,
-                loo_alarm=leave_one_out(sups, margin), past_switch=int((detection > switch).sum()),
-                tradeoff=_tradeoff(grid, sups, det_t, fault_time)))
+                loo_alarm=leave_one_out(sups, margin, false_alarm_rate), past_switch=int((detection > switch).sum()),
+                tradeoff=_tradeoff(grid, sups, det_t, fault_time), false_alarm_rate=false_alarm_rate))
     return settings
 
 

@@ -1,5 +1,6 @@
 """What ftc-tune writes besides the diagnoser snippet: the table of settings, the JSON document and the
-plots (P of every run against the threshold, delay against the window, the trade-off over the threshold)."""
+plots (P of every run against the threshold, delay against the window, the trade-off over the threshold,
+the operating curve: delay against the fault-free false-alarm rate with its interval, per window)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ftc_core.analysis import tuning
+from ftc_core.analysis import rates, tuning
 from ftc_core.analysis.running_maxima import evaluation_series
 
 
@@ -34,6 +35,26 @@ def table(settings: Sequence[tuning.Setting], chosen: tuning.Setting | None) -> 
     return lines
 
 
+def rates_table(settings: Sequence[tuning.Setting]) -> list[str]:
+    """Per setting: the leave-one-out false-alarm rate (the fresh-draw estimate) and the miss rate with their
+    95 % Clopper-Pearson intervals, the delay's median and 5-95 percentiles, and for a requested rate the
+    Beta interval of its threshold's fresh-draw false-alarm probability."""
+    requested = any(s.false_alarm_rate is not None for s in settings)
+    lines = [f"  {'detector':<9}{'T [s]':>7}  {'LOO false-alarm rate [95 % CI]':<34}{'miss rate [95 % CI]':<34}"
+             f"{'delay median [p5, p95] s':<27}" + ("fresh false-alarm prob. [95 %]" if requested else "")]
+    for s in settings:
+        r = s.rates()
+        d = r["delay"]
+        delay = "-" if d["median"] is None else f"{d['median']:.3f} [{d['p5']:.3f}, {d['p95']:.3f}]"
+        line = (f"  {s.detector:<9}{s.window:>7g}  {rates.format_rate(r['leave_one_out']):<34}"
+                f"{rates.format_rate(r['misses']):<34}{delay:<27}")
+        if "fresh_exceedance" in r:
+            e = r["fresh_exceedance"]
+            line += f"{100 * e['expected']:.2f} % [{100 * e['ci_low']:.2f}, {100 * e['ci_high']:.2f}] %"
+        lines.append(line)
+    return lines
+
+
 def tuning_document(runs: Sequence[tuning.TuningRun], settings: Sequence[tuning.Setting], chosen: tuning.Setting,
                     *, margin: float, arm_time: float | None, snippet: str, source: str, wall_s: float) -> dict:
     """The JSON document of ftc-tune: the runs, every setting and the chosen one with its snippet."""
@@ -42,6 +63,7 @@ def tuning_document(runs: Sequence[tuning.TuningRun], settings: Sequence[tuning.
                                         "arm_time": r.arm_time if math.isfinite(r.arm_time) else None,
                                         "steps": r.steps, "truncated": r.truncated} for r in runs],
             "windows": sorted({s.window for s in settings}), "margin": margin, "arm_time": arm_time,
+            "false_alarm_rate": chosen.false_alarm_rate,
             "settings": [s.to_dict() for s in settings],
             "chosen": {"detector": chosen.detector, "window": chosen.window, "threshold": chosen.threshold,
                        "arm_time": chosen.arm_time},
@@ -153,8 +175,41 @@ def plot_tradeoff(path: Path, settings: Sequence[tuning.Setting], chosen: tuning
     return path
 
 
+def plot_operating_curve(path: Path, settings: Sequence[tuning.Setting], chosen: tuning.Setting) -> Path:
+    """Per window: median delay (band: 5-95 percentiles) against the fault-free runs' false-alarm rate,
+    with its 95 % interval as horizontal bars, over the threshold (the detector's operating curve)."""
+    fig, (ax,) = _figure(height=4.4)
+    for i, s in enumerate(x for x in settings if x.detector == chosen.detector):
+        pts = sorted((p for p in s.tradeoff if p["delay_median"] is not None), key=lambda p: p["fault_free"]["rate"])
+        if not pts:
+            continue
+        n = pts[0]["fault_free"]["runs"]
+        floor = 0.5 / n                          # a zero rate drawn at half a run on the log axis
+        x = np.array([max(p["fault_free"]["rate"], floor) for p in pts])
+        lo = np.array([max(p["fault_free"]["ci_low"], floor) for p in pts])
+        hi = np.array([p["fault_free"]["ci_high"] for p in pts])
+        med = np.array([p["delay_median"] for p in pts])
+        color = f"C{i % 10}"
+        ax.errorbar(x, med, xerr=[x - lo, np.maximum(hi - x, 0)], fmt="o-", ms=3, lw=1, elinewidth=0.5,
+                    color=color, label=f"T = {s.window:g} s")
+        ax.fill_between(x, [p["delay_p5"] for p in pts], [p["delay_p95"] for p in pts], color=color, alpha=0.12)
+        at = next(p for p in s.tradeoff if p["threshold"] == s.threshold)
+        if at["delay_median"] is not None:
+            ax.plot(max(at["fault_free"]["rate"], floor), at["delay_median"], "s", ms=9 if s is chosen else 6,
+                    color=color, mfc="none")
+    ax.set_xscale("log")
+    ax.set_xlabel("false-alarm rate of the fault-free runs (bars: 95 % Clopper-Pearson; 0 drawn at 1/(2n))")
+    ax.set_ylabel("detection delay [s] (median; band 5-95 %)")
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title(f"Operating curve of the {chosen.detector} detector over P_th (square: the setting's P_th)",
+                 fontsize=10)
+    fig.savefig(path)
+    return path
+
+
 def write_plots(out: Path, runs, settings, chosen) -> list[Path]:
     signals = [r.e0 if chosen.detector == "e0" else r.raw_residual for r in runs]
     return [plot_runs(out / f"tune_P_T{chosen.window:g}.png", runs, chosen, signals),
             plot_delay_vs_window(out / "tune_delay_vs_window.png", settings),
-            plot_tradeoff(out / "tune_tradeoff.png", settings, chosen)]
+            plot_tradeoff(out / "tune_tradeoff.png", settings, chosen),
+            plot_operating_curve(out / "tune_operating_curve.png", settings, chosen)]

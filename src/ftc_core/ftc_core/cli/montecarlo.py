@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ftc_core.analysis import tuning
+from ftc_core.analysis import rates, tuning
 from ftc_core.cli.common import (
     ArgumentParser,
     disk_full_is_one_line,
@@ -145,6 +145,7 @@ def threshold_comparison(sets: dict, runs: list, nominal, fresh: dict, window: f
             rows.append({
                 "detector": detector, "name": name, "threshold_from": label, "threshold": float(threshold),
                 "fresh_false_alarms": int((fresh_sup > threshold).sum()), "fresh_runs": int(fresh_sup.size),
+                "fresh_false_alarm_rate": rates.rate(int((fresh_sup > threshold).sum()), int(fresh_sup.size)),
                 "set_false_alarms": int((setting.fault_free_sup > threshold).sum() + (det < fault_time).sum()),
                 "set_runs": len(runs),
                 "delay_median": float(np.median(delay[ok])) if ok.any() else None,
@@ -156,13 +157,13 @@ def threshold_comparison(sets: dict, runs: list, nominal, fresh: dict, window: f
 def print_comparison(rows: list[dict], window: float, fresh_runs: int, fresh_seed: int) -> None:
     print(f"  P_th at T = {window:g} s from the nominal run alone vs from the set; false alarms on {fresh_runs} "
           f"fresh fault-free draws (seed {fresh_seed}):")
-    print(f"    {'detector':<33}{'P_th from':<22}{'P_th':<13}{'fresh false alarms':>19}{'in the set':>12}"
+    print(f"    {'detector':<33}{'P_th from':<22}{'P_th':<13}{'fresh false alarms [95 % CI]':>34}{'in the set':>12}"
           f"{'delay median / max [s]':>25}{'misses':>8}")
     for r in rows:
         delay = f"{r['delay_median']:.3f} / {r['delay_max']:.3f}" if r["delay_median"] is not None else "-"
-        fresh_alarms = f"{r['fresh_false_alarms']}/{r['fresh_runs']}"
+        fresh_alarms = rates.format_rate(r["fresh_false_alarm_rate"])
         set_alarms = f"{r['set_false_alarms']}/{r['set_runs']}"
-        print(f"    {r['name']:<33}{r['threshold_from']:<22}{r['threshold']:<13.6g}{fresh_alarms:>19}"
+        print(f"    {r['name']:<33}{r['threshold_from']:<22}{r['threshold']:<13.6g}{fresh_alarms:>34}"
               f"{set_alarms:>12}{delay:>25}{r['misses']:>5}/{r['faulty_runs']}")
 
 

@@ -3,7 +3,8 @@
 The runs are labelled from their recorded ground truth (/ftc/plant/fault). For every window, P(t)
 of (40) is recomputed from the recorded e0 (or, with --reobserve, from the observer rerun over the
 recorded y, u and decision with other observer constants); P_th is the sup over the fault-free runs
-after t_arm (times 1 + margin), and the faulty runs give the detection delays. Output: a table, a
+after t_arm (or, with --false-alarm-rate R, their (a+1)-th largest sup, a = floor(R n)), times 1 + margin,
+and the faulty runs give the detection delays; rates come with 95 % intervals. Output: tables, a
 JSON document, a diagnoser parameter snippet for the chosen setting and PNG plots.
 """
 
@@ -18,9 +19,9 @@ import warnings
 from pathlib import Path
 from typing import Sequence
 
-from ftc_core.analysis import tuning
+from ftc_core.analysis import rates, tuning
 from ftc_core.analysis.observer_replay import reobserved
-from ftc_core.analysis.tuning_report import table, tuning_document, write_plots
+from ftc_core.analysis.tuning_report import rates_table, table, tuning_document, write_plots
 from ftc_core.cli.common import (
     ArgumentParser,
     apply_settings,
@@ -62,7 +63,7 @@ def parse_windows(text: str) -> list[float]:
 
 def tune(runs: Sequence[tuning.TuningRun], *, windows: Sequence[float], arm_time: float | None, margin: float,
          raw: bool, choose: float | None, out: Path, json_path: str | None, plots: bool, quiet: bool,
-         source: str, stream=None) -> dict:
+         source: str, stream=None, false_alarm_rate: float | None = None) -> dict:
     """Sweep, print the table, write the JSON, the diagnoser snippet and the plots; returns the JSON document."""
     stream = stream or sys.stdout
     say = lambda *a: print(*a, file=stream, flush=True)       # noqa: E731
@@ -76,16 +77,24 @@ def tune(runs: Sequence[tuning.TuningRun], *, windows: Sequence[float], arm_time
         + f"{' (each run its own)' if arm_time is None and len(arms) > 1 else ''}; margin {margin:g}")
     bar = ProgressBar("sweep", not quiet)
     start = time.perf_counter()
-    settings = tuning.sweep(runs, windows, arm_time=arm_time, margin=margin, raw=raw, progress=bar)
+    settings = tuning.sweep(runs, windows, arm_time=arm_time, margin=margin, raw=raw, progress=bar,
+                            false_alarm_rate=false_alarm_rate)
     bar.done()
     wall = time.perf_counter() - start
     chosen = tuning.choose(settings, choose)
     say(f"  {len(runs)} runs x {len({s.window for s in settings})} windows"
         + (" x 2 detectors" if raw else "") + f" in {wall:.2f} s")
     say("\n".join(table(settings, chosen)))
-    say("  P_th = sup of P after t_arm over the fault-free runs" + (f" x (1 + {margin:g})" if margin else "")
+    rule = "sup of P after t_arm over the fault-free runs" if false_alarm_rate is None else (
+        f"the (a+1)-th largest sup of P after t_arm over the {len(free)} fault-free runs, "
+        f"a = floor({false_alarm_rate:g} x {len(free)}) = {rates.allowed_alarms(false_alarm_rate, len(free))}")
+    say(f"  P_th = {rule}" + (f" x (1 + {margin:g})" if margin else "")
         + "; false alarms: fault-free runs above it + faulty runs alarming before their fault;")
     say("  LOO: fault-free runs above the threshold set from the others (estimates false alarms on fresh draws)")
+    say("\n".join(rates_table(settings)))
+    if false_alarm_rate is not None:
+        say("  fresh false-alarm prob.: the chance a fresh fault-free run exceeds the (a+1)-th largest of n sups, "
+            "Beta(a+1, n-a) distributed (mean (a+1)/(n+1))")
     if any(s.past_switch for s in settings):
         say("  past switch: detections later than the recorded run's own FTC switch; the recorded e0 there is the "
             "faulty-mode observer's, so those delays are not a closed loop's (record with FTC off to tune)")
@@ -94,8 +103,8 @@ def tune(runs: Sequence[tuning.TuningRun], *, windows: Sequence[float], arm_time
         say(f"  truncated bags (read up to their last complete chunk): {', '.join(truncated)}")
     raw_match = next((s for s in settings if s.detector == "raw" and s.window == chosen.window), None)
     snippet = tuning.diagnoser_snippet(
-        chosen, raw_match, comment=f"ftc-tune: T = {chosen.window:g} s, P_th = sup of P after t_arm over "
-                                   f"{len(free)} fault-free runs{f' x (1 + {margin:g})' if margin else ''}")
+        chosen, raw_match, comment=f"ftc-tune: T = {chosen.window:g} s, P_th = {rule}"
+                                   f"{f' x (1 + {margin:g})' if margin else ''}")
     out.mkdir(parents=True, exist_ok=True)
     (out / "diagnoser.yaml").write_text(snippet)
     say(f"  chosen: {chosen.detector}, T = {chosen.window:g} s"
@@ -115,6 +124,16 @@ def tune(runs: Sequence[tuning.TuningRun], *, windows: Sequence[float], arm_time
     return doc
 
 
+def false_alarm_rate_type(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (0.0 <= value < 1.0):
+        raise argparse.ArgumentTypeError(f"expected a rate in [0, 1), e.g. 0.01, got {text!r}")
+    return value
+
+
 def main(argv=None) -> int:
     ap = ArgumentParser(prog="ftc-tune", description=__doc__.split("\n\n")[0])
     ap.add_argument("bags", nargs="+", type=existing_path, help="bags (.mcap, bag directories, or directories holding bags)")
@@ -122,6 +141,9 @@ def main(argv=None) -> int:
                     help=f"windows T of (40) to try [s], comma-separated (default {DEFAULT_WINDOWS})")
     ap.add_argument("--arm-time", type=non_negative_float, help="t_arm [s] (default: each run's recorded one)")
     ap.add_argument("--margin", type=non_negative_float, default=0.0, help="P_th = sup * (1 + margin) (default 0)")
+    ap.add_argument("--false-alarm-rate", type=false_alarm_rate_type, metavar="R",
+                    help="P_th for this false-alarm rate on the fault-free runs: their (a+1)-th largest sup, "
+                         "a = floor(R n) (default: the sup)")
     ap.add_argument("--raw", action="store_true", help="also the comparison detector on y - xhat_1")
     ap.add_argument("--reobserve", action="store_true",
                     help="rerun the observer over the recorded y, u and decision instead of using the recorded e0")
@@ -162,7 +184,7 @@ def main(argv=None) -> int:
                 f" ({', '.join(args.set)})" if args.set else "")
         tune(runs, windows=args.windows, arm_time=args.arm_time, margin=args.margin, raw=args.raw,
              choose=args.choose, out=Path(args.out), json_path=args.json, plots=not args.no_plots,
-             quiet=args.quiet, source=source)
+             quiet=args.quiet, source=source, false_alarm_rate=args.false_alarm_rate)
     except (TopicNotFoundError, FileNotFoundError, ValueError, ParameterError) as exc:
         print(f"ftc-tune: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
