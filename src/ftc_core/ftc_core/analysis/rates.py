@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.stats import beta
+from scipy.special import betaincinv      # the Beta quantile (scipy.stats costs a second to import)
 
 CONFIDENCE = 0.95
 PERCENTILES = (5, 25, 50, 75, 95)
@@ -24,8 +24,8 @@ def clopper_pearson(k: int, n: int, confidence: float = CONFIDENCE) -> tuple[flo
     if not (0 <= k <= n) or n == 0:
         raise ValueError(f"clopper_pearson: need 0 <= k <= n and n > 0, got k = {k}, n = {n}")
     tail = (1.0 - confidence) / 2.0
-    lo = 0.0 if k == 0 else float(beta.ppf(tail, k, n - k + 1))
-    hi = 1.0 if k == n else float(beta.ppf(1.0 - tail, k + 1, n - k))
+    lo = 0.0 if k == 0 else float(betaincinv(k, n - k + 1, tail))
+    hi = 1.0 if k == n else float(betaincinv(k + 1, n - k, 1.0 - tail))
     return lo, hi
 
 
@@ -74,9 +74,9 @@ def threshold_for_rate(sups, requested: float) -> tuple[float, int]:
 def exceedance_interval(a: int, n: int, confidence: float = CONFIDENCE) -> dict:
     """The fresh-draw false-alarm probability of the (a+1)-th largest of n sups: Beta(a+1, n-a)."""
     tail = (1.0 - confidence) / 2.0
-    dist = beta(a + 1, n - a)
-    return {"allowed": int(a), "runs": int(n), "expected": (a + 1) / (n + 1), "ci_low": float(dist.ppf(tail)),
-            "ci_high": float(dist.ppf(1.0 - tail)), "confidence": confidence}
+    return {"allowed": int(a), "runs": int(n), "expected": (a + 1) / (n + 1),
+            "ci_low": float(betaincinv(a + 1, n - a, tail)), "ci_high": float(betaincinv(a + 1, n - a, 1.0 - tail)),
+            "confidence": confidence}
 
 
 def leave_one_out_thresholds(sups, requested: float | None) -> np.ndarray:

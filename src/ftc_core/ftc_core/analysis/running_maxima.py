@@ -8,8 +8,9 @@ from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import numpy as np
+from numba import njit, prange
 
-from ftc_core.scheme.evaluation import TrailingRMS
+from ftc_core.scheme.evaluation import TrailingRMS, trailing_rms_update
 
 #: ``progress(done, total)``, or None.
 Progress = Callable[[int, int], None] | None
@@ -61,30 +62,65 @@ class RunningMaxima:
         return np.where(j < hi, self.steps[np.minimum(j, hi - 1)], -1)
 
 
+@njit(cache=True, error_model="numpy", parallel=True)
+def _records(flat, starts, lengths, signal, segments, arm, capacity, dt, offsets, steps, values):
+    """Per column c (signal[c] with segments[c]): P of (40) by the diagnoser's own update, and the
+    records of its running maximum from arm[c] on. With offsets empty, only their number (returned);
+    else they are written at offsets[c] into steps and values."""
+    C = signal.size
+    counts = np.zeros(C, np.int64)
+    write = offsets.size > 0
+    for c in prange(C):
+        seg = np.array([segments[c]])
+        ring, sums, previous = np.zeros((1, capacity)), np.zeros(1), np.zeros(1)
+        first = starts[signal[c]]
+        best = -np.inf
+        n = 0
+        for k in range(lengths[signal[c]]):
+            P = trailing_rms_update(0, flat[first + k], k, dt, seg, ring, sums, previous)
+            if k >= arm[c] and P > best:
+                best = P
+                if write:
+                    steps[offsets[c] + n] = k
+                    values[offsets[c] + n] = P
+                n += 1
+        counts[c] = n
+    return counts
+
+
 def running_maxima(signals: Sequence[np.ndarray], dt: float, windows, arm_steps: Sequence[int], *,
                    max_window: float | None = None, progress: Progress = None) -> RunningMaxima:
-    """Recompute P (40) of every signal with every window in one TrailingRMS batch and keep the
-    records of its running maximum from each signal's arm step to its end."""
+    """Recompute P (40) of every signal with every window and keep the records of its running maximum
+    from each signal's arm step to its end: compiled, the columns in parallel, in two passes (count,
+    then write), in blocks of signals between progress reports."""
     windows = np.asarray(windows, float)
-    W = windows.size
-    lengths = np.repeat([len(s) for s in signals], W)
-    arm = np.repeat(np.asarray(arm_steps, np.int64), W)
-    best = np.full(lengths.size, -np.inf)
-    ks, cs, vs = [], [], []
-    for k, P in _stream(signals, dt, windows, max_window, progress):
-        new = (P > best) & (arm <= k) & (k < lengths)
-        if new.any():
-            c = np.flatnonzero(new)
-            best[c] = P[c]
-            ks.append(np.full(c.size, k))
-            cs.append(c)
-            vs.append(P[c])
-    if not ks:
-        return RunningMaxima(np.empty(0, np.int64), np.empty(0), np.zeros(lengths.size + 1, np.int64))
-    ks, cs, vs = np.concatenate(ks), np.concatenate(cs), np.concatenate(vs)
-    order = np.argsort(cs, kind="stable")                         # by column, steps kept in order
-    bounds = np.searchsorted(cs[order], np.arange(lengths.size + 1))
-    return RunningMaxima(ks[order], vs[order], bounds)
+    W, S = windows.size, len(signals)
+    capacity = int(round(max(float(windows.max()), max_window or 0.0) / dt))     # as the node's ring
+    segments = np.rint(windows / dt).astype(np.int64)
+    if (segments < 1).any():
+        raise ValueError(f"window must be between dt and max_window ({capacity * dt:g} s)")
+    lengths = np.array([len(s) for s in signals], np.int64)
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+    flat = np.concatenate([np.asarray(s, float) for s in signals]) if S else np.empty(0)
+    arm = np.asarray(arm_steps, np.int64)
+    block = max(1, 256 // W)
+    parts = []
+    for lo in range(0, S, block):
+        signal = np.repeat(np.arange(lo, min(lo + block, S)), W)
+        args = (flat, starts, lengths, signal, np.tile(segments, signal.size // W), np.repeat(arm[signal[::W]], W),
+                capacity, float(dt))
+        counts = _records(*args, np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0))
+        offsets = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+        steps, values = np.empty(counts.sum(), np.int64), np.empty(counts.sum())
+        _records(*args, offsets, steps, values)
+        parts.append((counts, steps, values))
+        if progress is not None:
+            progress(min(lo + block, S), S)
+    counts = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0, np.int64)
+    bounds = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    if not parts:
+        return RunningMaxima(np.empty(0, np.int64), np.empty(0), bounds)
+    return RunningMaxima(np.concatenate([p[1] for p in parts]), np.concatenate([p[2] for p in parts]), bounds)
 
 
 def evaluation_series(signals: Sequence[np.ndarray], dt: float, window: float,
