@@ -19,6 +19,7 @@ from ftc_core.cli.common import (
     write_json,
     yaml_file,
 )
+from ftc_core.cli.progress import ProgressBar
 from ftc_core.graph.exit_codes import EXIT_DIVERGED
 from ftc_core.scheme.guard import Divergence
 from ftc_core.scheme.simulation import calibrate_threshold
@@ -34,12 +35,15 @@ def main(argv=None) -> int:
     ap.add_argument("--margin", type=non_negative_float, default=0.0, help="P_th = sup * (1 + margin)")
     ap.add_argument("--batch-size", type=positive_int, default=50, help="runs simulated together")
     ap.add_argument("--json", type=output_file, help="write the calibration (per-run sups too) as JSON here")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     params = load_or_exit(args.params, "ftc-calibrate")
     print(f"ftc-calibrate: {args.runs} fault-free runs of {args.params}, seed {args.seed}", flush=True)
     try:
+        bar = ProgressBar("fault-free runs", not args.quiet, unit="runs")
         cal = calibrate_threshold(params, args.runs, seed=args.seed, duration=args.duration, margin=args.margin,
-                                  batch_size=args.batch_size)
+                                  batch_size=args.batch_size, progress=bar)
+        bar.done()
     except Divergence as exc:
         print(f"ftc-calibrate: {exc}", file=sys.stderr)
         return EXIT_DIVERGED

@@ -69,15 +69,16 @@ def simulate_set(params, *, runs: int, fault: bool, rng, fault_time_range, batch
     if out is not None:
         (out / kind).mkdir(parents=True, exist_ok=True)
     done = 0
+    bar = ProgressBar(f"{kind.replace('_', '-')} runs", not quiet, unit="runs")
     while done < runs:
         b = min(batch_size, runs - done)
         scenario = Scenario.randomized(params["plant_sim"], rng, b, fault=fault,
                                        fault_time_range=fault_time_range if fault else None)
-        bar = ProgressBar(f"{kind.replace('_', '-')} runs {done + 1}-{done + b} of {runs}", not quiet)
-        result = simulate(params, scenario=scenario, batch=b, progress=bar)
-        bar(result.steps, result.steps)
-        bar.done()
+        result = simulate(params, scenario=scenario, batch=b,
+                          progress=lambda k, steps: bar(done + b * k / steps, runs))
+        bar(done + b, runs)
         if result.diverged:
+            bar.done()
             raise Divergence(f"a {kind} run diverged: {result.divergence}")
         previous, pending = pending, []
         for i in range(b):
@@ -94,6 +95,7 @@ def simulate_set(params, *, runs: int, fault: bool, rng, fault_time_range, batch
         done += b
     for f in pending:
         f.result()
+    bar.done()
     return collected
 
 
@@ -198,7 +200,9 @@ def main(argv=None) -> int:
         # P_th from the nominal fault-free run alone, and the fresh draws (sup of P after t_arm per run)
         nominal = simulate(params, scenario=Scenario.nominal(plant_p, 1, fault=False), record=False)
         print(f"  {fresh_runs} fresh fault-free draws (seed {fresh_seed}) and the nominal run ...", flush=True)
-        fresh = calibrate_threshold(params, fresh_runs, seed=fresh_seed, batch_size=args.batch_size)
+        bar = ProgressBar("fresh fault-free runs", not args.quiet, unit="runs")
+        fresh = calibrate_threshold(params, fresh_runs, seed=fresh_seed, batch_size=args.batch_size, progress=bar)
+        bar.done()
     except Divergence as exc:
         print(f"ftc-montecarlo: {exc}", file=sys.stderr)
         return EXIT_DIVERGED

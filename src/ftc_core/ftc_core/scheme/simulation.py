@@ -302,20 +302,24 @@ def simulate(params: ParameterSet, *, duration: float | None = None, scenario: S
 
 
 def calibrate_threshold(params: ParameterSet, runs: int, *, seed: int, duration: float | None = None,
-                        margin: float = 0.0, batch_size: int = 50, **randomization) -> dict:
-    """P_th as the sup of P over `runs` randomised fault-free runs after t_arm (docs/scheme.md), times (1 + margin)."""
+                        margin: float = 0.0, batch_size: int = 50, progress=None, **randomization) -> dict:
+    """P_th as the sup of P over `runs` randomised fault-free runs after t_arm (docs/scheme.md), times (1 + margin).
+    ``progress(runs_done, runs)``, fractions within a batch included, if given."""
     rng = np.random.default_rng(seed)
     sups, raw_sups = [], []
     done = 0
     while done < runs:
         b = min(batch_size, runs - done)
         scenario = Scenario.randomized(params["plant_sim"], rng, b, fault=False, **randomization)
-        res = simulate(params, duration=duration, scenario=scenario, record=False)
+        within = None if progress is None else (lambda k, steps: progress(done + b * k / steps, runs))
+        res = simulate(params, duration=duration, scenario=scenario, record=False, progress=within)
         if res.diverged:
             raise Divergence(f"calibration run diverged: {res.divergence}")
         sups.extend(res.sup_P_after_arm.tolist())
         raw_sups.extend(res.sup_P_raw_after_arm.tolist())
         done += b
+        if progress is not None:
+            progress(done, runs)
     return {
         "threshold": max(sups) * (1.0 + margin),
         "raw_threshold": max(raw_sups) * (1.0 + margin),
