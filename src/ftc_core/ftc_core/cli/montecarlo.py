@@ -34,6 +34,7 @@ from ftc_core.cli.common import (
 from ftc_core.cli.progress import ProgressBar
 from ftc_core.cli.tune import (
     DEFAULT_WINDOWS,
+    false_alarm_rate_type,
     one_line_warnings,
     parse_windows,
     tune,
@@ -117,6 +118,8 @@ def parse_arguments(argv):
     ap.add_argument("--windows", type=parse_windows, default=parse_windows(DEFAULT_WINDOWS),
                     help=f"--tune: windows [s] (default {DEFAULT_WINDOWS})")
     ap.add_argument("--margin", type=non_negative_float, default=0.0, help="P_th = sup * (1 + margin)")
+    ap.add_argument("--false-alarm-rate", type=false_alarm_rate_type, metavar="R",
+                    help="--tune: P_th for this false-alarm rate (the (a+1)-th largest sup, a = floor(R N))")
     ap.add_argument("--jobs", type=non_negative_int, default=1, help="processes writing bags while the next batch runs "
                                                         "(default 1; 0: write in this process)")
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -230,7 +233,8 @@ def main(argv=None) -> int:
         print()
         windows = sorted(set(args.windows) | {window})
         tune(runs, windows=windows, arm_time=None, margin=margin, raw=True, choose=None, out=out / "tuning",
-             json_path=None, plots=True, quiet=args.quiet, source=f"ftc-montecarlo seed {args.seed}")
+             json_path=None, plots=True, quiet=args.quiet, source=f"ftc-montecarlo seed {args.seed}",
+             false_alarm_rate=args.false_alarm_rate)
     return 0
 
 

@@ -57,7 +57,8 @@ def run_on_dask(params, points, mc, progress, *, scheduler: str | None, workers:
     from dask.distributed import Client, LocalCluster, as_completed
     cluster = None
     if scheduler is None:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               dashboard_address=None)
         client = Client(cluster)
         threads = 1
         where = f"local Dask cluster of {workers} workers"
