@@ -180,7 +180,13 @@ def plot_operating_curve(path: Path, settings: Sequence[tuning.Setting], chosen:
     with its 95 % interval as horizontal bars, over the threshold (the detector's operating curve)."""
     fig, (ax,) = _figure(height=4.4)
     for i, s in enumerate(x for x in settings if x.detector == chosen.detector):
-        pts = sorted((p for p in s.tradeoff if p["delay_median"] is not None), key=lambda p: p["fault_free"]["rate"])
+        lowest = {}                              # per alarm count, the lowest threshold: the fastest detection
+        for p in s.tradeoff:
+            if p["delay_median"] is not None:
+                count = p["fault_free"]["count"]
+                if count not in lowest or p["threshold"] < lowest[count]["threshold"]:
+                    lowest[count] = p
+        pts = [lowest[c] for c in sorted(lowest)]
         if not pts:
             continue
         n = pts[0]["fault_free"]["runs"]
