@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import subprocess
 
 import pytest
@@ -53,7 +54,7 @@ def test_a_diverging_point_is_a_row_and_a_requested_rate_sets_the_threshold():
     assert diverged["status"] == "diverged" and diverged["diverged_in"] == "fault-free"
     assert "outside" in diverged["divergence"] and diverged["delay_median"] is None
     # with 4 fault-free runs and R = 0.25, a = 1: P_th is the second largest sup, below the sup rule's
-    mc = sweep.MonteCarloSet(**{**MC.__dict__, "false_alarm_rate": 0.25})
+    mc = dataclasses.replace(MC, false_alarm_rate=0.25)
     (quantile,) = run_in_process(params, points[:1], mc, lambda done, total: None)
     assert quantile["threshold"] < ok["threshold"]
 
