@@ -108,3 +108,20 @@ def test_tune_writes_rates_and_the_operating_curve(tmp_path):
     assert json.loads((tmp_path / "tuning.json").read_text())["settings"][0]["rates"]["fault_free_alarms"]["count"] == 2
     assert "threshold: 8.0" in (tmp_path / "diagnoser.yaml").read_text()
     assert (tmp_path / "tune_operating_curve.png").stat().st_size > 0
+
+
+def test_calibrate_cli_threshold_for_a_requested_rate(tmp_path):
+    import subprocess
+
+    from conftest import CONFIG, console_script
+    out = tmp_path / "cal.json"
+    base = [console_script("ftc-calibrate"), "--params", str(CONFIG / "practical.yaml"), "--runs", "6",
+            "--duration", "6", "--batch-size", "6", "--json", str(out), "--quiet"]
+    proc = subprocess.run(base + ["--false-alarm-rate", "0.34"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    cal = json.loads(out.read_text())
+    sups = sorted(cal["sup_per_run"], reverse=True)
+    assert cal["threshold"] == sups[2] and cal["fresh_exceedance"]["allowed"] == 2     # floor(0.34 * 6) = 2
+    assert "ranked 3 from the top of 6" in proc.stdout
+    proc = subprocess.run(base[:5] + ["--duration", "4"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "before the detector is armed" in proc.stderr
