@@ -12,18 +12,67 @@ from numba import njit
 
 
 @njit(cache=True, error_model="numpy")
+def _uniform_step(centers):
+    """The spacing of centres c_m = c_0 + m h exactly (0.0: not so spaced, or fewer than 3)."""
+    r = centers.size
+    if r < 3:
+        return 0.0
+    h = centers[1] - centers[0]
+    for m in range(2, r):
+        if centers[m] != centers[0] + m * h:
+            return 0.0
+    return h
+
+
+@njit(cache=True, error_model="numpy")
+def _gaussian_row(d2, width, inputs, step, out):
+    """out[m] = exp(-d2[m] / width) for centres `step` apart, with 4 exp instead of r: d2 is quadratic in m
+    with second difference 2 inputs step^2, so from the nearest centre on each side the ratio of
+    neighbours changes by the constant factor exp(-2 inputs step^2 / width); the values only fall
+    away from the nearest centre (no overflow). d2 and out may be the same array."""
+    r = d2.size
+    top = 0
+    for m in range(1, r):
+        if d2[m] < d2[top]:
+            top = m
+    peak = np.exp(-d2[top] / width)
+    factor = np.exp(-2.0 * inputs * step * step / width)
+    up = np.exp(-(d2[top + 1] - d2[top]) / width) if top + 1 < r else 0.0
+    down = np.exp(-(d2[top - 1] - d2[top]) / width) if top > 0 else 0.0
+    out[top] = peak
+    v = peak
+    for m in range(top + 1, r):
+        v *= up
+        out[m] = v
+        up *= factor
+    v = peak
+    for m in range(top - 1, -1, -1):
+        v *= down
+        out[m] = v
+        down *= factor
+
+
+@njit(cache=True, error_model="numpy")
 def gaussian_basis(x, centers, widths, out):
     """out (n+1, r): rows phi_1..phi_n, psi at x (n,); widths (n+1,) = (w_1..w_n, w_psi)."""
     n, r = x.size, centers.size
     d2 = out[n]                              # sum over j <= i of (x_j - c_m)^2, psi's row until the end
     d2[:] = 0.0
+    step = _uniform_step(centers)
     for i in range(n):
-        for m in range(r):                   # independent across m, so the loop vectorizes
+        for m in range(r):
             d = x[i] - centers[m]
             d2[m] += d * d
-            out[i, m] = np.exp(-d2[m] / widths[i])
-    for m in range(r):
-        out[n, m] = np.exp(-d2[m] / widths[n])
+        if step != 0.0:
+            _gaussian_row(d2, widths[i], i + 1, step, out[i])
+        else:
+            for m in range(r):
+                out[i, m] = np.exp(-d2[m] / widths[i])
+    if step != 0.0:
+        _gaussian_row(d2, widths[n], n, step, out[n])
+    else:
+        for m in range(r):
+            out[n, m] = np.exp(-d2[m] / widths[n])
 
 
 class GaussianNetworks:
