@@ -65,7 +65,7 @@ def test_local_dask_cluster_gives_the_in_process_table():
     here = run_in_process(params, points, MC, lambda done, total: None)
     seen = []
     there, where = run_on_dask(params, points, MC, lambda done, total: seen.append(done), scheduler=None, workers=2)
-    assert where == "local Dask cluster of 2 workers" and sorted(seen) == [1, 2, 3, 4]
+    assert where == "on a local Dask cluster of 2 workers" and sorted(seen) == [1, 2, 3, 4]
     assert there == here
     assert len({r["threshold"] for r in here}) == 4                     # the points differ
 

@@ -61,11 +61,12 @@ def run_on_dask(params, points, mc, progress, *, scheduler: str | None, workers:
                                dashboard_address=None)
         client = Client(cluster)
         threads = 1
-        where = f"local Dask cluster of {workers} workers"
+        where = f"on a local Dask cluster of {workers} workers"
     else:
-        client = Client(scheduler)
+        client = Client(scheduler, timeout=30)
+        client.wait_for_workers(1, timeout=60)
         threads = None
-        where = f"Dask scheduler {scheduler} ({len(client.scheduler_info()['workers'])} workers)"
+        where = f"on the Dask scheduler {scheduler} ({len(client.scheduler_info()['workers'])} workers)"
     try:
         futures = [client.submit(evaluate_with_threads, params, point, i, mc, threads,
                                  key=f"ftc-sweep-point-{i}-{os.getpid()}-{time.time_ns()}")
@@ -196,8 +197,14 @@ def main(argv=None) -> int:
     if args.in_process:
         rows, where = run_in_process(params, points, mc, bar), "in this process"
     else:
-        rows, where = run_on_dask(params, points, mc, bar, scheduler=args.scheduler,
-                                  workers=args.workers or os.cpu_count() or 1)
+        try:
+            rows, where = run_on_dask(params, points, mc, bar, scheduler=args.scheduler,
+                                      workers=args.workers or os.cpu_count() or 1)
+        except (OSError, TimeoutError) as exc:          # no scheduler there, or no worker joined it
+            bar.done()
+            print(f"ftc-sweep: error: Dask scheduler {args.scheduler}: {exc.__class__.__name__}: "
+                  f"{' '.join(str(exc).split())}", file=sys.stderr)
+            return EXIT_BAD_INPUT
     bar.done()
     wall = time.perf_counter() - start
     out = Path(args.out)
