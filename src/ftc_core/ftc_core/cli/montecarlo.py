@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ftc_core.analysis import tuning
+from ftc_core.analysis import rates, tuning
 from ftc_core.cli.common import (
     ArgumentParser,
     disk_full_is_one_line,
@@ -36,6 +36,7 @@ from ftc_core.cli.common import (
 from ftc_core.cli.progress import ProgressBar
 from ftc_core.cli.tune import (
     DEFAULT_WINDOWS,
+    false_alarm_rate_type,
     one_line_warnings,
     parse_windows,
     tune,
@@ -71,15 +72,16 @@ def simulate_set(params, *, runs: int, fault: bool, rng, fault_time_range, batch
     if out is not None:
         (out / kind).mkdir(parents=True, exist_ok=True)
     done = 0
+    bar = ProgressBar(f"{kind.replace('_', '-')} runs", not quiet, unit="runs")
     while done < runs:
         b = min(batch_size, runs - done)
         scenario = Scenario.randomized(params["plant_sim"], rng, b, fault=fault,
                                        fault_time_range=fault_time_range if fault else None)
-        bar = ProgressBar(f"{kind.replace('_', '-')} runs {done + 1}-{done + b} of {runs}", not quiet)
-        result = simulate(params, scenario=scenario, batch=b, progress=bar)
-        bar(result.steps, result.steps)
-        bar.done()
+        result = simulate(params, scenario=scenario, batch=b,
+                          progress=lambda k, steps: bar(done + b * k / steps, runs))
+        bar(done + b, runs)
         if result.diverged:
+            bar.done()
             raise Divergence(f"a {kind} run diverged: {result.divergence}")
         previous, pending = pending, []
         for i in range(b):
@@ -96,6 +98,7 @@ def simulate_set(params, *, runs: int, fault: bool, rng, fault_time_range, batch
         done += b
     for f in pending:
         f.result()
+    bar.done()
     return collected
 
 
@@ -117,6 +120,8 @@ def parse_arguments(argv):
     ap.add_argument("--windows", type=parse_windows, default=parse_windows(DEFAULT_WINDOWS),
                     help=f"--tune: windows [s] (default {DEFAULT_WINDOWS})")
     ap.add_argument("--margin", type=non_negative_float, default=0.0, help="P_th = sup * (1 + margin)")
+    ap.add_argument("--false-alarm-rate", type=false_alarm_rate_type, metavar="R",
+                    help="--tune: P_th for this false-alarm rate (the (a+1)-th largest sup, a = floor(R N))")
     ap.add_argument("--jobs", type=non_negative_int, default=1, help="processes writing bags while the next batch runs "
                                                         "(default 1; 0: write in this process)")
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -147,6 +152,7 @@ def threshold_comparison(sets: dict, runs: list, nominal, fresh: dict, window: f
             rows.append({
                 "detector": detector, "name": name, "threshold_from": label, "threshold": float(threshold),
                 "fresh_false_alarms": int((fresh_sup > threshold).sum()), "fresh_runs": int(fresh_sup.size),
+                "fresh_false_alarm_rate": rates.rate(int((fresh_sup > threshold).sum()), int(fresh_sup.size)),
                 "set_false_alarms": int((setting.fault_free_sup > threshold).sum() + (det < fault_time).sum()),
                 "set_runs": len(runs),
                 "delay_median": float(np.median(delay[ok])) if ok.any() else None,
@@ -158,13 +164,13 @@ def threshold_comparison(sets: dict, runs: list, nominal, fresh: dict, window: f
 def print_comparison(rows: list[dict], window: float, fresh_runs: int, fresh_seed: int) -> None:
     print(f"  P_th at T = {window:g} s from the nominal run alone vs from the set; false alarms on {fresh_runs} "
           f"fresh fault-free draws (seed {fresh_seed}):")
-    print(f"    {'detector':<33}{'P_th from':<22}{'P_th':<13}{'fresh false alarms':>19}{'in the set':>12}"
+    print(f"    {'detector':<33}{'P_th from':<22}{'P_th':<13}{'fresh false alarms [95 % CI]':>34}{'in the set':>12}"
           f"{'delay median / max [s]':>25}{'misses':>8}")
     for r in rows:
         delay = f"{r['delay_median']:.3f} / {r['delay_max']:.3f}" if r["delay_median"] is not None else "-"
-        fresh_alarms = f"{r['fresh_false_alarms']}/{r['fresh_runs']}"
+        fresh_alarms = rates.format_rate(r["fresh_false_alarm_rate"])
         set_alarms = f"{r['set_false_alarms']}/{r['set_runs']}"
-        print(f"    {r['name']:<33}{r['threshold_from']:<22}{r['threshold']:<13.6g}{fresh_alarms:>19}"
+        print(f"    {r['name']:<33}{r['threshold_from']:<22}{r['threshold']:<13.6g}{fresh_alarms:>34}"
               f"{set_alarms:>12}{delay:>25}{r['misses']:>5}/{r['faulty_runs']}")
 
 
@@ -202,7 +208,9 @@ def main(argv=None) -> int:
         # P_th from the nominal fault-free run alone, and the fresh draws (sup of P after t_arm per run)
         nominal = simulate(params, scenario=Scenario.nominal(plant_p, 1, fault=False), record=False)
         print(f"  {fresh_runs} fresh fault-free draws (seed {fresh_seed}) and the nominal run ...", flush=True)
-        fresh = calibrate_threshold(params, fresh_runs, seed=fresh_seed, batch_size=args.batch_size)
+        bar = ProgressBar("fresh fault-free runs", not args.quiet, unit="runs")
+        fresh = calibrate_threshold(params, fresh_runs, seed=fresh_seed, batch_size=args.batch_size, progress=bar)
+        bar.done()
     except Divergence as exc:
         print(f"ftc-montecarlo: {exc}", file=sys.stderr)
         return EXIT_DIVERGED
@@ -235,7 +243,8 @@ def main(argv=None) -> int:
         print()
         windows = sorted(set(args.windows) | {window})
         tune(runs, windows=windows, arm_time=None, margin=margin, raw=True, choose=None, out=out / "tuning",
-             json_path=None, plots=True, quiet=args.quiet, source=f"ftc-montecarlo seed {args.seed}")
+             json_path=None, plots=True, quiet=args.quiet, source=f"ftc-montecarlo seed {args.seed}",
+             false_alarm_rate=args.false_alarm_rate)
     return 0
 
 
