@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.special import betaincinv      # the Beta quantile (scipy.stats costs a second to import)
+from scipy.special import betaincinv  # the Beta quantile (scipy.stats costs a second to import)
 
 CONFIDENCE = 0.95
 PERCENTILES = (5, 25, 50, 75, 95)

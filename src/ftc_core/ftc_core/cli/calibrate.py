@@ -7,6 +7,7 @@ import sys
 
 import numpy as np
 
+from ftc_core.analysis import rates
 from ftc_core.cli.common import (
     ArgumentParser,
     disk_full_is_one_line,
@@ -20,7 +21,6 @@ from ftc_core.cli.common import (
     write_json,
     yaml_file,
 )
-from ftc_core.analysis import rates
 from ftc_core.cli.progress import ProgressBar
 from ftc_core.cli.tune import false_alarm_rate_type
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_DIVERGED
