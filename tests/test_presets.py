@@ -12,7 +12,7 @@ from conftest import CONFIG, console_script
 
 from ftc_core.cli.design import design_report
 from ftc_core.scheme.plant import Scenario
-from ftc_core.scheme.simulation import simulate
+from ftc_core.scheme.simulation import calibrate_threshold, simulate
 
 FRESH_SEED = 20261212        # differs from the seed that calibrated the shipped threshold (1)
 
@@ -192,3 +192,14 @@ def test_flexible_joint_ftc_recovers(flexible_with_ftc, flexible_without_ftc):
     rms_no_ftc = flexible_without_ftc.summary()["rms_x1_last_10s"]
     assert not flexible_without_ftc.diverged
     assert rms_ftc < FLEXIBLE_FTC_RATIO * rms_no_ftc, (rms_ftc, rms_no_ftc)
+
+
+def test_calibration_does_not_depend_on_the_files_threshold(flexible):
+    """A placeholder threshold far below P raises a false alarm in every run; had it switched the
+    flexible joint to law (51), P would grow after it (about 0.02 -> 0.1 by 15 s, seen). Calibration keeps
+    law (30) throughout, so the sups are the same whatever the file's threshold."""
+    def sups(threshold):
+        params = flexible.with_overrides(threshold=threshold)
+        return calibrate_threshold(params, 2, seed=3, duration=15.0)["sup_per_run"]
+
+    assert sups(1e-9) == sups(flexible["diagnoser"]["threshold"])

@@ -305,6 +305,8 @@ def simulate(params: ParameterSet, *, duration: float | None = None, scenario: S
 def calibrate_threshold(params: ParameterSet, runs: int, *, seed: int, duration: float | None = None,
                         margin: float = 0.0, batch_size: int = 50, progress=None, **randomization) -> dict:
     """P_th as the sup of P over `runs` randomised fault-free runs after t_arm (docs/scheme.md), times (1 + margin).
+    The runs keep law (30) and observer (9) throughout (FTC off): the file's own threshold, a placeholder
+    while calibrating, must not switch them on a false alarm and so change P after it.
     ``progress(runs_done, runs)``, fractions within a batch included, if given."""
     rng = np.random.default_rng(seed)
     sups, raw_sups = [], []
@@ -313,7 +315,7 @@ def calibrate_threshold(params: ParameterSet, runs: int, *, seed: int, duration:
         b = min(batch_size, runs - done)
         scenario = Scenario.randomized(params["plant_sim"], rng, b, fault=False, **randomization)
         within = None if progress is None else (lambda k, steps: progress(done + b * k / steps, runs))
-        res = simulate(params, duration=duration, scenario=scenario, record=False, progress=within)
+        res = simulate(params, duration=duration, scenario=scenario, record=False, progress=within, ftc=False)
         if res.diverged:
             raise Divergence(f"calibration run diverged: {res.divergence}")
         sups.extend(res.sup_P_after_arm.tolist())
