@@ -63,8 +63,8 @@ diagnoser:
     # P_th = sup of P after arm_time over 100 randomised fault-free runs, plus 25 % (P has a longer
     # tail here than for the one-link robot), produced by
     #   ftc-calibrate --params config/flexible_joint.yaml --runs 100 --seed 1 --margin 0.25
-    # (run with this threshold in the file: a calibration run that alarms switches to FTC and is no
-    # longer fault-free; the tests check fresh draws with other seeds)
+    # (the calibration runs keep law (30) whatever the file's threshold; the tests check fresh draws
+    # with other seeds)
     threshold: 0.0528672
     raw_threshold: 0.319423
 
