@@ -294,7 +294,7 @@ def summarize_runs(args, results: dict, out: Path) -> None:
                    bag=str(results[label]["bag"]))
         docs[label] = doc
         print(f"  [{label}] read back {run.steps} steps from {results[label]['bag']} "
-              f"in {results[label]['wall_s']:.1f} s")
+              f"(the run took {results[label]['wall_s']:.1f} s of wall time, start-up included)")
         print("\n".join(describe(doc)))
     if not args.no_figures and "ftc" in runs and runs["ftc"].steps > 1:
         paths = write_figures_for(out, runs)
