@@ -263,7 +263,7 @@ def test_a_foreign_writer_on_a_loop_topic_is_a_warn_before_it_sends(tmp_path, do
     from ftc_core.parameters.schema import load_parameter_file
     from ftc_core.recording.codec import deserialize
     from ftc_core.recording.reader import BagReader
-    from ftc_core.recording.runs import parameters_text
+    from ftc_core.recording.runs import load_run, parameters_text
     params = tmp_path / "long.yaml"
     params.write_text(parameters_text(load_parameter_file(PRACTICAL).with_overrides(duration=20.0)))
     proc = launch(tmp_path, params, "run", "--domain-id", str(domain))
@@ -294,6 +294,10 @@ def test_a_foreign_writer_on_a_loop_topic_is_a_warn_before_it_sends(tmp_path, do
     assert warned["controller"][f"foreign writers {topics.EVALUATION}"] == "/intruder"
     assert warned["plant_sim"][f"foreign writers {topics.COMMAND}"] == "/intruder"
     assert not any(k.startswith("rejected") for v in warned.values() for k in v)
+    # the bag names it too, and a reader of the run is told
+    with pytest.warns(UserWarning, match="written by other nodes"):
+        run = load_run(tmp_path / "run" / "ftc")
+    assert run.foreign_writers == {topics.COMMAND: ["/intruder"], topics.EVALUATION: ["/intruder"]}
 
 
 def test_a_full_disk_is_one_line(tmp_path, capsys):

@@ -50,6 +50,7 @@ from ftc_core.parameters.tools import RECORDER
 from ftc_core.recording.completion import FINISHED, expected_steps
 from ftc_core.recording.msgdefs import MsgDefinitionError
 from ftc_core.recording.writer import BagWriter
+from ftc_core.recording.writers import WRITERS_RECORD
 
 from .tools import (
     ParameterProblem,
@@ -137,6 +138,7 @@ class Recorder(Hosted, Node):
         self._subs: dict[str, Any] = {}
         self._skipped: set[str] = set()
         self._lost: dict[str, int] = {}   # samples DDS reports lost, per topic
+        self._writers: dict[str, set[str]] = {t: set() for t in graph.LOOP_TOPICS}   # every node seen writing
         self._write_failed = ""           # why a write failed (then the recording stops)
 
         self._writer = self._open_writer(p, argv if argv is not None else sys.argv)
@@ -210,6 +212,7 @@ class Recorder(Hosted, Node):
     def _discover(self) -> None:
         if self._writer.closed:
             return
+        self._note_writers()
         for topic, types in self.get_topic_names_and_types():
             if topic in self._subs or topic in self._skipped or not self._wanted(topic):
                 continue
@@ -218,6 +221,14 @@ class Recorder(Hosted, Node):
                 type_name = infos[0].topic_type or types[0]
                 self._subscribe(topic, type_name, [_offer_with_depth(topic, from_rclpy(i.qos_profile))
                                                    for i in infos if i.topic_type == type_name])
+
+    def _note_writers(self) -> None:
+        """The nodes writing each loop topic, for the bag's ``ftc_ros_writers`` record: readers of the
+        bag tell a foreign writer by it (its messages cannot be told apart one by one)."""
+        for topic, names in self._writers.items():
+            names.update(f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+                         for info in self.get_publishers_info_by_topic(topic)
+                         if info.node_name != "_NODE_NAME_UNKNOWN_")
 
     def _subscribe_graph(self, mode: str) -> None:
         """Subscribe to every topic of the ftc_ros graph at once, with the QoS its publishers offer in
@@ -372,6 +383,7 @@ class Recorder(Hosted, Node):
             self._writer.add_metadata("ftc_ros_recorder", {
                 "ended_by": reason, "sim_time_end_ns": self._now, "lost_total": lost,
                 **{f"lost {t}": n for t, n in self._lost.items()}})
+            self._writer.add_metadata(WRITERS_RECORD, {t: " ".join(sorted(n)) for t, n in self._writers.items() if n})
             self._writer.close(FINISHED if reason == "end_time" else f"interrupted ({reason})")
         except OSError as exc:                    # no room for the summary: the file reads as unfinished
             self._writer.abandon()

@@ -286,21 +286,17 @@ class LoopNode(Hosted, Node):
     def on_start(self) -> None:
         """Hook: the first outputs (the latched mode, law or flag), once the readers are matched."""
 
-    def expected_readers(self, topic: str) -> list[str]:
-        """The nodes that read `topic` once the graph is up: the loop nodes of `loop_nodes` that read it,
-        and the recorder when one is expected."""
+    def expected_readers(self, topic: str) -> int:
+        """How many subscriptions `topic` has once the graph is up: the loop nodes of `loop_nodes` that
+        read it, and the recorder and the snapshot node when they are expected."""
         readers = [name for name in topics.topic(topic).subscribers if name in self.p["loop_nodes"]]
-        return readers + (["recorder"] if self.p["wait_for_recorder"] else [])
+        return len(readers) + self.p["wait_for_recorder"] + self.p["wait_for_snapshot"]
 
-    def readers_missing(self, publisher, topic: str) -> list[str]:
-        """What `publisher` still waits for before its first sample: expected readers not yet in the graph,
-        or readers in the graph not yet matched with it. Any other reader (a snapshot node, an echo) is
-        waited for too once discovered: counting matches alone, one of those could stand in for an
-        expected reader still being matched, and that reader would lose the sample."""
-        present = [info.node_name for info in self.get_subscriptions_info_by_topic(topic)]
-        missing = [name for name in self.expected_readers(topic) if name not in present]
-        unmatched = len(present) - publisher.get_subscription_count()
-        return missing + ([f"{unmatched} reader(s) being matched"] if unmatched > 0 else [])
+    def readers_missing(self, publisher, topic: str) -> int:
+        """How many expected readers `publisher` is not yet matched with. A count, not names: the loop's
+        roles may be played by nodes of other names (a test probe, a renamed node), hence every reader
+        that is there must be expected (a snapshot node: wait_for_snapshot)."""
+        return max(self.expected_readers(topic) - publisher.get_subscription_count(), 0)
 
     def wait_for_subscribers(self, publisher, topic: str, timeout: float = 30.0) -> None:
         """Lockstep: block until `publisher` is matched with every node that reads `topic` (and the
@@ -312,8 +308,8 @@ class LoopNode(Hosted, Node):
         start = time.monotonic()
         while (missing := self.readers_missing(publisher, topic)) and not self.closing:
             if time.monotonic() - start > timeout:
-                self.get_logger().warning(f"{topic}: still waiting for {', '.join(missing)} after {timeout:g} s; "
-                                          f"starting anyway")
+                self.get_logger().warning(f"{topic}: {missing} of {self.expected_readers(topic)} subscribers not "
+                                          f"matched after {timeout:g} s; starting anyway")
                 return
             time.sleep(0.005)
 

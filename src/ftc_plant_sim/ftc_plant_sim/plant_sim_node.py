@@ -71,7 +71,7 @@ class PlantSimNode(LoopNode):
         """Start once the controller's command reaches us and our measurement and state publishers are
         matched with their readers: lockstep publishes step 0 (the other nodes hold their first outputs
         the same way; see LoopNode.wait_for_subscribers), realtime starts the wall-clock ticker."""
-        waiting = [f"{name} ({', '.join(missing)})"
+        waiting = [f"{name} ({missing} reader(s))"
                    for name, pub in ((topics.MEASUREMENT, self.measurement_pub), (topics.PLANT_STATE, self.state_pub))
                    if (missing := self.readers_missing(pub, name))]
         if "controller" in self.p["loop_nodes"] and self.count_publishers(topics.COMMAND) == 0:

@@ -28,7 +28,7 @@ import numpy as np
 from ftc_core.analysis import rates
 from ftc_core.analysis.running_maxima import Progress, running_maxima
 from ftc_core.graph import topics as T
-from ftc_core.parameters.schema import SCHEMA, ParameterSet
+from ftc_core.parameters.schema import NODES, SCHEMA, ParameterSet
 from ftc_core.recording.alignment import align_steps
 from ftc_core.recording.reader import BagReader
 from ftc_core.recording.runs import (
@@ -37,6 +37,8 @@ from ftc_core.recording.runs import (
     recorded_arm_time,
     recorded_parameters,
 )
+from ftc_core.recording.writers import describe as describe_foreign_writers
+from ftc_core.recording.writers import foreign_writers
 
 __all__ = ["TuningRun", "Setting", "bag_paths", "load_tuning_run", "load_runs", "sweep", "detection_times",
            "leave_one_out", "choose", "diagnoser_snippet"]
@@ -137,6 +139,9 @@ def load_tuning_run(path: str | Path, allow_incomplete: bool = True) -> TuningRu
     params = _parameters(reader)
     steps = align_steps(reader, NEEDED, params["observer"]["dt"] if params is not None else None)
     incomplete = reader.check_complete(allow_incomplete)    # after the read, which checked the chunks
+    foreign = foreign_writers(reader.metadata, params["observer"]["loop_nodes"] if params is not None else NODES)
+    if foreign:
+        warnings.warn(describe_foreign_writers(file, foreign), stacklevel=2)
     n = (len(steps.names[T.ESTIMATE]) - 6) // 4
     if params is not None and params["observer"]["order"] != n:
         raise ValueError(f"{file}: the estimate has order {n}, the parameters {params['observer']['order']}")

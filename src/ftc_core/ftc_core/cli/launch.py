@@ -163,7 +163,7 @@ def run_graph(params, *, label: str, out: Path, env: dict, show_progress: bool =
     params_path = out / f"{label}_params.yaml"
     params_path.write_text(parameters_text(params))
     common = ["--params-file", str(params_path)]
-    node_args = common + ["-p", "wait_for_recorder:=true"]
+    node_args = common + ["-p", "wait_for_recorder:=true"] + (["-p", "wait_for_snapshot:=true"] if snapshots else [])
     mode = "lockstep" if p["lockstep"] else "realtime"
     recorder_args = common + recorder_end_args(topics.LOOP_TOPICS + (topics.CLOCK,), (steps - 1) * dt) + [
         "-p", f"graph_mode:={mode}", "-p", f"metadata_file:={params_path}"]

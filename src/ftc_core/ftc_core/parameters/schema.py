@@ -72,6 +72,8 @@ _SHARED = [
     _p("faulty_l", "double", -1.0, "high gain l_c of (44); -1 keeps l", min=-1.0),
     _p("faulty_kappa", "double_array", [], "gains kappa_c of (44); empty keeps kappa", length=None, positive=True),
     _p("wait_for_recorder", "bool", False, "lockstep: publish the first step only once a recorder is matched too"),
+    _p("wait_for_snapshot", "bool", False, "lockstep: ... and a snapshot node too (each subscription it "
+       "adds could otherwise stand in for an expected reader still being matched, which loses the first step)"),
     _p("loop_nodes", "string_array", list(NODES), "lockstep: the loop nodes running in this graph (a replay runs "
        "some of them); a node holds its first output until those that read it are matched", choices=NODES),
     _p("state_bound", "double", 1e6, "divergence guard: |state| beyond this stops the node", positive=True),
@@ -149,10 +151,10 @@ SCHEMA: dict[str, list[Param]] = {
 
 # Which shared parameters each node uses (the others are ignored by it, not errors).
 SHARED_USE = {
-    "plant_sim": ("dt", "order", "lockstep", "loop_nodes", "duration", "wait_for_recorder", "state_bound"),
-    "observer": ("dt", "order", "lockstep", "loop_nodes", "duration", "wait_for_recorder", "ftc_enabled", "gamma0", "l", "kappa", "faulty_l", "faulty_kappa", "state_bound"),
-    "diagnoser": ("dt", "order", "lockstep", "loop_nodes", "duration", "wait_for_recorder"),
-    "controller": ("dt", "order", "lockstep", "loop_nodes", "duration", "wait_for_recorder", "ftc_enabled", "gamma0", "l", "kappa", "theta_max", "faulty_l",
+    "plant_sim": ("dt", "order", "lockstep", "loop_nodes", "duration", "wait_for_recorder", "wait_for_snapshot", "state_bound"),
+    "observer": ("dt", "order", "lockstep", "loop_nodes", "duration", "wait_for_recorder", "wait_for_snapshot", "ftc_enabled", "gamma0", "l", "kappa", "faulty_l", "faulty_kappa", "state_bound"),
+    "diagnoser": ("dt", "order", "lockstep", "loop_nodes", "duration", "wait_for_recorder", "wait_for_snapshot"),
+    "controller": ("dt", "order", "lockstep", "loop_nodes", "duration", "wait_for_recorder", "wait_for_snapshot", "ftc_enabled", "gamma0", "l", "kappa", "theta_max", "faulty_l",
                    "faulty_kappa", "state_bound"),
 }
 

@@ -35,6 +35,8 @@ from ftc_core.recording.alignment import align_steps
 from ftc_core.recording.codec import serialize
 from ftc_core.recording.reader import BagReader
 from ftc_core.recording.writer import BagWriter, ctrl_c_between_steps
+from ftc_core.recording.writers import describe as describe_foreign_writers
+from ftc_core.recording.writers import foreign_writers
 from ftc_core.scheme.simulation import SimResult, summarize
 
 __all__ = ["RunData", "load_run", "write_run_bag", "summary", "compare", "parameters_text",
@@ -103,6 +105,7 @@ class RunData:
     path: str = ""
     truncated: bool = False
     incomplete: str = ""           # why the recording does not hold the whole run ('' when it does)
+    foreign_writers: dict = field(default_factory=dict)   # loop topic -> other nodes that wrote it
     # --- beyond the recorded vectors
     raw_detection_time: float = math.nan
     arm_time: float = math.inf     # decision logic armed from here (inf: never armed, unknown)
@@ -225,6 +228,9 @@ def load_run(path: str | Path, allow_incomplete: bool = True) -> RunData:
     params = recorded_parameters(reader)
     steps = align_steps(reader, LOOP, params["observer"]["dt"] if params is not None else None)
     incomplete = reader.check_complete(allow_incomplete)    # after the read, which checked the chunks
+    foreign = foreign_writers(reader.metadata, params["observer"]["loop_nodes"] if params is not None else NODES)
+    if foreign:
+        warnings.warn(describe_foreign_writers(reader.path, foreign), stacklevel=2)
     file, t = reader.path, steps.t
     state_names = steps.names[T.PLANT_STATE]
     n = len(state_names)
@@ -241,7 +247,7 @@ def load_run(path: str | Path, allow_incomplete: bool = True) -> RunData:
         P=P, P_th=P_th, flag=flag, P_raw=P_raw, P_raw_th=P_raw_th, raw_flag=raw_flag,
         u=steps.entries(T.COMMAND, T.COMMAND_NAMES)[:, 0], fault_time=steps.fault_time,
         detection_time=first_time(t, flag), params=params, path=str(file), truncated=reader.truncated,
-        incomplete=incomplete,
+        incomplete=incomplete, foreign_writers=foreign,
         raw_detection_time=first_time(t, raw_flag), arm_time=recorded_arm_time(params, t, armed), dt=steps.dt,
         stamp_ns=steps.stamp_ns.copy(), window=window, armed=armed)
 
