@@ -32,7 +32,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
@@ -58,12 +57,8 @@ from .tools import (
     declare_tool_parameters,
     header_stamp_ns,
     message_class,
+    run_metadata,
 )
-
-try:
-    from ftc_core import __version__ as FTC_CORE_VERSION
-except ImportError:  # pragma: no cover
-    FTC_CORE_VERSION = "unknown"
 
 NODE_NAME = "recorder"
 PROGRESS_PERIOD = 2.0      # s wall
@@ -79,23 +74,6 @@ MIN_DEPTH = 1000           # subscription queue: deep, so that bursts are never 
 _STAMP_FIELDS = ("std_msgs/Header", "builtin_interfaces/Time")
 
 
-def _params_file_from_argv(argv: list[str]) -> str:
-    """The last ``--params-file X`` after ``--ros-args`` (how a launcher hands us the preset)."""
-    found = ""
-    for i, arg in enumerate(argv[:-1]):
-        if arg == "--params-file":
-            found = argv[i + 1]
-    return found
-
-
-def _mode_of(text: str) -> str:
-    """'lockstep' / 'realtime' from the shared section of a parameter file ('' if not said)."""
-    try:
-        data = yaml.safe_load(text)
-        lockstep = data["/**"]["ros__parameters"]["lockstep"]
-    except Exception:  # noqa: BLE001 - any file we cannot read that way simply says nothing
-        return ""
-    return "lockstep" if lockstep else "realtime"
 
 
 def _offer_with_depth(topic: str, offered):
@@ -169,22 +147,10 @@ class Recorder(Hosted, Node):
         return values
 
     def _open_writer(self, p: dict[str, Any], argv: list[str]) -> BagWriter:
-        meta = {"node": self.get_fully_qualified_name(), "ftc_core_version": FTC_CORE_VERSION,
-                "host": socket.gethostname(), "command": " ".join(argv),
-                "started_wall": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                "time_base": "simulated time (header stamps / clock), ns",
-                "qos_depth_source": "ftc_core.graph.topics for the graph topics "
-                                    "(DDS discovery reports history unknown, depth 0)"}
-        pfile = p["metadata_file"] or _params_file_from_argv(argv)
-        if pfile:
-            try:
-                text = Path(pfile).read_text(encoding="utf-8")
-            except OSError as e:
-                raise ParameterProblem(f"metadata_file: cannot read {pfile}: {e.strerror}") from None
-            meta.update(parameters=text, parameter_file=str(Path(pfile).resolve()))
-            mode = _mode_of(text)
-            if mode:
-                meta["mode"] = mode
+        meta = run_metadata(self, p["metadata_file"], argv)
+        meta.update(started_wall=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                    qos_depth_source="ftc_core.graph.topics for the graph topics "
+                                     "(DDS discovery reports history unknown, depth 0)")
         if self._end_ns is not None:
             meta.update(end_time=str(p["end_time"]), end_topics=",".join(p["end_topics"]))
         path = self._out_path

@@ -15,7 +15,6 @@ Parameters: ftc_core.parameters.tools.SNAPSHOT (docs/parameters.md). Exit codes:
 
 from __future__ import annotations
 
-import socket
 import sys
 from pathlib import Path
 
@@ -31,8 +30,7 @@ from ftc_core.graph.cdr import deserialize_joint_state
 from ftc_core.parameters.tools import SNAPSHOT
 from ftc_core.recording.snapshots import SnapshotRing, write_snapshot
 
-from .recorder_node import FTC_CORE_VERSION, _mode_of, _params_file_from_argv
-from .tools import ParameterProblem, declare_tool_parameters, header_stamp_ns, message_class
+from .tools import ParameterProblem, declare_tool_parameters, header_stamp_ns, message_class, run_metadata
 
 NODE_NAME = "snapshot"
 DIAGNOSTICS_PERIOD = 1.0   # s wall
@@ -66,18 +64,7 @@ class SnapshotNode(Hosted, Node):
         self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics, clock=steady)
 
     def _bag_metadata(self, p, argv: list[str]) -> dict[str, dict[str, str]]:
-        meta = {"node": self.get_fully_qualified_name(), "ftc_core_version": FTC_CORE_VERSION,
-                "host": socket.gethostname(), "command": " ".join(argv),
-                "time_base": "simulated time (header stamps / clock), ns"}
-        pfile = p["metadata_file"] or _params_file_from_argv(argv)
-        if pfile:
-            try:
-                text = Path(pfile).read_text(encoding="utf-8")
-            except OSError as e:
-                raise ParameterProblem(f"metadata_file: cannot read {pfile}: {e.strerror}") from None
-            meta.update(parameters=text, parameter_file=str(Path(pfile).resolve()))
-            if _mode_of(text):
-                meta["mode"] = _mode_of(text)
+        meta = run_metadata(self, p["metadata_file"], argv)
         return {"ftc_ros": meta, "ftc_ros_snapshot": {"before": str(p["before"]), "after": str(p["after"]),
                                                       "max_bytes": str(p["max_bytes"])}}
 

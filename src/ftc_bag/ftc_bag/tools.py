@@ -1,16 +1,25 @@
-"""What the bag tools (recorder, player) share: their parameters (tables in
+"""What the bag tools (recorder, player, snapshot node) share: their parameters (tables in
 ftc_core.parameters.tools, checked before they are declared, so that a bad value stops the tool with
-one line naming the key, and declared read-only with the loop nodes' descriptors), header stamps
-read from CDR bytes and message classes by name."""
+one line naming the key, and declared read-only with the loop nodes' descriptors), the run metadata
+their bags carry, header stamps read from CDR bytes and message classes by name."""
 
 from __future__ import annotations
 
 import importlib
+import socket
 import struct
+from pathlib import Path
 from typing import Any
+
+import yaml
 
 from ftc_common.parameters import declare, given_value
 from ftc_core.parameters.schema import Param, ParameterError
+
+try:
+    from ftc_core import __version__ as FTC_CORE_VERSION
+except ImportError:  # pragma: no cover
+    FTC_CORE_VERSION = "unknown"
 
 _STAMP_LE = struct.Struct("<iI")
 _STAMP_BE = struct.Struct(">iI")
@@ -95,3 +104,40 @@ def message_class(type_name: str):
     """'sensor_msgs/msg/JointState' -> sensor_msgs.msg.JointState."""
     pkg, ns, name = type_name.split("/")
     return getattr(importlib.import_module(f"{pkg}.{ns}"), name)
+
+
+def params_file_from_argv(argv: list[str]) -> str:
+    """The last ``--params-file X`` after ``--ros-args`` (how a launcher hands us the preset)."""
+    found = ""
+    for i, arg in enumerate(argv[:-1]):
+        if arg == "--params-file":
+            found = argv[i + 1]
+    return found
+
+
+def mode_of(text: str) -> str:
+    """'lockstep' / 'realtime' from the shared section of a parameter file ('' if not said)."""
+    try:
+        data = yaml.safe_load(text)
+        lockstep = data["/**"]["ros__parameters"]["lockstep"]
+    except Exception:  # noqa: BLE001 - any file we cannot read that way simply says nothing
+        return ""
+    return "lockstep" if lockstep else "realtime"
+
+
+def run_metadata(node, metadata_file: str, argv: list[str]) -> dict[str, str]:
+    """The ``ftc_ros`` record of a bag the node writes: who wrote it, how it was started, and the
+    parameter file's text (``metadata_file``, else the ``--params-file`` of argv). Raises ParameterProblem."""
+    meta = {"node": node.get_fully_qualified_name(), "ftc_core_version": FTC_CORE_VERSION,
+            "host": socket.gethostname(), "command": " ".join(argv),
+            "time_base": "simulated time (header stamps / clock), ns"}
+    pfile = metadata_file or params_file_from_argv(argv)
+    if pfile:
+        try:
+            text = Path(pfile).read_text(encoding="utf-8")
+        except OSError as e:
+            raise ParameterProblem(f"metadata_file: cannot read {pfile}: {e.strerror}") from None
+        meta.update(parameters=text, parameter_file=str(Path(pfile).resolve()))
+        if mode_of(text):
+            meta["mode"] = mode_of(text)
+    return meta
