@@ -238,6 +238,8 @@ def test_realtime_node_refuses_a_stamp_from_the_future_and_goes_on(rig):
     # the genuine messages after it are still taken: the outputs go on, stamped at the loop's steps
     after = rig.wait_outputs(100, since=len(rig.outputs()))
     assert after[-1][0] < 10 ** 6
+    if rig.role == "plant_sim":       # one ticker (a second one ran the plant at twice real time)
+        assert rig.log().count("realtime ticker at") == 1, rig.log()
     assert "command stale" not in rig.statuses()[-1][1]
 
 

@@ -70,7 +70,11 @@ class PlantSimNode(LoopNode):
     def start_when_matched(self) -> None:
         """Start once the controller's command reaches us and our measurement and state publishers are
         matched with their readers: lockstep publishes step 0 (the other nodes hold their first outputs
-        the same way; see LoopNode.wait_for_subscribers), realtime starts the wall-clock ticker."""
+        the same way; see LoopNode.wait_for_subscribers), realtime starts the wall-clock ticker. Once only:
+        the events executor may have queued another call of this timer before it was destroyed (seen: two
+        realtime tickers, the plant at twice real time)."""
+        if self.start_timer is None:
+            return
         waiting = [f"{name} ({missing} reader(s))"
                    for name, pub in ((topics.MEASUREMENT, self.measurement_pub), (topics.PLANT_STATE, self.state_pub))
                    if (missing := self.readers_missing(pub, name))]
@@ -85,6 +89,7 @@ class PlantSimNode(LoopNode):
                 self.get_logger().info(f"start: waiting for {', '.join(waiting)}")
             return
         self.destroy_timer(self.start_timer)
+        self.start_timer = None
         self.publish_step()
         if not self.lockstep:
             self.ticker = threading.Thread(target=self.run_realtime, daemon=True)
