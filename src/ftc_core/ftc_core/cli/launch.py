@@ -58,6 +58,7 @@ from ftc_core.recording.runs import RunData, load_run, parameters_text, summary
 #: How long the recorder may take to open its bag (a loaded machine, a cold numba cache) before the run fails.
 RECORDER_START_S = 60.0
 
+
 class Interrupted(Exception):
     pass
 
