@@ -129,9 +129,18 @@ class Probe:
         client = self.node.create_client(srv_type, f"/{node}/{service}")
         try:
             assert client.wait_for_service(timeout_sec=timeout), f"/{node}/{service} not available"
-            future = client.call_async(request)
-            self.wait(future.done, timeout, f"/{node}/{service}")
-            return future.result()
+            # the service is found once its request reader matches; a reply sent before its writer matches
+            # our reply reader is lost (Fast DDS), so a request unanswered for a while is sent again
+            deadline = time.monotonic() + timeout
+            while True:
+                future = client.call_async(request)
+                try:
+                    self.wait(future.done, min(2.0, max(deadline - time.monotonic(), 0.1)), f"/{node}/{service}")
+                    return future.result()
+                except AssertionError:
+                    client.remove_pending_request(future)
+                    if time.monotonic() >= deadline:
+                        raise
         finally:
             self.node.destroy_client(client)
 
