@@ -17,12 +17,16 @@ from ftc_core.scheme.simulation import calibrate_threshold, simulate
 FRESH_SEED = 20261212        # differs from the seed that calibrated the shipped threshold (1)
 
 
+def fault_free_and_faulty(params):
+    """Two runs in one batch: fault-free and faulty (at the file's fault time), FTC on, the file's duration."""
+    scenario = Scenario.nominal(params["plant_sim"], batch=2)
+    scenario.fault_time[0] = np.inf
+    return simulate(params, scenario=scenario)
+
+
 @pytest.fixture(scope="module")
 def with_ftc(practical):
-    """Two runs in one batch: fault-free and faulty (fault at 20 s), FTC on, 40 s."""
-    scenario = Scenario.nominal(practical["plant_sim"], batch=2)
-    scenario.fault_time[0] = np.inf
-    return simulate(practical, scenario=scenario)
+    return fault_free_and_faulty(practical)
 
 
 @pytest.fixture(scope="module")
@@ -163,9 +167,7 @@ def flexible():
 
 @pytest.fixture(scope="module")
 def flexible_with_ftc(flexible):
-    scenario = Scenario.nominal(flexible["plant_sim"], batch=2)
-    scenario.fault_time[0] = np.inf
-    return simulate(flexible, scenario=scenario)
+    return fault_free_and_faulty(flexible)
 
 
 @pytest.fixture(scope="module")
