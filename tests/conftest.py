@@ -28,6 +28,20 @@ def compiled_kernels():
 
 
 @pytest.fixture(scope="session")
+def snapshot_run(tmp_path_factory):
+    """One short lockstep run through ftc-launch with the recorder and the snapshot node (1 s before the
+    detection, 0.5 s after): (out directory, summary, parameters). The layout, aggregator and snapshot
+    tests read this one run rather than each starting a graph of its own."""
+    from test_graph import launch, short_params
+    tmp = tmp_path_factory.mktemp("snapshot_run")
+    path, params = short_params(tmp)
+    path.write_text(path.read_text() + "snapshot:\n  ros__parameters:\n    before: 1.0\n    after: 0.5\n")
+    proc, out, doc = launch(tmp, path, "--snapshots")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return out, doc, params
+
+
+@pytest.fixture(scope="session")
 def practical():
     from ftc_core.parameters.schema import load_parameter_file
     return load_parameter_file(CONFIG / "practical.yaml")

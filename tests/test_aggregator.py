@@ -9,7 +9,6 @@ import re
 import pytest
 import yaml
 from conftest import CONFIG
-from test_graph import launch, short_params
 
 from ftc_core.graph import topics
 from ftc_core.recording.codec import deserialize
@@ -51,13 +50,9 @@ def analyzers():
 
 
 @pytest.fixture(scope="module")
-def status_names(tmp_path_factory):
+def status_names(snapshot_run):
     """The status names on /diagnostics of a short run with the recorder and the snapshot node."""
-    tmp = tmp_path_factory.mktemp("aggregator")
-    path, _ = short_params(tmp)
-    proc, out, _ = launch(tmp, path, "--snapshots")
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    reader = BagReader(out / "ftc")
+    reader = BagReader(snapshot_run[0] / "ftc")
     return {status.name for _, _, data in reader.messages([topics.DIAGNOSTICS])
             for status in deserialize(topics.topic(topics.DIAGNOSTICS).type, data).status}
 

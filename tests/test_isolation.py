@@ -10,6 +10,7 @@ import signal
 import socket
 import subprocess
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -75,8 +76,11 @@ def bad_cases(tmp: Path, bad_yaml: Path):
 
 
 def test_every_bad_command_line_value_is_one_line_and_exit_2(tmp_path, bad_yaml):
-    for tool, args, words in bad_cases(tmp_path, bad_yaml):
-        proc = run(tool, *args)
+    cases = bad_cases(tmp_path, bad_yaml)
+    # the cases are independent one-shot processes, most of their time start-up: three at once
+    with ThreadPoolExecutor(max_workers=3) as pool:
+        procs = list(pool.map(lambda case: run(case[0], *case[1]), cases))
+    for (tool, args, words), proc in zip(cases, procs):
         lines = [line for line in proc.stderr.splitlines() if line.strip()]
         assert proc.returncode == 2, (tool, args, proc.stdout, proc.stderr)
         assert len(lines) == 1 and lines[0].startswith(f"{tool}: error: ") and words in lines[0], (tool, args, lines)
@@ -265,7 +269,7 @@ def test_a_foreign_writer_on_a_loop_topic_is_a_warn_before_it_sends(tmp_path, do
     from ftc_core.recording.reader import BagReader
     from ftc_core.recording.runs import load_run, parameters_text
     params = tmp_path / "long.yaml"
-    params.write_text(parameters_text(load_parameter_file(PRACTICAL).with_overrides(duration=20.0)))
+    params.write_text(parameters_text(load_parameter_file(PRACTICAL).with_overrides(duration=10.0)))
     proc = launch(tmp_path, params, "run", "--domain-id", str(domain))
     probe = None
     try:

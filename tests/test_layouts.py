@@ -17,7 +17,6 @@ from xml.etree import ElementTree
 
 import pytest
 from conftest import REPO
-from test_graph import launch, short_params
 
 from ftc_core.graph import topics
 from ftc_core.recording.codec import deserialize
@@ -28,13 +27,9 @@ PLOTJUGGLER = ("plotjuggler_recording.xml", "plotjuggler_live.xml")
 
 
 @pytest.fixture(scope="module")
-def bag(tmp_path_factory):
+def bag(snapshot_run):
     """The bag of a short lockstep run through the graph (detects a fault)."""
-    tmp = tmp_path_factory.mktemp("layouts")
-    path, _ = short_params(tmp)
-    proc, out, _ = launch(tmp, path)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    return out / "ftc"
+    return snapshot_run[0] / "ftc"
 
 
 @pytest.fixture(scope="module")

@@ -21,10 +21,12 @@ from ftc_core.scheme.simulation import simulate
 # plant the package does not know, in the user's own module.
 PLANT_MODULE = (REPO / "docs" / "models.md").read_text().split("```python\n", 1)[1].split("```", 1)[0]
 
-@pytest.fixture
-def user_plants(tmp_path, monkeypatch):
-    """A package `user_plants` in a tmp dir on the path, registered in the entry point group as `coulomb`."""
-    root = tmp_path / "site"
+@pytest.fixture(scope="module")
+def user_plants(tmp_path_factory):
+    """A package `user_plants` in a tmp dir on the path, registered in the entry point group as `coulomb`.
+    One for the module: numba caches the model's kernels beside its source, so the graph's processes load
+    what the earlier tests compiled instead of each compiling them."""
+    root = tmp_path_factory.mktemp("user_site")
     (root / "user_plants").mkdir(parents=True)
     (root / "user_plants" / "__init__.py").write_text("")
     (root / "user_plants" / "coulomb.py").write_text(PLANT_MODULE + "\n\nclass NotAModel:\n    pass\n")
@@ -32,11 +34,12 @@ def user_plants(tmp_path, monkeypatch):
     info.mkdir()
     info.joinpath("METADATA").write_text("Metadata-Version: 2.1\nName: user_plants\nVersion: 0.1\n")
     info.joinpath("entry_points.txt").write_text(f"[{ENTRY_POINT_GROUP}]\ncoulomb = user_plants.coulomb:CoulombRobot\n")
-    monkeypatch.syspath_prepend(str(root))
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH")])))
-    resolve_model.cache_clear()
-    yield root
-    resolve_model.cache_clear()
+    with pytest.MonkeyPatch.context() as monkeypatch:
+        monkeypatch.syspath_prepend(str(root))
+        monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH")])))
+        resolve_model.cache_clear()
+        yield root
+        resolve_model.cache_clear()
 
 
 def user_params(tmp_path, model="user_plants.coulomb:CoulombRobot", duration=4.0, **plant):

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from conftest import console_script
 from rosgraph import executable, ros_env
-from test_graph import launch, short_params
+from test_graph import short_params
 
 from ftc_core.graph import topics
 from ftc_core.parameters.schema import load_parameter_file
@@ -105,19 +105,8 @@ def test_a_snapshot_of_a_recorded_run_loads_as_those_steps(offline_bag, tmp_path
     assert snap.params is not None
 
 
-@pytest.fixture(scope="module")
-def graph_run(tmp_path_factory):
-    """A short lockstep run through ftc-launch with the snapshot node (1 s before, 0.5 s after)."""
-    tmp = tmp_path_factory.mktemp("snapshot_graph")
-    path, params = short_params(tmp)
-    path.write_text(path.read_text() + "snapshot:\n  ros__parameters:\n    before: 1.0\n    after: 0.5\n")
-    proc, out, doc = launch(tmp, path, "--snapshots")
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    return out, doc, params
-
-
-def test_graph_snapshot_around_the_detected_fault(graph_run):
-    out, doc, _ = graph_run
+def test_graph_snapshot_around_the_detected_fault(snapshot_run):
+    out, doc, _ = snapshot_run
     snapshots = sorted((out / "snapshots_ftc").glob("*.mcap"))
     detection_ns = round(doc["detection_time"] * 1e9)
     assert [p.name for p in snapshots] == [snapshot_name(detection_ns)]
@@ -133,9 +122,9 @@ def test_graph_snapshot_around_the_detected_fault(graph_run):
         snap.params["diagnoser"]["threshold"]
 
 
-def test_ftc_tune_reads_a_snapshot(graph_run, tmp_path):
+def test_ftc_tune_reads_a_snapshot(snapshot_run, tmp_path):
     """With a fault-free run (offline) to set the threshold, ftc-tune takes the snapshot as a faulty run."""
-    out, _, params = graph_run
+    out, _, params = snapshot_run
     fault_free = params.with_overrides(node="plant_sim", fault_time=100.0)
     clean = write_run_bag(tmp_path / "clean.mcap", RunData.from_sim(simulate(fault_free), params=fault_free),
                           params_text=parameters_text(fault_free))
