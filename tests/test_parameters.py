@@ -234,5 +234,5 @@ def test_a_bad_tool_value_stops_it_with_the_schema_bound(tmp_path, domain):
     proc = subprocess.run([str(executable("ftc_bag", "recorder_node")), "--ros-args", "-p",
                            f"output:={tmp_path / 'bag.mcap'}", "-p", "discovery_period:=0"],
                           env=ros_env(domain), capture_output=True, text=True, timeout=30, check=False)
-    assert proc.returncode == 2 and "discovery_period: 0.0 must be > 0" in proc.stderr, proc.stderr
+    assert proc.returncode == 2 and "discovery_period: must be > 0, got 0.0" in proc.stderr, proc.stderr
     assert proc.stderr.strip().count("\n") == 0, proc.stderr

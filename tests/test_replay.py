@@ -225,8 +225,8 @@ def test_player_replays_the_recorded_bytes_with_the_recorded_qos(recording, tmp_
 @pytest.mark.parametrize("args, words", [
     (["-p", "bag:=/nonexistent/run"], "player: error: bag: no recording at /nonexistent/run"),
     (["-p", "topics:=[/ftc/nope]"], "player: error: bag: "),
-    (["-p", "rate:=0.0"], "player: error: rate: 0.0 must be > 0"),
-    (["-p", "lead:=64"], "player: error: lead: 64 must be in 1..63"),
+    (["-p", "rate:=0.0"], "player: error: rate: must be > 0, got 0.0"),
+    (["-p", "lead:=64"], "player: error: lead: must be <= 63, got 64"),
     (["-p", "follow:=/ftc/elsewhere"], "player: error: follow: /ftc/elsewhere is not a topic of the ftc_ros graph"),
 ], ids=["no bag", "no such topic", "rate", "lead", "follow"])
 def test_player_refuses_bad_parameters_with_one_line(recording, tmp_path, args, words):

@@ -14,7 +14,7 @@ from typing import Any
 import yaml
 
 from ftc_common.parameters import declare, given_value
-from ftc_core.parameters.schema import Param, ParameterError
+from ftc_core.parameters.schema import Param, ParameterError, check_value
 
 try:
     from ftc_core import __version__ as FTC_CORE_VERSION
@@ -44,42 +44,12 @@ def declare_tool_parameters(node, table: list[Param]) -> dict[str, Any]:
 
 
 def _check(param: Param, value: Any) -> Any:
-    name = param.name
-    if param.type == "double":
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ParameterProblem(f"{name}: expected a number, got {value!r}")
-        value = float(value)
-    elif param.type == "integer":
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ParameterProblem(f"{name}: expected an integer, got {value!r}")
-    elif param.type == "bool":
-        if not isinstance(value, bool):
-            raise ParameterProblem(f"{name}: expected true or false, got {value!r}")
-        return value
-    elif param.type == "string_array":
-        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
-            raise ParameterProblem(f"{name}: expected a list of strings, got {value!r}")
-        return list(value)
-    elif not isinstance(value, str):
-        raise ParameterProblem(f"{name}: expected a string, got {value!r}")
-    elif param.choices and value not in param.choices:
-        raise ParameterProblem(f"{name}: {value!r} is not one of {', '.join(map(repr, param.choices))}")
-    else:
-        return value
-    _check_bounds(param, value)
-    return value
-
-
-def _check_bounds(param: Param, value: float) -> None:
-    low, high = param.min, param.max
-    if param.positive and not value > 0:
-        raise ParameterProblem(f"{param.name}: {value} must be > 0")
-    if low is not None and high is not None and not low <= value <= high:
-        raise ParameterProblem(f"{param.name}: {value} must be in {low:g}..{high:g}")
-    if low is not None and value < low:
-        raise ParameterProblem(f"{param.name}: {value} must be >= {low:g}")
-    if high is not None and value > high:
-        raise ParameterProblem(f"{param.name}: {value} must be <= {high:g}")
+    """The schema's own check of one value (an integer for a double is that double), its error keyed
+    by the bare parameter name as a tool's `-p` names it."""
+    try:
+        return check_value(param, value, order=0, integer_doubles=True)
+    except ParameterError as exc:
+        raise ParameterProblem(f"{param.name}: {exc.reason}") from None
 
 
 def check_topic_names(values: dict[str, Any], *keys: str) -> None:

@@ -36,6 +36,10 @@ N1 = "n+1"     # array of length order + 1
 class ParameterError(ValueError):
     """A parameter file or value is invalid. The message names the key and the reason."""
 
+    def __init__(self, message: str, reason: str | None = None):
+        super().__init__(message)
+        self.reason = message if reason is None else reason   # the message without its key
+
 
 @dataclass(frozen=True)
 class Param:
@@ -206,7 +210,7 @@ def check_value(param: Param, value: Any, order: int, where: str = "", integer_d
     key = f"{where}{param.name}"
 
     def fail(reason: str):
-        raise ParameterError(f"parameter '{key}': {reason}")
+        raise ParameterError(f"parameter '{key}': {reason}", reason)
 
     def number(v, label=""):
         if isinstance(v, bool) or not isinstance(v, (int, float)):
