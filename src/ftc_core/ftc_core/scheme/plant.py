@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from numba import njit, typeof
 
 from ftc_core.scheme.integrate import RK4_NODES, rk4_combine, rk4_stage
 from ftc_core.scheme.models import Model, drift_function, resolve_model
@@ -188,5 +188,22 @@ class Plant:
     def step(self, t: float, u: np.ndarray) -> None:
         """One RK4 step over [t, t + dt] with u held (zero-order hold)."""
         s = self.scenario
-        plant_step_batch(t, self.dt, self.x, np.asarray(u, float), self.model.kernels, self.model.constants,
-                         s.amplitude, s.frequency, s.phase, s.fault_time)
+        args = (float(t), float(self.dt), self.x, np.ascontiguousarray(u, float), self.model.kernels,
+                self.model.constants, s.amplitude, s.frequency, s.phase, s.fault_time)
+        _machine_code(plant_step_batch, args)(*args)
+
+
+_resolved: dict = {}
+
+
+def _machine_code(dispatcher, args):
+    """The compiled `dispatcher` for these arguments, called directly: through the dispatcher numba types
+    a model's kernels (a tuple of C callbacks) afresh on every call, 0.2 ms against 15 us for the step.
+    Keyed on what decides the array types (dtype, rank, contiguity) and on the kernels themselves."""
+    key = (dispatcher, *(a if isinstance(a, tuple) else
+                         (a.dtype.char, a.ndim, a.flags.c_contiguous) if isinstance(a, np.ndarray) else type(a)
+                         for a in args))
+    code = _resolved.get(key)
+    if code is None:
+        code = _resolved[key] = dispatcher.compile(tuple(typeof(a) for a in args))
+    return code
