@@ -1,5 +1,6 @@
 """ftc_core.graph.cdr and ftc_core.recording.codec: CDR as rclpy and Fast DDS produce it, without rclpy; and the
-nodes' fast path for a topic's JointStates (cdr.JointStateLayout), which must read what the full decoder reads."""
+nodes' fast path for a topic's JointStates (cdr.JointStateLayout), which must encode the serializer's bytes and
+read what the full decoder reads."""
 
 from __future__ import annotations
 
@@ -171,23 +172,38 @@ def test_bag_module_does_not_import_rclpy() -> None:
 LAYOUT_NAMES = ["x0", "xhat1", "e0"]
 
 
-@pytest.mark.parametrize("position, effort", [([1.5, -2.0, 3.25], []), ([], [7.0]), ([1.0, 2.0, 3.0], [4.0, 5.0])])
-def test_layout_reads_what_the_full_decoder_reads(position, effort):
-    data = cdr.serialize_joint_state(12 * 10**9 + 345, LAYOUT_NAMES, position, effort=effort)
-    stamp, got_position, got_effort = cdr.JointStateLayout(LAYOUT_NAMES).values(data)
+@pytest.mark.parametrize("field", ["position", "effort"])
+@pytest.mark.parametrize("names, frame_id", [(LAYOUT_NAMES, ""), (["u"], ""), ([f"name{i}" for i in range(22)], "f"),
+                                             (["ab", "c", "defgh"], "abcde")])
+def test_layout_encodes_the_serializer_bytes_and_reads_what_the_full_decoder_reads(field, names, frame_id):
+    values = np.linspace(-2.5, 3.25, len(names))
+    stamp = 12 * 10**9 + 345
+    data = cdr.serialize_joint_state(stamp, names, values if field == "position" else [],
+                                     effort=values if field == "effort" else [], frame_id=frame_id)
+    layout = cdr.JointStateLayout(names, field, frame_id)
+    assert layout.encode(stamp, values) == data
+    got_stamp, got = layout.decode(data)
     full = cdr.deserialize_joint_state(data)
-    assert stamp == full[0] == 12 * 10**9 + 345
-    assert np.array_equal(got_position, full[3]) and np.array_equal(got_effort, full[5])
+    assert got_stamp == full[0] == stamp
+    assert np.array_equal(got, full[3] if field == "position" else full[5]) and np.array_equal(got, values)
 
 
-@pytest.mark.parametrize("case", ["other names", "reordered", "velocity", "truncated", "big endian", "garbage"])
+def test_layout_refuses_to_encode_another_number_of_values():
+    with pytest.raises(ValueError, match="expected 3 values"):
+        cdr.JointStateLayout(LAYOUT_NAMES).encode(0, [1.0, 2.0])
+
+
+@pytest.mark.parametrize("case", ["other names", "reordered", "velocity", "effort too", "short", "truncated",
+                                  "big endian", "garbage"])
 def test_layout_hands_any_other_message_to_the_full_decoder(case):
     data = {
         "other names": cdr.serialize_joint_state(0, ["x0", "xhat1", "e1"], [1.0, 2.0, 3.0]),
         "reordered": cdr.serialize_joint_state(0, ["xhat1", "x0", "e0"], [1.0, 2.0, 3.0]),
         "velocity": cdr.serialize_joint_state(0, LAYOUT_NAMES, [1.0, 2.0, 3.0], velocity=[0.5]),
+        "effort too": cdr.serialize_joint_state(0, LAYOUT_NAMES, [1.0, 2.0, 3.0], effort=[0.5]),
+        "short": cdr.serialize_joint_state(0, LAYOUT_NAMES, [1.0, 2.0]),
         "truncated": cdr.serialize_joint_state(0, LAYOUT_NAMES, [1.0, 2.0, 3.0])[:-4],
         "big endian": b"\x00\x00" + cdr.serialize_joint_state(0, LAYOUT_NAMES, [1.0, 2.0, 3.0])[2:],
         "garbage": b"\x00\x01\x00\x00" + bytes(range(40)),
     }[case]
-    assert cdr.JointStateLayout(LAYOUT_NAMES).values(data) is None
+    assert cdr.JointStateLayout(LAYOUT_NAMES).decode(data) is None

@@ -16,7 +16,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, String
 
 from ftc_core.graph import topics
-from ftc_core.graph.cdr import JointStateLayout, deserialize_joint_state, serialize_joint_state
+from ftc_core.graph.cdr import JointStateLayout, deserialize_joint_state
 from ftc_core.graph.lockstep import LOOKAHEAD
 from ftc_core.parameters.schema import load_parameter_file
 
@@ -88,6 +88,7 @@ class LoopNode(Hosted, Node):
         self.level, self.message = OK, "starting"
         self.wall = Clock(clock_type=ClockType.STEADY_TIME)
         self._watched: dict[str, WatchedInput] = {}   # realtime: the inputs reported STALE when silent
+        self._layouts: dict = {}                  # vector publisher -> its topic's JointStateLayout
         self.stale_inputs: dict[str, float] = {}  # realtime: silent inputs -> since when (monotonic)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
                                                      graph_qos("diagnostics", self.lockstep))
@@ -109,59 +110,63 @@ class LoopNode(Hosted, Node):
         """Apply run-time changes (at the next step). Only names in `runtime_parameters` arrive here."""
 
     # --- stamps and named vectors (serialized directly: no Python message objects on the hot path) ------
-    def step_of(self, stamp_ns: int) -> int:
-        """The step index k of a stamp t_k = k dt; a stamp between steps is rejected."""
-        k, rest = divmod(stamp_ns, self.dt_ns)
-        if rest or stamp_ns < 0:
-            raise Rejected("stamp", f"stamp {stamp_ns} ns is not a non-negative multiple of dt = {self.dt_ns} ns")
-        return k
+    def vector_publisher(self, topic: str, names, field: str = "position"):
+        """A publisher of named vectors (sensor_msgs/JointState) on a loop topic, its values in `field`;
+        publish_vector sends on it."""
+        publisher = self.create_publisher(JointState, topic, self.loop_qos)
+        self._layouts[publisher] = JointStateLayout(names, field)
+        return publisher
 
-    def publish_vector(self, publisher, k: int, names, values, field: str = "position") -> None:
-        """Publish a named vector (sensor_msgs/JointState) stamped t_k, its values in `field`."""
-        data = {field: values}
-        publisher.publish(serialize_joint_state(k * self.dt_ns, names, data.get("position", ()),
-                                                effort=data.get("effort", ())))
+    def publish_vector(self, publisher, k: int, values) -> None:
+        """Publish one value per name (see vector_publisher) stamped t_k, encoded into the topic's template."""
+        publisher.publish(self._layouts[publisher].encode(k * self.dt_ns, values))
 
     def subscribe_vector(self, topic: str, names, on_vector, field: str = "position"):
         """Subscribe to a named vector; `on_vector(k, values)` gets only checked input (names, length,
         finite, stamp on the step grid); anything else is rejected and counted. `on_vector` may raise
         Rejected too (old, duplicate, future steps)."""
         names = list(names)
-        layout = JointStateLayout(names)
+        layout = JointStateLayout(names, field)
         self.foreign_writers.setdefault(topic, [])
+        dt_ns, watched = self.dt_ns, self._watched
 
         def callback(data: bytes) -> None:
             try:
-                fast = layout.values(data)         # the usual message: its names are not decoded again
-                if fast is not None:
-                    stamp_ns, position, effort = fast
-                    got = names
-                else:
-                    try:
-                        stamp_ns, _, got, position, _, effort = deserialize_joint_state(data)
-                    except Exception as exc:
-                        raise Rejected("decode", f"not a JointState: {exc}") from None
-                values = position if field == "position" else effort
-                if got != names:
-                    i = next((i for i, (a, b) in enumerate(zip(got, names)) if a != b), min(len(got), len(names)))
-                    raise Rejected("names", f"expected {len(names)} names, got {len(got)}; entry {i} is "
-                                            f"{got[i] if i < len(got) else None!r}, expected "
-                                            f"{names[i] if i < len(names) else None!r}")
-                if values.shape != (len(names),):
-                    raise Rejected("size", f"expected {len(names)} values in {field}, got {values.size}")
+                usual = layout.decode(data)        # the usual message: one comparison with the topic's template
+                stamp_ns, values = usual if usual is not None else self._decode_vector(data, names, field)
                 total = sum(values.tolist())       # a finite sum: every value is finite (NaN and inf propagate)
                 if total - total != 0.0 and not np.isfinite(values).all():
                     raise Rejected("nonfinite", f"non-finite value in {field}")
-                k = self.step_of(stamp_ns)
+                k, rest = divmod(stamp_ns, dt_ns)
+                if rest or stamp_ns < 0:
+                    raise Rejected("stamp", f"stamp {stamp_ns} ns is not a non-negative multiple of dt = {dt_ns} ns")
                 if not self.lockstep:
                     self.check_not_future(k)
                 on_vector(k, values)
-                if topic in self._watched:
+                if topic in watched:
                     self._arrived(topic, k)
             except Rejected as exc:
                 self.reject(topic, exc)
 
         return self.create_subscription(JointState, topic, callback, self.loop_qos, raw=True)
+
+    @staticmethod
+    def _decode_vector(data: bytes, names: list[str], field: str) -> tuple[int, np.ndarray]:
+        """(stamp_ns, values in `field`) of a JointState that is not in its topic's usual layout, decoded in
+        full; Rejected when it is not a JointState, names other entries or has too few or many values."""
+        try:
+            stamp_ns, _, got, position, _, effort = deserialize_joint_state(data)
+        except Exception as exc:
+            raise Rejected("decode", f"not a JointState: {exc}") from None
+        if got != names:
+            i = next((i for i, (a, b) in enumerate(zip(got, names)) if a != b), min(len(got), len(names)))
+            raise Rejected("names", f"expected {len(names)} names, got {len(got)}; entry {i} is "
+                                    f"{got[i] if i < len(got) else None!r}, expected "
+                                    f"{names[i] if i < len(names) else None!r}")
+        values = position if field == "position" else effort
+        if values.shape != (len(names),):
+            raise Rejected("size", f"expected {len(names)} values in {field}, got {values.size}")
+        return stamp_ns, values
 
     def reject(self, topic: str, exc: Rejected) -> None:
         """Count a rejected message and warn (once per kind per 5 s); the node's state is untouched."""

@@ -12,7 +12,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from ftc_common import process
@@ -41,7 +40,7 @@ class ControllerNode(LoopNode):
         self.last_estimate_wall = None
         self.last_step = -1
         self.u = 0.0
-        self.command_pub = self.create_publisher(JointState, topics.COMMAND, self.loop_qos)
+        self.command_pub = self.vector_publisher(topics.COMMAND, topics.COMMAND_NAMES, "effort")
         self.law_pub = self.latched_string(topics.CONTROLLER_LAW)
         self.subscribe_vector(topics.ESTIMATE, self.estimate_names, self.on_estimate)
         self.subscribe_vector(topics.EVALUATION, topics.EVALUATION_NAMES, self.on_evaluation)
@@ -65,7 +64,7 @@ class ControllerNode(LoopNode):
             return
         self.u = float(u[0])
         self.last_step = k
-        self.publish_vector(self.command_pub, k, topics.COMMAND_NAMES, u, "effort")
+        self.publish_vector(self.command_pub, k, u)
         self.controller.advance()
 
     def on_estimate(self, k: int, estimate) -> None:
@@ -122,7 +121,7 @@ class ControllerNode(LoopNode):
         if k <= self.last_step:
             return                            # the clock stands still: the plant is not stepping either
         self.last_step = k
-        self.publish_vector(self.command_pub, self.last_step, topics.COMMAND_NAMES, [self.p["safe_command"]], "effort")
+        self.publish_vector(self.command_pub, self.last_step, [self.p["safe_command"]])
 
     def diagnostic_values(self):
         return {"step": self.last_step, "active_law": LAWS[self.faulty], "u": f"{self.u:.6g}"}

@@ -9,7 +9,6 @@ and the latched /ftc/fault_detected when the flag rises. `threshold`, `raw_thres
 from __future__ import annotations
 
 import numpy as np
-from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
 from ftc_common import process
@@ -33,7 +32,7 @@ class DiagnoserNode(LoopNode):
         self.pending_changes: set[str] = set()
         self.flag = False
         self.last = {"P": float("nan"), "P_raw": float("nan")}
-        self.evaluation_pub = self.create_publisher(JointState, topics.EVALUATION, self.loop_qos)
+        self.evaluation_pub = self.vector_publisher(topics.EVALUATION, topics.EVALUATION_NAMES)
         self.flag_pub = self.latched_bool(topics.FAULT_DETECTED)
         self.subscribe_vector(topics.ESTIMATE, self.estimate_names, self.on_estimate)
         self.subscribe_vector(topics.MEASUREMENT, topics.MEASUREMENT_NAMES, self.on_measurement)
@@ -68,7 +67,7 @@ class DiagnoserNode(LoopNode):
         values = (P[0], self.diagnoser.detector.threshold[0], float(flag[0]), P_raw[0],
                   self.diagnoser.raw_detector.threshold[0], float(raw_flag[0]), est.e0[0],
                   self.diagnoser.evaluation.window[0], float(armed))
-        self.publish_vector(self.evaluation_pub, k, topics.EVALUATION_NAMES, values)
+        self.publish_vector(self.evaluation_pub, k, values)
         self.last = {"P": P[0], "P_raw": P_raw[0]}
         if flag[0] and not self.flag:
             self.flag = True

@@ -8,7 +8,6 @@ arrives, with y_k and the latest command and decision held.
 from __future__ import annotations
 
 import numpy as np
-from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from ftc_common import process
@@ -34,7 +33,7 @@ class ObserverNode(LoopNode):
         self.faulty = False
         self.inbox = StepInbox(("y", "u", "fault"))
         self.latest = {"y": None, "u": 0.0, "fault": False}          # realtime holds
-        self.estimate_pub = self.create_publisher(JointState, topics.ESTIMATE, self.loop_qos)
+        self.estimate_pub = self.vector_publisher(topics.ESTIMATE, self.names)
         self.mode_pub = self.latched_string(topics.OBSERVER_MODE)
         self.subscribe_vector(topics.MEASUREMENT, topics.MEASUREMENT_NAMES, lambda k, v: self.receive("y", k, v[0]))
         self.subscribe_vector(topics.COMMAND, topics.COMMAND_NAMES, lambda k, v: self.receive("u", k, v[0]), "effort")
@@ -56,7 +55,7 @@ class ObserverNode(LoopNode):
         self.on_start()
 
     def publish_estimate(self) -> None:
-        self.publish_vector(self.estimate_pub, self.k, self.names, self.observer.estimate().to_vector())
+        self.publish_vector(self.estimate_pub, self.k, self.observer.estimate().to_vector())
 
     def step(self, y: float, u: float, fault: bool) -> None:
         """One RK4 step over [t_k, t_{k+1}] in the mode decided at t_k; then publish the estimate at t_{k+1}."""

@@ -14,7 +14,6 @@ import time
 
 import numpy as np
 from rosgraph_msgs.msg import Clock as ClockMsg
-from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, UInt64
 
 from ftc_common import process, realtime
@@ -41,8 +40,8 @@ class PlantSimNode(LoopNode):
         self.k = 0
         self.fault_published = None
         self.clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, graph_qos("clock", self.lockstep))
-        self.state_pub = self.create_publisher(JointState, topics.PLANT_STATE, self.loop_qos)
-        self.measurement_pub = self.create_publisher(JointState, topics.MEASUREMENT, self.loop_qos)
+        self.state_pub = self.vector_publisher(topics.PLANT_STATE, self.names)
+        self.measurement_pub = self.vector_publisher(topics.MEASUREMENT, topics.MEASUREMENT_NAMES)
         self.fault_pub = self.latched_bool(topics.PLANT_FAULT)
         self.subscribe_vector(topics.COMMAND, topics.COMMAND_NAMES, self.on_command, "effort")
         self.latest_command = None           # realtime: (u, wall time of arrival)
@@ -116,8 +115,8 @@ class PlantSimNode(LoopNode):
             self.fault_published = active
             if active:
                 self.get_logger().info(f"fault injected at t = {t:.6f} s")
-        self.publish_vector(self.state_pub, self.k, self.names, self.plant.x[0])
-        self.publish_vector(self.measurement_pub, self.k, topics.MEASUREMENT_NAMES, self.plant.measure(t))
+        self.publish_vector(self.state_pub, self.k, self.plant.x[0])
+        self.publish_vector(self.measurement_pub, self.k, self.plant.measure(t))
 
     def advance(self, u: float) -> None:
         """Apply u_k over [t_k, t_{k+1}]; stop on divergence or at the end of the scenario."""

@@ -94,37 +94,47 @@ def deserialize_joint_state(data: bytes) -> tuple[int, str, list[str], np.ndarra
     return sec * 1_000_000_000 + nsec, frame_id, names, arrays[0], arrays[1], arrays[2]
 
 
-
-
 class JointStateLayout:
-    """The fixed part of the JointStates one topic carries (empty frame_id, these names): a message is
-    checked by comparing its bytes with that part instead of decoding the names of every message."""
+    """The exact bytes of the JointStates one topic carries (empty frame_id, these names, one value per name
+    in `field`, the other arrays empty): a message is encoded into and read from that template instead
+    of being serialized and decoded field by field (the names of every message compared as one block)."""
 
-    def __init__(self, names: Sequence[str], frame_id: str = ""):
-        self.names = tuple(names)
-        self._head, self._offset = _joint_state_head(frame_id, self.names)
+    def __init__(self, names: Sequence[str], field: str = "position", frame_id: str = ""):
+        if field not in ("position", "effort"):
+            raise ValueError(f"field must be 'position' or 'effort', not {field!r}")
+        self.names, self.field = tuple(names), field
+        zeros = np.zeros(len(self.names))
+        template = serialize_joint_state(0, self.names, zeros if field == "position" else (),
+                                         effort=zeros if field == "effort" else (), frame_id=frame_id)
+        values_at = _values_offset(_joint_state_head(frame_id, self.names)[1], field)
+        self._values_at, self._values_end = values_at, values_at + 8 * len(self.names)
+        self._middle = template[12:values_at]                     # after the stamp: names, counts, padding
+        self._tail = template[self._values_end:]                  # the empty arrays after the values
+        self._length = len(template)
 
-    def values(self, data: bytes) -> tuple[int, np.ndarray, np.ndarray] | None:
-        """``(stamp_ns, position, effort)`` of a little-endian message with exactly this fixed part and no
-        velocity; None for any other message (decode it with :func:`deserialize_joint_state`)."""
-        head, off = self._head, self._offset
-        if data[:2] != b"\x00\x01" or data[12:12 + len(head)] != head:
-            return None
-        arrays = []
-        try:
-            for _ in range(3):
-                off += -off % 4
-                (count,) = _U32.unpack_from(data, 4 + off)
-                off += 4
-                if count:
-                    off += -off % 8
-                    arrays.append(np.frombuffer(data, "<f8", count, 4 + off).astype(np.float64))
-                    off += 8 * count
-                else:
-                    arrays.append(np.empty(0))
-        except (struct.error, ValueError):
-            return None
-        if arrays[1].size or 4 + off != len(data):
+    def encode(self, stamp_ns: int, values) -> bytes:
+        """The message stamped `stamp_ns` carrying `values` (equal to serialize_joint_state's bytes)."""
+        a = np.asarray(values, dtype="<f8").reshape(-1)
+        if a.size != len(self.names):
+            raise ValueError(f"expected {len(self.names)} values, got {a.size}")
+        return b"".join((_CDR_LE, _STAMP.pack(*divmod(int(stamp_ns), 1_000_000_000)), self._middle,
+                         a.tobytes(), self._tail))
+
+    def decode(self, data: bytes) -> tuple[int, np.ndarray] | None:
+        """``(stamp_ns, values)`` of a little-endian message with exactly this layout; None for any other
+        (decode it with :func:`deserialize_joint_state`)."""
+        if (len(data) != self._length or not data.startswith(b"\x00\x01") or not data.startswith(self._middle, 12)
+                or not data.endswith(self._tail)):
             return None
         sec, nsec = _STAMP.unpack_from(data, 4)
-        return sec * 1_000_000_000 + nsec, arrays[0], arrays[2]
+        values = np.frombuffer(data, "<f8", len(self.names), self._values_at).astype(np.float64)
+        return sec * 1_000_000_000 + nsec, values
+
+
+def _values_offset(head_end: int, field: str) -> int:
+    """Where the doubles of `field` start in a JointState whose name[] ends at body offset `head_end`, whose
+    `field` is the only array not empty (the CDR alignment of serialize_joint_state)."""
+    off = head_end + (-head_end % 4) + 4                     # position's count
+    if field == "effort":
+        off += 4 + 4                                         # velocity's and effort's counts, position empty
+    return 4 + off + (-off % 8)
