@@ -6,14 +6,17 @@
 2. the lockstep graph (four node processes), without and with the recorder, in steps/s, its ratios to
    the rings (target >= 0.6), and the CPU time each node process spends per step; with the recorder also
    with the loop nodes composed (the plant apart from the other three, and all four in one process), and
-   the CPU per step of each process there (what holds on a shared machine, where steps/s do not);
-3. realtime at 1 kHz (--realtime-seconds, 40 s by default) and 200 Hz (5 s), for each of those layouts:
+   the CPU per step of each process there (what holds on a shared machine, where steps/s do not); and the
+   four with the recorder hosted in their process too (a container started by hand; ftc-launch keeps the
+   recorder apart);
+3. realtime at 1 kHz (--realtime-seconds, 40 s by default; 0 skips the realtime runs) and 200 Hz (5 s), for
+   each of those layouts:
    the fraction of late plant steps (later than 0.2 dt; target: within 1 point of the floor), beside the
    same figure for a bare Python loop sleeping to the same deadlines with no ROS at all (what this
    machine's scheduler allows), the real-time factor (target >= 0.99), whether the run diverged and when,
    and the periods the plant skipped after stalls.
 
-    python bench/bench_graph.py [--steps 5000] [--realtime-seconds 40]
+    python bench/bench_graph.py [--steps 5000] [--realtime-seconds 40]   (0: lockstep only)
 """
 
 from __future__ import annotations
@@ -31,8 +34,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 from rosgraph import domain_id, executable, ros_env, start, stop  # noqa: E402
 
+from ftc_core.cli.processes import node_command  # noqa: E402
+from ftc_core.graph import topics  # noqa: E402
 from ftc_core.parameters.schema import load_parameter_file  # noqa: E402
-from ftc_core.recording.codec import deserialize
+from ftc_core.recording.codec import deserialize  # noqa: E402
 from ftc_core.recording.reader import BagReader  # noqa: E402
 from ftc_core.recording.runs import parameters_text  # noqa: E402
 
@@ -185,9 +190,45 @@ def main() -> None:
             print(f"lockstep graph with the recorder (ftc-launch --processes {layout}): {rate:.0f} steps/s "
                   f"(ratio {rate / rings[(4, 'fast')]:.2f} to the fast 4-hop ring); CPU per step, start-up "
                   "included: " + ", ".join(f"{name} {seconds / args.steps * 1e3:.2f} ms" for name, seconds in cpu.items()))
+        rate, cpu = recorder_hosted(args.steps, tmp)
+        print(f"lockstep graph with the recorder hosted in the process of the four (container recorder observer "
+              f"diagnoser controller plant_sim): {rate:.0f} steps/s (ratio {rate / rings[(4, 'fast')]:.2f}); CPU per "
+              f"step, start-up included: {cpu / args.steps * 1e3:.2f} ms")
+        if args.realtime_seconds <= 0:
+            return
         for dt, label, seconds in ((0.001, "1 kHz", args.realtime_seconds), (0.005, "200 Hz", 5.0)):
             for layout in LAYOUTS:
                 realtime_run(dt, label, seconds, layout, tmp)
+
+
+def recorder_hosted(steps: int, tmp: Path) -> tuple[float, float]:
+    """steps/s and CPU seconds of one container hosting the recorder and the four loop nodes, each node given
+    its own parameters on the command line (`-p node:name:=value`), as ftc-launch gives them to its processes."""
+    params = load_parameter_file(ROOT / "config" / "practical.yaml").with_overrides(duration=steps * 1e-3)
+    path = tmp / "hosted.yaml"
+    path.write_text(parameters_text(params))
+    # an end past the last step: the plant's exit (once the recorder has every step) ends the process, not
+    # the recorder's, which would come first and cut the plant's closing line with its steps/s
+    recorder = {"end_time": repr(steps * 1e-3 + 1.0), "end_topics": f"[{','.join(topics.LOOP_TOPICS + (topics.CLOCK,))}]",
+                "graph_mode": "lockstep", "metadata_file": str(path), "output": str(tmp / "hosted")}
+    args = ["--params-file", str(path)] + [a for key, value in recorder.items() for a in ("-p", f"recorder:{key}:={value}")]
+    args += [a for node in ("plant_sim", "observer", "diagnoser", "controller")
+             for a in ("-p", f"{node}:wait_for_recorder:=true")]
+    env = ros_env(domain_id(62, 71))
+    log = tmp / "hosted.log"
+    container = start(node_command("recorder+observer+diagnoser+controller+plant_sim", args, env), env, log=log)
+    cpu = 0.0
+    try:
+        while container.poll() is None:
+            cpu = max(cpu, sum(cpu_seconds(pid) for pid in [container.pid, *descendants(container.pid)]
+                               if Path(f"/proc/{pid}").exists()))
+            time.sleep(0.1)
+    except (OSError, ValueError, IndexError):
+        pass                                              # the process ended between the checks
+    finally:
+        stop(container)
+    match = re.search(r"\(([0-9.]+) steps/s\)", log.read_text())
+    return (float(match.group(1)) if match else float("nan")), cpu
 
 
 def realtime_run(dt: float, label: str, seconds: float, layout: str, tmp: Path) -> None:
