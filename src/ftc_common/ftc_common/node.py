@@ -134,8 +134,8 @@ class LoopNode(Hosted, Node):
             try:
                 usual = layout.decode(data)        # the usual message: one comparison with the topic's template
                 stamp_ns, values = usual if usual is not None else self._decode_vector(data, names, field)
-                total = sum(values.tolist())       # a finite sum: every value is finite (NaN and inf propagate)
-                if total - total != 0.0 and not np.isfinite(values).all():
+                # a finite sum of squares: every value is finite (NaN and inf propagate; an overflow is checked in full)
+                if not math.isfinite(values.dot(values)) and not np.isfinite(values).all():
                     raise Rejected("nonfinite", f"non-finite value in {field}")
                 k, rest = divmod(stamp_ns, dt_ns)
                 if rest or stamp_ns < 0:
