@@ -23,7 +23,7 @@ from ftc_core.parameters.schema import load_parameter_file
 from ftc_core.recording.aside import written_aside
 from ftc_core.recording.completion import FINISHED, IncompleteRunError
 from ftc_core.recording.reader import BagReader
-from ftc_core.recording.runs import RunData, load_run, parameters_text, write_run_bag
+from ftc_core.recording.runs import LOOP, RunData, load_run, parameters_text, write_run_bag
 from ftc_core.scheme.simulation import simulate
 
 DT_NS = 1_000_000
@@ -43,22 +43,32 @@ def params_file(tmp_path: Path, duration: float, **plant) -> Path:
     return path
 
 
-def step_stamps(path: Path) -> np.ndarray:
-    """The plant-state stamps that can be read from a bag, quietly."""
+def loop_stamps(path: Path) -> dict[str, np.ndarray]:
+    """The stamps of each loop topic that can be read from a bag, quietly."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         reader = BagReader(path)
-        return reader.topic_messages([T.PLANT_STATE])[T.PLANT_STATE][0]
+        return {topic: stamps for topic, (stamps, _) in reader.topic_messages(LOOP).items()}
+
+
+def step_stamps(path: Path) -> np.ndarray:
+    """The plant-state stamps that can be read from a bag, quietly."""
+    return loop_stamps(path)[T.PLANT_STATE]
 
 
 def assert_every_written_step_readable(path: Path, recorded: int) -> None:
-    """Steps 0, dt, ..., (recorded - 1) dt, none missing, and each decodes on every loop topic."""
-    stamps = step_stamps(path)
-    np.testing.assert_array_equal(stamps, np.arange(recorded) * DT_NS)
+    """Steps 0, dt, ..., (recorded - 1) dt of the plant state, none missing; every other loop topic a
+    gapless run of steps from 0 too; and every step that all of them hold is a step of the run read back.
+    (Where the recording stopped, the last few steps may lack the topics downstream of the plant: the
+    recorder takes each topic's messages from its own queue.)"""
+    stamps = loop_stamps(path)
+    np.testing.assert_array_equal(stamps[T.PLANT_STATE], np.arange(recorded) * DT_NS)
+    for topic, topic_stamps in stamps.items():
+        np.testing.assert_array_equal(topic_stamps, np.arange(len(topic_stamps)) * DT_NS, err_msg=topic)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         run = load_run(path)
-    assert run.steps >= recorded - 1 and np.isfinite(run.x).all()      # the last step may lack its command
+    assert run.steps == min(map(len, stamps.values())) > 0 and np.isfinite(run.x).all()
 
 
 # --- the completion mark ----------------------------------------------------------------------------
