@@ -13,7 +13,7 @@
    machine's scheduler allows), the real-time factor (target >= 0.99), whether the run diverged and when,
    and the periods the plant skipped after stalls.
 
-    python bench/bench_graph.py [--steps 5000] [--realtime-seconds 40]
+    python bench/bench_graph.py [--steps 5000] [--realtime-seconds 40] [--realtime-only] [--layouts one ...]
 """
 
 from __future__ import annotations
@@ -166,28 +166,37 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--steps", type=int, default=5000)
     ap.add_argument("--realtime-seconds", type=float, default=40.0, help="length of each 1 kHz realtime run")
+    ap.add_argument("--realtime-only", action="store_true", help="only part 3 (the realtime runs)")
+    ap.add_argument("--layouts", nargs="+", choices=LAYOUTS, default=list(LAYOUTS), help="realtime layouts")
     args = ap.parse_args()
-    print(f"machine: {os.cpu_count()} cores")
+    print(f"machine: {os.cpu_count()} cores, load average {' '.join(f'{v:.1f}' for v in os.getloadavg())}")
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        if not args.realtime_only:
+            lockstep_part(args.steps, tmp)
+        for dt, label, seconds in ((0.001, "1 kHz", args.realtime_seconds), (0.005, "200 Hz", 5.0)):
+            for layout in args.layouts:
+                realtime_run(dt, label, seconds, layout, tmp)
+        print(f"load average at the end: {' '.join(f'{v:.1f}' for v in os.getloadavg())}")
+
+
+def lockstep_part(steps: int, tmp: Path) -> None:
+    """Parts 1 and 2: the rings, then the lockstep graph in each layout."""
     rings = {(h, s): ring(h, 3000, s) for h in (3, 4) for s in ("plain", "fast")}
     for (hops, style), rate in rings.items():
         print(f"bare ring, {hops} hops, {style:5s}: {rate:7.0f} loops/s")
-    with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
-        bare, cpu = lockstep_graph(args.steps, tmp)
-        print(f"lockstep graph, 4 nodes, no recorder: {bare:.0f} steps/s; target >= 0.6 of a ring:")
-        for (hops, style), rate in rings.items():
-            print(f"    ratio to the {hops}-hop {style} ring: {bare / rate:.2f}")
-        print("    CPU per step (observer, diagnoser, controller): "
-              + ", ".join(f"{exe.split('_')[0]} {seconds * 1e3:.2f} ms" for exe, seconds in cpu.items()))
-        for layout in LAYOUTS:
-            out, _, cpu = launched(args.steps * 1e-3, tmp, f"rec-{layout}", "--processes", layout)
-            rate = plant_rate(out / "logs" / "ftc")
-            print(f"lockstep graph with the recorder (ftc-launch --processes {layout}): {rate:.0f} steps/s "
-                  f"(ratio {rate / rings[(4, 'fast')]:.2f} to the fast 4-hop ring); CPU per step, start-up "
-                  "included: " + ", ".join(f"{name} {seconds / args.steps * 1e3:.2f} ms" for name, seconds in cpu.items()))
-        for dt, label, seconds in ((0.001, "1 kHz", args.realtime_seconds), (0.005, "200 Hz", 5.0)):
-            for layout in LAYOUTS:
-                realtime_run(dt, label, seconds, layout, tmp)
+    bare, cpu = lockstep_graph(steps, tmp)
+    print(f"lockstep graph, 4 nodes, no recorder: {bare:.0f} steps/s; target >= 0.6 of a ring:")
+    for (hops, style), rate in rings.items():
+        print(f"    ratio to the {hops}-hop {style} ring: {bare / rate:.2f}")
+    print("    CPU per step (observer, diagnoser, controller): "
+          + ", ".join(f"{exe.split('_')[0]} {seconds * 1e3:.2f} ms" for exe, seconds in cpu.items()))
+    for layout in LAYOUTS:
+        out, _, cpu = launched(steps * 1e-3, tmp, f"rec-{layout}", "--processes", layout)
+        rate = plant_rate(out / "logs" / "ftc")
+        print(f"lockstep graph with the recorder (ftc-launch --processes {layout}): {rate:.0f} steps/s "
+              f"(ratio {rate / rings[(4, 'fast')]:.2f} to the fast 4-hop ring); CPU per step, start-up "
+              "included: " + ", ".join(f"{name} {seconds / steps * 1e3:.2f} ms" for name, seconds in cpu.items()))
 
 
 def realtime_run(dt: float, label: str, seconds: float, layout: str, tmp: Path) -> None:
