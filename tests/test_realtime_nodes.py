@@ -86,7 +86,7 @@ class Feeder:
     the scenario's last step. For the plant, a command for each new measurement, stamped like it (as
     the controller does)."""
 
-    def __init__(self, probe: Probe, role: str, params: Path):
+    def __init__(self, probe: Probe, role: str, params: Path, payloads=None, command_lag: int = 0):
         self.probe, self.role = probe, role
         p = load_parameter_file(params)
         self.last_step = int(round(p["plant_sim"]["duration"] / DT)) - 1
@@ -97,12 +97,15 @@ class Feeder:
             topics.COMMAND: lambda ns: serialize_joint_state(ns, ["u"], [], effort=[0.0]),
             topics.ESTIMATE: lambda ns: serialize_joint_state(ns, Estimate.names(3), estimate),
             topics.EVALUATION: lambda ns: serialize_joint_state(ns, list(topics.EVALUATION_NAMES), evaluation),
+            **(payloads or {}),
         }
         self.clock_pub = probe.node.create_publisher(Clock, topics.CLOCK, graph_qos("clock", False))
         for topic in INPUTS[role]:
             probe.publisher(topic)
         self.k = 0
         self.paused: set[str] = set()
+        self.dropped: set[tuple[str, int]] = set()     # (topic, step): an input not sent at that step
+        self.command_lag = command_lag                 # plant: commands stamped this many steps back
         self.running = True
         self.thread = threading.Thread(target=self._run, daemon=True)
         self.thread.start()
@@ -116,16 +119,17 @@ class Feeder:
             if self.role == "plant_sim":
                 measured = self.probe.messages(topics.MEASUREMENT)[-1:]     # the newest arrival
                 stamp = deserialize_joint_state(measured[0])[0] if measured else None
-                if stamp is not None and stamp != answered and topics.COMMAND not in self.paused:
+                lagged = None if stamp is None else stamp - self.command_lag * DT_NS
+                if stamp != answered and topics.COMMAND not in self.paused and lagged is not None and lagged >= 0:
                     answered = stamp
-                    self.probe.publish(topics.COMMAND, self.payloads[topics.COMMAND](stamp))
+                    self.probe.publish(topics.COMMAND, self.payloads[topics.COMMAND](lagged))
                 continue
             if self.k >= self.last_step:
                 continue                        # the scenario is over: the plant has stopped
             self.k += 1
             self.clock_pub.publish(serialize_clock(self.k * DT_NS))
             for topic in INPUTS[self.role]:
-                if topic not in self.paused:
+                if topic not in self.paused and (topic, self.k) not in self.dropped:
                     self.probe.publish(topic, self.payloads[topic](self.k * DT_NS))
 
     def close(self) -> None:
@@ -134,7 +138,7 @@ class Feeder:
 
 
 class Rig:
-    def __init__(self, tmp_path: Path, role: str, duration: float = 600.0):
+    def __init__(self, tmp_path: Path, role: str, duration: float = 600.0, **feeder):
         self.role = role
         self.dir = tmp_path
         self.params = node_params(tmp_path / f"{role}.yaml", role, duration)
@@ -152,7 +156,7 @@ class Rig:
             for topic in INPUTS[role]:
                 self.probe.wait(lambda topic=topic: self.probe.matched(topic), 60,
                                 f"the {role} to subscribe to {topic}", [self.proc])
-            self.feeder = Feeder(self.probe, role, self.params)
+            self.feeder = Feeder(self.probe, role, self.params, **feeder)
         except BaseException:
             self.close()
             raise
@@ -231,8 +235,13 @@ def test_realtime_node_reports_a_silent_input_stale_and_resumes_when_it_is_back(
 def test_realtime_node_refuses_a_stamp_from_the_future_and_goes_on(rig):
     rig.wait_outputs(100)
     future = (rig.feeder.k + 10 ** 6) * DT_NS
+    # the node reads the newest sample only: the feeder pauses for a moment, so that its next message
+    # does not take the future one's place before the node has read it
+    rig.feeder.paused.update(INPUTS[rig.role])
     for topic in INPUTS[rig.role]:
         rig.probe.publish(topic, rig.feeder.payloads[topic](future))
+    time.sleep(0.05)                  # a quarter of the input timeout: no STALE
+    rig.feeder.paused.difference_update(INPUTS[rig.role])
     for topic in INPUTS[rig.role]:
         rig.wait_status(lambda s: s[2].get(f"rejected {topic}:future") == "1", f"counting the future {topic}")
     # the genuine messages after it are still taken: the outputs go on, stamped at the loop's steps

@@ -77,6 +77,7 @@ class LoopNode(Hosted, Node):
         self.steps = int(round(self.p["duration"] / self.dt)) if "duration" in self.p else None
         self.lockstep = self.p["lockstep"]
         self.loop_qos = graph_qos("loop", self.lockstep)
+        self.input_qos = graph_qos("input", self.lockstep)      # realtime: the newest sample only
         self.latched_qos = graph_qos("latched", self.lockstep)
         self.stopped: NodeStopped | None = None
         self.started = False                      # start_outputs has run
@@ -161,7 +162,7 @@ class LoopNode(Hosted, Node):
             except Rejected as exc:
                 self.reject(topic, exc)
 
-        return self.create_subscription(JointState, topic, callback, self.loop_qos, raw=True)
+        return self.create_subscription(JointState, topic, callback, self.input_qos, raw=True)
 
     def reject(self, topic: str, exc: Rejected) -> None:
         """Count a rejected message and warn (once per kind per 5 s); the node's state is untouched."""

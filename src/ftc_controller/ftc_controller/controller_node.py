@@ -2,7 +2,8 @@
 
 For each step k it needs the estimate at t_k and the decision at t_k (the diagnoser's evaluation),
 matched by stamp in lockstep; it publishes u_k and then advances its first-order filters (16).
-Realtime: acts on each estimate with the latest decision; without a fresh estimate for
+Realtime: acts on the newest estimate with the latest decision (after steps it did not get to, its
+filters first advance over them with their inputs held); without a fresh estimate for
 `input_timeout` it publishes `safe_command` and reports STALE; when estimates come back, its filters
 restart from the current virtual controls (their held states are stale).
 """
@@ -40,6 +41,7 @@ class ControllerNode(LoopNode):
         self.latest_fault = False
         self.last_estimate_wall = None
         self.last_step = -1
+        self.skipped_steps = 0               # realtime: steps without an estimate, filters advanced over them
         self.u = 0.0
         self.command_pub = self.create_publisher(JointState, topics.COMMAND, self.loop_qos)
         self.law_pub = self.latched_string(topics.CONTROLLER_LAW)
@@ -73,6 +75,8 @@ class ControllerNode(LoopNode):
             self.inbox.put("estimate", k, estimate)
             self.drain()
             return
+        if self.stopped:
+            return                            # diverged: the process is ending
         if k <= self.last_step:
             self.refuse_unless_plant_restarted(k, self.last_step, "estimate")
         self.last_estimate_wall = time.monotonic()
@@ -82,6 +86,10 @@ class ControllerNode(LoopNode):
             self.get_logger().info(f"estimate stream back at t = {k * self.dt:.3f} s: filters (16) restart "
                                    f"from the current virtual controls")
             self.publish_diagnostics()
+        elif self.controller.initialized and k > self.last_step + 1:
+            self.skipped_steps += k - self.last_step - 1
+            for _ in range(k - self.last_step - 1):         # (16) over the steps not seen, inputs held
+                self.controller.advance()
         self.step(k, estimate, self.latest_fault)
 
     def on_start(self) -> None:
@@ -125,7 +133,8 @@ class ControllerNode(LoopNode):
         self.publish_vector(self.command_pub, self.last_step, topics.COMMAND_NAMES, [self.p["safe_command"]], "effort")
 
     def diagnostic_values(self):
-        return {"step": self.last_step, "active_law": LAWS[self.faulty], "u": f"{self.u:.6g}"}
+        return {"step": self.last_step, "active_law": LAWS[self.faulty], "u": f"{self.u:.6g}",
+                "skipped_steps": self.skipped_steps}
 
 
 def main(argv=None):

@@ -3,7 +3,9 @@ comparison detector on the raw output error y - xhat_1.
 
 For each step k (estimate_k and y_k matched by stamp in lockstep) it publishes the evaluation vector,
 and the latched /ftc/fault_detected when the flag rises. `threshold`, `raw_threshold`, `window` and
-`arm_time` can be changed with `ros2 param set`; they take effect at the next step.
+`arm_time` can be changed with `ros2 param set`; they take effect at the next step. Realtime: it reads
+the newest estimate only; the steps between two it got (it fell behind) enter the evaluation window
+with the earlier estimate's errors held, so that the window still spans `window` steps of time.
 """
 
 from __future__ import annotations
@@ -39,6 +41,8 @@ class DiagnoserNode(LoopNode):
         self.subscribe_vector(topics.MEASUREMENT, topics.MEASUREMENT_NAMES, self.on_measurement)
         self.level, self.message = OK, "no fault"
         self.last_step = -1                  # realtime: the last estimate evaluated
+        self.held_errors = None              # realtime: its (e0, y - xhat_1), held over steps not seen
+        self.skipped_steps = 0
         for topic in (topics.ESTIMATE, topics.MEASUREMENT):                     # realtime only
             self.watch_input(topic, self.p["input_timeout"])
 
@@ -63,7 +67,9 @@ class DiagnoserNode(LoopNode):
             self.apply_changes()
         t = k * self.dt
         est = Estimate.from_vector(self.n, estimate)
-        P, P_raw, flag, raw_flag = self.diagnoser.update(t, est.e0, y - est.xhat[:, 1])
+        errors = (est.e0, y - est.xhat[:, 1])
+        P, P_raw, flag, raw_flag = self.diagnoser.update(t, *errors)
+        self.held_errors = errors
         armed = t >= self.diagnoser.detector.arm_time
         values = (P[0], self.diagnoser.detector.threshold[0], float(flag[0]), P_raw[0],
                   self.diagnoser.raw_detector.threshold[0], float(raw_flag[0]), est.e0[0],
@@ -82,6 +88,7 @@ class DiagnoserNode(LoopNode):
 
     def restart(self, k: int) -> None:
         self.diagnoser, self.flag, self.message = Diagnoser(self.p), False, "no fault"
+        self.held_errors = None
         self.on_start()
 
     def on_estimate(self, k: int, estimate) -> None:
@@ -90,11 +97,19 @@ class DiagnoserNode(LoopNode):
                 raise Rejected("early", "estimate before any measurement")
             if k <= self.last_step:          # a second evaluation of a step would change P
                 self.refuse_unless_plant_restarted(k, self.last_step, "estimate")
+            elif self.held_errors is not None:
+                self.hold_over(range(self.last_step + 1, k))
             self.last_step = k
             self.step(k, estimate, self.latest_y)
             return
         self.inbox.put("estimate", k, estimate)
         self.drain()
+
+    def hold_over(self, skipped: range) -> None:
+        """Realtime: the steps between two estimates, with the earlier one's errors held."""
+        self.skipped_steps += len(skipped)
+        for j in skipped:
+            self.diagnoser.update(j * self.dt, *self.held_errors)
 
     def on_measurement(self, k: int, values) -> None:
         if not self.lockstep:
@@ -110,7 +125,8 @@ class DiagnoserNode(LoopNode):
     def diagnostic_values(self):
         return {"P": f"{self.last['P']:.6g}", "P_th": self.p["threshold"], "P_raw": f"{self.last['P_raw']:.6g}",
                 "P_raw_th": self.p["raw_threshold"], "window": self.p["window"], "arm_time": self.p["arm_time"],
-                "fault_detected": self.flag, "next_step": self.inbox.next}
+                "fault_detected": self.flag, "next_step": self.inbox.next,
+                "skipped_steps": self.skipped_steps}
 
 
 def main(argv=None):

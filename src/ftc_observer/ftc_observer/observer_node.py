@@ -2,7 +2,9 @@
 
 Publishes the estimate at t_k. Lockstep: steps [t_k, t_{k+1}] once y_k, u_k and the decision at t_k
 (from the diagnoser's evaluation) have all arrived, matched by stamp. Realtime: steps when y_{k+1}
-arrives, with y_k and the latest command and decision held.
+arrives, with y_k and the latest command and decision held; it reads the newest measurement only, so
+after measurements it did not get to (it fell behind) it integrates up to the new one with the last
+measurement held, instead of working through a backlog that would add its length to the loop's latency.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ class ObserverNode(LoopNode):
         self.names = Estimate.names(self.n)
         self.k = 0
         self.faulty = False
+        self.skipped_steps = 0                                       # realtime: steps bridged with y held
         self.inbox = StepInbox(("y", "u", "fault"))
         self.latest = {"y": None, "u": 0.0, "fault": False}          # realtime holds
         self.estimate_pub = self.create_publisher(JointState, topics.ESTIMATE, self.loop_qos)
@@ -58,16 +61,19 @@ class ObserverNode(LoopNode):
     def publish_estimate(self) -> None:
         self.publish_vector(self.estimate_pub, self.k, self.names, self.observer.estimate().to_vector())
 
-    def step(self, y: float, u: float, fault: bool) -> None:
-        """One RK4 step over [t_k, t_{k+1}] in the mode decided at t_k; then publish the estimate at t_{k+1}."""
+    def step(self, y: float, u: float, fault: bool, steps: int = 1) -> None:
+        """`steps` RK4 steps from t_k (one in lockstep) with y, u and the mode decided at t_k held; then
+        publish the estimate at the step reached."""
         faulty = fault and self.p["ftc_enabled"]
         if faulty and not self.faulty:
             self.faulty = True
             self.mode_pub.publish(String(data=LAWS[True]))
             self.message = f"observer {LAWS[True]}"
             self.get_logger().info(f"fault flag at t = {self.k * self.dt:.6f} s: switching observer (10) -> (44)")
-        self.observer.step(self.k * self.dt, np.array([y]), np.array([u]), np.array([faulty]))
-        self.k += 1
+        y, u, faulty = np.array([y]), np.array([u]), np.array([faulty])
+        for _ in range(steps):
+            self.observer.step(self.k * self.dt, y, u, faulty)
+            self.k += 1
         message = check_bound("observer state", ["observer"], self.observer.state.ravel(), self.p["state_bound"],
                               self.k * self.dt, self.k)
         if message:
@@ -106,12 +112,13 @@ class ObserverNode(LoopNode):
             self.latest["y"] = (k, value)
             return
         self.k = previous[0]
-        self.step(previous[1], self.latest["u"], self.latest["fault"])
+        self.skipped_steps += k - previous[0] - 1
+        self.step(previous[1], self.latest["u"], self.latest["fault"], steps=k - previous[0])
 
     def diagnostic_values(self):
         est = self.observer.estimate()
         return {"step": self.k, "active_law": LAWS[self.faulty], "e0": f"{est.e0[0]:.6g}",
-                "pending_steps": len(self.inbox.pending)}
+                "pending_steps": len(self.inbox.pending), "skipped_steps": self.skipped_steps}
 
 
 def main(argv=None):

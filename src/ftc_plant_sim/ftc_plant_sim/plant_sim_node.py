@@ -2,9 +2,11 @@
 
 Lockstep: publishes step k (y_k, x_k, /clock t_k) and advances only when command u_k has arrived.
 Realtime: advances on a wall-clock timer at 1/dt with the latest command held; a command older than
-`command_timeout` is replaced by `safe_command` and the node reports STALE. Like an rcl timer, the ticker
-skips the periods it missed instead of making them up in a burst, so simulated time falls behind the wall
-clock after a stall (counted, with the real-time factor) and the loop never sees a catch-up burst.
+`command_timeout` is replaced by `safe_command` and the node reports STALE: one that arrived that long ago,
+or one stamped that many steps back (a loop that falls behind delivers old commands on time). Like an
+rcl timer, the ticker skips the periods it missed instead of making them up in a burst, so simulated
+time falls behind the wall clock after a stall (counted, with the real-time factor) and the loop never
+sees a catch-up burst.
 """
 
 from __future__ import annotations
@@ -58,6 +60,7 @@ class PlantSimNode(LoopNode):
         self.ticker_started = None           # realtime: time.monotonic() of the first tick
         self.max_lateness = 0.0
         self.stale_steps = 0
+        self.command_lag = self.max_command_lag = 0   # realtime: steps between a command's stamp and its use
         self.level, self.message = OK, "running"
         # start once the loop is connected (both modes), so that even the volatile /clock of step 0 is
         # recorded and a realtime run does not tick through its first seconds alone
@@ -190,28 +193,37 @@ class PlantSimNode(LoopNode):
                 missed = int(lateness // self.dt)
                 self.skipped_periods += missed
                 tick += (missed + 1) * self.dt
-                with self.lock:
-                    latest = self.latest_command
-                fresh = latest is not None and time.monotonic() - latest[1] <= self.p["command_timeout"]
-                if fresh:
-                    u = latest[0]
-                    if self.level == STALE:
-                        self.level, self.message = OK, "running"
-                        self.get_logger().info(f"command stream back at t = {self.k * self.dt:.3f} s")
-                        self.publish_diagnostics()
-                else:
-                    u = self.p["safe_command"]
-                    if latest is not None:          # before the first command the loop is starting up
-                        self.stale_steps += 1
-                    if self.level == OK and latest is not None:
-                        self.level, self.message = STALE, "command stale: applying safe_command"
-                        self.get_logger().warning(f"command stale at t = {self.k * self.dt:.3f} s: "
-                                                  f"applying safe_command {u}")
-                        self.publish_diagnostics()
-                self.advance(u)
+                self.advance(self.command_now())
         except Exception as exc:
             if not self.closing:              # else: shutting down (Ctrl-C), not a failure
                 self.stop(1, f"realtime loop failed: {exc!r}")
+
+    def command_now(self) -> float:
+        """Realtime: the latest command, or safe_command (reported STALE) when it arrived more than
+        `command_timeout` ago or is stamped more than that many steps back: a loop that falls behind
+        delivers old commands on time, and each step of such lag is a step of latency for the control."""
+        with self.lock:
+            latest = self.latest_command
+        if latest is not None:
+            self.command_lag = self.k - latest[2]
+            self.max_command_lag = max(self.max_command_lag, self.command_lag)
+        timeout = self.p["command_timeout"]
+        if latest is not None and time.monotonic() - latest[1] <= timeout and self.command_lag * self.dt <= timeout:
+            if self.level == STALE:
+                self.level, self.message = OK, "running"
+                self.get_logger().info(f"command stream back at t = {self.k * self.dt:.3f} s")
+                self.publish_diagnostics()
+            return latest[0]
+        if latest is None:                  # before the first command the loop is starting up
+            return self.p["safe_command"]
+        self.stale_steps += 1
+        if self.level == OK:
+            self.level, self.message = STALE, "command stale: applying safe_command"
+            self.get_logger().warning(f"command stale at t = {self.k * self.dt:.3f} s (the latest, for step "
+                                      f"{latest[2]}, arrived {time.monotonic() - latest[1]:.3f} s ago): "
+                                      f"applying safe_command {self.p['safe_command']}")
+            self.publish_diagnostics()
+        return self.p["safe_command"]
 
     def diagnostic_values(self):
         elapsed = time.monotonic() - self.ticker_started if self.ticker_started is not None else 0.0
@@ -219,6 +231,7 @@ class PlantSimNode(LoopNode):
         return {"step": self.k, "t": f"{self.k * self.dt:.6f}", "late_steps": self.late_steps,
                 "max_lateness_s": f"{self.max_lateness:.6f}", "skipped_periods": self.skipped_periods,
                 "real_time_factor": f"{real_time_factor:.4f}", "stale_steps": self.stale_steps,
+                "command_lag_steps": self.command_lag, "max_command_lag_steps": self.max_command_lag,
                 "scheduling": self.scheduling}
 
 

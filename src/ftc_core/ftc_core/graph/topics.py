@@ -35,9 +35,13 @@ LOCKSTEP_LOOP_QOS = QosProfile(depth=1000, durability="transient_local")
 # /clock, lockstep: as deep as the loop topics, so that a recorder catching up loses none (rclpy's
 # TimeSource subscribes best effort, depth 1, which matches any reliable offer).
 LOCKSTEP_CLOCK_QOS = QosProfile(depth=1000)
-# Realtime: volatile (a restarted node must not be fed old history); 100 deep so that a Python node
-# descheduled for a few tens of milliseconds on a busy machine does not lose samples.
+# Realtime: volatile (a restarted node must not be fed old history); the writers keep 100 so that a
+# recorder descheduled for a few tens of milliseconds on a busy machine does not lose samples ...
 REALTIME_LOOP_QOS = QosProfile(depth=100)
+# ... while a loop node reads the newest sample only: a node that falls behind skips samples (and
+# bridges the steps with its inputs held) instead of working through a backlog, whose length would add
+# to the loop's latency until the control diverges (at 1 kHz on a loaded 2-core machine: docs/modes.md).
+REALTIME_INPUT_QOS = QosProfile(depth=1)
 
 # Entry names of the evaluation vector (diagnoser output at each step).
 EVALUATION_NAMES = ("P", "P_th", "fault", "P_raw", "P_raw_th", "raw_fault", "e0", "window", "armed")
@@ -84,7 +88,8 @@ LOOP_TOPICS = tuple(t.name for t in GRAPH if t.qos == "loop")
 
 
 def qos_for(kind: str, lockstep: bool) -> QosProfile:
-    return {"loop": LOCKSTEP_LOOP_QOS if lockstep else REALTIME_LOOP_QOS, "latched": LATCHED_QOS,
+    return {"loop": LOCKSTEP_LOOP_QOS if lockstep else REALTIME_LOOP_QOS,
+            "input": LOCKSTEP_LOOP_QOS if lockstep else REALTIME_INPUT_QOS, "latched": LATCHED_QOS,
             "clock": LOCKSTEP_CLOCK_QOS if lockstep else CLOCK_QOS, "diagnostics": DIAGNOSTICS_QOS}[kind]
 
 
