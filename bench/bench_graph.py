@@ -11,7 +11,8 @@
    the fraction of late plant steps (later than 0.2 dt; target: within 1 point of the floor), beside the
    same figure for a bare Python loop sleeping to the same deadlines with no ROS at all (what this
    machine's scheduler allows), the real-time factor (target >= 0.99), whether the run diverged and when,
-   and the periods the plant skipped after stalls.
+   the periods the plant skipped after stalls, the largest command lag (steps between a command's stamp
+   and the step it was applied at) and the steps the observer skipped (it reads the newest measurement).
 
     python bench/bench_graph.py [--steps 5000] [--realtime-seconds 40] [--realtime-only] [--layouts one ...]
 """
@@ -152,14 +153,20 @@ def plant_rate(logs: Path) -> float:
     return float(match.group(1)) if match else float("nan")
 
 
-def plant_figures(out: Path) -> dict:
-    last = {}
-    for _, _, data in BagReader(out / "ftc").messages(["/diagnostics"]):
+def loop_figures(out: Path, until: float | None) -> dict:
+    """The plant's last /diagnostics report up to simulated time `until` (the divergence: later reports
+    are of a plant running on without commands), with the steps the observer skipped by then."""
+    last, skipped = {}, "0"
+    for _, log_time, data in BagReader(out / "ftc").messages(["/diagnostics"]):
+        if until is not None and log_time > until * 1e9:
+            break
         for status in deserialize("diagnostic_msgs/msg/DiagnosticArray", data).status:
+            values = {kv.key: kv.value for kv in status.values}
             if status.name == "plant_sim":
-                last = {kv.key: kv.value for kv in status.values}
-                last["message"] = status.message
-    return last
+                last = {**values, "message": status.message}
+            elif status.name == "observer":
+                skipped = values.get("skipped_steps", skipped)
+    return {**last, "observer_skipped": skipped}
 
 
 def main() -> None:
@@ -204,17 +211,18 @@ def realtime_run(dt: float, label: str, seconds: float, layout: str, tmp: Path) 
     path = tmp / f"rt_{label.replace(' ', '')}.yaml"
     path.write_text(parameters_text(params))
     out, code, _ = launched(seconds, tmp, f"rt{dt}-{layout}", "--mode", "realtime", "--processes", layout, params=path)
-    figures = plant_figures(out)
+    diverged = divergence(out / "logs" / "ftc")
+    figures = loop_figures(out, float(diverged) if diverged else None)
     steps = int(figures.get("step", 0)) or 1
     late = int(figures.get("late_steps", 0))
     floor = bare_timer_loop(dt, min(seconds, 10.0))
-    diverged = divergence(out / "logs" / "ftc")
     result = f"diverged at t = {diverged} s" if diverged else ("completed" if code == 0 else "failed")
     print(f"realtime {label}, --processes {layout}, {seconds:g} s: {late}/{steps} late steps ({100 * late / steps:.1f} %; "
           f"a bare Python timer loop here: {100 * floor:.1f} %), real-time factor {figures.get('real_time_factor')}, "
           f"{result} (ftc-launch exit {code}); skipped periods {figures.get('skipped_periods')}, stale "
           f"{figures.get('stale_steps')}, max lateness {float(figures.get('max_lateness_s', 'nan')) * 1e3:.1f} ms, "
-          f"ticker {figures.get('scheduling')}")
+          f"ticker {figures.get('scheduling')}; command lag max {figures.get('max_command_lag_steps')} steps, "
+          f"observer skipped {figures.get('observer_skipped')} steps (figures up to the divergence, if any)")
 
 
 def divergence(logs: Path) -> str | None:
