@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from numba import njit, typeof
 
 from ftc_core.scheme.integrate import RK4_NODES, rk4_combine, rk4_stage
 from ftc_core.scheme.models import Model, drift_function, resolve_model
@@ -165,6 +165,7 @@ class Plant:
         self.scenario = scenario
         self.x = scenario.initial_state.astype(float).copy()
         self.n = self.x.shape[1]
+        self._step = None               # plant_step_batch compiled for this plant's argument types
 
     def fault_active(self, t: float) -> np.ndarray:
         """beta(t - t_x) of (3), shape (B,)."""
@@ -188,5 +189,10 @@ class Plant:
     def step(self, t: float, u: np.ndarray) -> None:
         """One RK4 step over [t, t + dt] with u held (zero-order hold)."""
         s = self.scenario
-        plant_step_batch(t, self.dt, self.x, np.asarray(u, float), self.model.kernels, self.model.constants,
-                         s.amplitude, s.frequency, s.phase, s.fault_time)
+        args = (float(t), float(self.dt), self.x, np.ascontiguousarray(u, float), self.model.kernels,
+                self.model.constants, s.amplitude, s.frequency, s.phase, s.fault_time)
+        if self._step is None:
+            # the dispatcher types the model's kernels (first-class functions) at every call, about
+            # 0.15 ms: a tenth of a step at 1 kHz; the argument types never change, so type them once
+            self._step = plant_step_batch.compile(tuple(typeof(a) for a in args))
+        self._step(*args)
