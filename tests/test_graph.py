@@ -203,8 +203,6 @@ def test_realtime_mode_runs_without_stale_steps(tmp_path):
     assert last is not None and last["mode"] == "realtime"
     assert int(last["stale_steps"]) == 0, last
     assert float(last["real_time_factor"]) > 0.8, last     # stalls skip periods: simulated time lags the wall
-    run = load_run(out / "ftc")                           # the steps with every loop topic recorded
-    # the loop kept up with the plant's clock: a node that falls behind skips steps (it reads the newest
-    # sample), and one that stopped would leave almost none
-    assert run.steps > 0.75 * 600, run.steps
+    run = load_run(out / "ftc")
+    assert run.steps > 0.9 * 600                          # the loop kept up with the plant's clock
     assert np.isfinite(run.u).all() and np.isfinite(run.xhat).all()

@@ -155,9 +155,6 @@ def test_realtime_sigkill_and_restart_of_a_node(killed, tmp_path):
 
 
 
-SENT = 3
-
-
 @pytest.mark.realtime
 def test_realtime_stamp_from_the_future_is_rejected_and_the_loop_goes_on(tmp_path):
     # before: one valid-looking message stamped far ahead made every genuine message after it "old"
@@ -170,24 +167,17 @@ def test_realtime_stamp_from_the_future_is_rejected_and_the_loop_goes_on(tmp_pat
         wait_running(g, "controller", steps=400)
         k = g.probe.vectors(topics.COMMAND)[-1][0]
         stamp = (k + 10 ** 6) * 5_000_000
-        # the nodes read the newest sample only, so a genuine message can take the future one's place
-        # before a node reads it: sent three times, 2 ms apart (the loop's messages come every 5 ms)
-        for _ in range(SENT):
-            for topic in LOOP_READERS:
-                names = {topics.MEASUREMENT: ["y"], topics.COMMAND: ["u"], topics.ESTIMATE: EST_NAMES,
-                         topics.EVALUATION: list(topics.EVALUATION_NAMES)}[topic]
-                values = [0.25] * len(names)
-                g.probe.publish(topic, serialize_joint_state(stamp, names, [] if topic == topics.COMMAND else values,
-                                                             effort=values if topic == topics.COMMAND else []))
-            time.sleep(0.002)
+        for topic in LOOP_READERS:
+            names = {topics.MEASUREMENT: ["y"], topics.COMMAND: ["u"], topics.ESTIMATE: EST_NAMES,
+                     topics.EVALUATION: list(topics.EVALUATION_NAMES)}[topic]
+            values = [0.25] * len(names)
+            g.probe.publish(topic, serialize_joint_state(stamp, names, [] if topic == topics.COMMAND else values,
+                                                         effort=values if topic == topics.COMMAND else []))
         wait_running(g, "controller", since_step=k, steps=200)
         for topic, readers in LOOP_READERS.items():
-            def counted(topic=topic, readers=readers):
-                counts = [int((g.status(role) or ("", "", {}))[2].get(f"rejected {topic}:future", 0))
-                          for role in readers]
-                assert max(counts) <= SENT, (topic, counts)
-                return sum(counts) > 0
-            g.probe.wait(counted, 5, f"a reader of {topic} counting the future message")
+            for role in readers:
+                status_of(g, role, lambda s: s[2].get(f"rejected {topic}:future") == "1", timeout=5,
+                          what=f"{role} counting the future {topic}")
         assert all(g.procs[r].poll() is None for r in REALTIME_ROLES)
         level, message, values = g.status("plant_sim")
         assert "command stale" not in message

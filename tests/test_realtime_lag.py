@@ -1,11 +1,9 @@
 """Realtime nodes when the loop falls behind, each node alone (the probe plays the rest of the loop at
 200 Hz over real DDS, as in test_realtime_nodes.py): no loop is closed, so these run in the default run.
 
-In realtime a loop node reads the newest sample of each input; when it falls behind, the samples it did
-not get to are gone, and it bridges the steps between two it got with the earlier inputs held (a
-backlog worked through in order adds its length to the loop's latency: the 1 kHz divergence). Here the
-probe leaves steps out, and each node's outputs are compared with its math (ftc_core) driven the same
-way. The plant takes a command stamped more than `command_timeout` back for stale, however fresh its
+A realtime loop node that did not get some steps' inputs (lost: it fell more than its queue behind)
+bridges the steps between two it got with the earlier inputs held. Here the probe leaves steps out,
+and each node's outputs are compared with its math (ftc_core) driven the same way. The plant takes a command stamped more than `command_timeout` back for stale, however fresh its
 arrival.
 """
 

@@ -235,13 +235,8 @@ def test_realtime_node_reports_a_silent_input_stale_and_resumes_when_it_is_back(
 def test_realtime_node_refuses_a_stamp_from_the_future_and_goes_on(rig):
     rig.wait_outputs(100)
     future = (rig.feeder.k + 10 ** 6) * DT_NS
-    # the node reads the newest sample only: the feeder pauses for a moment, so that its next message
-    # does not take the future one's place before the node has read it
-    rig.feeder.paused.update(INPUTS[rig.role])
     for topic in INPUTS[rig.role]:
         rig.probe.publish(topic, rig.feeder.payloads[topic](future))
-    time.sleep(0.05)                  # a quarter of the input timeout: no STALE
-    rig.feeder.paused.difference_update(INPUTS[rig.role])
     for topic in INPUTS[rig.role]:
         rig.wait_status(lambda s: s[2].get(f"rejected {topic}:future") == "1", f"counting the future {topic}")
     # the genuine messages after it are still taken: the outputs go on, stamped at the loop's steps

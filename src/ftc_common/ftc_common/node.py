@@ -77,7 +77,7 @@ class LoopNode(Hosted, Node):
         self.steps = int(round(self.p["duration"] / self.dt)) if "duration" in self.p else None
         self.lockstep = self.p["lockstep"]
         self.loop_qos = graph_qos("loop", self.lockstep)
-        self.input_qos = graph_qos("input", self.lockstep)      # realtime: the newest sample only
+        self.input_qos = graph_qos("input", self.lockstep)      # what the subscriptions keep
         self.latched_qos = graph_qos("latched", self.lockstep)
         self.stopped: NodeStopped | None = None
         self.started = False                      # start_outputs has run

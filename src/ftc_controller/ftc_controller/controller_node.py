@@ -2,8 +2,8 @@
 
 For each step k it needs the estimate at t_k and the decision at t_k (the diagnoser's evaluation),
 matched by stamp in lockstep; it publishes u_k and then advances its first-order filters (16).
-Realtime: acts on the newest estimate with the latest decision (after steps it did not get to, its
-filters first advance over them with their inputs held); without a fresh estimate for
+Realtime: acts on each estimate with the latest decision (after estimates it did not get, its
+filters first advance over those steps with their inputs held); without a fresh estimate for
 `input_timeout` it publishes `safe_command` and reports STALE; when estimates come back, its filters
 restart from the current virtual controls (their held states are stale).
 """

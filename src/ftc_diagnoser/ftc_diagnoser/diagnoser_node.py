@@ -3,9 +3,9 @@ comparison detector on the raw output error y - xhat_1.
 
 For each step k (estimate_k and y_k matched by stamp in lockstep) it publishes the evaluation vector,
 and the latched /ftc/fault_detected when the flag rises. `threshold`, `raw_threshold`, `window` and
-`arm_time` can be changed with `ros2 param set`; they take effect at the next step. Realtime: it reads
-the newest estimate only; the steps between two it got (it fell behind) enter the evaluation window
-with the earlier estimate's errors held, so that the window still spans `window` steps of time.
+`arm_time` can be changed with `ros2 param set`; they take effect at the next step. Realtime: the steps
+between two estimates it got (one lost in between) enter the evaluation window with the earlier
+estimate's errors held, so that the window still spans `window` steps of time.
 """
 
 from __future__ import annotations

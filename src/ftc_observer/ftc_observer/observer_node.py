@@ -2,9 +2,8 @@
 
 Publishes the estimate at t_k. Lockstep: steps [t_k, t_{k+1}] once y_k, u_k and the decision at t_k
 (from the diagnoser's evaluation) have all arrived, matched by stamp. Realtime: steps when y_{k+1}
-arrives, with y_k and the latest command and decision held; it reads the newest measurement only, so
-after measurements it did not get to (it fell behind) it integrates up to the new one with the last
-measurement held, instead of working through a backlog that would add its length to the loop's latency.
+arrives, with y_k and the latest command and decision held; after measurements it did not get (lost:
+a node more than its queue behind) it integrates up to the new one with the last one held.
 """
 
 from __future__ import annotations

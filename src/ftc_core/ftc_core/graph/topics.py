@@ -35,13 +35,13 @@ LOCKSTEP_LOOP_QOS = QosProfile(depth=1000, durability="transient_local")
 # /clock, lockstep: as deep as the loop topics, so that a recorder catching up loses none (rclpy's
 # TimeSource subscribes best effort, depth 1, which matches any reliable offer).
 LOCKSTEP_CLOCK_QOS = QosProfile(depth=1000)
-# Realtime: volatile (a restarted node must not be fed old history); the writers keep 100 so that a
-# recorder descheduled for a few tens of milliseconds on a busy machine does not lose samples ...
+# Realtime: volatile (a restarted node must not be fed old history); 100 deep so that a Python node
+# descheduled for a few tens of milliseconds on a busy machine does not lose samples.
 REALTIME_LOOP_QOS = QosProfile(depth=100)
-# ... while a loop node reads the newest sample only: a node that falls behind skips samples (and
-# bridges the steps with its inputs held) instead of working through a backlog, whose length would add
-# to the loop's latency until the control diverges (at 1 kHz on a loaded 2-core machine: docs/modes.md).
-REALTIME_INPUT_QOS = QosProfile(depth=1)
+# What a loop node reads its realtime inputs with. Depth 1 (the newest sample; a node that falls behind
+# bridges the steps it skipped) bounds the latency of a loop slower than the plant, but was measured
+# worse at dt = 5 ms on a loaded machine (samples lost in every short stall): docs/modes.md.
+REALTIME_INPUT_QOS = REALTIME_LOOP_QOS
 
 # Entry names of the evaluation vector (diagnoser output at each step).
 EVALUATION_NAMES = ("P", "P_th", "fault", "P_raw", "P_raw_th", "raw_fault", "e0", "window", "armed")
