@@ -14,9 +14,11 @@
    the fraction of late plant steps (later than 0.2 dt; target: within 1 point of the floor), beside the
    same figure for a bare Python loop sleeping to the same deadlines with no ROS at all (what this
    machine's scheduler allows), the real-time factor (target >= 0.99), whether the run diverged and when,
-   and the periods the plant skipped after stalls.
+   the periods the plant skipped after stalls, the largest command lag (steps between a command's stamp
+   and the step it was applied at) and the steps the observer skipped (it reads the newest measurement).
 
-    python bench/bench_graph.py [--steps 5000] [--realtime-seconds 40]   (0: lockstep only)
+    python bench/bench_graph.py [--steps 5000] [--realtime-seconds 40 (0: lockstep only)] [--realtime-only]
+                                [--layouts one ...]
 """
 
 from __future__ import annotations
@@ -157,48 +159,62 @@ def plant_rate(logs: Path) -> float:
     return float(match.group(1)) if match else float("nan")
 
 
-def plant_figures(out: Path) -> dict:
-    last = {}
-    for _, _, data in BagReader(out / "ftc").messages(["/diagnostics"]):
+def loop_figures(out: Path, until: float | None) -> dict:
+    """The plant's last /diagnostics report up to simulated time `until` (the divergence: later reports
+    are of a plant running on without commands), with the steps the observer skipped by then."""
+    last, skipped = {}, "0"
+    for _, log_time, data in BagReader(out / "ftc").messages(["/diagnostics"]):
+        if until is not None and log_time > until * 1e9:
+            break
         for status in deserialize("diagnostic_msgs/msg/DiagnosticArray", data).status:
+            values = {kv.key: kv.value for kv in status.values}
             if status.name == "plant_sim":
-                last = {kv.key: kv.value for kv in status.values}
-                last["message"] = status.message
-    return last
+                last = {**values, "message": status.message}
+            elif status.name == "observer":
+                skipped = values.get("skipped_steps", skipped)
+    return {**last, "observer_skipped": skipped}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--steps", type=int, default=5000)
     ap.add_argument("--realtime-seconds", type=float, default=40.0, help="length of each 1 kHz realtime run")
+    ap.add_argument("--realtime-only", action="store_true", help="only part 3 (the realtime runs)")
+    ap.add_argument("--layouts", nargs="+", choices=LAYOUTS, default=list(LAYOUTS), help="realtime layouts")
     args = ap.parse_args()
-    print(f"machine: {os.cpu_count()} cores")
+    print(f"machine: {os.cpu_count()} cores, load average {' '.join(f'{v:.1f}' for v in os.getloadavg())}")
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        if not args.realtime_only:
+            lockstep_part(args.steps, tmp)
+        if args.realtime_seconds > 0:
+            for dt, label, seconds in ((0.001, "1 kHz", args.realtime_seconds), (0.005, "200 Hz", 5.0)):
+                for layout in args.layouts:
+                    realtime_run(dt, label, seconds, layout, tmp)
+        print(f"load average at the end: {' '.join(f'{v:.1f}' for v in os.getloadavg())}")
+
+
+def lockstep_part(steps: int, tmp: Path) -> None:
+    """Parts 1 and 2: the rings, then the lockstep graph in each layout."""
     rings = {(h, s): ring(h, 3000, s) for h in (3, 4) for s in ("plain", "fast")}
     for (hops, style), rate in rings.items():
         print(f"bare ring, {hops} hops, {style:5s}: {rate:7.0f} loops/s")
-    with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
-        bare, cpu = lockstep_graph(args.steps, tmp)
-        print(f"lockstep graph, 4 nodes, no recorder: {bare:.0f} steps/s; target >= 0.6 of a ring:")
-        for (hops, style), rate in rings.items():
-            print(f"    ratio to the {hops}-hop {style} ring: {bare / rate:.2f}")
-        print("    CPU per step (observer, diagnoser, controller): "
-              + ", ".join(f"{exe.split('_')[0]} {seconds * 1e3:.2f} ms" for exe, seconds in cpu.items()))
-        for layout in LAYOUTS:
-            out, _, cpu = launched(args.steps * 1e-3, tmp, f"rec-{layout}", "--processes", layout)
-            rate = plant_rate(out / "logs" / "ftc")
-            print(f"lockstep graph with the recorder (ftc-launch --processes {layout}): {rate:.0f} steps/s "
-                  f"(ratio {rate / rings[(4, 'fast')]:.2f} to the fast 4-hop ring); CPU per step, start-up "
-                  "included: " + ", ".join(f"{name} {seconds / args.steps * 1e3:.2f} ms" for name, seconds in cpu.items()))
-        rate, cpu = recorder_hosted(args.steps, tmp)
-        print(f"lockstep graph with the recorder hosted in the process of the four (container recorder observer "
-              f"diagnoser controller plant_sim): {rate:.0f} steps/s (ratio {rate / rings[(4, 'fast')]:.2f}); CPU per "
-              f"step, start-up included: {cpu / args.steps * 1e3:.2f} ms")
-        if args.realtime_seconds <= 0:
-            return
-        for dt, label, seconds in ((0.001, "1 kHz", args.realtime_seconds), (0.005, "200 Hz", 5.0)):
-            for layout in LAYOUTS:
-                realtime_run(dt, label, seconds, layout, tmp)
+    bare, cpu = lockstep_graph(steps, tmp)
+    print(f"lockstep graph, 4 nodes, no recorder: {bare:.0f} steps/s; target >= 0.6 of a ring:")
+    for (hops, style), rate in rings.items():
+        print(f"    ratio to the {hops}-hop {style} ring: {bare / rate:.2f}")
+    print("    CPU per step (observer, diagnoser, controller): "
+          + ", ".join(f"{exe.split('_')[0]} {seconds * 1e3:.2f} ms" for exe, seconds in cpu.items()))
+    for layout in LAYOUTS:
+        out, _, cpu = launched(steps * 1e-3, tmp, f"rec-{layout}", "--processes", layout)
+        rate = plant_rate(out / "logs" / "ftc")
+        print(f"lockstep graph with the recorder (ftc-launch --processes {layout}): {rate:.0f} steps/s "
+              f"(ratio {rate / rings[(4, 'fast')]:.2f} to the fast 4-hop ring); CPU per step, start-up "
+              "included: " + ", ".join(f"{name} {seconds / steps * 1e3:.2f} ms" for name, seconds in cpu.items()))
+    rate, cpu = recorder_hosted(steps, tmp)
+    print(f"lockstep graph with the recorder hosted in the process of the four (container recorder observer "
+          f"diagnoser controller plant_sim): {rate:.0f} steps/s (ratio {rate / rings[(4, 'fast')]:.2f}); CPU per "
+          f"step, start-up included: {cpu / steps * 1e3:.2f} ms")
 
 
 def recorder_hosted(steps: int, tmp: Path) -> tuple[float, float]:
@@ -236,17 +252,18 @@ def realtime_run(dt: float, label: str, seconds: float, layout: str, tmp: Path) 
     path = tmp / f"rt_{label.replace(' ', '')}.yaml"
     path.write_text(parameters_text(params))
     out, code, _ = launched(seconds, tmp, f"rt{dt}-{layout}", "--mode", "realtime", "--processes", layout, params=path)
-    figures = plant_figures(out)
+    diverged = divergence(out / "logs" / "ftc")
+    figures = loop_figures(out, float(diverged) if diverged else None)
     steps = int(figures.get("step", 0)) or 1
     late = int(figures.get("late_steps", 0))
     floor = bare_timer_loop(dt, min(seconds, 10.0))
-    diverged = divergence(out / "logs" / "ftc")
     result = f"diverged at t = {diverged} s" if diverged else ("completed" if code == 0 else "failed")
     print(f"realtime {label}, --processes {layout}, {seconds:g} s: {late}/{steps} late steps ({100 * late / steps:.1f} %; "
           f"a bare Python timer loop here: {100 * floor:.1f} %), real-time factor {figures.get('real_time_factor')}, "
           f"{result} (ftc-launch exit {code}); skipped periods {figures.get('skipped_periods')}, stale "
           f"{figures.get('stale_steps')}, max lateness {float(figures.get('max_lateness_s', 'nan')) * 1e3:.1f} ms, "
-          f"ticker {figures.get('scheduling')}")
+          f"ticker {figures.get('scheduling')}; command lag max {figures.get('max_command_lag_steps')} steps, "
+          f"observer skipped {figures.get('observer_skipped')} steps (figures up to the divergence, if any)")
 
 
 def divergence(logs: Path) -> str | None:

@@ -77,6 +77,7 @@ class LoopNode(Hosted, Node):
         self.steps = int(round(self.p["duration"] / self.dt)) if "duration" in self.p else None
         self.lockstep = self.p["lockstep"]
         self.loop_qos = graph_qos("loop", self.lockstep)
+        self.input_qos = graph_qos("input", self.lockstep)      # what the subscriptions keep
         self.latched_qos = graph_qos("latched", self.lockstep)
         self.stopped: NodeStopped | None = None
         self.started = False                      # start_outputs has run
@@ -148,7 +149,7 @@ class LoopNode(Hosted, Node):
             except Rejected as exc:
                 self.reject(topic, exc)
 
-        return self.create_subscription(JointState, topic, callback, self.loop_qos, raw=True)
+        return self.create_subscription(JointState, topic, callback, self.input_qos, raw=True)
 
     @staticmethod
     def _decode_vector(data: bytes, names: list[str], field: str) -> tuple[int, np.ndarray]:

@@ -2,7 +2,8 @@
 
 For each step k it needs the estimate at t_k and the decision at t_k (the diagnoser's evaluation),
 matched by stamp in lockstep; it publishes u_k and then advances its first-order filters (16).
-Realtime: acts on each estimate with the latest decision; without a fresh estimate for
+Realtime: acts on each estimate with the latest decision (after estimates it did not get, its
+filters first advance over those steps with their inputs held); without a fresh estimate for
 `input_timeout` it publishes `safe_command` and reports STALE; when estimates come back, its filters
 restart from the current virtual controls (their held states are stale).
 """
@@ -39,6 +40,7 @@ class ControllerNode(LoopNode):
         self.latest_fault = False
         self.last_estimate_wall = None
         self.last_step = -1
+        self.skipped_steps = 0               # realtime: steps without an estimate, filters advanced over them
         self.u = 0.0
         self.command_pub = self.vector_publisher(topics.COMMAND, topics.COMMAND_NAMES, "effort")
         self.law_pub = self.latched_string(topics.CONTROLLER_LAW)
@@ -72,6 +74,8 @@ class ControllerNode(LoopNode):
             self.inbox.put("estimate", k, estimate)
             self.drain()
             return
+        if self.stopped:
+            return                            # diverged: the process is ending
         if k <= self.last_step:
             self.refuse_unless_plant_restarted(k, self.last_step, "estimate")
         self.last_estimate_wall = time.monotonic()
@@ -81,6 +85,10 @@ class ControllerNode(LoopNode):
             self.get_logger().info(f"estimate stream back at t = {k * self.dt:.3f} s: filters (16) restart "
                                    f"from the current virtual controls")
             self.publish_diagnostics()
+        elif self.controller.initialized and k > self.last_step + 1:
+            self.skipped_steps += k - self.last_step - 1
+            for _ in range(k - self.last_step - 1):         # (16) over the steps not seen, inputs held
+                self.controller.advance()
         self.step(k, estimate, self.latest_fault)
 
     def on_start(self) -> None:
@@ -124,7 +132,8 @@ class ControllerNode(LoopNode):
         self.publish_vector(self.command_pub, self.last_step, [self.p["safe_command"]])
 
     def diagnostic_values(self):
-        return {"step": self.last_step, "active_law": LAWS[self.faulty], "u": f"{self.u:.6g}"}
+        return {"step": self.last_step, "active_law": LAWS[self.faulty], "u": f"{self.u:.6g}",
+                "skipped_steps": self.skipped_steps}
 
 
 def main(argv=None):

@@ -38,6 +38,10 @@ LOCKSTEP_CLOCK_QOS = QosProfile(depth=1000)
 # Realtime: volatile (a restarted node must not be fed old history); 100 deep so that a Python node
 # descheduled for a few tens of milliseconds on a busy machine does not lose samples.
 REALTIME_LOOP_QOS = QosProfile(depth=100)
+# What a loop node reads its realtime inputs with. Depth 1 (the newest sample; a node that falls behind
+# bridges the steps it skipped) bounds the latency of a loop slower than the plant, but was measured
+# worse at dt = 5 ms on a loaded machine (samples lost in every short stall): docs/modes.md.
+REALTIME_INPUT_QOS = REALTIME_LOOP_QOS
 
 # Entry names of the evaluation vector (diagnoser output at each step).
 EVALUATION_NAMES = ("P", "P_th", "fault", "P_raw", "P_raw_th", "raw_fault", "e0", "window", "armed")
@@ -84,7 +88,8 @@ LOOP_TOPICS = tuple(t.name for t in GRAPH if t.qos == "loop")
 
 
 def qos_for(kind: str, lockstep: bool) -> QosProfile:
-    return {"loop": LOCKSTEP_LOOP_QOS if lockstep else REALTIME_LOOP_QOS, "latched": LATCHED_QOS,
+    return {"loop": LOCKSTEP_LOOP_QOS if lockstep else REALTIME_LOOP_QOS,
+            "input": LOCKSTEP_LOOP_QOS if lockstep else REALTIME_INPUT_QOS, "latched": LATCHED_QOS,
             "clock": LOCKSTEP_CLOCK_QOS if lockstep else CLOCK_QOS, "diagnostics": DIAGNOSTICS_QOS}[kind]
 
 

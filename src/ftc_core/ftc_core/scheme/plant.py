@@ -165,6 +165,7 @@ class Plant:
         self.scenario = scenario
         self.x = scenario.initial_state.astype(float).copy()
         self.n = self.x.shape[1]
+        self._step = None               # plant_step_batch compiled for this plant's argument types
 
     def fault_active(self, t: float) -> np.ndarray:
         """beta(t - t_x) of (3), shape (B,)."""
@@ -190,20 +191,8 @@ class Plant:
         s = self.scenario
         args = (float(t), float(self.dt), self.x, np.ascontiguousarray(u, float), self.model.kernels,
                 self.model.constants, s.amplitude, s.frequency, s.phase, s.fault_time)
-        _machine_code(plant_step_batch, args)(*args)
-
-
-_resolved: dict = {}
-
-
-def _machine_code(dispatcher, args):
-    """The compiled `dispatcher` for these arguments, called directly: through the dispatcher numba types
-    a model's kernels (a tuple of C callbacks) afresh on every call, 0.2 ms against 15 us for the step.
-    Keyed on what decides the array types (dtype, rank, contiguity) and on the kernels themselves."""
-    key = (dispatcher, *(a if isinstance(a, tuple) else
-                         (a.dtype.char, a.ndim, a.flags.c_contiguous) if isinstance(a, np.ndarray) else type(a)
-                         for a in args))
-    code = _resolved.get(key)
-    if code is None:
-        code = _resolved[key] = dispatcher.compile(tuple(typeof(a) for a in args))
-    return code
+        if self._step is None:
+            # the dispatcher types the model's kernels (first-class functions) at every call, about
+            # 0.15 ms: a tenth of a step at 1 kHz; the argument types never change, so type them once
+            self._step = plant_step_batch.compile(tuple(typeof(a) for a in args))
+        self._step(*args)
