@@ -14,6 +14,7 @@ from rosgraph import domain_id
 
 from ftc_core.parameters.schema import ParameterError, load_parameter_file, parse_parameters, parse_yaml
 from ftc_core.recording.runs import RunData, compare, load_run, parameters_text
+from ftc_core.scheme.design_search import model_command_limit
 from ftc_core.scheme.models import ENTRY_POINT_GROUP, resolve_model
 from ftc_core.scheme.simulation import simulate
 
@@ -64,6 +65,46 @@ def test_model_found_by_module_path_and_by_entry_point(user_plants):
     assert model.fault(x)[0] == params["plant_sim"]["fault_bias"]
     assert model.onset(0.25) == pytest.approx(0.5) and model.onset(2.0) == 1.0
     assert model.names == ("angle", "rate", "torque")
+
+
+def test_a_model_owns_its_noise_disturbances_and_bounds(user_plants, practical):
+    params = parse_parameters({"plant_sim": {"ros__parameters": {"model": "coulomb", "rate_bound": 7.0}}})
+    p = params["plant_sim"]
+    model = resolve_model("coulomb")(p)
+    amplitude, frequency, phase = np.array([0.5, 1.0, 2.0, 0.5]), np.array([500.0, 3.0, 4.0, 5.0]), np.zeros(4)
+    t, x = 0.01, np.array([0.7, 0.1, 0.2])
+    d0, d = model.noise_and_disturbance(t, x, amplitude, frequency, phase)
+    assert d0 == 0.5 * np.sign(np.sin(5.0))
+    assert d == pytest.approx([np.sin(0.03), 2.0 * np.sin(0.04) * np.cos(0.7), 0.5 * np.sin(0.05)], rel=1e-14)
+    assert model.state_bound.tolist() == [np.pi, 7.0, p["state_bound"]]
+    # a built-in model keeps the plant_sim sinusoids and the shared bound
+    robot = resolve_model("one_link_robot")(practical["plant_sim"])
+    d0, d = robot.noise_and_disturbance(t, x, amplitude, frequency, phase)
+    assert d0 == 0.5 * np.sin(5.0) and d.tolist() == (amplitude * np.sin(frequency * t))[1:].tolist()
+    assert robot.state_bound.tolist() == [practical["plant_sim"]["state_bound"]] * 3
+
+
+def test_the_guard_and_the_design_search_use_the_model_bounds(user_plants, tmp_path):
+    _, params = user_params(tmp_path, rate_bound=0.5)
+    result = simulate(params)
+    assert result.diverged and "plant state x2 = " in result.divergence and "outside |.| <= 0.5" in result.divergence
+    rates = result.series["x"][:, 0, 1]
+    assert np.abs(rates[:-1]).max() <= 0.5 < abs(rates[-1])          # it stopped at the first step beyond
+    assert not simulate(params.with_overrides(node="plant_sim", rate_bound=100.0)).diverged
+    assert model_command_limit(params) == 200.0
+    assert model_command_limit(load_parameter_file(CONFIG / "practical.yaml")) == 50.0
+
+
+def test_a_model_whose_bounds_are_wrong_is_refused(user_plants):
+    coulomb = resolve_model("coulomb")
+
+    class TwoBounds(coulomb):
+        def state_bounds(self, p):
+            return [1.0, 2.0]
+
+    p = parse_parameters({"plant_sim": {"ros__parameters": {"model": "coulomb"}}})["plant_sim"]
+    with pytest.raises(ParameterError, match=r"TwoBounds.state_bounds must give 3 positive numbers, got \[1.0, 2.0\]"):
+        TwoBounds(p)
 
 
 @pytest.mark.parametrize("plant, message", [
@@ -124,3 +165,17 @@ def test_lockstep_graph_runs_a_user_model_like_the_offline_simulator(user_plants
     assert diff["max"] <= 1e-9, diff
     assert json.loads(summary.read_text())["detection_time"] is not None
 
+
+
+def test_the_plant_node_stops_at_the_model_bound_like_the_offline_simulator(user_plants, tmp_path, domain):
+    path, params = user_params(tmp_path, model="coulomb", rate_bound=0.5)
+    offline = simulate(params)
+    proc = subprocess.run([console_script("ftc-launch"), "--params", str(path), "--out", str(tmp_path / "run"),
+                           "--domain-id", str(domain), "--quiet", "--no-figures"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 3, proc.stdout + proc.stderr
+    line = next(l for l in proc.stderr.splitlines() if l.startswith("ftc-launch: run failed"))
+    # the node checks after its step: the state the offline guard saw at step k is the node's after step k
+    step = offline.steps
+    assert "plant_sim exited with code 3" in line and f"(step {step}): plant state x2 = " in line, line
+    assert "outside |.| <= 0.5" in line and "Traceback" not in proc.stderr

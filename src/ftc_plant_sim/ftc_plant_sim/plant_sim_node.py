@@ -123,8 +123,8 @@ class PlantSimNode(LoopNode):
         """Apply u_k over [t_k, t_{k+1}]; stop on divergence or at the end of the scenario."""
         self.plant.step(self.k * self.dt, np.array([u]))
         self.k += 1
-        message = check_bound("plant state", self.names, self.plant.x[0], self.p["state_bound"], self.k * self.dt,
-                              self.k)
+        message = check_bound("plant state", self.names, self.plant.x[0], self.plant.model.state_bound,
+                              self.k * self.dt, self.k)
         if message:
             self.stop(EXIT_DIVERGED, message)
         elif self.k >= self.steps:

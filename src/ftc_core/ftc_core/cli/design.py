@@ -55,7 +55,7 @@ def main(argv=None) -> int:
     search_args.add_argument("--seed", type=non_negative_int, default=0, help="random seed (0)")
     search_args.add_argument("--duration", type=positive_float, default=10.0, help="fault-free run per candidate [s]")
     search_args.add_argument("--delay", type=positive_int, default=2, help="latency to tolerate [samples] (2)")
-    search_args.add_argument("--command-limit", type=positive_float, default=50.0, help="bound on |u| after arming")
+    search_args.add_argument("--command-limit", type=positive_float, help="bound on |u| after arming (default: the model's, 50 for the built-in ones)")
     search_args.add_argument("--keep", type=positive_int, default=5, help="best sets kept and printed (5)")
     search_args.add_argument("--out", type=output_file, help="write the best set as a parameter file here")
     search_args.add_argument("--quiet", action="store_true", help="no progress bar")

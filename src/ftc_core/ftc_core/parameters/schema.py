@@ -284,6 +284,7 @@ def check_consistency(node: str, values: Mapping[str, Any]) -> None:
     if node == "plant_sim":
         check_model_order(values["model"], order)
         model_class(values["model"]).check(values)
+        model_class(values["model"])(values)          # its constants and bounds, at load time
     dt_ns = values["dt"] * 1e9
     if abs(dt_ns - round(dt_ns)) > 1e-6:
         raise ParameterError(f"parameter 'dt': must be a whole number of nanoseconds, got {values['dt']}")

@@ -24,6 +24,7 @@ import numpy as np
 
 from ftc_core.parameters.schema import ParameterError, ParameterSet
 from ftc_core.scheme.design import DesignReport, check_design
+from ftc_core.scheme.models import resolve_model
 from ftc_core.scheme.plant import Scenario
 from ftc_core.scheme.simulation import simulate
 
@@ -100,9 +101,18 @@ def _tail_rms(result) -> float:
     return float(np.sqrt(np.mean(x1[x1.size // 2:] ** 2)))
 
 
-def evaluate(base: ParameterSet, values: dict, *, duration: float, delay: int, command_limit: float) -> Candidate:
-    """One candidate: its design report and its fault-free runs, prompt and `delay` samples late."""
+def model_command_limit(params: ParameterSet) -> float:
+    """The |u| the parameter file's model asks a design to keep to (Model.command_limit)."""
+    plant_p = params["plant_sim"]
+    return float(resolve_model(plant_p["model"])(plant_p).command_limit(plant_p))
+
+
+def evaluate(base: ParameterSet, values: dict, *, duration: float, delay: int,
+             command_limit: float | None = None) -> Candidate:
+    """One candidate: its design report and its fault-free runs, prompt and `delay` samples late; |u|
+    judged against `command_limit`, by default the model's."""
     params = base.with_overrides(**values)
+    command_limit = model_command_limit(params) if command_limit is None else command_limit
     candidate = Candidate(values, params, design_report(params))
     prompt = _fault_free(params, duration, 0)
     candidate.survived = prompt.diverged_at if prompt.diverged else duration
@@ -149,7 +159,7 @@ def _perturbed(values: dict, rng: np.random.Generator, spread: float) -> dict:
 
 
 def search(base: ParameterSet, *, trials: int, seed: int, duration: float, delay: int = 2,
-           command_limit: float = 50.0, spread: float = 0.5, keep: int = 5, progress=None) -> dict:
+           command_limit: float | None = None, spread: float = 0.5, keep: int = 5, progress=None) -> dict:
     """Rounds of candidates around the best `keep` so far, starting from `base`'s own constants.
     Returns {"best": [Candidate, ...] best first, "evaluated": count, "wall_s": seconds}."""
     start = time.perf_counter()

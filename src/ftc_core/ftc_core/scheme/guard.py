@@ -25,13 +25,25 @@ def within_bound(values, bound):
     return True
 
 
-def check_bound(block: str, names, values: np.ndarray, bound: float, t: float, step: int) -> str | None:
-    """The guard: a message for the first entry that is non-finite or beyond `bound`, else None."""
+@njit(cache=True, error_model="numpy")
+def within_bounds(values, bounds):
+    """within_bound with a bound per entry."""
+    for i in range(values.size):
+        if not abs(values[i]) <= bounds[i]:
+            return False
+    return True
+
+
+def check_bound(block: str, names, values: np.ndarray, bound, t: float, step: int) -> str | None:
+    """The guard: a message for the first entry that is non-finite or beyond `bound` (one number, or one
+    per entry), else None."""
     values = np.atleast_1d(np.asarray(values, float))
-    if within_bound(values, float(bound)):
+    bounds = np.broadcast_to(np.asarray(bound, float), values.shape)
+    if within_bounds(values, np.ascontiguousarray(bounds)):
         return None
-    bad = ~np.isfinite(values) | (np.abs(values) > bound)
+    bad = ~np.isfinite(values) | (np.abs(values) > bounds)
     if not bad.any():
         return None
     i = int(np.flatnonzero(bad)[0])
-    return guard_message(block, names[i] if i < len(names) else f"[{i}]", float(values[i]), bound, t, step)
+    return guard_message(block, names[i] if i < len(names) else f"[{i}]", float(values[i]), float(bounds[i]), t,
+                         step)

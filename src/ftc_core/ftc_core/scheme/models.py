@@ -1,7 +1,9 @@
-"""Plant models as plug-ins: the drifts f_i of (1), the fault function eta(x) and its onset profile.
+"""Plant models as plug-ins: the drifts f_i of (1), the fault function eta(x) and its onset profile,
+the measurement noise d_0(t), the disturbances d_i(x, t) and the bounds of the state and the input.
 
-A model is a subclass of `Model` (docs/models.md has a worked example). Its three kernels are numba
-C callbacks (`drift_function`, `fault_function`, `onset_function`): the compiled loop receives them as
+A model is a subclass of `Model` (docs/models.md has a worked example). Its five kernels are numba
+C callbacks (`drift_function`, `fault_function`, `onset_function`, `noise_function`,
+`disturbance_function`): the compiled loop receives them as
 first-class function values, so it is compiled (and cached) once for every model, and a model from
 any module runs in the nodes, ftc-sim, the Monte Carlo tools and the replay unchanged.
 
@@ -31,6 +33,12 @@ _VECTOR = types.float64[::1]
 drift_function = cfunc(types.void(_VECTOR, _VECTOR, _VECTOR), cache=True)     # (constants, x, out)
 fault_function = cfunc(types.float64(_VECTOR, _VECTOR), cache=True)           # (constants, x) -> eta
 onset_function = cfunc(types.float64(_VECTOR, types.float64), cache=True)     # (constants, t - t_x) -> beta
+# the noise and the disturbances read one run's draw of the plant_sim sinusoids (amplitude, frequency,
+# phase, each n + 1 long, column 0 the noise's), which the Monte Carlo tools randomise per run
+noise_function = cfunc(types.float64(_VECTOR, _VECTOR, _VECTOR, _VECTOR, types.float64), cache=True)
+disturbance_function = cfunc(types.void(_VECTOR, _VECTOR, _VECTOR, _VECTOR, types.float64, _VECTOR, _VECTOR),
+                             cache=True)      # (constants, amplitude, frequency, phase, t, x, out) -> d_1..d_n
+DEFAULT_COMMAND_LIMIT = 50.0                   # |u| a design should keep to, unless the model says otherwise
 
 
 @fault_function
@@ -50,6 +58,19 @@ def no_drift(constants, x, out):
     out[:] = 0.0
 
 
+@noise_function
+def sinusoid_noise(constants, amplitude, frequency, phase, t):
+    """d_0(t) = a_0 sin(w_0 t + phi_0): the plant_sim noise_* entries."""
+    return amplitude[0] * np.sin(frequency[0] * t + phase[0])
+
+
+@disturbance_function
+def sinusoid_disturbance(constants, amplitude, frequency, phase, t, x, out):
+    """d_i(t) = a_i sin(w_i t + phi_i), i = 1..n: the plant_sim disturbance_* entries."""
+    for i in range(out.size):
+        out[i] = amplitude[i + 1] * np.sin(frequency[i + 1] * t + phase[i + 1])
+
+
 @njit(cache=True)
 def _drift_rows(drift, constants, x, out):
     for b in range(x.shape[0]):
@@ -67,12 +88,20 @@ def _onset(onset, constants, elapsed):
     return onset(constants, elapsed)
 
 
+@njit(cache=True)
+def _noise_and_disturbance(noise, disturbance, constants, amplitude, frequency, phase, t, x, out):
+    disturbance(constants, amplitude, frequency, phase, t, x, out)
+    return noise(constants, amplitude, frequency, phase, t)
+
+
 class Model:
     """One plant of the form (1). Subclasses set the class attributes and, for constants of their own,
     `model_constants`; the kernels read `constants` = (fault_bias, fault_amplitude, *model_constants(p)).
 
     order: n, or None for any order (the `order` parameter). state_names: what x_1..x_n are.
     parameters: the model's own `plant_sim` entries (validated like the rest, declared by the node).
+    state_bounds / command_limit: where the model stops being valid (the divergence guard stops a run
+    whose |x_i| passes bound i) and the |u| a design must keep to (ftc-design --search).
     """
 
     order: int | None = None
@@ -81,15 +110,30 @@ class Model:
     drift_kernel = no_drift
     fault_kernel = sine_sum_fault
     onset_kernel = sudden_onset
+    noise_kernel = sinusoid_noise
+    disturbance_kernel = sinusoid_disturbance
 
     def __init__(self, p: dict):
         self.n = self.order or p["order"]
         self.names = self.state_names or tuple(f"x{i}" for i in range(1, self.n + 1))
         self.constants = np.array([p["fault_bias"], p["fault_amplitude"], *self.model_constants(p)], float)
-        self.kernels = (self.drift_kernel, self.fault_kernel, self.onset_kernel)
+        self.kernels = (self.drift_kernel, self.fault_kernel, self.onset_kernel, self.noise_kernel,
+                        self.disturbance_kernel)
+        self.state_bound = np.array(self.state_bounds(p), float)
+        if self.state_bound.shape != (self.n,) or not (self.state_bound > 0).all():
+            raise ParameterError(f"parameter 'plant_sim.model': {type(self).__name__}.state_bounds must give "
+                                 f"{self.n} positive numbers, got {self.state_bound.tolist()}")
 
     def model_constants(self, p: dict) -> list[float]:
         return []
+
+    def state_bounds(self, p: dict) -> list[float]:
+        """|x_i| <= bound_i, i = 1..n (default: the shared state_bound for every state)."""
+        return [p["state_bound"]] * self.n
+
+    def command_limit(self, p: dict) -> float:
+        """The |u| a design should keep to after arming (ftc-design --search's default --command-limit)."""
+        return DEFAULT_COMMAND_LIMIT
 
     @classmethod
     def check(cls, values: dict) -> None:
@@ -113,6 +157,15 @@ class Model:
     def onset(self, elapsed: float) -> float:
         """beta(t - t_x) for t >= t_x."""
         return _onset(self.onset_kernel, self.constants, float(elapsed))
+
+    def noise_and_disturbance(self, t: float, x, amplitude, frequency, phase) -> tuple[float, np.ndarray]:
+        """(d_0(t), (d_1, ..., d_n)(x, t)) of one run with the sinusoid draw (amplitude, frequency, phase)."""
+        rows = (np.ascontiguousarray(v, float) for v in (amplitude, frequency, phase))
+        x = np.ascontiguousarray(x, float)
+        out = np.empty(self.n)
+        d0 = _noise_and_disturbance(self.noise_kernel, self.disturbance_kernel, self.constants, *rows, float(t), x,
+                                    out)
+        return d0, out
 
 
 def builtin_models() -> dict[str, type[Model]]:

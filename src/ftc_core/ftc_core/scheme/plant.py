@@ -1,8 +1,10 @@
-"""The strict-feedback plant (1) with disturbances, measurement noise and the sudden fault (3).
+"""The strict-feedback plant (1) with disturbances, measurement noise and the fault (3).
 
-The models (scheme/models.py) give f_i, eta and the fault's onset: the one-link robot (52), x1 = p,
-x2 = pdot, x3 = tau; the integrator chain, f_i = 0 for any order n; the flexible joint (flexible_joint.py). The compiled kernels work on one run; the Plant class steps a batch of B independent
-runs (Monte Carlo calibration), every array with a leading batch axis.
+The models (scheme/models.py) give f_i, eta, the fault's onset, the noise d_0 and the disturbances d_i
+(by default the plant_sim sinusoids): the one-link robot (52), x1 = p, x2 = pdot, x3 = tau; the
+integrator chain, f_i = 0 for any order n; the flexible joint (flexible_joint.py). The compiled kernels
+work on one run; the Plant class steps a batch of B independent runs (Monte Carlo calibration), every
+array with a leading batch axis.
 """
 
 from __future__ import annotations
@@ -26,22 +28,16 @@ def one_link_robot_drift(constants, x, out):
 
 
 @njit(cache=True, error_model="numpy")
-def sinusoids(t, amplitude, frequency, phase, out):
-    """(d_sigma0(t), d_sigma1(t), ..., d_sigma_n(t)) into out (n+1,)."""
-    for i in range(out.size):
-        out[i] = amplitude[i] * np.sin(frequency[i] * t + phase[i])
-
-
-@njit(cache=True, error_model="numpy")
-def plant_rate(x, u, kernels, constants, disturbance, since_fault, out):
-    """xdot of (1): x_{i+1} + f_i + d_sigma_i, the last row u + f_n + beta eta + d_sigma_n, with
-    disturbance = (d_sigma0, ..., d_sigma_n), since_fault = t - t_x at the time of the rate and
-    kernels = the model's (drift, fault, onset)."""
-    drift, fault, onset = kernels
+def plant_rate(t, x, u, kernels, constants, amplitude, frequency, phase, since_fault, disturbance, out):
+    """xdot of (1) at time t: x_{i+1} + f_i + d_i, the last row u + f_n + beta eta + d_n, with
+    since_fault = t - t_x, kernels = the model's (drift, fault, onset, noise, disturbance), the run's
+    sinusoid draw (amplitude, frequency, phase) and disturbance (n,) work space."""
+    drift, fault, onset, _, disturbances = kernels
     n = x.size
     drift(constants, x, out)
+    disturbances(constants, amplitude, frequency, phase, t, x, disturbance)
     for i in range(n):
-        out[i] += disturbance[i + 1]
+        out[i] += disturbance[i]
     for i in range(n - 1):
         out[i] += x[i + 1]
     out[n - 1] += u
@@ -50,23 +46,22 @@ def plant_rate(x, u, kernels, constants, disturbance, since_fault, out):
 
 
 @njit(cache=True, error_model="numpy")
-def plant_measure(t, x, amplitude, frequency, phase):
-    """y = x_1 + d_sigma0(t)."""
-    return x[0] + amplitude[0] * np.sin(frequency[0] * t + phase[0])
+def plant_measure(t, x, kernels, constants, amplitude, frequency, phase):
+    """y = x_1 + d_0(t)."""
+    return x[0] + kernels[3](constants, amplitude, frequency, phase, t)
 
 
 @njit(cache=True, error_model="numpy")
 def plant_step(t, h, x, u, kernels, constants, amplitude, frequency, phase, fault_time, rates, stage, disturbance):
-    """One RK4 step of x over [t, t + h] with u held; rates (4, n), stage (n,) and disturbance (3, n+1),
-    the sinusoids at t, t + h/2 and t + h, are work space."""
-    for j in range(3):
-        sinusoids(t + 0.5 * j * h, amplitude, frequency, phase, disturbance[j])
+    """One RK4 step of x over [t, t + h] with u held; rates (4, n), stage (n,) and disturbance (n,) are
+    work space (the disturbances are evaluated at each stage: they may depend on x)."""
     for j in range(4):
         if j == 0:
             stage[:] = x
         else:
             rk4_stage(x, rates[j - 1], RK4_NODES[j], h, stage)
-        plant_rate(stage, u, kernels, constants, disturbance[(j + 1) // 2], t + RK4_NODES[j] * h - fault_time,
+        at = t + RK4_NODES[j] * h
+        plant_rate(at, stage, u, kernels, constants, amplitude, frequency, phase, at - fault_time, disturbance,
                    rates[j])
     rk4_combine(x, rates, h, x)
 
@@ -74,17 +69,17 @@ def plant_step(t, h, x, u, kernels, constants, amplitude, frequency, phase, faul
 @njit(cache=True, error_model="numpy")
 def plant_step_batch(t, h, x, u, kernels, constants, amplitude, frequency, phase, fault_time):
     n = x.shape[1]
-    rates, stage, disturbance = np.empty((4, n)), np.empty(n), np.empty((3, n + 1))
+    rates, stage, disturbance = np.empty((4, n)), np.empty(n), np.empty(n)
     for b in range(x.shape[0]):
         plant_step(t, h, x[b], u[b], kernels, constants, amplitude[b], frequency, phase[b], fault_time[b],
                    rates, stage, disturbance)
 
 
 @njit(cache=True, error_model="numpy")
-def plant_measure_batch(t, x, amplitude, frequency, phase):
+def plant_measure_batch(t, x, kernels, constants, amplitude, frequency, phase):
     y = np.empty(x.shape[0])
     for b in range(x.shape[0]):
-        y[b] = plant_measure(t, x[b], amplitude[b], frequency, phase[b])
+        y[b] = plant_measure(t, x[b], kernels, constants, amplitude[b], frequency, phase[b])
     return y
 
 
@@ -108,7 +103,8 @@ class IntegratorChain(Model):
 class Scenario:
     """What varies between runs of one preset: noise/disturbance draws, initial state, fault time.
 
-    Column 0 of the sinusoid arrays is the measurement noise d_sigma0, columns 1..n the d_sigma_i.
+    Column 0 of the sinusoid arrays is the measurement noise d_0's, columns 1..n those of the d_i
+    (the model's noise and disturbance kernels read them, scheme/models.py).
     """
     amplitude: np.ndarray      # (B, n+1)
     frequency: np.ndarray      # (n+1,)
@@ -155,8 +151,8 @@ class Scenario:
 
 
 class Plant:
-    """Plant (1): xdot_i = x_{i+1} + f_i + d_sigma_i(t), xdot_n = u + f_n + beta(t - t_x) eta + d_sigma_n(t),
-    y = x_1 + d_sigma0(t)."""
+    """Plant (1): xdot_i = x_{i+1} + f_i + d_i(x, t), xdot_n = u + f_n + beta(t - t_x) eta + d_n(x, t),
+    y = x_1 + d_0(t), with the model's kernels."""
 
     def __init__(self, plant_params: dict, dt: float, scenario: Scenario):
         p = plant_params
@@ -171,18 +167,18 @@ class Plant:
         return t >= self.scenario.fault_time
 
     def measure(self, t: float) -> np.ndarray:
-        """y = x_1 + d_sigma0(t) at the current state (which is the state at t)."""
+        """y = x_1 + d_0(t) at the current state (which is the state at t)."""
         s = self.scenario
-        return plant_measure_batch(t, self.x, s.amplitude, s.frequency, s.phase)
+        return plant_measure_batch(t, self.x, self.model.kernels, self.model.constants, s.amplitude, s.frequency,
+                                   s.phase)
 
     def rate(self, t: float, u) -> np.ndarray:
         """xdot at the current state and time t with input u, shape (B, n)."""
         s = self.scenario
-        out, disturbance = np.empty_like(self.x), np.empty(self.n + 1)
+        out, disturbance = np.empty_like(self.x), np.empty(self.n)
         for b in range(self.x.shape[0]):
-            sinusoids(t, s.amplitude[b], s.frequency, s.phase[b], disturbance)
-            plant_rate(self.x[b], float(u[b]), self.model.kernels, self.model.constants, disturbance,
-                       t - s.fault_time[b], out[b])
+            plant_rate(t, self.x[b], float(u[b]), self.model.kernels, self.model.constants, s.amplitude[b],
+                       s.frequency, s.phase[b], t - s.fault_time[b], disturbance, out[b])
         return out
 
     def step(self, t: float, u: np.ndarray) -> None:

@@ -19,7 +19,7 @@ from numba import njit, prange
 from ftc_core.parameters.schema import ParameterSet
 from ftc_core.scheme.backstepping import BacksteppingController, control_command, filters_advance
 from ftc_core.scheme.evaluation import Diagnoser, latch, trailing_rms_update
-from ftc_core.scheme.guard import Divergence, check_bound, within_bound
+from ftc_core.scheme.guard import Divergence, check_bound, within_bound, within_bounds
 from ftc_core.scheme.models import resolve_model
 from ftc_core.scheme.observer import Observer, observer_estimate, observer_step
 from ftc_core.scheme.plant import Scenario, plant_measure, plant_step
@@ -125,7 +125,7 @@ def _run_steps(k_begin, k_end, last, dt, ftc, bounds, plant, observer, controlle
     for b in prange(B):
         if diverged_step[b] >= 0:
             continue
-        plant_rates, plant_stage, disturbance = np.empty((4, n)), np.empty(n), np.empty((3, n + 1))
+        plant_rates, plant_stage, disturbance = np.empty((4, n)), np.empty(n), np.empty(n)
         gains = np.empty((3, n + 1))
         rates, stage, basis, nn, norms = np.empty((4, size)), np.empty(size), np.empty((n + 1, r)), \
             np.empty(n + 1), np.empty(n + 1)
@@ -133,7 +133,7 @@ def _run_steps(k_begin, k_end, last, dt, ftc, bounds, plant, observer, controlle
         s = states[b]
         for k in range(k_begin, k_end):
             t = k * dt
-            y = plant_measure(t, x[b], amplitude[b], frequency, phase[b])
+            y = plant_measure(t, x[b], kernels, plant_constants, amplitude[b], frequency, phase[b])
             observer_estimate(s, observer_c, basis, nn, norms)
             e0 = s[0] - s[1]
             P = trailing_rms_update(b, e0, k, dt, segments, ring, sums, previous)                        # (40)
@@ -149,7 +149,7 @@ def _run_steps(k_begin, k_end, last, dt, ftc, bounds, plant, observer, controlle
             u_last[b] = u
             if record:
                 _record(series, k, b, x[b], y, s, nn, norms, e0, P, P_raw, fault_flag, raw_fault_flag, u)
-            if not (within_bound(x[b], bounds[0]) and within_bound(s, bounds[0]) and abs(u) <= bounds[1]):
+            if not (within_bounds(x[b], bounds[0]) and within_bound(s, bounds[1]) and abs(u) <= bounds[2]):
                 diverged_step[b] = k
                 break
             if k == last:
@@ -203,7 +203,8 @@ class _Loop:
         self.controller = BacksteppingController(ctrl_p, B)
         self.diagnoser = Diagnoser(diag_p, B, threshold, raw_threshold)
         self.dt, self.ftc = obs_p["dt"], bool(ftc)
-        self.bounds = np.array([plant_p["state_bound"], ctrl_p["command_bound"]], float)
+        # the guard: the model's bound per plant state, state_bound on the observer, command_bound on u
+        self.bounds = (model.state_bound, float(plant_p["state_bound"]), float(ctrl_p["command_bound"]))
         self.pending = np.zeros((B, command_delay))      # commands not yet applied
         self.u = np.zeros(B)
         self.diverged_step = np.full(B, -1, np.int64)
@@ -233,8 +234,9 @@ class _Loop:
     def guard_message(self, state_bound: float, command_bound: float, k: int) -> str | None:
         """The divergence guard's message at step k, where every run has stopped."""
         t = k * self.dt
-        n = self.x.shape[1]
-        return (check_bound("plant state", [f"x{i}" for i in range(1, n + 1)], self.x.ravel(), state_bound, t, k)
+        B, n = self.x.shape
+        return (check_bound("plant state", [f"x{i}" for i in range(1, n + 1)], self.x.ravel(),
+                            np.tile(self.bounds[0], B), t, k)
                 or check_bound("observer state", ["observer"], self.observer.state.ravel(), state_bound, t, k)
                 or check_bound("command", ["u"], self.u, command_bound, t, k))
 
