@@ -6,21 +6,43 @@ from __future__ import annotations
 import subprocess
 
 import numpy as np
+import pytest
 from conftest import CONFIG, console_script
 
 from ftc_core.parameters.schema import load_parameter_file
-from ftc_core.scheme.design_search import DSC_LAMBDA_MAX, SEARCHED, _perturbed, evaluate, search
+from ftc_core.scheme.design_search import (
+    DSC_LAMBDA_MAX,
+    LAMBDA_1_MIN,
+    PATTERN,
+    SEARCHED,
+    _pattern,
+    _perturbed,
+    design_report,
+    evaluate,
+    search,
+)
+from ftc_core.scheme.plant import Scenario
+from ftc_core.scheme.simulation import simulate
 
 
 def test_perturbed_constants_stay_admissible():
-    start = {"l": 1.0, "kappa": [1.0, 2.0], "dsc_lambda": [0.7, 0.1]}
+    start = {"l": 1.0, "kappa": [1.0, 2.0], "dsc_lambda": [0.7, 0.1], "lambda_1": [0.6667, 2.0]}
     rng = np.random.default_rng(0)
     draws = [_perturbed(start, rng, 1.0) for _ in range(200)]
     assert min(d["l"] for d in draws) >= 1.0
     assert max(max(d["dsc_lambda"]) for d in draws) < DSC_LAMBDA_MAX
+    assert min(min(d["lambda_1"]) for d in draws) >= LAMBDA_1_MIN > 1.0          # (18)
     assert len({d["kappa"][0] for d in draws}) == 200                     # they do vary
     again = np.random.default_rng(0)
     assert _perturbed(start, again, 1.0) == draws[0]                      # and reproducibly
+
+
+def test_pattern_moves_one_constant_by_up_to_a_decade():
+    start = {"l": 1.0, "kappa": [1.0, 2.0], "fault_rbf_width": 0.1}
+    moves = _pattern(start, "fault_rbf_width")
+    assert [m["fault_rbf_width"] for m in moves] == pytest.approx([0.1 * f for f in PATTERN])
+    assert all(m["l"] == 1.0 and m["kappa"] == [1.0, 2.0] for m in moves)
+    assert [m["kappa"] for m in _pattern(start, "kappa")][-1] == pytest.approx([10.0, 20.0])
 
 
 def searched_values(params) -> dict:
@@ -63,3 +85,26 @@ def test_search_returns_the_best_first():
     found = search(practical, trials=6, seed=1, duration=12.0, keep=3)
     scores = [c.score for c in found["best"]]
     assert scores == sorted(scores) and found["evaluated"] == 6 and len(scores) == 3
+
+
+# config/paper_searched.yaml: what the search found from the paper's printed constants (docs/design-search.md)
+FRESH_SEED = 20261212        # not the seed that calibrated the file's threshold (1)
+
+
+def test_the_searched_paper_preset_detects_and_recovers_with_ftc():
+    searched = load_parameter_file(CONFIG / "paper_searched.yaml")
+    assert [c.key for c in design_report(searched).failures] == ["ineq_37"]
+    scenario = Scenario.nominal(searched["plant_sim"], batch=2)
+    scenario.fault_time[0] = np.inf                                      # run 0 fault-free, run 1 faulty
+    with_ftc, without_ftc = simulate(searched, scenario=scenario), simulate(searched, ftc=False)
+    fresh = simulate(searched, scenario=Scenario.randomized(searched["plant_sim"], np.random.default_rng(FRESH_SEED),
+                                                            8, fault=False), record=False)
+    assert not (with_ftc.diverged or without_ftc.diverged or fresh.diverged)
+    assert np.isnan(with_ftc.detection_time[0]) and np.isnan(fresh.detection_time).all(), fresh.sup_P_after_arm
+    faulty = with_ftc.summary(1)
+    assert faulty["fault_time"] == 20.0 and not faulty["false_alarm"]
+    assert 20.0 <= faulty["detection_time"] <= 21.5                   # the practical preset's claim
+    uncorrected = without_ftc.summary()
+    assert faulty["rms_x1_last_10s"] < 0.2 * uncorrected["rms_x1_last_10s"], (faulty, uncorrected)
+    for run in (0, 1):
+        assert with_ftc.summary(run)["max_abs_u_after_arm"] < 50.0          # the search's |u| limit

@@ -19,24 +19,29 @@ from ftc_core.cli.common import (
 )
 from ftc_core.cli.progress import ProgressBar
 from ftc_core.recording.runs import parameters_text
-from ftc_core.scheme.design_search import design_report, search
+from ftc_core.scheme.design_search import design_report, model_command_limit, search
 
 __all__ = ["design_report", "main"]
 
 
 def run_search(args, params) -> int:
+    starts = [load_or_exit(path, "ftc-design") for path in args.start]
     bar = ProgressBar("candidates", not args.quiet)
     found = search(params, trials=args.trials, seed=args.seed, duration=args.duration, delay=args.delay,
-                   command_limit=args.command_limit, keep=args.keep, progress=bar)
+                   command_limit=args.command_limit, keep=args.keep, starts=starts, progress=bar)
     bar.done()
     best = found["best"]
-    print(f"design search from {args.params}: {found['evaluated']} candidates in {found['wall_s']:.1f} s "
-          f"(seed {args.seed}, {args.duration:g} s fault-free runs, latency {args.delay} samples)")
+    also = "".join(f" and {path}'s constants" for path in args.start)
+    limit = args.command_limit or model_command_limit(params)
+    print(f"design search from {args.params}{also}: {found['evaluated']} candidates in {found['wall_s']:.1f} s "
+          f"(seed {args.seed}, {args.duration:g} s runs, latency {args.delay} samples, |u| limit {limit:g})")
     for rank, candidate in enumerate(best, 1):
         print(f"#{rank} {candidate.format()}")
     if args.out:
+        options = "".join(f" --start {path}" for path in args.start) + (
+            f" --command-limit {args.command_limit:g}" if args.command_limit else "")
         text = (f"# found by: ftc-design --params {args.params} --search --trials {args.trials} --seed {args.seed} "
-                f"--duration {args.duration:g} --delay {args.delay}\n"
+                f"--duration {args.duration:g} --delay {args.delay}{options}\n"
                 f"# fails: {', '.join(best[0].failures) or 'nothing'}; the detector's thresholds still come "
                 f"from ftc-calibrate\n" + parameters_text(best[0].params))
         write_text_aside(Path(args.out), text)
@@ -56,6 +61,8 @@ def main(argv=None) -> int:
     search_args.add_argument("--duration", type=positive_float, default=10.0, help="fault-free run per candidate [s]")
     search_args.add_argument("--delay", type=positive_int, default=2, help="latency to tolerate [samples] (2)")
     search_args.add_argument("--command-limit", type=positive_float, help="bound on |u| after arming (default: the model's, 50 for the built-in ones)")
+    search_args.add_argument("--start", type=yaml_file, action="append", default=[], metavar="FILE",
+                             help="also start from this file's constants (repeatable)")
     search_args.add_argument("--keep", type=positive_int, default=5, help="best sets kept and printed (5)")
     search_args.add_argument("--out", type=output_file, help="write the best set as a parameter file here")
     search_args.add_argument("--quiet", action="store_true", help="no progress bar")

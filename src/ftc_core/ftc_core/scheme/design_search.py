@@ -1,18 +1,25 @@
-"""A search for design constants that run: l, kappa, rho, the DSC lambdas, lambda_3/lambda_4 and the
-fault network's Gaussian width (which decides whether the FTC law (51) can act, docs/presets.md).
+"""A search for design constants that run and work: l, kappa, rho, the DSC lambdas, lambda_1,
+lambda_3/lambda_4 and the fault network's Gaussian width (which decides whether the FTC law (51) can
+act, docs/presets.md).
 
-From a parameter file's constants (the starting point), candidates are drawn by multiplying every
-constant by a log-normal factor around the best sets so far, the spread shrinking each round. A
-candidate is judged on
+From a parameter file's constants (and optionally other files' as further starting points),
+candidates are drawn around the best sets so far: most multiply every constant by a log-normal
+factor, the spread shrinking each round; a few (`PATTERN`) are the round's best set with one
+constant, a different one each round, moved by up to a decade, so that a constant far from its
+working value (a psi width 30 times too narrow) gets there in a few rounds. A candidate is judged on
 - the design check (Lemma 2.3 and the conditions after (37), scheme/design.py): each failure counts;
-- a fault-free simulation of `duration`: it must not diverge; |u| after arming within `command_limit`;
+- a fault-free simulation of `duration`: it must not diverge; |u| after arming within `command_limit`
+  (by default the model's, Model.command_limit);
 - the latency margin: the same run with every command applied `delay` samples late (ftc-sim
   --command-delay) must not diverge and keep rms x1 within `LATENCY_TOLERANCE` of the prompt run;
 - a faulty run (the fault at half the duration, FTC on, P_th = `THRESHOLD_FACTOR` times the fault-free
-  sup of P): the fault detected, |u| within `command_limit`, and rms x1 after the fault below
-  `FTC_GAIN` times that of the same run without FTC;
-and ranked by (diverged, how long it ran before diverging, failures, rms of x1 over the last half of
-both runs): a start that diverges is improved towards running first. Pure numpy, no ROS.
+  sup of P) against the same run without FTC: the fault detected, |u| within `command_limit`, and rms x1
+  over the last quarter of the run (the second half of the time after the fault: FTC learns for a
+  while first) below `FTC_GAIN` times that without FTC;
+and ranked by (diverged, how long it ran before diverging, the claims it fails (detection, FTC
+better), the other failures, the FTC ratio plus a penalty on |u| beyond the limit): a start that
+diverges is improved towards running first, one that runs towards detecting and recovering. Pure
+numpy, no ROS.
 """
 
 from __future__ import annotations
@@ -30,11 +37,16 @@ from ftc_core.scheme.simulation import simulate
 
 # (node that holds it, name); l and kappa are shared: every node that uses them gets the new value
 SEARCHED = (("observer", "l"), ("observer", "kappa"), ("controller", "rho"), ("controller", "dsc_lambda"),
-            ("observer", "lambda_3"), ("observer", "lambda_4"), ("observer", "fault_rbf_width"))
+            ("observer", "lambda_1"), ("observer", "lambda_3"), ("observer", "lambda_4"),
+            ("observer", "fault_rbf_width"))
+CLAIMS = ("detects_fault", "ftc_helps")       # what the presets' claims tests ask of a working set
 LATENCY_TOLERANCE = 2.0      # a delayed run may have up to twice the prompt run's rms x1
 THRESHOLD_FACTOR = 3.0       # the faulty run's P_th over the fault-free run's sup of P
 FTC_GAIN = 0.5               # FTC must at least halve rms x1 after the fault
+RECOVERY_SHARE = 0.25        # the faulty runs' rms x1 over their last quarter: FTC has had time to learn
 DSC_LAMBDA_MAX = 0.8         # 1/lambda_i > 5/4 of (37)
+LAMBDA_1_MIN = 1.05          # lambda_1i > 1 of (18), with a margin
+PATTERN = (0.1, 10 ** -0.5, 10 ** 0.5, 10.0)   # each round: the best set with one constant times these
 
 
 def design_report(params: ParameterSet) -> DesignReport:
@@ -55,7 +67,9 @@ class Candidate:
     params: ParameterSet
     report: DesignReport
     rms_x1: float = np.inf            # fault-free, last half of the run
-    faulty_rms_x1: float = np.inf     # with the fault and FTC, last half of the run (after the fault)
+    faulty_rms_x1: float = np.inf     # with the fault and FTC, last quarter of the run (RECOVERY_SHARE)
+    uncorrected_rms_x1: float = np.inf  # the same without FTC
+    command_limit: float = np.inf
     max_abs_u: float = np.inf         # after arm_time, both runs
     diverged: bool = True
     survived: float = 0.0             # [s] before the guard stopped the prompt run (its duration if none)
@@ -67,14 +81,25 @@ class Candidate:
         return [c.key for c in self.report.failures] + [name for name, holds in self.checks.items() if not holds]
 
     @property
+    def ftc_ratio(self) -> float:
+        """rms x1 after the fault with FTC over that without (inf when either run diverged)."""
+        if not np.isfinite(self.faulty_rms_x1) or not np.isfinite(self.uncorrected_rms_x1):
+            return np.inf
+        return self.faulty_rms_x1 / max(self.uncorrected_rms_x1, 1e-12)
+
+    @property
     def score(self) -> tuple:
-        return (self.diverged, -self.survived, len(self.failures), self.rms_x1 + self.faulty_rms_x1)
+        failures = self.failures
+        claims = sum(name in failures for name in CLAIMS)
+        excess_u = max(0.0, float(np.log(self.max_abs_u / self.command_limit))) if self.max_abs_u > 0 else 0.0
+        return (self.diverged, -self.survived, claims, len(failures) - claims, self.ftc_ratio + excess_u)
 
     def format(self) -> str:
         constants = "  ".join(f"{k}={_short(v)}" for k, v in self.values.items())
         met = [c.key for c in self.report.conditions if c.holds] + [k for k, v in self.checks.items() if v]
         run = (f"diverged at {self.survived:g} s" if self.diverged else
-               f"rms x1 {self.rms_x1:.4g} (faulty, FTC: {self.faulty_rms_x1:.4g}), max |u| {self.max_abs_u:.4g}")
+               f"rms x1 {self.rms_x1:.4g}, after the fault {self.faulty_rms_x1:.4g} with FTC and "
+               f"{self.uncorrected_rms_x1:.4g} without (ratio {self.ftc_ratio:.3g}), max |u| {self.max_abs_u:.4g}")
         return (f"{constants}\n    {run}; delayed rms x1 {self.delayed_rms_x1:.4g}\n"
                 f"    meets: {', '.join(met) or '-'}\n    fails: {', '.join(self.failures) or '-'}")
 
@@ -96,9 +121,10 @@ def _faulty(params: ParameterSet, duration: float, threshold: float, ftc: bool):
     return simulate(params, duration=duration, scenario=scenario, ftc=ftc, threshold=threshold)
 
 
-def _tail_rms(result) -> float:
+def _tail_rms(result, share: float = 0.5) -> float:
+    """rms of x1 over the last `share` of the run."""
     x1 = result.series["x"][:, 0, 0]
-    return float(np.sqrt(np.mean(x1[x1.size // 2:] ** 2)))
+    return float(np.sqrt(np.mean(x1[x1.size - max(1, int(share * x1.size)):] ** 2)))
 
 
 def model_command_limit(params: ParameterSet) -> float:
@@ -113,7 +139,7 @@ def evaluate(base: ParameterSet, values: dict, *, duration: float, delay: int,
     judged against `command_limit`, by default the model's."""
     params = base.with_overrides(**values)
     command_limit = model_command_limit(params) if command_limit is None else command_limit
-    candidate = Candidate(values, params, design_report(params))
+    candidate = Candidate(values, params, design_report(params), command_limit=command_limit)
     prompt = _fault_free(params, duration, 0)
     candidate.survived = prompt.diverged_at if prompt.diverged else duration
     if prompt.diverged:
@@ -126,56 +152,66 @@ def evaluate(base: ParameterSet, values: dict, *, duration: float, delay: int,
     faulty = _faulty(params, duration, threshold, ftc=True)
     detected = not faulty.diverged and faulty.detection_time[0] >= faulty.fault_time[0]
     if not faulty.diverged:
-        candidate.faulty_rms_x1 = _tail_rms(faulty)
+        candidate.faulty_rms_x1 = _tail_rms(faulty, RECOVERY_SHARE)
     uncorrected = _faulty(params, duration, threshold, ftc=False)
-    uncorrected_rms = np.inf if uncorrected.diverged else _tail_rms(uncorrected)
+    candidate.uncorrected_rms_x1 = np.inf if uncorrected.diverged else _tail_rms(uncorrected, RECOVERY_SHARE)
     candidate.max_abs_u = max(prompt.summary()["max_abs_u_after_arm"] or 0.0,
                               np.inf if faulty.diverged else faulty.summary()["max_abs_u_after_arm"] or 0.0)
     candidate.checks = {
         "bounded_u": candidate.max_abs_u <= command_limit,
         f"latency_{delay}_samples": candidate.delayed_rms_x1 <= LATENCY_TOLERANCE * max(candidate.rms_x1, 1e-9),
         "detects_fault": bool(detected),
-        "ftc_helps": bool(detected and candidate.faulty_rms_x1 < FTC_GAIN * uncorrected_rms),
+        "ftc_helps": bool(detected and candidate.ftc_ratio < FTC_GAIN),
     }
     return candidate
 
 
+def _admissible(name: str, value):
+    """A drawn constant moved into its admissible range: l >= 1, lambda_1i > 1 (18), DSC lambda_i < 0.8 (37)."""
+    if name == "l":
+        return max(1.0, float(value))
+    if np.ndim(value) == 0:
+        return float(value)
+    if name == "dsc_lambda":
+        return np.minimum(value, 0.95 * DSC_LAMBDA_MAX).tolist()
+    if name == "lambda_1":
+        return np.maximum(value, LAMBDA_1_MIN).tolist()
+    return np.asarray(value, float).tolist()
+
+
 def _perturbed(values: dict, rng: np.random.Generator, spread: float) -> dict:
     """Every constant times exp(N(0, spread)), kept in its admissible range."""
-    out = {}
-    for name, value in values.items():
-        factor = np.exp(rng.normal(0.0, spread, size=np.shape(value)))
-        new = np.asarray(value, float) * factor
-        if name == "l":
-            new = max(1.0, float(new))
-        elif np.ndim(value) == 0:
-            new = float(new)
-        elif name == "dsc_lambda":
-            new = np.minimum(new, 0.95 * DSC_LAMBDA_MAX).tolist()
-        else:
-            new = new.tolist()
-        out[name] = new
-    return out
+    return {name: _admissible(name, np.asarray(value, float) * np.exp(rng.normal(0.0, spread, size=np.shape(value))))
+            for name, value in values.items()}
+
+
+def _pattern(values: dict, name: str) -> list[dict]:
+    """`values` with constant `name` (all its entries) times each PATTERN factor, the others as they are."""
+    return [{**values, name: _admissible(name, np.asarray(values[name], float) * factor)} for factor in PATTERN]
 
 
 def search(base: ParameterSet, *, trials: int, seed: int, duration: float, delay: int = 2,
-           command_limit: float | None = None, spread: float = 0.5, keep: int = 5, progress=None) -> dict:
-    """Rounds of candidates around the best `keep` so far, starting from `base`'s own constants.
+           command_limit: float | None = None, spread: float = 0.5, keep: int = 5, starts=(),
+           progress=None) -> dict:
+    """Rounds of candidates around the best `keep` so far, starting from `base`'s own constants and those
+    of the parameter sets `starts` (each evaluated with base's other parameters).
     Returns {"best": [Candidate, ...] best first, "evaluated": count, "wall_s": seconds}."""
     start = time.perf_counter()
     rng = np.random.default_rng(seed)
-    first = {name: base[node][name] for node, name in SEARCHED}
-    pool = [evaluate(base, first, duration=duration, delay=delay, command_limit=command_limit)]
-    rounds = max(1, int(np.ceil((trials - 1) / (4 * keep))))
+    judge = dict(duration=duration, delay=delay, command_limit=command_limit)
+    pool = [evaluate(base, {name: origin[node][name] for node, name in SEARCHED}, **judge)
+            for origin in (base, *starts)]
+    rounds = max(1, int(np.ceil((trials - len(pool)) / (4 * keep))))
     for r in range(rounds):
         parents = sorted(pool, key=lambda c: c.score)[:keep]
         width = spread * (1.0 - 0.7 * r / rounds)
+        moves = _pattern(parents[0].values, SEARCHED[r % len(SEARCHED)][1])
         for i in range(4 * keep):
             if len(pool) >= trials:
                 break
-            values = _perturbed(parents[i % len(parents)].values, rng, width)
+            values = moves[i] if i < len(moves) else _perturbed(parents[i % len(parents)].values, rng, width)
             try:
-                pool.append(evaluate(base, values, duration=duration, delay=delay, command_limit=command_limit))
+                pool.append(evaluate(base, values, **judge))
             except ParameterError:
                 continue                      # a draw outside the schema's ranges
             if progress is not None:
