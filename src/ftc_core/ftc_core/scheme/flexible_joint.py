@@ -65,12 +65,18 @@ class FlexibleJointRobot(Model):
               "its sin(x1) part [N m]"),
         Param("fault_rise_time", "double", 0.2, "flexible joint: the fault rises as 1 - exp(-(t - t_x)/rise) [s]; "
               "0: sudden", min=0.0),
+        Param("torque_limit", "double", 100.0, "flexible joint: the motor torque a design should keep to [N m] "
+              "(ftc-design --search's |u| limit is k/(I J) times it)", positive=True),
     )
 
     def model_constants(self, p: dict) -> list[float]:
         inertia, motor, k = p["link_inertia"], p["motor_inertia"], p["joint_stiffness"]
         return [p["link_mgl"] / inertia, k / inertia, k / motor, k / (inertia * motor),
                 p["torque_fault_bias"], p["torque_fault_amplitude"], p["fault_rise_time"]]
+
+    def command_limit(self, p: dict) -> float:
+        """|u| = k/(I J) |tau| within the motor's torque limit."""
+        return p["joint_stiffness"] / (p["link_inertia"] * p["motor_inertia"]) * p["torque_limit"]
 
     @staticmethod
     def link_state(x: np.ndarray, p: dict) -> np.ndarray:
