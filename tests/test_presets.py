@@ -156,8 +156,8 @@ def test_practical_loop_tolerates_about_5_ms_of_command_latency(practical):
 
 
 # --- config/flexible_joint.yaml: the same claims for the flexible-joint robot (n = 4, docs/presets.md) ---
-FLEXIBLE_DETECTION_BY = 25.0     # the fault at 20 s; detected about 3.7 s later
-FLEXIBLE_FTC_RATIO = 0.4         # rms x1 over 30-40 s with FTC / without (about 0.25)
+FLEXIBLE_DETECTION_BY = 25.0     # the fault at 20 s; detected about 3.4 s later
+FLEXIBLE_FTC_RATIO = 0.4         # rms x1 over 30-40 s with FTC / without (about 0.16)
 
 @pytest.fixture(scope="module")
 def flexible():

@@ -12,8 +12,8 @@ working value (a psi width 30 times too narrow) gets there in a few rounds. A ca
   (by default the model's, Model.command_limit);
 - the latency margin: the same run with every command applied `delay` samples late (ftc-sim
   --command-delay) must not diverge and keep rms x1 within `LATENCY_TOLERANCE` of the prompt run;
-- a faulty run (the fault at half the duration, FTC on, P_th = `THRESHOLD_FACTOR` times the fault-free
-  sup of P) against the same run without FTC: the fault detected, |u| within `command_limit`, and rms x1
+- a faulty run (the fault at half the duration, FTC on, P_th calibrated as ftc-calibrate does on
+  `THRESHOLD_DRAWS` randomised fault-free runs, plus `THRESHOLD_MARGIN`) against the same run without FTC: the fault detected, |u| within `command_limit`, and rms x1
   over the last quarter of the run (the second half of the time after the fault: FTC learns for a
   while first) below `FTC_GAIN` times that without FTC;
 and ranked by (diverged, how long it ran before diverging, the claims it fails (detection, FTC
@@ -33,7 +33,8 @@ from ftc_core.parameters.schema import ParameterError, ParameterSet
 from ftc_core.scheme.design import DesignReport, check_design
 from ftc_core.scheme.models import resolve_model
 from ftc_core.scheme.plant import Scenario
-from ftc_core.scheme.simulation import simulate
+from ftc_core.scheme.guard import Divergence
+from ftc_core.scheme.simulation import calibrate_threshold, simulate
 
 # (node that holds it, name); l and kappa are shared: every node that uses them gets the new value
 SEARCHED = (("observer", "l"), ("observer", "kappa"), ("controller", "rho"), ("controller", "dsc_lambda"),
@@ -41,7 +42,8 @@ SEARCHED = (("observer", "l"), ("observer", "kappa"), ("controller", "rho"), ("c
             ("observer", "fault_rbf_width"))
 CLAIMS = ("detects_fault", "ftc_helps")       # what the presets' claims tests ask of a working set
 LATENCY_TOLERANCE = 2.0      # a delayed run may have up to twice the prompt run's rms x1
-THRESHOLD_FACTOR = 3.0       # the faulty run's P_th over the fault-free run's sup of P
+THRESHOLD_DRAWS = 6          # the faulty run's P_th: sup of P over this many randomised fault-free runs,
+THRESHOLD_MARGIN = 0.25      # plus 25 %, as ftc-calibrate sets the presets' (a nominal run's sup is far lower)
 FTC_GAIN = 0.5               # FTC must at least halve rms x1 after the fault
 RECOVERY_SHARE = 0.25        # the faulty runs' rms x1 over their last quarter: FTC has had time to learn
 DSC_LAMBDA_MAX = 0.8         # 1/lambda_i > 5/4 of (37)
@@ -148,7 +150,11 @@ def evaluate(base: ParameterSet, values: dict, *, duration: float, delay: int,
     candidate.rms_x1 = _tail_rms(prompt)
     late = _fault_free(params, duration, delay)
     candidate.delayed_rms_x1 = np.inf if late.diverged else _tail_rms(late)
-    threshold = THRESHOLD_FACTOR * max(float(prompt.sup_P_after_arm[0]), 1e-12)
+    try:
+        threshold = calibrate_threshold(params, THRESHOLD_DRAWS, seed=0, duration=duration,
+                                        margin=THRESHOLD_MARGIN)["threshold"]
+    except Divergence:
+        threshold = np.inf                    # a draw diverged: nothing it detects counts
     faulty = _faulty(params, duration, threshold, ftc=True)
     detected = not faulty.diverged and faulty.detection_time[0] >= faulty.fault_time[0]
     if not faulty.diverged:
