@@ -13,8 +13,8 @@ working value (a psi width 30 times too narrow) gets there in a few rounds. A ca
 - the latency margin: the same run with every command applied `delay` samples late (ftc-sim
   --command-delay) must not diverge and keep rms x1 within `LATENCY_TOLERANCE` of the prompt run;
 - a faulty run (the fault at half the duration, FTC on, P_th calibrated as ftc-calibrate does on
-  `THRESHOLD_DRAWS` randomised fault-free runs, plus `THRESHOLD_MARGIN`) against the same run without FTC: the fault detected, |u| within `command_limit`, and rms x1
-  over the last quarter of the run (the second half of the time after the fault: FTC learns for a
+  `THRESHOLD_DRAWS` randomised fault-free runs, plus `THRESHOLD_MARGIN`) against the same run without
+  FTC: the fault detected, |u| within `command_limit`, and rms x1 over the last quarter of the run (the second half of the time after the fault: FTC learns for a
   while first) below `FTC_GAIN` times that without FTC;
 and ranked by (diverged, how long it ran before diverging, the claims it fails (detection, FTC
 better), the other failures, the FTC ratio plus a penalty on |u| beyond the limit): a start that
@@ -31,9 +31,9 @@ import numpy as np
 
 from ftc_core.parameters.schema import ParameterError, ParameterSet
 from ftc_core.scheme.design import DesignReport, check_design
+from ftc_core.scheme.guard import Divergence
 from ftc_core.scheme.models import resolve_model
 from ftc_core.scheme.plant import Scenario
-from ftc_core.scheme.guard import Divergence
 from ftc_core.scheme.simulation import calibrate_threshold, simulate
 
 # (node that holds it, name); l and kappa are shared: every node that uses them gets the new value
@@ -204,7 +204,7 @@ def search(base: ParameterSet, *, trials: int, seed: int, duration: float, delay
     Returns {"best": [Candidate, ...] best first, "evaluated": count, "wall_s": seconds}."""
     start = time.perf_counter()
     rng = np.random.default_rng(seed)
-    judge = dict(duration=duration, delay=delay, command_limit=command_limit)
+    judge = {"duration": duration, "delay": delay, "command_limit": command_limit}
     pool = [evaluate(base, {name: origin[node][name] for node, name in SEARCHED}, **judge)
             for origin in (base, *starts)]
     rounds = max(1, int(np.ceil((trials - len(pool)) / (4 * keep))))
