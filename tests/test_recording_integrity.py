@@ -10,6 +10,7 @@ import os
 import resource
 import signal
 import subprocess
+import sys
 import time
 import warnings
 from pathlib import Path
@@ -24,6 +25,7 @@ from ftc_core.recording.aside import written_aside
 from ftc_core.recording.completion import FINISHED, IncompleteRunError
 from ftc_core.recording.reader import BagReader
 from ftc_core.recording.runs import RunData, load_run, parameters_text, write_run_bag
+from ftc_core.recording.writer import BagWriter
 from ftc_core.scheme.simulation import simulate
 
 DT_NS = 1_000_000
@@ -91,16 +93,17 @@ def test_an_exception_while_writing_leaves_a_partial_bag_marked_with_its_steps(t
         pass
 
     from ftc_core.recording import runs
-    real = runs.serialize_joint_state
+    real = BagWriter.write_steps
     calls = [0]
 
-    def failing(*args, **kwargs):   # a Ctrl-C of the tool, at the plant state of step `stopped_at` (5 a step)
+    def failing(*args, **kwargs):   # a Ctrl-C of the tool, as it writes the second block of steps
         calls[0] += 1
-        if calls[0] > 5 * stopped_at:
+        if calls[0] > 1:
             raise Stop
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(runs, "serialize_joint_state", failing)
+    monkeypatch.setattr(runs, "_BLOCK_STEPS", stopped_at)
+    monkeypatch.setattr(BagWriter, "write_steps", failing)
     with pytest.raises(Stop):
         write_run_bag(tmp_path / "run.mcap", short_run)
     monkeypatch.undo()
@@ -227,32 +230,30 @@ def test_report_and_tune_refuse_a_damaged_bag_by_name(damaged_run, tmp_path):
 
 # --- Ctrl-C during ftc-montecarlo ---------------------------------------------------------------------
 
-def writing(directory: Path) -> int:
-    """Bytes in the bag being written there (0: none)."""
-    sizes = []
-    for p in directory.glob("*.partial.mcap"):
-        with contextlib.suppress(FileNotFoundError):    # renamed meanwhile
-            sizes.append(p.stat().st_size)
-    return max(sizes, default=0)
+# ftc-montecarlo with a SIGINT to itself as it writes the second block of steps of its second bag
+# (a bag of 10 s is five blocks), which a user's Ctrl-C would hit at any time
+CTRL_C_WHILE_WRITING = """
+import os, signal, sys
+from ftc_core.cli import montecarlo
+from ftc_core.recording.writer import BagWriter
+real, calls = BagWriter.write_steps, [0]
+def write_steps(self, *args, **kwargs):
+    calls[0] += 1
+    if calls[0] == 7:
+        os.kill(os.getpid(), signal.SIGINT)
+    return real(self, *args, **kwargs)
+BagWriter.write_steps = write_steps
+sys.exit(montecarlo.main(sys.argv[1:]))
+"""
 
 
 def test_ctrl_c_during_montecarlo_leaves_the_bag_being_written_marked(tmp_path):
     params = params_file(tmp_path, 10.0)
     out = tmp_path / "set"
-    proc = subprocess.Popen([console_script("ftc-montecarlo"), "--params", params, "--runs", "30", "--out", out,
-                             "--batch-size", "2", "--jobs", "0", "--quiet"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 120
-        # SIGINT in the middle of writing a bag (its .partial.mcap has some chunks) after one was finished
-        while not (list(out.glob("fault_free/run_*[0-9].mcap")) and writing(out / "fault_free") > 300_000):
-            assert time.monotonic() < deadline and proc.poll() is None, proc.communicate()
-            time.sleep(0.002)
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    proc = subprocess.run([sys.executable, "-c", CTRL_C_WHILE_WRITING, "--params", params, "--runs", "30",
+                           "--out", out, "--batch-size", "2", "--jobs", "0", "--quiet"], capture_output=True,
+                          text=True, timeout=300, check=False)
+    err = proc.stderr
     assert proc.returncode == 130, err
     assert err.strip().splitlines()[-1].startswith("ftc-montecarlo: interrupted; the bags written so far are kept")
     assert "Traceback" not in err
@@ -261,11 +262,10 @@ def test_ctrl_c_during_montecarlo_leaves_the_bag_being_written_marked(tmp_path):
     reader = BagReader(partial[0])
     c = reader.completeness
     assert c.marked and c.ended == "interrupted (KeyboardInterrupt)" and not c.complete
-    assert c.expected == 10000 and 0 < c.recorded < 10000 and c.first_ns == 0
-    assert c.last_ns == (c.recorded - 1) * DT_NS
+    assert (c.expected, c.recorded, c.first_ns, c.last_ns) == (10000, 4000, 0, 3999 * DT_NS)
     assert_every_written_step_readable(partial[0], c.recorded)
-    for bag in out.glob("fault_free/run_*[0-9].mcap"):         # the finished ones are whole
-        assert BagReader(bag).completeness.complete
+    finished = list(out.glob("fault_free/run_*[0-9].mcap"))
+    assert len(finished) == 1 and BagReader(finished[0]).completeness.complete
     assert not (out / "montecarlo.json").exists()
     tune = run_cli("ftc-tune", out, "--out", tmp_path / "t", "--quiet", "--no-plots")
     assert tune.returncode == 2 and f"{partial[0]}: incomplete run" in tune.stderr, tune.stderr

@@ -55,6 +55,40 @@ def serialize_joint_state(stamp_ns: int, names: Sequence[str], position: Any,
     return b"".join(parts)
 
 
+def _stamp_rows(stamps_ns) -> np.ndarray:
+    """header.stamp (sec, nanosec) of each stamp as K rows of 8 bytes."""
+    stamps = np.asarray(stamps_ns, np.int64)
+    out = np.empty(stamps.size, [("sec", "<i4"), ("nanosec", "<u4")])
+    out["sec"], out["nanosec"] = np.divmod(stamps, 1_000_000_000)
+    return out.view(np.uint8).reshape(stamps.size, 8)
+
+
+def joint_state_rows(stamps_ns, names: Sequence[str], position, effort=None) -> np.ndarray:
+    """K JointStates at once, one row of bytes each (uint8, K x length): row k equals
+    ``serialize_joint_state(stamps_ns[k], names, position[k], effort=effort[k])`` (no velocity)."""
+    K = len(stamps_ns)
+    position = np.ascontiguousarray(np.asarray(position, "<f8").reshape(K, -1))
+    effort = np.zeros((K, 0)) if effort is None else np.ascontiguousarray(np.asarray(effort, "<f8").reshape(K, -1))
+    template = serialize_joint_state(0, names, np.zeros(position.shape[1]), effort=np.zeros(effort.shape[1]))
+    rows = np.tile(np.frombuffer(template, np.uint8), (K, 1))
+    rows[:, 4:12] = _stamp_rows(stamps_ns)
+    _, off = _joint_state_head("", tuple(names))
+    for values in (position, None, effort):          # the offsets serialize_joint_state writes at
+        size = 0 if values is None else values.shape[1]
+        off += -off % 4 + 4
+        if size:
+            off += -off % 8
+            rows[:, 4 + off:4 + off + 8 * size] = values.view(np.uint8).reshape(K, -1)
+            off += 8 * size
+    return rows
+
+
+def clock_rows(stamps_ns) -> np.ndarray:
+    """K Clocks at once (uint8, K x 12): row k equals ``serialize_clock(stamps_ns[k])``."""
+    stamps = _stamp_rows(stamps_ns)
+    return np.hstack([np.tile(np.frombuffer(_CDR_LE, np.uint8), (len(stamps), 1)), stamps])
+
+
 def serialize_clock(stamp_ns: int) -> bytes:
     """Fast path for rosgraph_msgs/msg/Clock (= ``serialize('rosgraph_msgs/msg/Clock', ...)``)."""
     return _CDR_LE + _STAMP.pack(*divmod(int(stamp_ns), 1_000_000_000))

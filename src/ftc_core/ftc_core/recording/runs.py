@@ -19,7 +19,7 @@ import numpy as np
 import yaml
 
 from ftc_core.graph import topics as T
-from ftc_core.graph.cdr import serialize_clock, serialize_joint_state
+from ftc_core.graph.cdr import clock_rows, joint_state_rows
 from ftc_core.parameters.schema import (
     NODES,
     SCHEMA,
@@ -256,6 +256,26 @@ def load_run(path: str | Path, allow_incomplete: bool = True) -> RunData:
 # Writing
 
 
+#: The messages of a step in a run's bag, in order; then how many steps are encoded and written at once.
+_STEP = (T.CLOCK, T.PLANT_STATE, T.MEASUREMENT, T.ESTIMATE, T.EVALUATION, T.COMMAND)
+_BLOCK_STEPS = 2000
+
+
+def _step_pieces(begin: int, end: int, per_step: int, most: int):
+    """The messages at positions [begin, end) (position = step * per_step + slot) as (k0, k1, s0, s1): slots
+    s0..s1-1 of steps k0..k1-1, whole steps (at most ``most``) or the rest of one step."""
+    while begin < end:
+        k, slot = divmod(begin, per_step)
+        if slot or end - begin < per_step:
+            stop = min(end, (k + 1) * per_step)
+            yield k, k + 1, slot, stop - k * per_step
+        else:
+            steps = min((end - begin) // per_step, most)
+            yield k, k + steps, 0, per_step
+            stop = begin + steps * per_step
+        begin = stop
+
+
 def write_run_bag(path: str | Path, run: RunData, params_text: str | None = None, *,
                   chunk_size: int = 1 << 19, compression: str | None = "zstd",
                   lockstep: bool | None = None, aside: bool = True) -> Path:
@@ -288,6 +308,18 @@ def write_run_bag(path: str | Path, run: RunData, params_text: str | None = None
     stamps = np.asarray(run.stamp_ns, np.int64)
     fault_ns = int(round(run.fault_time * 1e9)) if math.isfinite(run.fault_time) else None
     true_msg, false_msg = serialize(T.BOOL, {"data": True}), serialize(T.BOOL, {"data": False})
+    rows = [clock_rows(stamps), joint_state_rows(stamps, state_names, run.x),
+            joint_state_rows(stamps, T.MEASUREMENT_NAMES, run.y), joint_state_rows(stamps, est_names, est),
+            joint_state_rows(stamps, eval_names, ev),
+            joint_state_rows(stamps, T.COMMAND_NAMES, np.zeros((K, 0)), effort=run.u)]
+    # the fault's message goes before the clock of the first step at or after it, the detection's
+    # before the command of the detection step: positions step * len(_STEP) + slot
+    events = []
+    if fault_ns is not None and K and fault_ns <= stamps[-1]:
+        events.append((int(np.searchsorted(stamps, fault_ns)) * len(_STEP), T.PLANT_FAULT, fault_ns))
+    if run.flag.any():
+        k = int(np.argmax(run.flag))
+        events.append((k * len(_STEP) + _STEP.index(T.COMMAND), T.FAULT_DETECTED, int(stamps[k])))
 
     with ctrl_c_between_steps() as step_done, BagWriter(
             path, metadata=meta, chunk_size=chunk_size, compression=compression, flush_interval=None,
@@ -298,25 +330,17 @@ def write_run_bag(path: str | Path, run: RunData, params_text: str | None = None
         if K:
             w.write(T.PLANT_FAULT, false_msg, int(stamps[0]))
             w.write(T.FAULT_DETECTED, false_msg, int(stamps[0]))
-        fault_written = fault_ns is None
-        detected = False
-        for k in range(K):
-            ns = int(stamps[k])
-            if not fault_written and fault_ns <= ns:
-                w.write(T.PLANT_FAULT, true_msg, fault_ns)
-                fault_written = True
-            w.write(T.CLOCK, serialize_clock(ns), ns)
-            w.write(T.PLANT_STATE, serialize_joint_state(ns, state_names, run.x[k]), ns)
-            w.write(T.MEASUREMENT, serialize_joint_state(ns, T.MEASUREMENT_NAMES, [run.y[k]]), ns)
-            w.write(T.ESTIMATE, serialize_joint_state(ns, est_names, est[k]), ns)
-            w.write(T.EVALUATION, serialize_joint_state(ns, eval_names, ev[k]), ns)
-            if run.flag[k] and not detected:
-                w.write(T.FAULT_DETECTED, true_msg, ns)
-                detected = True
-            w.write(T.COMMAND, serialize_joint_state(ns, T.COMMAND_NAMES, (), effort=[run.u[k]]), ns)
-            step_done()
-        if not fault_written:   # fault after the last step: kept, so that the run reads back the same
-            w.write(T.PLANT_FAULT, true_msg, fault_ns)
+        done = 0
+        for position, topic, ns in sorted(events) + [(K * len(_STEP), None, None)]:
+            for k0, k1, s0, s1 in _step_pieces(done, position, len(_STEP), _BLOCK_STEPS):
+                w.write_steps(_STEP[s0:s1], [r[k0:k1, :] for r in rows[s0:s1]], stamps[k0:k1])
+                if s1 == len(_STEP):
+                    step_done()
+            done = position
+            if topic is not None:
+                w.write(topic, true_msg, ns)
+        if fault_ns is not None and (not K or fault_ns > stamps[-1]):
+            w.write(T.PLANT_FAULT, true_msg, fault_ns)   # after the last step: kept, so that the run reads back the same
     return w.mcap_path
 
 

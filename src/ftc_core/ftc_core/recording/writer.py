@@ -15,7 +15,10 @@ chunk/message/metadata indexes, and on close the completion mark of
 :mod:`ftc_core.recording.completion` (``ftc_ros_completion``: how the run ended, steps expected and
 recorded on ``step_topic``).
 
-Crash safety: the mcap writer keeps the open chunk in memory and writes it (compressed, followed
+The records are laid out as mcap's own writer lays them out (:mod:`ftc_core.recording.mcap_stream`,
+which also takes a block of steps at once: :meth:`BagWriter.write_steps`).
+
+Crash safety: the writer keeps the open chunk in memory and writes it (compressed, followed
 by its message indexes) when it exceeds ``chunk_size`` bytes or on :meth:`BagWriter.flush`. We give
 it an unbuffered file, so every finished chunk is in the OS as soon as it is written, and we also
 finish the open chunk after ``flush_interval`` seconds of wall time; a SIGKILL therefore loses at
@@ -34,14 +37,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+import numpy as np
 import yaml
-from mcap.writer import CompressionType, Writer
 from mcap.writer import __version__ as _MCAP_VERSION
 
 from ftc_core.graph.qos import QosProfile
 from ftc_core.recording.aside import partial_path, publish, refuse_existing
 from ftc_core.recording.codec import full_type
 from ftc_core.recording.completion import FINISHED, MARK_RECORD, Completeness
+from ftc_core.recording.mcap_stream import MESSAGE_HEAD, McapStream
 from ftc_core.recording.msgdefs import message_definition, type_hash
 from ftc_core.recording.offered_qos import offered_qos_yaml
 
@@ -52,7 +56,7 @@ except ImportError:  # package init not there (yet)
 
 __all__ = ["BagWriter", "WriterStats", "LIBRARY", "ROSBAG2_METADATA_VERSION", "ctrl_c_between_steps"]
 
-LIBRARY = f"ftc_ros/{_FTC_VERSION} (mcap-python/{_MCAP_VERSION})"
+LIBRARY = f"ftc_ros/{_FTC_VERSION} (records of mcap-python/{_MCAP_VERSION})"
 ROSBAG2_METADATA_VERSION = 9  # Jazzy: QoS policies as strings
 
 
@@ -126,8 +130,10 @@ class WriterStats:
     bytes_written: int = 0
 
 
-_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
-                "none": CompressionType.NONE, "": CompressionType.NONE, None: CompressionType.NONE}
+_MESSAGE_HEAD_DTYPE = np.dtype([("opcode", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
+                                ("log_time", "<u8"), ("publish_time", "<u8")])    # = MESSAGE_HEAD, packed
+
+_COMPRESSION = {"zstd": "zstd", "lz4": "lz4", "none": "", "": "", None: ""}
 
 
 @dataclass
@@ -190,8 +196,7 @@ class BagWriter:
         self._schemas: dict[str, int] = {}
         self._closed = False
         self._sink = _RawFile(self.mcap_path)
-        self._writer = Writer(self._sink, chunk_size=chunk_size,
-                              compression=_COMPRESSION[compression])
+        self._writer = McapStream(self._sink, chunk_size=chunk_size, compression=_COMPRESSION[compression])
         self._writer.start(profile="ros2", library=LIBRARY)
         records = {k: dict(v) for k, v in (metadata or {}).items()}
         if "rosbag2" in records or MARK_RECORD in records:
@@ -260,13 +265,60 @@ class BagWriter:
             s.last_log_time = log_time_ns if s.last_log_time is None else max(s.last_log_time,
                                                                              log_time_ns)
             s.bytes_written = self._sink.tell()
-            if self._flush_interval is not None:
-                pos, since = self._mark
-                now = time.monotonic()
-                if self._sink.tell() != pos:  # the writer finished a chunk by size
-                    self._mark = (self._sink.tell(), now)
-                elif now - since >= self._flush_interval:
-                    self.flush()
+            self._keep_flushed()
+
+    def write_steps(self, topics: Sequence[str], payloads: Sequence[np.ndarray], log_times_ns) -> None:
+        """K steps at once: at step k one message on each of ``topics`` in turn, its CDR row k of that
+        topic's ``payloads`` array (uint8, K x its length), log and publish time ``log_times_ns[k]``. The file
+        is the same as from :meth:`write` message by message, step by step (a simulated run's bag)."""
+        stamps = np.asarray(log_times_ns, np.int64)
+        K, n = stamps.size, len(topics)
+        entries = [self._topics.get(topic) for topic in topics]
+        missing = [topic for topic, t in zip(topics, entries) if t is None]
+        if missing:
+            raise ValueError(f"topic {missing[0]!r} was not added to {self.mcap_path} (add_topic first)")
+        if K == 0:
+            return
+        lengths = [MESSAGE_HEAD.size + p.shape[1] for p in payloads]
+        slot_offsets = np.cumsum([0] + lengths[:-1])
+        rows = np.empty((K, sum(lengths)), np.uint8)
+        with self._lock:
+            self._check_open()
+            for t, payload, offset in zip(entries, payloads, slot_offsets):
+                head = np.empty(K, _MESSAGE_HEAD_DTYPE)
+                head["opcode"], head["length"], head["channel"] = 0x05, 22 + payload.shape[1], t.channel_id
+                head["sequence"] = t.sequence + 1 + np.arange(K)
+                head["log_time"] = head["publish_time"] = stamps
+                rows[:, offset:offset + MESSAGE_HEAD.size] = head.view(np.uint8).reshape(K, -1)
+                rows[:, offset + MESSAGE_HEAD.size:offset + MESSAGE_HEAD.size + payload.shape[1]] = payload
+            starts = (np.arange(K)[:, None] * rows.shape[1] + slot_offsets).ravel()
+            self._writer.add_records(rows.reshape(-1), starts, np.tile([t.channel_id for t in entries], K),
+                                     np.repeat(stamps, n))
+            s = self.stats
+            backwards = int((np.diff(stamps) < 0).sum())
+            for topic, t in zip(topics, entries):
+                t.sequence += K
+                s.per_topic[topic] += K
+                s.out_of_order[topic] += backwards + int(t.last_log_time is not None and stamps[0] < t.last_log_time)
+                t.last_log_time = int(stamps[-1])
+            if self.step_topic in topics and self._first_step_ns is None:
+                self._first_step_ns = int(stamps[0])
+            s.messages += K * n
+            first, last = int(stamps.min()), int(stamps.max())
+            s.first_log_time = first if s.first_log_time is None else min(s.first_log_time, first)
+            s.last_log_time = last if s.last_log_time is None else max(s.last_log_time, last)
+            s.bytes_written = self._sink.tell()
+            self._keep_flushed()
+
+    def _keep_flushed(self) -> None:
+        """Finish the open chunk when it has been open for flush_interval seconds."""
+        if self._flush_interval is not None:
+            pos, since = self._mark
+            now = time.monotonic()
+            if self._sink.tell() != pos:  # the writer finished a chunk by size
+                self._mark = (self._sink.tell(), now)
+            elif now - since >= self._flush_interval:
+                self.flush()
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         """An MCAP metadata record (written to the file at once, outside chunks)."""
