@@ -105,7 +105,7 @@ def write_message_by_message(path, run, chunk_size):
     fault_ns = int(round(run.fault_time * 1e9)) if math.isfinite(run.fault_time) else None
     true_msg, false_msg = serialize(T.BOOL, {"data": True}), serialize(T.BOOL, {"data": False})
     with BagWriter(path, metadata=meta, chunk_size=chunk_size, flush_interval=None, step_topic=T.PLANT_STATE,
-                   expected_steps=K, aside=True) as w:
+                   expected_steps=K, aside=True, zstd_level=1) as w:
         for topic in T.GRAPH:
             if topic.name in (T.CLOCK, *LOOP, T.PLANT_FAULT, T.FAULT_DETECTED):
                 w.add_topic(topic.name, topic.type, [T.qos_for(topic.qos, run.params["plant_sim"]["lockstep"])])

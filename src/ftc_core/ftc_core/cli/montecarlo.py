@@ -42,7 +42,7 @@ from ftc_core.cli.tune import (
     tune,
 )
 from ftc_core.graph.exit_codes import EXIT_DIVERGED, EXIT_INTERRUPTED
-from ftc_core.recording.runs import RunData, write_run_bag
+from ftc_core.recording.runs import RunData, parameters_text, write_run_bag
 from ftc_core.scheme.guard import Divergence
 from ftc_core.scheme.plant import Scenario
 from ftc_core.scheme.simulation import calibrate_threshold, simulate
@@ -71,6 +71,7 @@ def simulate_set(params, *, runs: int, fault: bool, rng, fault_time_range, batch
     pending: list[Future] = []
     if out is not None:
         (out / kind).mkdir(parents=True, exist_ok=True)
+    text = parameters_text(params)             # each bag's copy of the parameter file
     done = 0
     bar = ProgressBar(f"{kind.replace('_', '-')} runs", not quiet, unit="runs")
     while done < runs:
@@ -89,9 +90,9 @@ def simulate_set(params, *, runs: int, fault: bool, rng, fault_time_range, batch
             if out is not None:
                 run.path = str(out / kind / f"run_{done + i:04d}.mcap")
                 if pool is not None:
-                    pending.append(pool.submit(write_run_bag, run.path, run))
+                    pending.append(pool.submit(write_run_bag, run.path, run, text))
                 else:
-                    write_run_bag(run.path, run)
+                    write_run_bag(run.path, run, text)
             collected.append(tuning.TuningRun.from_run(run))
         for f in previous:                     # at most two batches in memory or on their way to disk
             f.result()

@@ -36,10 +36,10 @@ MESSAGE_HEAD = struct.Struct("<BQHIQQ")
 _INDEX_HEAD = struct.Struct("<BQHI")
 
 
-def _compressor(compression: str):
+def _compressor(compression: str, zstd_level: int):
     if compression == "zstd":
         import zstandard
-        return zstandard.compress
+        return lambda data: zstandard.compress(data, zstd_level)
     if compression == "lz4":
         import lz4.frame
         return lz4.frame.compress
@@ -47,13 +47,14 @@ def _compressor(compression: str):
 
 
 class McapStream:
-    """MCAP records into ``sink`` (``write(bytes)``, ``tell()``); ``compression`` 'zstd', 'lz4' or ''.
-    A chunk is finished after the message that takes it beyond ``chunk_size`` bytes, on :meth:`flush`
-    and on :meth:`finish`; schemas and channels go into the open chunk, as mcap's writer puts them."""
+    """MCAP records into ``sink`` (``write(bytes)``, ``tell()``); ``compression`` 'zstd' (at ``zstd_level``,
+    3 as in mcap's writer), 'lz4' or ''. A chunk is finished after the message that takes it beyond
+    ``chunk_size`` bytes, on :meth:`flush` and on :meth:`finish`; schemas and channels go into the open
+    chunk, as mcap's writer puts them."""
 
-    def __init__(self, sink, *, chunk_size: int, compression: str):
+    def __init__(self, sink, *, chunk_size: int, compression: str, zstd_level: int = 3):
         self._sink, self._chunk_size = sink, chunk_size
-        self._compression, self._compress = compression, _compressor(compression)
+        self._compression, self._compress = compression, _compressor(compression, zstd_level)
         self._records = RecordBuilder()
         self._schemas: OrderedDict[int, Schema] = OrderedDict()
         self._channels: OrderedDict[int, Channel] = OrderedDict()
@@ -69,7 +70,8 @@ class McapStream:
         self._chunk.clear()
         self._chunk_messages = 0
         self._chunk_start = self._chunk_end = 0
-        self._index: dict[int, list] = {}      # channel -> pieces of (log time, offset) rows, in order
+        # the chunk's messages for its message indexes: channel ids, log times, offsets, in pieces
+        self._messages: tuple[list, list, list] = ([], [], [])
 
     def _emit(self) -> None:
         self._sink.write(self._records.end())
@@ -128,10 +130,10 @@ class McapStream:
         self._chunk_start = log_time if self._chunk_messages == 0 else min(log_time, self._chunk_start)
         self._chunk_end = max(log_time, self._chunk_end)
         self._chunk_messages += 1
-        pieces = self._index.setdefault(channel_id, [])
-        if not pieces or type(pieces[-1]) is not list:
-            pieces.append([])
-        pieces[-1].append((log_time, offset))
+        ids, times, offsets = self._messages
+        if not ids or type(ids[-1]) is not list:
+            ids.append([]), times.append([]), offsets.append([])
+        ids[-1].append(channel_id), times[-1].append(log_time), offsets[-1].append(offset)
         if len(self._chunk) > self._chunk_size:
             self._finish_chunk()
 
@@ -143,11 +145,10 @@ class McapStream:
         if m == 0:
             return
         ends = np.append(starts[1:], records.size).astype(np.int64)
-        log_times = log_times.astype(np.uint64)
-        for cid in _first_appearance(channel_ids):
-            mask = channel_ids == cid
-            times = log_times[mask]
-            self._count(int(cid), int(mask.sum()), int(times.min()), int(times.max()))
+        lo, hi = int(log_times.min()), int(log_times.max())
+        ids, first, counts = np.unique(channel_ids, return_index=True, return_counts=True)
+        for k in np.argsort(first):                   # the statistics list channels as they first appear
+            self._count(int(ids[k]), int(counts[k]), lo, hi)
         i = 0
         while i < m:
             # the first message after which the chunk exceeds chunk_size ends this part (mcap's rule)
@@ -166,10 +167,8 @@ class McapStream:
         self._chunk_start = first if self._chunk_messages == 0 else min(first, self._chunk_start)
         self._chunk_end = max(last, self._chunk_end)
         self._chunk_messages += starts.size
-        offsets = (starts + base).astype(np.uint64)
-        for cid in _first_appearance(channel_ids):
-            mask = channel_ids == cid
-            self._index.setdefault(int(cid), []).append(np.column_stack((log_times[mask], offsets[mask])))
+        for pieces, values in zip(self._messages, (channel_ids, log_times, starts + base)):
+            pieces.append(values)
 
     def _finish_chunk(self) -> None:
         if self._chunk_messages == 0:
@@ -189,12 +188,18 @@ class McapStream:
                            compressed_size=len(compressed), uncompressed_size=len(data))
         self._emit()
         index_offset = self._sink.tell()
-        parts = []
-        for cid, pieces in self._index.items():
-            rows = np.concatenate([np.asarray(p, np.uint64).reshape(-1, 2) for p in pieces]).astype("<u8")
-            index.message_index_offsets[cid] = index_offset + sum(len(p) for p in parts)
-            parts.append(_INDEX_HEAD.pack(Opcode.MESSAGE_INDEX, 6 + rows.nbytes, cid, rows.nbytes) + rows.tobytes())
-        index.message_index_length = sum(len(p) for p in parts)
+        ids, times, offsets = (np.concatenate([np.asarray(p, dtype) for p in pieces])
+                               for pieces, dtype in zip(self._messages, (np.int64, "<u8", "<u8")))
+        order = np.argsort(ids, kind="stable")         # each channel's messages together, still in order
+        ids, rows = ids[order], np.column_stack((times[order], offsets[order]))
+        bounds = np.flatnonzero(np.diff(ids)) + 1
+        parts, length = [], 0
+        for group in sorted(np.split(np.arange(ids.size), bounds), key=lambda g: order[g[0]]):
+            cid, entries = int(ids[group[0]]), rows[group[0]:group[-1] + 1].tobytes()
+            index.message_index_offsets[cid] = index_offset + length
+            parts.append(_INDEX_HEAD.pack(Opcode.MESSAGE_INDEX, 6 + len(entries), cid, len(entries)) + entries)
+            length += len(parts[-1])
+        index.message_index_length = length
         self._sink.write(b"".join(parts))
         self._chunk_indexes.append(index)
         self._reset_chunk()
@@ -233,8 +238,3 @@ class McapStream:
         self._emit()
         self._sink.write(MAGIC)
 
-
-def _first_appearance(channel_ids: np.ndarray) -> np.ndarray:
-    """The distinct channel ids in the order of their first message."""
-    ids, first = np.unique(channel_ids, return_index=True)
-    return ids[np.argsort(first)]

@@ -278,7 +278,7 @@ def _step_pieces(begin: int, end: int, per_step: int, most: int):
 
 def write_run_bag(path: str | Path, run: RunData, params_text: str | None = None, *,
                   chunk_size: int = 1 << 19, compression: str | None = "zstd",
-                  lockstep: bool | None = None, aside: bool = True) -> Path:
+                  lockstep: bool | None = None, aside: bool = True, zstd_level: int = 1) -> Path:
     """Write ``run`` as the node graph's recorder would (the inverse of :func:`load_run`).
 
     ``path``: a bag directory or a ``.mcap`` file (see :class:`ftc_core.recording.writer.BagWriter`).
@@ -291,6 +291,8 @@ def write_run_bag(path: str | Path, run: RunData, params_text: str | None = None
     (RunData does not hold them). Returns the .mcap file's path. ``aside`` (default): the bag appears
     under ``path`` only once complete (an interrupted one stays ``<stem>.partial<suffix>``, marked as
     interrupted), and an existing ``path`` is refused (FileExistsError) before anything is written.
+    The steps are encoded and written a block at a time (the same file as message by message);
+    ``zstd_level`` 1: on these messages twice as fast as mcap's 3 and no larger.
     """
     if params_text is None:
         params_text = parameters_text(run.params) if run.params is not None else ""
@@ -323,7 +325,7 @@ def write_run_bag(path: str | Path, run: RunData, params_text: str | None = None
 
     with ctrl_c_between_steps() as step_done, BagWriter(
             path, metadata=meta, chunk_size=chunk_size, compression=compression, flush_interval=None,
-            step_topic=T.PLANT_STATE, expected_steps=K, aside=aside) as w:
+            step_topic=T.PLANT_STATE, expected_steps=K, aside=aside, zstd_level=zstd_level) as w:
         for topic in T.GRAPH:
             if topic.name in (T.CLOCK, *LOOP, T.PLANT_FAULT, T.FAULT_DETECTED):
                 w.add_topic(topic.name, topic.type, [T.qos_for(topic.qos, lockstep)])

@@ -29,6 +29,7 @@ unfinished file record by record up to the last complete chunk.
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import signal
 import threading
@@ -133,6 +134,16 @@ class WriterStats:
 _MESSAGE_HEAD_DTYPE = np.dtype([("opcode", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
                                 ("log_time", "<u8"), ("publish_time", "<u8")])    # = MESSAGE_HEAD, packed
 
+# libyaml's emitter when there (a run's bag is written in a fraction of a second: the pure Python one took
+# a fifth of it); its parse of the few QoS texts once
+_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+
+
+@functools.lru_cache(maxsize=64)
+def _parsed(text: str):
+    return yaml.safe_load(text)
+
+
 _COMPRESSION = {"zstd": "zstd", "lz4": "lz4", "none": "", "": "", None: ""}
 
 
@@ -163,12 +174,13 @@ class BagWriter:
     completion mark); ``expected_steps``: how many the run is to have (None: not known).
     ``aside``: write under ``<stem>.partial<suffix>`` (:mod:`ftc_core.recording.aside`) and rename to
     ``path`` only on a close that says the run finished; an existing ``path`` is refused at once.
+    ``zstd_level``: 3 as mcap's own writer.
     """
 
     def __init__(self, path: str | os.PathLike, *, compression: str | None = "zstd",
                  chunk_size: int = 1 << 19, metadata: Mapping[str, Mapping[str, str]] | None = None,
                  flush_interval: float | None = 1.0, step_topic: str | None = None,
-                 expected_steps: int | None = None, aside: bool = False):
+                 expected_steps: int | None = None, aside: bool = False, zstd_level: int = 3):
         path = Path(path)
         if compression not in _COMPRESSION:
             raise ValueError(f"compression={compression!r}: expected 'zstd', 'lz4' or 'none'")
@@ -196,7 +208,8 @@ class BagWriter:
         self._schemas: dict[str, int] = {}
         self._closed = False
         self._sink = _RawFile(self.mcap_path)
-        self._writer = McapStream(self._sink, chunk_size=chunk_size, compression=_COMPRESSION[compression])
+        self._writer = McapStream(self._sink, chunk_size=chunk_size, compression=_COMPRESSION[compression],
+                                  zstd_level=zstd_level)
         self._writer.start(profile="ros2", library=LIBRARY)
         records = {k: dict(v) for k, v in (metadata or {}).items()}
         if "rosbag2" in records or MARK_RECORD in records:
@@ -346,7 +359,7 @@ class BagWriter:
         fname = self.mcap_path.name
         topics = [{"topic_metadata": {
             "name": name, "type": t.type_name, "serialization_format": "cdr",
-            "offered_qos_profiles": yaml.safe_load(offered_qos_yaml(t.qos)),
+            "offered_qos_profiles": _parsed(offered_qos_yaml(t.qos)),
             "type_description_hash": t.type_hash},
             "message_count": s.per_topic[name]} for name, t in self._topics.items()]
         return {
@@ -382,14 +395,14 @@ class BagWriter:
                 meta = self.bag_metadata()
                 meta["custom_data"] = {f"{MARK_RECORD}.{k}": v for k, v in mark.items()}
                 self._writer.add_metadata(
-                    "rosbag2", {"serialized_metadata": yaml.safe_dump(meta, sort_keys=False)})
+                    "rosbag2", {"serialized_metadata": yaml.dump(meta, Dumper=_DUMPER, sort_keys=False)})
                 self._writer.finish()
                 self.stats.bytes_written = self._sink.tell()
             finally:
                 self._closed = True
                 self._sink.close()
             if self.bag_dir is not None:
-                text = yaml.safe_dump({"rosbag2_bagfile_information": meta}, sort_keys=False)
+                text = yaml.dump({"rosbag2_bagfile_information": meta}, Dumper=_DUMPER, sort_keys=False)
                 (self.bag_dir / "metadata.yaml").write_text(text, encoding="utf-8")
             if self._final is not None and ended == FINISHED:
                 self._publish()
