@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
@@ -63,6 +64,25 @@ def draws(seed: int, fault: bool) -> np.random.Generator:
     return np.random.default_rng([seed, int(fault)])
 
 
+#: The series the tuner takes of a run (t besides); a run written as a bag records all of them.
+TUNING_SERIES = ("e0", "y", "xhat", "u", "flag")
+
+
+def tuning_run(result, i: int, params) -> tuning.TuningRun:
+    """Run i of a batch as ``TuningRun.from_run(RunData.from_sim(result, i, params))`` has it, from the
+    TUNING_SERIES alone (the batch's t shared)."""
+    s = result.series
+    y = s["y"][:, i].copy()
+    steps = len(s["t"])
+    return tuning.TuningRun(
+        path="", t=s["t"], dt=float(result.dt), e0=s["e0"][:, i].copy(), raw_residual=y - s["xhat"][:, i, 1], y=y,
+        u=s["u"][:, i].copy(), flag=s["flag"][:, i].astype(bool), fault_time=float(result.fault_time[i]),
+        arm_time=float(result.arm_time), recorded_window=float(params["diagnoser"]["window"]) if steps else math.nan,
+        recorded_threshold=float(result.threshold[i]) if steps else math.nan,
+        recorded_detection=float(result.detection_time[i]), ftc=bool(params["observer"]["ftc_enabled"]),
+        params=params)
+
+
 def simulate_set(params, *, runs: int, fault: bool, rng, fault_time_range, batch_size: int, out: Path | None,
                  pool, quiet: bool) -> list[tuning.TuningRun]:
     """`runs` randomised runs in batches; each kept for tuning and (with `out`) written as a bag."""
@@ -78,7 +98,7 @@ def simulate_set(params, *, runs: int, fault: bool, rng, fault_time_range, batch
         b = min(batch_size, runs - done)
         scenario = Scenario.randomized(params["plant_sim"], rng, b, fault=fault,
                                        fault_time_range=fault_time_range if fault else None)
-        result = simulate(params, scenario=scenario, batch=b,
+        result = simulate(params, scenario=scenario, batch=b, record=True if out is not None else TUNING_SERIES,
                           progress=lambda k, steps: bar(done + b * k / steps, runs))
         bar(done + b, runs)
         if result.diverged:
@@ -86,13 +106,15 @@ def simulate_set(params, *, runs: int, fault: bool, rng, fault_time_range, batch
             raise Divergence(f"a {kind} run diverged: {result.divergence}")
         previous, pending = pending, []
         for i in range(b):
+            if out is None:
+                collected.append(tuning_run(result, i, params))
+                continue
             run = RunData.from_sim(result, i, params)
-            if out is not None:
-                run.path = str(out / kind / f"run_{done + i:04d}.mcap")
-                if pool is not None:
-                    pending.append(pool.submit(write_run_bag, run.path, run, text))
-                else:
-                    write_run_bag(run.path, run, text)
+            run.path = str(out / kind / f"run_{done + i:04d}.mcap")
+            if pool is not None:
+                pending.append(pool.submit(write_run_bag, run.path, run, text))
+            else:
+                write_run_bag(run.path, run, text)
             collected.append(tuning.TuningRun.from_run(run))
         for f in previous:                     # at most two batches in memory or on their way to disk
             f.result()

@@ -109,7 +109,7 @@ def _finite_or_none(v) -> float | None:
 
 @njit(cache=True, error_model="numpy", parallel=True)
 def _run_steps(k_begin, k_end, last, dt, ftc, bounds, plant, observer, controller, diagnosis, raw_diagnosis,
-               pending, u_last, diverged_step, sups, series):
+               pending, u_last, diverged_step, sups, record, series):
     """Steps k_begin..k_end-1 of every run not yet stopped, in place; a run stops at the step where the
     guard fails (diverged_step[b] = k) or at step `last`, in both cases before its blocks advance."""
     kernels, plant_constants, amplitude, frequency, phase, fault_time, x = plant
@@ -117,7 +117,6 @@ def _run_steps(k_begin, k_end, last, dt, ftc, bounds, plant, observer, controlle
     laws, filtered = controller
     arm_time, segments, ring, sums, previous, threshold, flag, detection_time = diagnosis
     _, raw_segments, raw_ring, raw_sums, raw_previous, raw_threshold, raw_flag, raw_detection_time = raw_diagnosis
-    record = series[0].shape[0] > 0
     B, n = x.shape
     r = observer_c[0].size
     size = states.shape[1]
@@ -166,24 +165,38 @@ def _run_steps(k_begin, k_end, last, dt, ftc, bounds, plant, observer, controlle
 
 @njit(cache=True, error_model="numpy")
 def _record(series, k, b, x, y, s, nn, norms, e0, P, P_raw, fault_flag, raw_fault_flag, u):
-    """Row k of run b of the SERIES arrays (t excepted)."""
+    """Row k of run b of the SERIES arrays (t excepted) that are recorded (the others have no rows)."""
     n = x.size
     (rec_x, rec_y, rec_x0, rec_xhat, rec_dhat, rec_nn, rec_fault_nn, rec_norms, rec_e0, rec_P, rec_P_raw,
      rec_flag, rec_raw_flag, rec_u) = series
-    rec_x[k, b] = x
-    rec_y[k, b] = y
-    rec_x0[k, b] = s[0]
-    rec_xhat[k, b] = s[1:n + 2]
-    rec_dhat[k, b] = s[n + 2:2 * n + 3]
-    rec_nn[k, b] = nn[:n]
-    rec_fault_nn[k, b] = nn[n]
-    rec_norms[k, b] = norms
-    rec_e0[k, b] = e0
-    rec_P[k, b] = P
-    rec_P_raw[k, b] = P_raw
-    rec_flag[k, b] = fault_flag
-    rec_raw_flag[k, b] = raw_fault_flag
-    rec_u[k, b] = u
+    if rec_x.shape[0]:
+        rec_x[k, b] = x
+    if rec_y.shape[0]:
+        rec_y[k, b] = y
+    if rec_x0.shape[0]:
+        rec_x0[k, b] = s[0]
+    if rec_xhat.shape[0]:
+        rec_xhat[k, b] = s[1:n + 2]
+    if rec_dhat.shape[0]:
+        rec_dhat[k, b] = s[n + 2:2 * n + 3]
+    if rec_nn.shape[0]:
+        rec_nn[k, b] = nn[:n]
+    if rec_fault_nn.shape[0]:
+        rec_fault_nn[k, b] = nn[n]
+    if rec_norms.shape[0]:
+        rec_norms[k, b] = norms
+    if rec_e0.shape[0]:
+        rec_e0[k, b] = e0
+    if rec_P.shape[0]:
+        rec_P[k, b] = P
+    if rec_P_raw.shape[0]:
+        rec_P_raw[k, b] = P_raw
+    if rec_flag.shape[0]:
+        rec_flag[k, b] = fault_flag
+    if rec_raw_flag.shape[0]:
+        rec_raw_flag[k, b] = raw_fault_flag
+    if rec_u.shape[0]:
+        rec_u[k, b] = u
 
 
 class _Loop:
@@ -211,8 +224,9 @@ class _Loop:
         n = self.x.shape[1]
         empty = {"x": (0, B, n), "xhat": (0, B, n + 1), "dhat": (0, B, n + 1), "nn": (0, B, n),
                  "weight_norms": (0, B, n + 1)}
-        self.series = tuple(series[name] if series else np.zeros(empty.get(name, (0, B)), dtype=_dtype(name))
+        self.series = tuple(series[name] if name in series else np.zeros(empty.get(name, (0, B)), _dtype(name))
                             for name in SERIES[1:])
+        self.record = bool(series)
 
     def _diagnosis(self, evaluation, detector) -> tuple:
         return (float(detector.arm_time), evaluation.segments, evaluation.ring, evaluation.sum, evaluation.previous,
@@ -224,7 +238,7 @@ class _Loop:
                    (self.observer.constants, self.observer.state),
                    (self.controller.laws, self.controller.filter_state),
                    self._diagnosis(d.evaluation, d.detector), self._diagnosis(d.raw_evaluation, d.raw_detector),
-                   self.pending, self.u, self.diverged_step, self.sups, self.series)
+                   self.pending, self.u, self.diverged_step, self.sups, self.record, self.series)
 
     def first_divergence(self) -> int | None:
         stopped = self.diverged_step[self.diverged_step >= 0]
@@ -244,9 +258,10 @@ def _dtype(name: str):
 
 
 def simulate(params: ParameterSet, *, duration: float | None = None, scenario: Scenario | None = None,
-             batch: int = 1, ftc: bool | None = None, record: bool = True, threshold=None, raw_threshold=None,
-             command_delay: int = 0, progress=None) -> SimResult:
+             batch: int = 1, ftc: bool | None = None, record: bool | tuple = True, threshold=None,
+             raw_threshold=None, command_delay: int = 0, progress=None) -> SimResult:
     """Run the loop for duration/dt steps. `scenario` sets the per-run draws (default: nominal, B = batch).
+    `record`: every series of SERIES (True), none (False) or those named (and t).
 
     `command_delay` d: the plant and the observer get u_{k-d} (0 for k < d) instead of u_k, as a loop
     with d steps of latency would (realtime mode on a slow machine); the recorded u is the controller's.
@@ -267,7 +282,7 @@ def simulate(params: ParameterSet, *, duration: float | None = None, scenario: S
     series: dict[str, np.ndarray] = {}
     if record:
         width = {"x": (n,), "xhat": (n + 1,), "dhat": (n + 1,), "nn": (n,), "weight_norms": (n + 1,)}
-        for name in SERIES[1:]:
+        for name in SERIES[1:] if record is True else record:
             series[name] = np.zeros((steps, B) + width.get(name, ()), _dtype(name))
         series["t"] = np.arange(steps) * dt
     new_loop = partial(_Loop, params, scenario, ftc, threshold, raw_threshold, command_delay, series)
@@ -296,7 +311,7 @@ def simulate(params: ParameterSet, *, duration: float | None = None, scenario: S
         result.divergence = loop.guard_message(plant_p["state_bound"], ctrl_p["command_bound"], stop)
         if record:
             # keep the diverging sample itself (it is what the guard saw), but nothing after it
-            for name in SERIES:
+            for name in series:
                 series[name] = series[name][: stop + 1]
     result.wall_s = time.perf_counter() - start
     return result
