@@ -102,7 +102,7 @@ def write_message_by_message(path, run, chunk_size):
     ev = np.column_stack([run.P, run.P_th, run.flag, run.P_raw, run.P_raw_th, run.raw_flag, run.e0,
                           run.window, run.armed]).astype(float)
     stamps = run.stamp_ns
-    fault_ns = int(round(run.fault_time * 1e9)) if math.isfinite(run.fault_time) else None
+    fault_ns = round(run.fault_time * 1e9) if math.isfinite(run.fault_time) else None
     true_msg, false_msg = serialize(T.BOOL, {"data": True}), serialize(T.BOOL, {"data": False})
     with BagWriter(path, metadata=meta, chunk_size=chunk_size, flush_interval=None, step_topic=T.PLANT_STATE,
                    expected_steps=K, aside=True, zstd_level=1) as w:

@@ -33,6 +33,8 @@ __all__ = ["MAGIC", "MESSAGE_HEAD", "McapStream"]
 MAGIC = bytes([137, 77, 67, 65, 80, 48, 13, 10])
 #: A message record's head: opcode, record length, channel id, sequence, log time, publish time.
 MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+_MESSAGE_HEAD_DTYPE = np.dtype([("opcode", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
+                                ("log_time", "<u8"), ("publish_time", "<u8")])    # = MESSAGE_HEAD, packed
 _INDEX_HEAD = struct.Struct("<BQHI")
 
 
@@ -159,6 +161,25 @@ class McapStream:
             if len(self._chunk) > self._chunk_size:
                 self._finish_chunk()
             i = j + 1
+
+    def add_steps(self, channel_ids, first_sequences, payloads, log_times: np.ndarray) -> None:
+        """K steps of one message on each channel in turn: message k of channel j has the CDR row k of
+        ``payloads[j]`` (uint8, K x its length), sequence ``first_sequences[j] + k`` and log and publish
+        time ``log_times[k]``."""
+        K = log_times.size
+        lengths = [MESSAGE_HEAD.size + p.shape[1] for p in payloads]
+        slot_offsets = np.cumsum([0] + lengths[:-1])
+        rows = np.empty((K, sum(lengths)), np.uint8)
+        for cid, sequence, payload, offset in zip(channel_ids, first_sequences, payloads, slot_offsets):
+            head = np.empty(K, _MESSAGE_HEAD_DTYPE)
+            head["opcode"], head["length"], head["channel"] = Opcode.MESSAGE, 22 + payload.shape[1], cid
+            head["sequence"] = sequence + np.arange(K)
+            head["log_time"] = head["publish_time"] = log_times
+            data = offset + MESSAGE_HEAD.size
+            rows[:, offset:data] = head.view(np.uint8).reshape(K, -1)
+            rows[:, data:data + payload.shape[1]] = payload
+        starts = (np.arange(K)[:, None] * rows.shape[1] + slot_offsets).ravel()
+        self.add_records(rows.reshape(-1), starts, np.tile(channel_ids, K), np.repeat(log_times, len(channel_ids)))
 
     def _append_part(self, records, starts, end, channel_ids, log_times) -> None:
         base = len(self._chunk) - int(starts[0])

@@ -46,7 +46,7 @@ from ftc_core.graph.qos import QosProfile
 from ftc_core.recording.aside import partial_path, publish, refuse_existing
 from ftc_core.recording.codec import full_type
 from ftc_core.recording.completion import FINISHED, MARK_RECORD, Completeness
-from ftc_core.recording.mcap_stream import MESSAGE_HEAD, McapStream
+from ftc_core.recording.mcap_stream import McapStream
 from ftc_core.recording.msgdefs import message_definition, type_hash
 from ftc_core.recording.offered_qos import offered_qos_yaml
 
@@ -130,9 +130,6 @@ class WriterStats:
     last_log_time: int | None = None
     bytes_written: int = 0
 
-
-_MESSAGE_HEAD_DTYPE = np.dtype([("opcode", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
-                                ("log_time", "<u8"), ("publish_time", "<u8")])    # = MESSAGE_HEAD, packed
 
 # libyaml's emitter when there (a run's bag is written in a fraction of a second: the pure Python one took
 # a fifth of it); its parse of the few QoS texts once
@@ -292,21 +289,10 @@ class BagWriter:
             raise ValueError(f"topic {missing[0]!r} was not added to {self.mcap_path} (add_topic first)")
         if K == 0:
             return
-        lengths = [MESSAGE_HEAD.size + p.shape[1] for p in payloads]
-        slot_offsets = np.cumsum([0] + lengths[:-1])
-        rows = np.empty((K, sum(lengths)), np.uint8)
         with self._lock:
             self._check_open()
-            for t, payload, offset in zip(entries, payloads, slot_offsets):
-                head = np.empty(K, _MESSAGE_HEAD_DTYPE)
-                head["opcode"], head["length"], head["channel"] = 0x05, 22 + payload.shape[1], t.channel_id
-                head["sequence"] = t.sequence + 1 + np.arange(K)
-                head["log_time"] = head["publish_time"] = stamps
-                rows[:, offset:offset + MESSAGE_HEAD.size] = head.view(np.uint8).reshape(K, -1)
-                rows[:, offset + MESSAGE_HEAD.size:offset + MESSAGE_HEAD.size + payload.shape[1]] = payload
-            starts = (np.arange(K)[:, None] * rows.shape[1] + slot_offsets).ravel()
-            self._writer.add_records(rows.reshape(-1), starts, np.tile([t.channel_id for t in entries], K),
-                                     np.repeat(stamps, n))
+            self._writer.add_steps([t.channel_id for t in entries], [t.sequence + 1 for t in entries], payloads,
+                                   stamps)
             s = self.stats
             backwards = int((np.diff(stamps) < 0).sum())
             for topic, t in zip(topics, entries):
