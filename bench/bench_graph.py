@@ -89,7 +89,7 @@ def lockstep_graph(steps: int, tmp: Path) -> tuple[float, dict[str, float]]:
 
 def bare_timer_loop(dt: float, seconds: float) -> float:
     """The fraction of ticks later than 0.2 dt of a bare Python loop sleeping to absolute deadlines (no ROS,
-    ordinary scheduling: the floor the issue compares with)."""
+    ordinary scheduling: the floor the plant's late steps are compared with)."""
     late = 0
     ticks = int(seconds / dt)
     tick = time.monotonic()

@@ -1,4 +1,4 @@
-"""Monte Carlo at scale (issue 13): the figures of its targets, printed, not asserted.
+"""Monte Carlo at scale: the figures of its targets, printed, not asserted.
 
     python bench/bench_montecarlo.py [--runs 1000] [--no-bags-only] [--bags-runs N] [--keep DIR]
 

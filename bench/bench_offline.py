@@ -2,13 +2,13 @@
 
     python bench/bench_offline.py [--duration 40] [--batch-duration 2] [--montecarlo-runs 1000] [--no-bags-only]
 
-Targets from issue 11: >= 200,000 steps/s for one run of the practical 40 s scenario (dt = 1e-3) and
+Targets: >= 200,000 steps/s for one run of the practical 40 s scenario (dt = 1e-3) and
 >= 1e6 run-steps/s batched on 2 cores. Context: the numpy implementation the compiled kernels replaced ran
 about 3,300 steps/s for one run (some 600 small numpy calls per step) and about 1.8e5 run-steps/s batched.
 Start-up (numba compiling the kernels, or loading them from its cache) is timed separately: the first
 simulate() call of this process, on a 10-step run.
 
-Issue 13: both cores through numba's prange over the runs of one batch against two processes with one
+Then both cores through numba's prange over the runs of one batch against two processes with one
 numba thread each, a batch each (same runs, same total); then ftc-montecarlo end to end with N fault-free
 + N faulty 30 s runs of the practical preset (and N fresh draws), without bags and with bags (target:
 N = 1000 in under 3 and under 10 minutes). --montecarlo-runs 0 skips that part.

@@ -4,7 +4,7 @@
 
 A grid of `points` windows T (0.1 .. 2 s) of the practical preset, `runs` fault-free + `runs` faulty
 runs at each, faults at U[0.5, 0.8] x duration. Times both end to end (the cluster's start-up
-included), checks that they wrote the same table, and prints the ratio (issue 13's target: <= 1.3).
+included), checks that they wrote the same table, and prints the ratio (target: <= 1.3).
 """
 
 from __future__ import annotations
