@@ -37,6 +37,7 @@ class Probe:
         self.loop_qos = graph_qos("loop", lockstep)
         self.lock = threading.Lock()
         self.raw: dict[str, list[bytes]] = defaultdict(list)
+        self.sequence: dict[str, list[int]] = defaultdict(list)   # each message's publication sequence number
         self.diagnostics: dict[str, list[tuple[str, str, dict]]] = defaultdict(list)
         self.pubs = {}
         self.subs = []
@@ -76,9 +77,10 @@ class Probe:
         qos = graph_qos("loop", self.lockstep)
         qos.depth = 100_000
 
-        def keep(data: bytes) -> None:
+        def keep(data: bytes, info: dict) -> None:
             with self.lock:
                 self.raw[topic].append(data)
+                self.sequence[topic].append(info["publication_sequence_number"])
 
         self.subs.append(self.node.create_subscription(JointState, topic, keep, qos, raw=True))
         for _ in range(copies - 1):
@@ -87,6 +89,14 @@ class Probe:
     def messages(self, topic: str) -> list[bytes]:
         with self.lock:
             return list(self.raw[topic])
+
+    def writer_start(self, topic: str) -> int:
+        """The index of the first message recorded from the newest writer of `topic`: a writer numbers
+        its messages from 1, so a number not above the one before begins another writer (a node
+        restarted; any late message of the one it replaced came before)."""
+        with self.lock:
+            numbers = self.sequence[topic]
+            return max((i for i in range(1, len(numbers)) if numbers[i] <= numbers[i - 1]), default=0)
 
     def vectors(self, topic: str) -> list[tuple[int, np.ndarray]]:
         """(step, values) of each recorded message (position, or effort for the command)."""

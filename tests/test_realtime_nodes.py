@@ -106,6 +106,7 @@ class Feeder:
         self.paused: set[str] = set()
         self.dropped: set[tuple[str, int]] = set()     # (topic, step): an input not sent at that step
         self.command_lag = command_lag                 # plant: commands stamped this many steps back
+        self.longest_publish = (0.0, 0)                # (s, step): the longest a step's publishing took
         self.running = True
         self.thread = threading.Thread(target=self._run, daemon=True)
         self.thread.start()
@@ -127,10 +128,12 @@ class Feeder:
             if self.k >= self.last_step:
                 continue                        # the scenario is over: the plant has stopped
             self.k += 1
+            began = time.monotonic()
             self.clock_pub.publish(serialize_clock(self.k * DT_NS))
             for topic in INPUTS[self.role]:
                 if topic not in self.paused and (topic, self.k) not in self.dropped:
                     self.probe.publish(topic, self.payloads[topic](self.k * DT_NS))
+            self.longest_publish = max(self.longest_publish, (time.monotonic() - began, self.k))
 
     def close(self) -> None:
         self.running = False
@@ -254,10 +257,18 @@ def test_realtime_node_killed_and_restarted_resumes(rig):
     assert rig.proc.wait(5) == -signal.SIGKILL
     time.sleep(0.5)
     killed_at = rig.feeder.k
-    before = len(rig.outputs())
     rig.start(log_suffix="_restarted")
-    rig.wait_outputs(100, since=before)
-    first = rig.outputs()[before][0]
+    # the restarted process's outputs are told from the killed one's by their writer, not by when they
+    # arrived: on a loaded machine the probe took the killed process's last output after this point
+    try:
+        since = rig.probe.wait(lambda: rig.probe.writer_start(OUTPUT[rig.role]), 30,
+                               "an output of the restarted node", [rig.proc])
+        rig.wait_outputs(100, since=since)
+    except AssertionError as exc:
+        raise AssertionError(f"{exc}; killed at step {killed_at}, the feeder at step {rig.feeder.k}, its longest "
+                             f"publishing (s, step) {rig.feeder.longest_publish}; the restarted node's log:\n"
+                             f"{rig.log()}") from None
+    first = rig.outputs()[since][0]
     if rig.role == "plant_sim":          # a new scenario: it restarts from its initial state at t = 0
         assert first < 50 < last, (first, last)
     else:                                # it joins the running loop at the clock's step, from its initial state

@@ -279,13 +279,15 @@ class LoopNode(Hosted, Node):
             self.publish_diagnostics()
 
     # --- start-up ----------------------------------------------------------------------------------
-    def start_outputs(self, publisher, topic: str) -> None:
-        """Before the node's first output (once): wait until `publisher` is matched with every reader of
-        `topic` (lockstep, see wait_for_subscribers), then `on_start` publishes the latched initial values.
-        Sent once the loop runs: by then every endpoint is matched."""
+    def start_outputs(self, publisher, topic: str, k: int) -> None:
+        """Before the node's first output (once), for step k: wait until `publisher` is matched with every
+        reader of `topic` (lockstep, see wait_for_subscribers), then `on_start` publishes the latched
+        initial values. Sent once the loop runs: by then every endpoint is matched."""
         if self.started:
             return
         self.started = True
+        if not self.lockstep:
+            self.get_logger().info(f"joined the running loop at step {k}: first {topic} output")
         self.wait_for_subscribers(publisher, topic)
         self.on_start()
 

@@ -52,7 +52,7 @@ class ControllerNode(LoopNode):
         self.watch_input(topics.EVALUATION, self.p["input_timeout"])     # realtime: the decision is held
 
     def step(self, k: int, estimate: np.ndarray, fault: bool) -> None:
-        self.start_outputs(self.command_pub, topics.COMMAND)
+        self.start_outputs(self.command_pub, topics.COMMAND, k)
         faulty = fault and self.p["ftc_enabled"]
         if faulty and not self.faulty:
             self.faulty = True

@@ -61,7 +61,7 @@ class DiagnoserNode(LoopNode):
         self.get_logger().info("applied " + ", ".join(f"{n} = {self.p[n]}" for n in sorted(names)))
 
     def step(self, k: int, estimate: np.ndarray, y: float) -> None:
-        self.start_outputs(self.evaluation_pub, topics.EVALUATION)
+        self.start_outputs(self.evaluation_pub, topics.EVALUATION, k)
         if self.pending_changes:
             self.apply_changes()
         t = k * self.dt

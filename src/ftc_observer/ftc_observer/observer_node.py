@@ -85,12 +85,12 @@ class ObserverNode(LoopNode):
         if not self.lockstep:
             if not self.started and name == "y":
                 self.k = k                                 # join the running plant at its current step
-                self.start_outputs(self.estimate_pub, topics.ESTIMATE)
+                self.start_outputs(self.estimate_pub, topics.ESTIMATE, k)
             self.realtime(name, k, value)
             return
         self.inbox.put(name, k, value)                     # first: a rejected input changes nothing
         if not self.started and name == "y":
-            self.start_outputs(self.estimate_pub, topics.ESTIMATE)
+            self.start_outputs(self.estimate_pub, topics.ESTIMATE, k)
         for _, inputs in self.inbox.ready():
             if self.stopped:
                 return
