@@ -30,8 +30,8 @@ def compiled_kernels():
 @pytest.fixture(scope="session")
 def snapshot_run(tmp_path_factory):
     """One short lockstep run through ftc-launch with the recorder and the snapshot node (1 s before the
-    detection, 0.5 s after): (out directory, summary, parameters). The layout, aggregator and snapshot
-    tests read this one run rather than each starting a graph of its own."""
+    detection, 0.5 s after): (out directory, summary, parameters). The graph, layout, aggregator and
+    snapshot tests read this one run rather than each starting a graph of its own."""
     from test_graph import launch, short_params
     tmp = tmp_path_factory.mktemp("snapshot_run")
     path, params = short_params(tmp)

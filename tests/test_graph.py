@@ -57,17 +57,8 @@ def launch(tmp_path, params_path, *extra, name="run", timeout=240):
     return proc, out, (json.loads(summary.read_text()) if summary.exists() else None)
 
 
-@pytest.fixture(scope="module")
-def short_run(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("graph")
-    path, params = short_params(tmp)
-    proc, out, doc = launch(tmp, path)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    return out, doc, params, proc
-
-
-def test_short_scenario_detects_switches_and_records(short_run):
-    out, doc, params, proc = short_run
+def test_short_scenario_detects_switches_and_records(snapshot_run):
+    out, doc, params = snapshot_run
     assert doc["fault_time"] == 2.0
     assert doc["detection_time"] is not None and 2.0 < doc["detection_time"] < 3.5
     assert not doc["false_alarm"]
@@ -86,8 +77,8 @@ def test_short_scenario_detects_switches_and_records(short_run):
     assert laws == ["(30)", "(51)"] and modes == ["(10)", "(44)"]
 
 
-def test_lockstep_graph_equals_offline_simulator(short_run):
-    out, doc, params, _ = short_run
+def test_lockstep_graph_equals_offline_simulator(snapshot_run):
+    out, doc, params = snapshot_run
     graph = load_run(out / "ftc")
     offline = RunData.from_sim(simulate(params), params=params)
     diff = compare(graph, offline)
@@ -95,8 +86,8 @@ def test_lockstep_graph_equals_offline_simulator(short_run):
     assert diff["max"] <= 1e-9, diff
 
 
-def test_recording_read_by_independent_readers(short_run):
-    out, _, _, _ = short_run
+def test_recording_read_by_independent_readers(snapshot_run):
+    out, _, _ = snapshot_run
     bag = out / "ftc"
     from rosbags.highlevel import AnyReader
     counts, types = {}, {}
