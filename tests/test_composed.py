@@ -45,6 +45,8 @@ def health_stamps(bag) -> dict[str, list[int]]:
 
 
 def test_separate_two_process_and_one_process_runs_record_the_same_bytes(tmp_path):
+    """Three lockstep runs, each its own processes and DDS participants: the same bytes on every topic,
+    hence also a lockstep run repeats bit for bit."""
     path, params = short_params(tmp_path, duration=1.5)
     recordings = {}
     for layout in ("separate", "plant-apart", "one"):

@@ -123,24 +123,6 @@ def test_recording_read_by_independent_readers(snapshot_run):
     assert not ours.truncated
 
 
-def test_two_lockstep_runs_are_bit_identical(tmp_path):
-    path, _ = short_params(tmp_path, duration=1.5)
-    recordings = []
-    for name in ("first", "second"):
-        proc, out, _ = launch(tmp_path, path, name=name)
-        assert proc.returncode == 0, proc.stderr
-        reader = BagReader(out / "ftc")
-        per_topic = {}
-        for topic, log_time, data in reader.messages():
-            if topic != topics.DIAGNOSTICS:          # node health carries wall-clock figures
-                per_topic.setdefault(topic, []).append((log_time, data) if topic in topics.LOOP_TOPICS
-                                                       or topic == topics.CLOCK else data)
-        recordings.append(per_topic)
-    assert recordings[0].keys() == recordings[1].keys()
-    for topic in recordings[0]:
-        assert recordings[0][topic] == recordings[1][topic], topic
-
-
 def test_paper_preset_through_the_graph_stops_cleanly(tmp_path):
     path = tmp_path / "paper_short.yaml"
     path.write_text((CONFIG / "paper.yaml").read_text())
