@@ -26,7 +26,6 @@ Stdout, for launchers: ``recorder: t=<sim s> messages=<n> topics=<k>`` every ~2 
 from __future__ import annotations
 
 import dataclasses
-import socket
 import sys
 import time
 from pathlib import Path
@@ -324,7 +323,7 @@ class Recorder(Hosted, Node):
                                   name=NODE_NAME,
                                   message=(f"recording {len(self._subs)} topics"
                                            + (f"; DDS reported {lost} lost messages" if lost else "")),
-                                  hardware_id=socket.gethostname(), values=values)
+                                  hardware_id="ftc_ros", values=values)
         msg = DiagnosticArray(status=[status])
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(self._now, 1_000_000_000)
         self._diag_pub.publish(msg)
