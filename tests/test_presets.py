@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from conftest import CONFIG, console_script
 
-from ftc_core.cli.design import design_report
+from ftc_core.scheme.design_search import design_report
 from ftc_core.scheme.plant import Scenario
 from ftc_core.scheme.simulation import calibrate_threshold, simulate
 

@@ -7,10 +7,10 @@ import sys
 
 import numpy as np
 
-from ftc_core.analysis import rates
 from ftc_core.cli.common import (
     ArgumentParser,
     disk_full_is_one_line,
+    false_alarm_rate_type,
     load_or_exit,
     non_negative_float,
     non_negative_int,
@@ -22,10 +22,7 @@ from ftc_core.cli.common import (
     yaml_file,
 )
 from ftc_core.cli.progress import ProgressBar
-from ftc_core.cli.tune import false_alarm_rate_type
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_DIVERGED
-from ftc_core.scheme.guard import Divergence
-from ftc_core.scheme.simulation import calibrate_threshold
 
 
 @disk_full_is_one_line("ftc-calibrate")
@@ -41,7 +38,15 @@ def main(argv=None) -> int:
     ap.add_argument("--false-alarm-rate", type=false_alarm_rate_type, metavar="R",
                     help="P_th for this false-alarm rate: the (a+1)-th largest sup, a = floor(R N) (default: the sup)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
-    args = ap.parse_args(argv)
+    return run(ap.parse_args(argv), argv)
+
+
+def run(args, argv) -> int:
+    # the scheme (numba) and the rates only now: a bad option is answered without loading them
+    from ftc_core.analysis import rates
+    from ftc_core.scheme.guard import Divergence
+    from ftc_core.scheme.simulation import calibrate_threshold
+
     params = load_or_exit(args.params, "ftc-calibrate")
     if args.json:
         refuse_existing_outputs("ftc-calibrate", args.json)

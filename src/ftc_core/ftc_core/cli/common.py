@@ -1,6 +1,7 @@
 """What the console tools share: loading a parameter file with a one-line error, --set overrides, JSON
 output, the checks of command-line values (argparse `type=` functions, one-line errors) and run
-directories that never overwrite another run."""
+directories that never overwrite another run. Light on purpose (no numba, no recording or analysis
+modules): a tool builds its parser and checks its arguments with this module alone."""
 
 from __future__ import annotations
 
@@ -92,6 +93,39 @@ def domain_id(text: str) -> int:
     if value > 232:
         raise argparse.ArgumentTypeError(f"a ROS_DOMAIN_ID is 0..232, got {text!r}")
     return value
+
+
+def false_alarm_rate_type(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (0.0 <= value < 1.0):
+        raise argparse.ArgumentTypeError(f"expected a rate in [0, 1), e.g. 0.01, got {text!r}")
+    return value
+
+
+DEFAULT_WINDOWS = "0.25,0.5,1,2"
+
+
+def parse_windows(text: str) -> list[float]:
+    try:
+        windows = [float(w) for w in text.split(",") if w.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--windows: expected numbers separated by commas, got {text!r}") from None
+    if not windows or any(not (w > 0 and math.isfinite(w)) for w in windows):
+        raise argparse.ArgumentTypeError(f"--windows: positive window lengths in seconds, got {text!r}")
+    return windows
+
+
+def parse_range(text: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected LO,HI in seconds, got {text!r}") from None
+    if not (0 <= lo <= hi):
+        raise argparse.ArgumentTypeError(f"expected 0 <= LO <= HI, got {text!r}")
+    return lo, hi
 
 
 def existing_file(text: str) -> str:
@@ -198,6 +232,13 @@ def add_incomplete_option(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--allow-incomplete", action="store_true",
                     help="go on with a recording that does not hold its whole run (interrupted, cut short, damaged "
                          "chunks), with a warning naming it and the steps it has (default: refuse it)")
+
+
+def one_line_warnings(prog: str) -> None:
+    """Warnings (a truncated bag, dropped steps) as one line naming the file, on stderr."""
+    def show(message, category, filename, lineno, file=None, line=None):
+        print(f"{prog}: warning: {message}", file=sys.stderr)
+    warnings.showwarning = show
 
 
 @contextlib.contextmanager

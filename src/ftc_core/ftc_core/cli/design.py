@@ -18,13 +18,13 @@ from ftc_core.cli.common import (
     yaml_file,
 )
 from ftc_core.cli.progress import ProgressBar
-from ftc_core.recording.runs import parameters_text
-from ftc_core.scheme.design_search import design_report, model_command_limit, search
-
-__all__ = ["design_report", "main"]
 
 
 def run_search(args, params) -> int:
+    # the scheme (numba) only now: a bad option is answered without loading it
+    from ftc_core.recording.runs import parameters_text
+    from ftc_core.scheme.design_search import model_command_limit, search
+
     starts = [load_or_exit(path, "ftc-design") for path in args.start]
     bar = ProgressBar("candidates", not args.quiet)
     found = search(params, trials=args.trials, seed=args.seed, duration=args.duration, delay=args.delay,
@@ -70,6 +70,13 @@ def main(argv=None) -> int:
     params = load_or_exit(args.params, "ftc-design")
     if args.search:
         return run_search(args, params)
+    return run_check(args, params)
+
+
+def run_check(args, params) -> int:
+    # the scheme (numba) only now: a bad option is answered without loading it
+    from ftc_core.scheme.design_search import design_report
+
     report = design_report(params)
     print(f"design check of {args.params}:")
     print(report.format())

@@ -21,6 +21,7 @@ import threading
 import time
 from datetime import datetime
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ftc_core.cli.common import (
     ArgumentParser,
@@ -49,11 +50,16 @@ from ftc_core.cli.processes import (
     start,
     stop_all,
 )
-from ftc_core.cli.sim import describe
+from ftc_core.cli.run_summary import describe
 from ftc_core.graph import topics
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_INTERRUPTED, EXIT_RUN_FAILED
 from ftc_core.graph.roles import RECORDER_READY
-from ftc_core.recording.runs import RunData, load_run, parameters_text, summary
+
+if TYPE_CHECKING:
+    from ftc_core.recording.runs import RunData
+
+# The recording and analysis modules (numba, matplotlib) are imported by the functions that use them, which
+# run once the arguments are checked: a bad option is answered without loading them.
 
 #: How long the recorder may take to open its bag (a loaded machine, a cold numba cache) before the run fails.
 RECORDER_START_S = 60.0
@@ -159,6 +165,8 @@ def run_graph(params, *, label: str, out: Path, env: dict, show_progress: bool =
               layout: str = "separate", snapshots: bool = False) -> dict:
     """One run of the graph; returns {'returncode', 'reason', 'bag', 'wall_s'}. `snapshots`: with a
     snapshot node writing fault snapshots to out/snapshots_<label>/."""
+    from ftc_core.recording.runs import parameters_text
+
     p = params["plant_sim"]
     dt, steps = p["dt"], int(round(p["duration"] / p["dt"]))
     params_path = out / f"{label}_params.yaml"
@@ -281,6 +289,8 @@ def parse_arguments(argv):
 
 def summarize_runs(args, results: dict, out: Path) -> None:
     """Each run read back from its bag: printed, summary.json (and --summary-json), the figures."""
+    from ftc_core.recording.runs import load_run, summary
+
     runs, docs = {}, {}
     for label, outcome in results.items():
         try:

@@ -11,23 +11,27 @@ on a fresh set of fault-free draws (another seed).
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
 from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ftc_core.analysis import rates, tuning
 from ftc_core.cli.common import (
+    DEFAULT_WINDOWS,
     ArgumentParser,
     disk_full_is_one_line,
+    false_alarm_rate_type,
     load_or_exit,
     non_negative_float,
     non_negative_int,
+    one_line_warnings,
     output_directory,
+    parse_range,
+    parse_windows,
     positive_float,
     positive_int,
     refuse_existing_outputs,
@@ -35,28 +39,14 @@ from ftc_core.cli.common import (
     yaml_file,
 )
 from ftc_core.cli.progress import ProgressBar
-from ftc_core.cli.tune import (
-    DEFAULT_WINDOWS,
-    false_alarm_rate_type,
-    one_line_warnings,
-    parse_windows,
-    tune,
-)
+from ftc_core.cli.tune import tune
 from ftc_core.graph.exit_codes import EXIT_DIVERGED, EXIT_INTERRUPTED
-from ftc_core.recording.runs import RunData, parameters_text, write_run_bag
-from ftc_core.scheme.guard import Divergence
-from ftc_core.scheme.plant import Scenario
-from ftc_core.scheme.simulation import calibrate_threshold, simulate
 
+if TYPE_CHECKING:
+    from ftc_core.analysis.tuning import TuningRun
 
-def parse_range(text: str) -> tuple[float, float]:
-    try:
-        lo, hi = (float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected LO,HI in seconds, got {text!r}") from None
-    if not (0 <= lo <= hi):
-        raise argparse.ArgumentTypeError(f"expected 0 <= LO <= HI, got {text!r}")
-    return lo, hi
+# The scheme, recording and analysis modules (numba) are imported by the functions that use them, which run
+# once the arguments are checked: a bad option is answered without loading them.
 
 
 def draws(seed: int, fault: bool) -> np.random.Generator:
@@ -68,9 +58,11 @@ def draws(seed: int, fault: bool) -> np.random.Generator:
 TUNING_SERIES = ("e0", "y", "xhat", "u", "flag")
 
 
-def tuning_run(result, i: int, params) -> tuning.TuningRun:
+def tuning_run(result, i: int, params) -> TuningRun:
     """Run i of a batch as ``TuningRun.from_run(RunData.from_sim(result, i, params))`` has it, from the
     TUNING_SERIES alone (the batch's t shared)."""
+    from ftc_core.analysis import tuning
+
     s = result.series
     y = s["y"][:, i].copy()
     steps = len(s["t"])
@@ -84,10 +76,16 @@ def tuning_run(result, i: int, params) -> tuning.TuningRun:
 
 
 def simulate_set(params, *, runs: int, fault: bool, rng, fault_time_range, batch_size: int, out: Path | None,
-                 pool, quiet: bool) -> list[tuning.TuningRun]:
+                 pool, quiet: bool) -> list[TuningRun]:
     """`runs` randomised runs in batches; each kept for tuning and (with `out`) written as a bag."""
+    from ftc_core.analysis import tuning
+    from ftc_core.recording.runs import RunData, parameters_text, write_run_bag
+    from ftc_core.scheme.guard import Divergence
+    from ftc_core.scheme.plant import Scenario
+    from ftc_core.scheme.simulation import simulate
+
     kind = "faulty" if fault else "fault_free"
-    collected: list[tuning.TuningRun] = []
+    collected: list[TuningRun] = []
     pending: list[Future] = []
     if out is not None:
         (out / kind).mkdir(parents=True, exist_ok=True)
@@ -159,6 +157,8 @@ def parse_arguments(argv):
 def threshold_comparison(sets: dict, runs: list, nominal, fresh: dict, window: float, margin: float) -> list[dict]:
     """P_th at the file's window from the nominal run alone and from the set, per detector: its false alarms
     on the fresh draws and in the set, and its detection delays."""
+    from ftc_core.analysis import rates, tuning
+
     settings = tuning.sweep(runs, [window], margin=margin, raw=True)
     rows = []
     for detector, name, nominal_sup, fresh_sup in (
@@ -185,6 +185,8 @@ def threshold_comparison(sets: dict, runs: list, nominal, fresh: dict, window: f
 
 
 def print_comparison(rows: list[dict], window: float, fresh_runs: int, fresh_seed: int) -> None:
+    from ftc_core.analysis import rates
+
     print(f"  P_th at T = {window:g} s from the nominal run alone vs from the set; false alarms on {fresh_runs} "
           f"fresh fault-free draws (seed {fresh_seed}):")
     print(f"    {'detector':<33}{'P_th from':<22}{'P_th':<13}{'fresh false alarms [95 % CI]':>34}{'in the set':>12}"
@@ -200,6 +202,10 @@ def print_comparison(rows: list[dict], window: float, fresh_runs: int, fresh_see
 @disk_full_is_one_line("ftc-montecarlo")
 def main(argv=None) -> int:
     ap, args = parse_arguments(argv)
+    from ftc_core.scheme.guard import Divergence
+    from ftc_core.scheme.plant import Scenario
+    from ftc_core.scheme.simulation import calibrate_threshold, simulate
+
     one_line_warnings("ftc-montecarlo")
     overrides = {"ftc_enabled": args.ftc}
     if args.duration is not None:

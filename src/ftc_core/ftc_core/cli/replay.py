@@ -50,10 +50,9 @@ from ftc_core.cli.launch import (
 from ftc_core.graph import topics
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_RUN_FAILED
 from ftc_core.parameters.schema import ParameterError
-from ftc_core.recording.alignment import grid_time
-from ftc_core.recording.playback import Playback, PlaybackError
-from ftc_core.recording.reader import BagReader, TopicNotFoundError
-from ftc_core.recording.runs import parameters_text, recorded_parameters
+
+# The recording modules (numba) are imported by the functions that use them, which run once the arguments
+# are checked: a bad option is answered without loading them.
 
 LIVE = {   # the live nodes -> (the topics the player plays, the topics recorded from them)
     "observer": ((topics.MEASUREMENT, topics.COMMAND),
@@ -68,6 +67,8 @@ P_TH = topics.EVALUATION_NAMES.index("P_th")
 
 def evaluation(bag: Path) -> tuple[np.ndarray, np.ndarray]:
     """(stamps [ns], evaluation vectors) of a bag's /ftc/diagnoser/evaluation."""
+    from ftc_core.recording.reader import BagReader
+
     t, names, values, _, _ = BagReader(bag).joint_states(topics.EVALUATION)
     if tuple(names) != topics.EVALUATION_NAMES:
         raise ValueError(f"{bag}: {topics.EVALUATION} has the entries {names}, expected {topics.EVALUATION_NAMES}")
@@ -77,6 +78,8 @@ def evaluation(bag: Path) -> tuple[np.ndarray, np.ndarray]:
 def detection(t: np.ndarray, values: np.ndarray) -> tuple[float | None, float | None]:
     """(detection time [s], P_th then): the first step whose decision is 'fault'. The time is k dt, as
     in the summaries of ftc-sim and ftc-launch."""
+    from ftc_core.recording.alignment import grid_time
+
     hits = np.flatnonzero(values[:, FAULT] > 0.5)
     if hits.size == 0:
         return None, None
@@ -137,6 +140,10 @@ def parse_arguments(argv):
 
 def read_recording(args):
     """(reader, schedule, parameters with --set applied) of the bag, or an exit code after one line."""
+    from ftc_core.recording.playback import Playback, PlaybackError
+    from ftc_core.recording.reader import BagReader, TopicNotFoundError
+    from ftc_core.recording.runs import recorded_parameters
+
     played, _ = LIVE[args.live]
     try:
         reader = BagReader(args.bag)
@@ -174,6 +181,8 @@ def process_arguments(args, live: list[str], lockstep: bool, params_path: Path, 
 @disk_full_is_one_line("ftc-replay")
 def main(argv=None) -> int:
     args = parse_arguments(argv)
+    from ftc_core.recording.runs import parameters_text
+
     recording = read_recording(args)
     if isinstance(recording, int):
         return recording
@@ -225,6 +234,8 @@ def _time_is_up(_signum, _frame):
 
 def report(args, reader, live: list[str], lockstep: bool, out: Path, outcome: dict) -> int:
     """The replay's decisions beside the recording's, printed and written to summary.json."""
+    from ftc_core.recording.runs import recorded_parameters
+
     if outcome["reason"]:
         print(f"  {outcome['reason']}", file=sys.stderr if outcome["returncode"] else sys.stdout)
     try:

@@ -14,11 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ftc_core.analysis.report import write_report
 from ftc_core.cli.common import (
     ArgumentParser,
     add_incomplete_option,
     load_or_exit,
+    one_line_warnings,
     output_directory,
     positive_float,
     refuse_existing_outputs,
@@ -26,15 +26,16 @@ from ftc_core.cli.common import (
     write_text_aside,
     yaml_file,
 )
-from ftc_core.cli.tune import one_line_warnings
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_DIVERGED
 from ftc_core.parameters.schema import ParameterError, load_parameter_file
-from ftc_core.recording.runs import RunData, load_run, write_run_bag
-from ftc_core.scheme.simulation import simulate
 
 
 def simulate_run_dir(run_dir: Path, params_path: str, duration: float | None) -> None:
     """The ftc-launch layout from the offline simulator: ftc/ and no_ftc/ bags and summary.json."""
+    # the scheme (numba) only now: a bad option is answered without loading it
+    from ftc_core.recording.runs import RunData, write_run_bag
+    from ftc_core.scheme.simulation import simulate
+
     params = load_or_exit(params_path, "ftc-report", **({"duration": duration} if duration is not None else {}))
     run_dir.mkdir(parents=True, exist_ok=True)
     docs = {}
@@ -56,7 +57,7 @@ def simulate_run_dir(run_dir: Path, params_path: str, duration: float | None) ->
 def _design_numbers(path: Path | None) -> dict | None:
     if path is None or not path.exists():
         return None
-    from ftc_core.cli.design import design_report
+    from ftc_core.scheme.design_search import design_report
     try:
         report = design_report(load_parameter_file(path))
     except ParameterError:
@@ -78,6 +79,14 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.simulate and not args.params:
         ap.error("--simulate needs --params")
+    return run(args)
+
+
+def run(args) -> int:
+    # the recording and analysis modules (numba, matplotlib) only now: a bad option is answered without them
+    from ftc_core.analysis.report import write_report
+    from ftc_core.recording.runs import load_run
+
     one_line_warnings("ftc-report")
     run_dir = Path(args.run_dir)
     out = Path(args.out) if args.out else run_dir / "report"

@@ -16,38 +16,8 @@ from ftc_core.cli.common import (
     write_json,
     yaml_file,
 )
-from ftc_core.cli.design import design_report
+from ftc_core.cli.run_summary import describe
 from ftc_core.graph.exit_codes import EXIT_DIVERGED
-from ftc_core.scheme.plant import Scenario
-from ftc_core.scheme.simulation import simulate
-
-
-def _fmt(value) -> str:
-    return "n/a" if value is None else f"{value:.4g}"
-
-
-def describe(summary: dict) -> list[str]:
-    """The short human summary of one run."""
-    lines = []
-    if summary["fault_time"] is None:
-        lines.append("  no fault injected")
-    else:
-        lines.append(f"  fault injected at {summary['fault_time']:.3f} s")
-    if summary["detection_time"] is None:
-        lines.append(f"  no detection (P_th = {summary['threshold']:.6g})")
-    else:
-        delay = summary["detection_delay"]
-        lines.append(f"  detected at {summary['detection_time']:.3f} s"
-                     + (f" (delay {delay:.3f} s)" if delay is not None else "")
-                     + f" with P_th = {summary['threshold']:.6g}"
-                     + ("  ** FALSE ALARM **" if summary["false_alarm"] else ""))
-    raw = summary["raw_detection_time"]
-    lines.append(f"  comparison detector on y - xhat1 (P_th = {summary['raw_threshold']:.6g}): "
-                 + ("no alarm" if raw is None else f"alarm at {raw:.3f} s"))
-    if summary["rms_x1_last_10s"] is not None:
-        lines.append(f"  rms x1 over the last 10 s: {summary['rms_x1_last_10s']:.4g}; "
-                     f"max |u| after arming: {_fmt(summary['max_abs_u_after_arm'])}; u(0) = {_fmt(summary['u0'])}")
-    return lines
 
 
 @disk_full_is_one_line("ftc-sim")
@@ -64,7 +34,14 @@ def main(argv=None) -> int:
                     help="apply each command STEPS steps late (the loop latency a realtime run may have)")
     ap.add_argument("--summary-json", type=output_file, help="write the run's summary as JSON here")
     ap.add_argument("--quiet", action="store_true", help="no design report")
-    args = ap.parse_args(argv)
+    return run(ap.parse_args(argv))
+
+
+def run(args) -> int:
+    # the scheme (numba) only now: a bad option is answered without loading it
+    from ftc_core.scheme.design_search import design_report
+    from ftc_core.scheme.plant import Scenario
+    from ftc_core.scheme.simulation import simulate
 
     overrides = {}
     if args.dt is not None:

@@ -16,26 +16,30 @@ import sys
 import time
 from pathlib import Path
 
-from ftc_core.analysis import sweep
 from ftc_core.cli.common import (
     ArgumentParser,
     disk_full_is_one_line,
+    false_alarm_rate_type,
     load_or_exit,
     non_negative_int,
     output_directory,
+    parse_range,
     positive_float,
     positive_int,
     write_text_aside,
     yaml_file,
 )
-from ftc_core.cli.montecarlo import parse_range
 from ftc_core.cli.progress import ProgressBar
-from ftc_core.cli.tune import false_alarm_rate_type
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT
 from ftc_core.parameters.schema import ParameterError
 
+# The sweep's analysis module (numba), Dask and matplotlib are imported by the functions that use them, which
+# run once the arguments are checked: a bad option is answered without loading them.
+
 
 def run_in_process(params, points, mc, progress) -> list[dict]:
+    from ftc_core.analysis import sweep
+
     rows = []
     for i, point in enumerate(points):
         rows.append(sweep.evaluate_point(params, point, i, mc))
@@ -45,6 +49,8 @@ def run_in_process(params, points, mc, progress) -> list[dict]:
 
 def evaluate_with_threads(params, point, index, mc, threads: int | None) -> dict:
     """A Dask task: one point, numba limited to `threads` in this worker thread (None: as configured)."""
+    from ftc_core.analysis import sweep
+
     if threads is not None:
         import numba
         numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
@@ -174,6 +180,8 @@ def parse_arguments(argv):
 @disk_full_is_one_line("ftc-sweep")
 def main(argv=None) -> int:
     args = parse_arguments(argv)
+    from ftc_core.analysis import sweep
+
     params = load_or_exit(args.params, "ftc-sweep")
     duration = args.duration or params["plant_sim"]["duration"]
     try:

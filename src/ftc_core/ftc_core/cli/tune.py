@@ -10,27 +10,25 @@ JSON document, a diagnoser parameter snippet for the chosen setting and PNG plot
 
 from __future__ import annotations
 
-import argparse
 import json
-import math
 import sys
 import time
-import warnings
 from pathlib import Path
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
-from ftc_core.analysis import rates, tuning
-from ftc_core.analysis.observer_replay import reobserved
-from ftc_core.analysis.tuning_report import rates_table, table, tuning_document, write_plots
 from ftc_core.cli.common import (
+    DEFAULT_WINDOWS,
     ArgumentParser,
     add_incomplete_option,
     apply_settings,
     existing_path,
+    false_alarm_rate_type,
     load_or_exit,
     non_negative_float,
+    one_line_warnings,
     output_directory,
     output_file,
+    parse_windows,
     positive_float,
     refuse_existing_outputs,
     warnings_if_it_succeeds,
@@ -40,35 +38,19 @@ from ftc_core.cli.common import (
 from ftc_core.cli.progress import ProgressBar
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT
 from ftc_core.parameters.schema import ParameterError
-from ftc_core.recording.reader import TopicNotFoundError
 
-DEFAULT_WINDOWS = "0.25,0.5,1,2"
-
-
-def one_line_warnings(prog: str) -> None:
-    """Warnings (a truncated bag, dropped steps) as one line naming the file, on stderr."""
-    def show(message, category, filename, lineno, file=None, line=None):
-        print(f"{prog}: warning: {message}", file=sys.stderr)
-    warnings.showwarning = show
+if TYPE_CHECKING:
+    from ftc_core.analysis.tuning import TuningRun
 
 
-def parse_windows(text: str) -> list[float]:
-    try:
-        windows = [float(w) for w in text.split(",") if w.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--windows: expected numbers separated by commas, got {text!r}") from None
-    if not windows or any(not (w > 0 and math.isfinite(w)) for w in windows):
-        raise argparse.ArgumentTypeError(f"--windows: positive window lengths in seconds, got {text!r}")
-    return windows
-
-
-# ---------------------------------------------------------------------------------------------
-
-
-def tune(runs: Sequence[tuning.TuningRun], *, windows: Sequence[float], arm_time: float | None, margin: float,
+def tune(runs: Sequence[TuningRun], *, windows: Sequence[float], arm_time: float | None, margin: float,
          raw: bool, choose: float | None, out: Path, json_path: str | None, plots: bool, quiet: bool,
          source: str, stream=None, false_alarm_rate: float | None = None) -> dict:
     """Sweep, print the table, write the JSON, the diagnoser snippet and the plots; returns the JSON document."""
+    # the analysis (numba) only now: a bad option is answered without loading it
+    from ftc_core.analysis import rates, tuning
+    from ftc_core.analysis.tuning_report import rates_table, table, tuning_document, write_plots
+
     stream = stream or sys.stdout
     say = lambda *a: print(*a, file=stream, flush=True)       # noqa: E731
     free = [r for r in runs if not r.faulty]
@@ -132,16 +114,6 @@ def tune(runs: Sequence[tuning.TuningRun], *, windows: Sequence[float], arm_time
     return doc
 
 
-def false_alarm_rate_type(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (0.0 <= value < 1.0):
-        raise argparse.ArgumentTypeError(f"expected a rate in [0, 1), e.g. 0.01, got {text!r}")
-    return value
-
-
 def main(argv=None) -> int:
     ap = ArgumentParser(prog="ftc-tune", description=__doc__.split("\n\n")[0])
     ap.add_argument("bags", nargs="+", type=existing_path, help="bags (.mcap, bag directories, or directories holding bags)")
@@ -169,6 +141,15 @@ def main(argv=None) -> int:
         ap.error("--params and --set only apply with --reobserve")
     if args.choose is not None and not any(abs(w - args.choose) < 1e-9 for w in args.windows):
         args.windows.append(args.choose)
+    return run(args)
+
+
+def run(args) -> int:
+    # the recording and analysis modules (numba) only now: a bad option is answered without loading them
+    from ftc_core.analysis import tuning
+    from ftc_core.analysis.observer_replay import reobserved
+    from ftc_core.recording.reader import TopicNotFoundError
+
     one_line_warnings("ftc-tune")
     refuse_existing_outputs("ftc-tune", Path(args.json) if args.json else Path(args.out) / "tuning.json",
                             Path(args.out) / "diagnoser.yaml")

@@ -10,7 +10,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ftc_core.graph.qos import CLOCK_QOS, DIAGNOSTICS_QOS, LATCHED_QOS, QosProfile
-from ftc_core.scheme.observer import Estimate
 
 CLOCK = "/clock"
 PLANT_STATE = "/ftc/plant/state"
@@ -54,6 +53,8 @@ def state_names(order: int) -> list[str]:
 
 
 def estimate_names(order: int) -> list[str]:
+    # here, not at the top: the console tools take topic names before checking arguments, the scheme loads numba
+    from ftc_core.scheme.observer import Estimate
     return Estimate.names(order)
 
 
