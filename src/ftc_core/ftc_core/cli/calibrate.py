@@ -5,8 +5,6 @@ from __future__ import annotations
 import shlex
 import sys
 
-import numpy as np
-
 from ftc_core.cli.common import (
     ArgumentParser,
     disk_full_is_one_line,
@@ -42,7 +40,9 @@ def main(argv=None) -> int:
 
 
 def run(args, argv) -> int:
-    # the scheme (numba) and the rates only now: a bad option is answered without loading them
+    # numpy, the scheme (numba) and the rates only now: a bad option is answered without loading them
+    import numpy as np
+
     from ftc_core.analysis import rates
     from ftc_core.scheme.guard import Divergence
     from ftc_core.scheme.simulation import calibrate_threshold

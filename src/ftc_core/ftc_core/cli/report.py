@@ -12,8 +12,6 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from ftc_core.cli.common import (
     ArgumentParser,
     add_incomplete_option,
@@ -57,6 +55,8 @@ def simulate_run_dir(run_dir: Path, params_path: str, duration: float | None) ->
 def _design_numbers(path: Path | None) -> dict | None:
     if path is None or not path.exists():
         return None
+    import numpy as np
+
     from ftc_core.scheme.design_search import design_report
     try:
         report = design_report(load_parameter_file(path))

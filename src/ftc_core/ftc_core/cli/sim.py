@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import sys
 
-import numpy as np
-
 from ftc_core.cli.common import (
     ArgumentParser,
     disk_full_is_one_line,
@@ -38,7 +36,9 @@ def main(argv=None) -> int:
 
 
 def run(args) -> int:
-    # the scheme (numba) only now: a bad option is answered without loading it
+    # numpy and the scheme (numba) only now: a bad option is answered without loading them
+    import numpy as np
+
     from ftc_core.scheme.design_search import design_report
     from ftc_core.scheme.plant import Scenario
     from ftc_core.scheme.simulation import simulate
