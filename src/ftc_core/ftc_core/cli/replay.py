@@ -39,7 +39,7 @@ from ftc_core.cli.common import (
     write_text_aside,
     yaml_file,
 )
-from ftc_core.cli.launch import (
+from ftc_core.cli.graph_runs import (
     Interrupted,
     add_graph_options,
     catch_interrupts,

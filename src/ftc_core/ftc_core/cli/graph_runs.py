@@ -1,0 +1,209 @@
+"""Running a graph of node processes, for ftc-launch and ftc-replay: the recorder first (its bag open
+before any node starts), then the nodes, the last one driving the run; its end, a node's death, Ctrl-C
+or SIGTERM stops them all. No numba here: both tools build their parsers with this module loaded."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+from ftc_core.cli.common import domain_id
+from ftc_core.cli.processes import (
+    DISCOVERY_RANGES,
+    Child,
+    DomainInUse,
+    claim_domain,
+    graph_environment,
+    last_lines,
+    node_command,
+    remove_stale_shared_memory,
+    start,
+    stop_all,
+)
+from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_RUN_FAILED
+from ftc_core.graph.roles import RECORDER_READY
+
+#: How long the recorder may take to open its bag (a loaded machine, a cold numba cache) before the run fails.
+RECORDER_START_S = 60.0
+
+
+class Interrupted(Exception):
+    pass
+
+
+_signals = {"deferred": False, "pending": None}
+
+
+def _interrupt(signum, _frame):
+    # only the first signal interrupts: a second Ctrl-C or SIGTERM must not cut the clean-up short
+    # (stop_all escalates to SIGKILL by itself), else a child that ignores SIGINT is left running
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    name = signal.Signals(signum).name
+    if _signals["deferred"]:
+        _signals["pending"] = name
+        return
+    raise Interrupted(name)
+
+
+def catch_interrupts() -> None:
+    """From now on, the first SIGINT or SIGTERM raises Interrupted (the children are then stopped)."""
+    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, _interrupt)
+
+
+def _start_child(children: list[Child], *args, **kwargs) -> Child:
+    """start() with a signal held back until the child is in `children` (so stop_all sees it)."""
+    _signals["deferred"] = True
+    try:
+        child = start(*args, **kwargs)
+        children.append(child)
+    finally:
+        _signals["deferred"] = False
+    if _signals["pending"]:
+        raise Interrupted(_signals["pending"])
+    return child
+
+
+class Progress:
+    """Reads the recorder's progress lines ('recorder: t=... messages=...') and shows one live line."""
+
+    def __init__(self, child: Child, duration: float, label: str, show: bool):
+        self.child, self.duration, self.label, self.show = child, duration, label, show
+        self.t = 0.0
+        self.started = time.monotonic()
+        self.ready = threading.Event()
+        self.thread = threading.Thread(target=self._read, daemon=True)
+        self.thread.start()
+
+    def _read(self) -> None:
+        with open(self.child.log_path, "a") as log:
+            for line in self.child.process.stdout:
+                log.write(line)
+                log.flush()
+                if line.startswith(f"recorder: {RECORDER_READY} "):
+                    self.ready.set()
+                if line.startswith("recorder: t="):
+                    try:
+                        self.t = float(line.split("t=", 1)[1].split()[0])
+                    except ValueError:
+                        continue
+                    if self.show:
+                        rate = self.t / max(time.monotonic() - self.started, 1e-9)
+                        print(f"\r  [{self.label}] t = {self.t:7.2f} / {self.duration:g} s  "
+                              f"({rate:.2f}x real time)", end="", flush=True)
+
+    def wait_ready(self, timeout: float) -> bool:
+        """Until the recorder says its bag is open; False if it exited or said nothing within `timeout`."""
+        deadline = time.monotonic() + timeout
+        while not self.ready.wait(0.05):
+            if self.child.returncode is not None or time.monotonic() > deadline:
+                return False
+        return True
+
+    def done(self) -> None:
+        self.thread.join(timeout=2.0)
+        if self.show:
+            print()
+
+
+def exit_text(code: int) -> str:
+    """'code 2', or 'code -9 (SIGKILL)' for a process ended by a signal."""
+    if code < 0:
+        try:
+            return f"code {code} ({signal.Signals(-code).name})"
+        except ValueError:
+            pass
+    return f"code {code}"
+
+
+def failure_reason(child: Child) -> str:
+    lines = last_lines(child.log_path, 3, "ERROR") or last_lines(child.log_path, 3, "error")
+    lines = lines or last_lines(child.log_path, 3)
+    return lines[-1].split("]: ", 1)[-1] if lines else "no output"
+
+
+def recorder_end_args(end_topics, end_time: float) -> list[str]:
+    """Recorder arguments: finish once every one of `end_topics` has a message stamped >= end_time."""
+    return ["-p", f"end_time:={end_time!r}", "-p", f"end_topics:=[{','.join(end_topics)}]"]
+
+
+def run_processes(*, label: str, out: Path, env: dict, recorder_args: list[str], nodes: list[tuple[str, list[str]]],
+                  duration: float, show_progress: bool = True, recorder_ends_itself: bool = True) -> dict:
+    """Start the recorder (its bag: out/label), then `nodes` in order, each `(role, ros args)`; the last
+    one drives the run, and its exit 0 ends it. Any other exit ends it too, as a failure. Then the
+    recorder finishes (by its end criterion, or by SIGINT when `recorder_ends_itself` is False) and
+    everything is stopped. Returns {'returncode', 'reason', 'bag', 'wall_s'}."""
+    bag = out / label
+    logs = out / "logs" / label
+    children: list[Child] = []
+    progress = None
+    started = time.monotonic()
+    returncode, reason = 0, ""
+    try:
+        recorder = _start_child(children, "recorder",
+                                node_command("recorder", [*recorder_args, "-p", f"output:={bag}"], env), env, logs,
+                                pipe=True)
+        progress = Progress(recorder, duration, label, show_progress)
+        if not progress.wait_ready(RECORDER_START_S):
+            why = (f"exited with {exit_text(recorder.returncode)}: {failure_reason(recorder)}"
+                   if recorder.returncode is not None else f"did not open its bag within {RECORDER_START_S:g} s")
+            return {"returncode": EXIT_RUN_FAILED, "reason": f"recorder {why}", "bag": bag,
+                    "wall_s": time.monotonic() - started}
+        for role, args in nodes:
+            _start_child(children, role, node_command(role, args, env), env, logs)
+        driver = children[-1]
+        while True:
+            time.sleep(0.05)
+            dead = [c for c in children[1:] if c.returncode is not None]
+            if driver in dead and driver.returncode == 0:
+                break
+            if dead:
+                failed = next((c for c in dead if c.returncode != 0), dead[0])
+                returncode = EXIT_DIVERGED if failed.returncode == EXIT_DIVERGED else EXIT_RUN_FAILED
+                reason = f"{failed.role} exited with {exit_text(failed.returncode)}: {failure_reason(failed)}"
+                break
+            if recorder.returncode not in (None, 0):
+                returncode, reason = EXIT_RUN_FAILED, (f"recorder failed ({exit_text(recorder.returncode)}): "
+                                                        f"{failure_reason(recorder)}")
+                break
+        if returncode == 0 and recorder_ends_itself:    # the recorder ends once the last step is recorded
+            try:
+                recorder.process.wait(timeout=30.0)
+            except subprocess.TimeoutExpired:
+                reason = "recorder did not see the last step within 30 s; stopped it"
+    finally:
+        stop_all(children)
+        if progress is not None:
+            progress.done()
+    return {"returncode": returncode, "reason": reason, "bag": bag, "wall_s": time.monotonic() - started}
+
+
+def add_graph_options(ap: argparse.ArgumentParser) -> None:
+    """--domain-id, --share-domain and --discovery: where the graph's participants meet."""
+    ap.add_argument("--domain-id", type=domain_id,
+                    help="ROS_DOMAIN_ID for the graph (default: one no other graph on this machine uses); "
+                         "refused when a participant already uses it")
+    ap.add_argument("--share-domain", action="store_true",
+                    help="run on --domain-id even when other participants use it (they can then see each other)")
+    ap.add_argument("--discovery", choices=tuple(DISCOVERY_RANGES), default="localhost",
+                    help="where participants are discovered: this machine only (default), or the subnet")
+
+
+def graph_domain(args, prog: str) -> tuple[dict, object]:
+    """(the children's environment, the held domain lock) for the parsed graph options; one line and
+    SystemExit(2) when the domain is taken or the packages are not built."""
+    try:
+        domain, lock = claim_domain(args.domain_id, share=args.share_domain)
+        env = graph_environment(domain, args.discovery)
+    except (DomainInUse, FileNotFoundError, OSError) as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        raise SystemExit(EXIT_BAD_INPUT) from None
+    remove_stale_shared_memory()          # what a graph killed earlier left behind
+    print(f"{prog}: graph on ROS_DOMAIN_ID {domain}, discovery {args.discovery}", flush=True)
+    return env, lock
