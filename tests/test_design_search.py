@@ -12,10 +12,14 @@ from conftest import CONFIG, console_script
 from ftc_core.parameters.schema import load_parameter_file
 from ftc_core.scheme.design_search import (
     DSC_LAMBDA_MAX,
+    FTC_CONSTANT,
     LAMBDA_1_MIN,
     PATTERN,
     SEARCHED,
+    Candidate,
+    _key,
     _pattern,
+    _pattern_constant,
     _perturbed,
     design_report,
     evaluate,
@@ -43,6 +47,20 @@ def test_pattern_moves_one_constant_by_up_to_a_decade():
     assert [m["fault_rbf_width"] for m in moves] == pytest.approx([0.1 * f for f in PATTERN])
     assert all(m["l"] == 1.0 and m["kappa"] == [1.0, 2.0] for m in moves)
     assert [m["kappa"] for m in _pattern(start, "kappa")][-1] == pytest.approx([10.0, 20.0])
+
+
+def test_pattern_moves_the_psi_width_when_the_fault_is_detected_but_ftc_does_not_help():
+    values = {"l": 1.0, "kappa": [1.0, 2.0], FTC_CONSTANT: 0.1}
+    names = [name for _, name in SEARCHED]
+    stuck = Candidate(values, None, None, checks={"detects_fault": True, "ftc_helps": False})
+    assert _pattern_constant(stuck, set(), 0) == FTC_CONSTANT
+    # once moved from this set, the constants in turn again, skipping the ones already moved from it
+    tried = {(_key(values), FTC_CONSTANT), (_key(values), names[2])}
+    assert _pattern_constant(stuck, tried, 2) == names[3]
+    undetected = Candidate(values, None, None, checks={"detects_fault": False, "ftc_helps": False})
+    assert _pattern_constant(undetected, set(), 2) == names[2]
+    working = Candidate(values, None, None, checks={"detects_fault": True, "ftc_helps": True})
+    assert _pattern_constant(working, set(), 1) == names[1]
 
 
 def searched_values(params) -> dict:
@@ -87,13 +105,23 @@ def test_search_returns_the_best_first():
     assert scores == sorted(scores) and found["evaluated"] == 6 and len(scores) == 3
 
 
+def test_a_reduced_search_from_the_paper_constants_is_reproducible(paper):
+    def best_sets(seed):
+        found = search(paper, trials=24, seed=seed, duration=8.0, keep=3)
+        return [(c.values, c.score) for c in found["best"]]
+    first = best_sets(3)
+    assert best_sets(3) == first
+    assert best_sets(4) != first                                            # the seed does matter
+    assert not all(score[0] for _, score in first), first                   # and something runs
+
+
 # config/paper_searched.yaml: what the search found from the paper's printed constants (docs/design-search.md)
 FRESH_SEED = 20261212        # not the seed that calibrated the file's threshold (1)
 
 
 def test_the_searched_paper_preset_detects_and_recovers_with_ftc():
     searched = load_parameter_file(CONFIG / "paper_searched.yaml")
-    assert [c.key for c in design_report(searched).failures] == ["ineq_37"]
+    assert [c.key for c in design_report(searched).failures] == ["lambda_3_4", "ineq_37"]  # docs/design-search.md
     scenario = Scenario.nominal(searched["plant_sim"], batch=2)
     scenario.fault_time[0] = np.inf                                      # run 0 fault-free, run 1 faulty
     with_ftc, without_ftc = simulate(searched, scenario=scenario), simulate(searched, ftc=False)

@@ -5,8 +5,9 @@ act, docs/presets.md).
 From a parameter file's constants (and optionally other files' as further starting points),
 candidates are drawn around the best sets so far: most multiply every constant by a log-normal
 factor, the spread shrinking each round; a few (`PATTERN`) are the round's best set with one
-constant, a different one each round, moved by up to a decade, so that a constant far from its
-working value (a psi width 30 times too narrow) gets there in a few rounds. A candidate is judged on
+constant moved by up to a decade, so that a constant far from its working value (a psi width 30
+times too narrow) gets there in a few rounds: the psi width when the best set detects the fault but
+FTC does not help, else the constants in turn. A candidate is judged on
 - the design check (Lemma 2.3 and the conditions after (37), scheme/design.py): each failure counts;
 - a fault-free simulation of `duration`: it must not diverge; |u| after arming within `command_limit`
   (by default the model's, Model.command_limit);
@@ -14,11 +15,13 @@ working value (a psi width 30 times too narrow) gets there in a few rounds. A ca
   --command-delay) must not diverge and keep rms x1 within `LATENCY_TOLERANCE` of the prompt run;
 - a faulty run (the fault at half the duration, FTC on, P_th calibrated as ftc-calibrate does on
   `THRESHOLD_DRAWS` randomised fault-free runs, plus `THRESHOLD_MARGIN`) against the same run without
-  FTC: the fault detected, |u| within `command_limit`, and rms x1 over the last quarter of the run (the second half of the time after the fault: FTC learns for a
-  while first) below `FTC_GAIN` times that without FTC;
-and ranked by (diverged, how long it ran before diverging, the claims it fails (detection, FTC
-better), the other failures, the FTC ratio plus a penalty on |u| beyond the limit): a start that
-diverges is improved towards running first, one that runs towards detecting and recovering. Pure
+  FTC: the fault detected, |u| within `command_limit`, and rms x1 over the last quarter of the run
+  (the second half of the time after the fault: FTC learns for a while first) below `FTC_GAIN` times
+  that without FTC;
+and ranked: a set that diverges by how long it ran, then by its largest controller gain (a start
+that cannot take a step has gains the RK4 step cannot follow); a set that runs by the claims it fails
+(`CLAIMS`: detection, FTC better, |u| bounded), how far they are from holding (the FTC ratio, log of
+|u| over the limit), the other failures, then the FTC ratio plus the |u| excess. Pure
 numpy, no ROS.
 """
 
@@ -40,7 +43,7 @@ from ftc_core.scheme.simulation import calibrate_threshold, simulate
 SEARCHED = (("observer", "l"), ("observer", "kappa"), ("controller", "rho"), ("controller", "dsc_lambda"),
             ("observer", "lambda_1"), ("observer", "lambda_3"), ("observer", "lambda_4"),
             ("observer", "fault_rbf_width"))
-CLAIMS = ("detects_fault", "ftc_helps")       # what the presets' claims tests ask of a working set
+CLAIMS = ("detects_fault", "ftc_helps", "bounded_u")   # what the presets' claims tests ask of a working set
 LATENCY_TOLERANCE = 2.0      # a delayed run may have up to twice the prompt run's rms x1
 THRESHOLD_DRAWS = 6          # the faulty run's P_th: sup of P over this many randomised fault-free runs,
 THRESHOLD_MARGIN = 0.25      # plus 25 %, as ftc-calibrate sets the presets' (a nominal run's sup is far lower)
@@ -49,6 +52,7 @@ RECOVERY_SHARE = 0.25        # the faulty runs' rms x1 over their last quarter: 
 DSC_LAMBDA_MAX = 0.8         # 1/lambda_i > 5/4 of (37)
 LAMBDA_1_MIN = 1.05          # lambda_1i > 1 of (18), with a margin
 PATTERN = (0.1, 10 ** -0.5, 10 ** 0.5, 10.0)   # each round: the best set with one constant times these
+FTC_CONSTANT = "fault_rbf_width"   # decides whether (51) can act: with too narrow a psi FTC changes nothing
 
 
 def design_report(params: ParameterSet) -> DesignReport:
@@ -91,10 +95,15 @@ class Candidate:
 
     @property
     def score(self) -> tuple:
+        if self.diverged:
+            # a start that cannot take a step has gains the RK4 step cannot follow: smaller ones first
+            return (True, -self.survived, float(np.nan_to_num(self.report.largest_gain, nan=np.inf)))
         failures = self.failures
         claims = sum(name in failures for name in CLAIMS)
         excess_u = max(0.0, float(np.log(self.max_abs_u / self.command_limit))) if self.max_abs_u > 0 else 0.0
-        return (self.diverged, -self.survived, claims, len(failures) - claims, self.ftc_ratio + excess_u)
+        # how far the failed claims are from holding ranks before the other conditions
+        shortfall = (self.ftc_ratio if "ftc_helps" in failures else 0.0) + excess_u
+        return (False, -self.survived, claims, shortfall, len(failures) - claims, self.ftc_ratio + excess_u)
 
     def format(self) -> str:
         constants = "  ".join(f"{k}={_short(v)}" for k, v in self.values.items())
@@ -196,6 +205,21 @@ def _pattern(values: dict, name: str) -> list[dict]:
     return [{**values, name: _admissible(name, np.asarray(values[name], float) * factor)} for factor in PATTERN]
 
 
+def _key(values: dict) -> str:
+    return repr(sorted(values.items()))
+
+
+def _pattern_constant(best: Candidate, tried: set, r: int) -> str:
+    """The constant round r's pattern moves change: the psi width when the best set detects the fault but
+    FTC does not help, else the next in turn; never one already moved from this same set."""
+    key = _key(best.values)
+    if best.checks.get("detects_fault") and not best.checks.get("ftc_helps") and (key, FTC_CONSTANT) not in tried:
+        return FTC_CONSTANT
+    names = [name for _, name in SEARCHED]
+    in_turn = names[r % len(names):] + names[:r % len(names)]
+    return next((name for name in in_turn if (key, name) not in tried), in_turn[0])
+
+
 def search(base: ParameterSet, *, trials: int, seed: int, duration: float, delay: int = 2,
            command_limit: float | None = None, spread: float = 0.5, keep: int = 5, starts=(),
            progress=None) -> dict:
@@ -208,10 +232,13 @@ def search(base: ParameterSet, *, trials: int, seed: int, duration: float, delay
     pool = [evaluate(base, {name: origin[node][name] for node, name in SEARCHED}, **judge)
             for origin in (base, *starts)]
     rounds = max(1, int(np.ceil((trials - len(pool)) / (4 * keep))))
+    tried = set()                             # (set, constant) pairs already moved by a pattern
     for r in range(rounds):
         parents = sorted(pool, key=lambda c: c.score)[:keep]
         width = spread * (1.0 - 0.7 * r / rounds)
-        moves = _pattern(parents[0].values, SEARCHED[r % len(SEARCHED)][1])
+        constant = _pattern_constant(parents[0], tried, r)
+        tried.add((_key(parents[0].values), constant))
+        moves = _pattern(parents[0].values, constant)
         for i in range(4 * keep):
             if len(pool) >= trials:
                 break
