@@ -4,6 +4,7 @@ check, fault-free and faulty runs and a latency margin; the best set written as 
 from __future__ import annotations
 
 import subprocess
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -61,6 +62,25 @@ def test_pattern_moves_the_psi_width_when_the_fault_is_detected_but_ftc_does_not
     assert _pattern_constant(undetected, set(), 2) == names[2]
     working = Candidate(values, None, None, checks={"detects_fault": True, "ftc_helps": True})
     assert _pattern_constant(working, set(), 1) == names[1]
+
+
+def test_ranking_of_sets_that_diverge_and_of_sets_that_fail_a_claim():
+    def candidate(largest_gain=1.0, **run):
+        report = SimpleNamespace(failures=[], largest_gain=largest_gain)
+        return Candidate({}, None, report, command_limit=50.0, **run)
+    # two that diverge at step 0: the smaller largest gain first (it is nearer to taking a step)
+    assert candidate(1e3, survived=0.0).score < candidate(1e8, survived=0.0).score
+    assert candidate(1e8, survived=0.5).score < candidate(1e3, survived=0.0).score
+    run = {"diverged": False, "survived": 20.0, "faulty_rms_x1": 0.1, "uncorrected_rms_x1": 0.4}
+    claims = {"detects_fault": True, "ftc_helps": True, "latency_2_samples": True}
+    bounded = candidate(max_abs_u=40.0, checks={**claims, "bounded_u": True}, **run)
+    near = candidate(max_abs_u=55.0, checks={**claims, "bounded_u": False}, **run)
+    far = candidate(max_abs_u=500.0, checks={**claims, "bounded_u": False}, **run)
+    assert bounded.score < near.score < far.score
+    # a claim's shortfall counts before the other conditions: far over |u| loses to one that is late too
+    near_but_late = candidate(max_abs_u=55.0, checks={**claims, "bounded_u": False, "latency_2_samples": False},
+                              **run)
+    assert near_but_late.score < far.score
 
 
 def searched_values(params) -> dict:
