@@ -101,7 +101,7 @@ def test_search_improves_on_its_start_and_writes_a_file_that_loads(tmp_path):
     out = tmp_path / "found.yaml"
     proc = subprocess.run([console_script("ftc-design"), "--params", str(CONFIG / "paper.yaml"), "--search",
                            "--trials", "12", "--seed", "4", "--duration", "12", "--keep", "3", "--out", str(out)],
-                          capture_output=True, text=True, timeout=600)
+                          check=False, capture_output=True, text=True, timeout=600)
     text = proc.stdout
     assert proc.returncode in (0, 1), proc.stderr
     assert "design search from" in text and "12 candidates" in text
