@@ -4,6 +4,7 @@ check, fault-free and faulty runs and a latency margin; the best set written as 
 from __future__ import annotations
 
 import subprocess
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -12,10 +13,14 @@ from conftest import CONFIG, console_script
 from ftc_core.parameters.schema import load_parameter_file
 from ftc_core.scheme.design_search import (
     DSC_LAMBDA_MAX,
+    FTC_CONSTANT,
     LAMBDA_1_MIN,
     PATTERN,
     SEARCHED,
+    Candidate,
+    _key,
     _pattern,
+    _pattern_constant,
     _perturbed,
     design_report,
     evaluate,
@@ -45,6 +50,39 @@ def test_pattern_moves_one_constant_by_up_to_a_decade():
     assert [m["kappa"] for m in _pattern(start, "kappa")][-1] == pytest.approx([10.0, 20.0])
 
 
+def test_pattern_moves_the_psi_width_when_the_fault_is_detected_but_ftc_does_not_help():
+    values = {"l": 1.0, "kappa": [1.0, 2.0], FTC_CONSTANT: 0.1}
+    names = [name for _, name in SEARCHED]
+    stuck = Candidate(values, None, None, checks={"detects_fault": True, "ftc_helps": False})
+    assert _pattern_constant(stuck, set(), 0) == FTC_CONSTANT
+    # once moved from this set, the constants in turn again, skipping the ones already moved from it
+    tried = {(_key(values), FTC_CONSTANT), (_key(values), names[2])}
+    assert _pattern_constant(stuck, tried, 2) == names[3]
+    undetected = Candidate(values, None, None, checks={"detects_fault": False, "ftc_helps": False})
+    assert _pattern_constant(undetected, set(), 2) == names[2]
+    working = Candidate(values, None, None, checks={"detects_fault": True, "ftc_helps": True})
+    assert _pattern_constant(working, set(), 1) == names[1]
+
+
+def test_ranking_of_sets_that_diverge_and_of_sets_that_fail_a_claim():
+    def candidate(largest_gain=1.0, **run):
+        report = SimpleNamespace(failures=[], largest_gain=largest_gain)
+        return Candidate({}, None, report, command_limit=50.0, **run)
+    # two that diverge at step 0: the smaller largest gain first (it is nearer to taking a step)
+    assert candidate(1e3, survived=0.0).score < candidate(1e8, survived=0.0).score
+    assert candidate(1e8, survived=0.5).score < candidate(1e3, survived=0.0).score
+    run = {"diverged": False, "survived": 20.0, "faulty_rms_x1": 0.1, "uncorrected_rms_x1": 0.4}
+    claims = {"detects_fault": True, "ftc_helps": True, "latency_2_samples": True}
+    bounded = candidate(max_abs_u=40.0, checks={**claims, "bounded_u": True}, **run)
+    near = candidate(max_abs_u=55.0, checks={**claims, "bounded_u": False}, **run)
+    far = candidate(max_abs_u=500.0, checks={**claims, "bounded_u": False}, **run)
+    assert bounded.score < near.score < far.score
+    # a claim's shortfall counts before the other conditions: far over |u| loses to one that is late too
+    near_but_late = candidate(max_abs_u=55.0, checks={**claims, "bounded_u": False, "latency_2_samples": False},
+                              **run)
+    assert near_but_late.score < far.score
+
+
 def searched_values(params) -> dict:
     return {name: params[node][name] for node, name in SEARCHED}
 
@@ -63,7 +101,7 @@ def test_search_improves_on_its_start_and_writes_a_file_that_loads(tmp_path):
     out = tmp_path / "found.yaml"
     proc = subprocess.run([console_script("ftc-design"), "--params", str(CONFIG / "paper.yaml"), "--search",
                            "--trials", "12", "--seed", "4", "--duration", "12", "--keep", "3", "--out", str(out)],
-                          capture_output=True, text=True, timeout=600)
+                          check=False, capture_output=True, text=True, timeout=600)
     text = proc.stdout
     assert proc.returncode in (0, 1), proc.stderr
     assert "design search from" in text and "12 candidates" in text
@@ -87,13 +125,23 @@ def test_search_returns_the_best_first():
     assert scores == sorted(scores) and found["evaluated"] == 6 and len(scores) == 3
 
 
+def test_a_reduced_search_from_the_paper_constants_is_reproducible(paper):
+    def best_sets(seed):
+        found = search(paper, trials=24, seed=seed, duration=8.0, keep=3)
+        return [(c.values, c.score) for c in found["best"]]
+    first = best_sets(3)
+    assert best_sets(3) == first
+    assert best_sets(4) != first                                            # the seed does matter
+    assert not all(score[0] for _, score in first), first                   # and something runs
+
+
 # config/paper_searched.yaml: what the search found from the paper's printed constants (docs/design-search.md)
 FRESH_SEED = 20261212        # not the seed that calibrated the file's threshold (1)
 
 
 def test_the_searched_paper_preset_detects_and_recovers_with_ftc():
     searched = load_parameter_file(CONFIG / "paper_searched.yaml")
-    assert [c.key for c in design_report(searched).failures] == ["ineq_37"]
+    assert [c.key for c in design_report(searched).failures] == ["lambda_3_4", "ineq_37"]  # docs/design-search.md
     scenario = Scenario.nominal(searched["plant_sim"], batch=2)
     scenario.fault_time[0] = np.inf                                      # run 0 fault-free, run 1 faulty
     with_ftc, without_ftc = simulate(searched, scenario=scenario), simulate(searched, ftc=False)
