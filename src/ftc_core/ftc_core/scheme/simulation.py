@@ -20,6 +20,7 @@ from ftc_core.parameters.schema import ParameterSet
 from ftc_core.scheme.backstepping import BacksteppingController, control_command, filters_advance
 from ftc_core.scheme.evaluation import Diagnoser, latch, trailing_rms_update
 from ftc_core.scheme.guard import Divergence, check_bound, within_bound, within_bounds
+from ftc_core.scheme.lanes import record_step, run_lanes
 from ftc_core.scheme.models import resolve_model
 from ftc_core.scheme.observer import Observer, observer_estimate, observer_step
 from ftc_core.scheme.plant import Scenario, plant_measure, plant_step
@@ -147,7 +148,7 @@ def _run_steps(k_begin, k_end, last, dt, ftc, bounds, plant, observer, controlle
                                 filtered[b], inputs)
             u_last[b] = u
             if record:
-                _record(series, k, b, x[b], y, s, nn, norms, e0, P, P_raw, fault_flag, raw_fault_flag, u)
+                record_step(series, k, b, x[b], y, s, nn, norms, e0, P, P_raw, fault_flag, raw_fault_flag, u)
             if not (within_bounds(x[b], bounds[0]) and within_bound(s, bounds[1]) and abs(u) <= bounds[2]):
                 diverged_step[b] = k
                 break
@@ -163,48 +164,12 @@ def _run_steps(k_begin, k_end, last, dt, ftc, bounds, plant, observer, controlle
             filters_advance(dt, filtered[b], inputs, laws[2][1 if faulty else 0], filter_rates, filter_stage)
 
 
-@njit(cache=True, error_model="numpy")
-def _record(series, k, b, x, y, s, nn, norms, e0, P, P_raw, fault_flag, raw_fault_flag, u):
-    """Row k of run b of the SERIES arrays (t excepted) that are recorded (the others have no rows)."""
-    n = x.size
-    (rec_x, rec_y, rec_x0, rec_xhat, rec_dhat, rec_nn, rec_fault_nn, rec_norms, rec_e0, rec_P, rec_P_raw,
-     rec_flag, rec_raw_flag, rec_u) = series
-    if rec_x.shape[0]:
-        rec_x[k, b] = x
-    if rec_y.shape[0]:
-        rec_y[k, b] = y
-    if rec_x0.shape[0]:
-        rec_x0[k, b] = s[0]
-    if rec_xhat.shape[0]:
-        rec_xhat[k, b] = s[1:n + 2]
-    if rec_dhat.shape[0]:
-        rec_dhat[k, b] = s[n + 2:2 * n + 3]
-    if rec_nn.shape[0]:
-        rec_nn[k, b] = nn[:n]
-    if rec_fault_nn.shape[0]:
-        rec_fault_nn[k, b] = nn[n]
-    if rec_norms.shape[0]:
-        rec_norms[k, b] = norms
-    if rec_e0.shape[0]:
-        rec_e0[k, b] = e0
-    if rec_P.shape[0]:
-        rec_P[k, b] = P
-    if rec_P_raw.shape[0]:
-        rec_P_raw[k, b] = P_raw
-    if rec_flag.shape[0]:
-        rec_flag[k, b] = fault_flag
-    if rec_raw_flag.shape[0]:
-        rec_raw_flag[k, b] = raw_fault_flag
-    if rec_u.shape[0]:
-        rec_u[k, b] = u
-
-
 class _Loop:
     """The arrays of one compiled sampled-data loop over a batch: every block's state and constants,
     built by the block classes the nodes use (so the initial states are theirs)."""
 
     def __init__(self, params: ParameterSet, scenario: Scenario, ftc: bool, threshold, raw_threshold,
-                 command_delay: int, series: dict):
+                 command_delay: int, series: dict, lanes: bool):
         plant_p, obs_p, diag_p, ctrl_p = (params[n] for n in ("plant_sim", "observer", "diagnoser", "controller"))
         B = scenario.batch
         model = resolve_model(plant_p["model"])(plant_p)
@@ -228,6 +193,7 @@ class _Loop:
         self.series = tuple(series[name] if name in series else np.zeros(empty.get(name, (0, B)), _dtype(name))
                             for name in SERIES[1:])
         self.record = bool(series)
+        self.steps = run_lanes if lanes else _run_steps
 
     def _diagnosis(self, evaluation, detector) -> tuple:
         return (float(detector.arm_time), evaluation.segments, evaluation.ring, evaluation.sum, evaluation.previous,
@@ -235,7 +201,7 @@ class _Loop:
 
     def run(self, k_begin: int, k_end: int, last: int = -1) -> None:
         d = self.diagnoser
-        _run_steps(k_begin, k_end, last, self.dt, self.ftc, self.bounds, self.plant,
+        self.steps(k_begin, k_end, last, self.dt, self.ftc, self.bounds, self.plant,
                    (self.observer.constants, self.observer.state),
                    (self.controller.laws, self.controller.filter_state),
                    self._diagnosis(d.evaluation, d.detector), self._diagnosis(d.raw_evaluation, d.raw_detector),
@@ -261,7 +227,7 @@ def _dtype(name: str):
 
 def simulate(params: ParameterSet, *, duration: float | None = None, scenario: Scenario | None = None,
              batch: int = 1, ftc: bool | None = None, record: bool | tuple = True, threshold=None,
-             raw_threshold=None, command_delay: int = 0, progress=None) -> SimResult:
+             raw_threshold=None, command_delay: int = 0, progress=None, lanes: bool | None = None) -> SimResult:
     """Run the loop for duration/dt steps. `scenario` sets the per-run draws (default: nominal, B = batch).
     `record`: every series of SERIES (True), none (False) or those named (and t).
 
@@ -270,6 +236,9 @@ def simulate(params: ParameterSet, *, duration: float | None = None, scenario: S
 
     Divergence (any state non-finite or beyond state_bound, or |u| beyond command_bound) stops the run
     at that step and is reported in the result, never as NaN figures.
+
+    `lanes`: the runs as SIMD lanes (scheme/lanes.py; within 1e-12 of the one-run kernels, not bit for
+    bit) or one run at a time through the kernels the nodes use; default: lanes for a batch (B > 1).
     """
     plant_p, obs_p, diag_p, ctrl_p = (params[n] for n in ("plant_sim", "observer", "diagnoser", "controller"))
     dt = obs_p["dt"]
@@ -287,7 +256,8 @@ def simulate(params: ParameterSet, *, duration: float | None = None, scenario: S
         for name in SERIES[1:] if record is True else record:
             series[name] = np.zeros((steps, B) + width.get(name, ()), _dtype(name))
         series["t"] = np.arange(steps) * dt
-    new_loop = partial(_Loop, params, scenario, ftc, threshold, raw_threshold, command_delay, series)
+    lanes = B > 1 if lanes is None else lanes
+    new_loop = partial(_Loop, params, scenario, ftc, threshold, raw_threshold, command_delay, series, lanes)
     loop = new_loop()
     loop.run(0, 0)                          # numba compiles or loads the loop here, outside wall_s
     start = time.perf_counter()

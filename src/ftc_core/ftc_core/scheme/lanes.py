@@ -1,0 +1,385 @@
+"""The sampled-data loop over a batch with its runs as SIMD lanes (Monte Carlo, calibration, sweeps).
+
+Runs go in groups of LANES; within a group the observer's and the controller's states are held as
+(entry, lane) arrays, so that every inner loop runs over the lanes with the same operations and
+LLVM emits vector instructions for it. The arithmetic per lane is that of the one-run kernels
+(observer.py, backstepping.py), term for term, except the Gaussian basis: every entry of it is an
+exp here (by a polynomial that vectorises, within 2 ulp of libm's), where the one-run kernel uses
+a recurrence of 4 exp per row. The plant, its model's kernels and the diagnoser stay per lane,
+through the one-run kernels themselves. A run's result does not depend on the other runs of its
+group (a short group is padded with copies that are never stored).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from ftc_core.scheme.evaluation import latch, trailing_rms_update
+from ftc_core.scheme.guard import within_bounds
+from ftc_core.scheme.integrate import RK4_NODES
+from ftc_core.scheme.plant import plant_measure, plant_step
+
+LANES = 8                        # two AVX2 registers of doubles: fewer loop overheads than one
+
+_LOG2E = 1.4426950408889634
+_LN2_HI = 6.93147180369123816490e-01     # fdlibm's split of ln 2: k * _LN2_HI is exact for |k| < 2^11
+_LN2_LO = 1.90821492927058770002e-10
+_SHIFTER = 6755399441055744.0 + 1023.0   # 1.5 * 2^52 + the exponent bias: round(x) lands in the low bits
+
+
+@njit(cache=True, error_model="numpy")
+def exp_into(x, out, rounded, scale_bits):
+    """out = exp(x) elementwise for 1-D arrays (x in [-708, 709]; below, 2^-1021 instead of 0):
+    x = k ln 2 + r, |r| <= ln 2 / 2, exp(r) by its Taylor polynomial to degree 13 (remainder under
+    1e-17), 2^k from the bits of the rounded float. `rounded` and `scale_bits` are float64 and int64
+    work space of x's size."""
+    rounded_bits = rounded.view(np.int64)
+    scale = scale_bits.view(np.float64)
+    for i in range(x.size):
+        v = min(max(x[i], -708.0), 709.0)
+        t = v * _LOG2E + _SHIFTER
+        rounded[i] = t
+        k = t - _SHIFTER
+        r = (v - k * _LN2_HI) - k * _LN2_LO
+        p = 1.0 / 6227020800.0
+        p = p * r + 1.0 / 479001600.0
+        p = p * r + 1.0 / 39916800.0
+        p = p * r + 1.0 / 3628800.0
+        p = p * r + 1.0 / 362880.0
+        p = p * r + 1.0 / 40320.0
+        p = p * r + 1.0 / 5040.0
+        p = p * r + 1.0 / 720.0
+        p = p * r + 1.0 / 120.0
+        p = p * r + 1.0 / 24.0
+        p = p * r + 1.0 / 6.0
+        p = p * r + 0.5
+        p = p * r + 1.0
+        out[i] = p * r + 1.0
+    for i in range(x.size):
+        scale_bits[i] = rounded_bits[i] << 52           # k + 1023 into the exponent field: 2^k
+    for i in range(x.size):
+        out[i] *= scale[i]
+
+
+@njit(cache=True, error_model="numpy")
+def networks(s, constants, basis, nn, argument, rounded, scale_bits):
+    """nn (n+1, L) as network_outputs, lane by lane, at xhat_1..xhat_n of s (S, L); basis (n+1, r, L)."""
+    centers, widths = constants[0], constants[1]
+    n, r = widths.size - 1, centers.size
+    L = s.shape[1]
+    d2 = basis[n]                                   # sum over j <= i of (x_j - c_m)^2, psi's row until exp
+    d2[:] = 0.0
+    for i in range(n + 1):
+        if i < n:
+            for m in range(r):
+                for l in range(L):
+                    d = s[2 + i, l] - centers[m]
+                    d2[m, l] += d * d
+        for m in range(r):
+            for l in range(L):
+                argument[i, m, l] = -d2[m, l] / widths[i]
+    exp_into(argument.reshape(argument.size), basis.reshape(basis.size), rounded, scale_bits)
+    w0 = 2 * n + 3
+    for i in range(n + 1):
+        for l in range(L):
+            nn[i, l] = 0.0
+        for m in range(r):
+            for l in range(L):
+                nn[i, l] += s[w0 + i * r + m, l] * basis[i, m, l]
+
+
+@njit(cache=True, error_model="numpy")
+def weight_norms(s, n, r, norms):
+    """(||omega_1||, ..., ||omega_n||, ||varpi||) per lane."""
+    w0 = 2 * n + 3
+    L = s.shape[1]
+    for i in range(n + 1):
+        for l in range(L):
+            norms[i, l] = 0.0
+        for m in range(r):
+            for l in range(L):
+                norms[i, l] += s[w0 + i * r + m, l] ** 2
+        for l in range(L):
+            norms[i, l] = np.sqrt(norms[i, l])
+
+
+@njit(cache=True, error_model="numpy")
+def observer_rate(s, y, u, faulty, gains, faulty_gains, constants, basis, nn, e0, ds):
+    """observer_rate (observer.py) per lane: (6), (10)/(44), (12), (18), (48); gains and faulty_gains the
+    (n+1,) injection gains of (10) and (44) at the rate's time, chosen per lane by `faulty`."""
+    lambda_3, lambda_4, weight_rate, weight_gain, gamma0 = (constants[7], constants[8], constants[9],
+                                                            constants[10], constants[11])
+    n, r = gains.size - 1, constants[0].size
+    L = s.shape[1]
+    inv_gamma0 = 1.0 / gamma0
+    for l in range(L):
+        e0[l] = s[0, l] - s[1, l]                                          # (11)
+        ds[0, l] = (y[l] - s[0, l]) / gamma0                               # (6)
+    for i in range(n + 1):                                                 # (10), (44)
+        for l in range(L):
+            if i == 0:
+                linear = s[1, l] * -inv_gamma0 + s[2, l] * inv_gamma0
+            else:
+                linear = s[i + 2, l] if i < n else 0.0
+            gain = faulty_gains[i] if faulty[l] else gains[i]
+            ds[1 + i, l] = linear + s[n + 2 + i, l] + gain * e0[l]
+            if i >= 1:
+                ds[1 + i, l] += nn[i - 1, l]
+    for l in range(L):
+        ds[n + 1, l] += u[l] + (1.0 if faulty[l] else 0.0) * nn[n, l]
+    for i in range(n + 1):                                                 # (12)
+        for l in range(L):
+            ds[n + 2 + i, l] = lambda_3[i] * (e0[l] - lambda_4[i] * s[n + 2 + i, l])
+    w0 = 2 * n + 3
+    for i in range(n + 1):                                                 # (18), (48)
+        for m in range(r):
+            j = w0 + i * r + m
+            for l in range(L):
+                ds[j, l] = weight_rate[i] * (weight_gain[i] * e0[l] * basis[i, m, l] - s[j, l])
+                if i == n:
+                    ds[j, l] *= 1.0 if faulty[l] else 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def rk4_stage(state, rate, a, h, out):
+    """out = state + (a h) rate, over every entry of (entry, lane) arrays."""
+    ah = a * h
+    flat_state, flat_rate, flat_out = state.reshape(state.size), rate.reshape(rate.size), out.reshape(out.size)
+    for i in range(flat_out.size):
+        flat_out[i] = flat_state[i] + ah * flat_rate[i]
+
+
+@njit(cache=True, error_model="numpy")
+def rk4_combine(state, rates, h):
+    """state += h/6 (k1 + 2 k2 + 2 k3 + k4) in place, as integrate.rk4_combine."""
+    w = h / 6.0
+    flat = state.reshape(state.size)
+    k = rates.reshape((4, flat.size))
+    for i in range(flat.size):
+        flat[i] = flat[i] + w * (k[0, i] + 2.0 * k[1, i] + 2.0 * k[2, i] + k[3, i])
+
+
+@njit(cache=True, error_model="numpy")
+def injection_gains(t, constants, gains, faulty_gains):
+    """observer.injection_gains at t for both modes, with the theta_i(t) of (10) evaluated once."""
+    theta_amplitude, theta_frequency, theta_phase = constants[2], constants[3], constants[4]
+    gains[0], faulty_gains[0] = constants[5][0] * 1.0, constants[6][0] * 1.0
+    for i in range(1, gains.size):
+        theta = 1.0 + theta_amplitude[i - 1] * np.sin(theta_frequency[i - 1] * t + theta_phase[i - 1])
+        gains[i], faulty_gains[i] = constants[5][i] * theta, constants[6][i] * theta
+
+
+@njit(cache=True, error_model="numpy")
+def observer_step(t, h, s, y, u, faulty, constants, w):
+    """observer_step (observer.py) per lane; on entry w.basis and w.nn hold the networks at s."""
+    gains, faulty_gains, rates, stage = w[0], w[1], w[2], w[3]
+    basis, nn = w[4], w[5]
+    for j in range(3):
+        injection_gains(t + 0.5 * j * h, constants, gains[j], faulty_gains[j])
+    for j in range(4):
+        if j > 0:
+            rk4_stage(s, rates[j - 1], RK4_NODES[j], h, stage)
+            networks(stage, constants, basis, nn, w[6], w[7], w[8])
+        observer_rate(s if j == 0 else stage, y, u, faulty, gains[(j + 1) // 2], faulty_gains[(j + 1) // 2],
+                      constants, basis, nn, w[9], rates[j])
+    rk4_combine(s, rates, h)
+
+
+@njit(cache=True, error_model="numpy")
+def control_command(s, nn, faulty, initialize, laws, filtered, inputs, u):
+    """control_command (backstepping.py) per lane: u of (30) or (51); filtered (n, L), inputs (n, L)."""
+    alpha0_gains, z_gains, inv_lambdas, gamma0 = laws
+    n, L = filtered.shape
+    alpha = np.empty(L)
+    for l in range(L):                                                     # (15), alpha_0 of (21)/(49)
+        alpha[l] = -(alpha0_gains[1] if faulty[l] else alpha0_gains[0]) * s[0, l] - gamma0 * s[n + 2, l]
+    for i in range(1, n + 1):
+        for l in range(L):
+            if initialize:
+                filtered[i - 1, l] = alpha[l]        # alpha_i^c(0) = alpha_{i-1}(0) of (16)
+            inputs[i - 1, l] = alpha[l]
+            inv_lambda = inv_lambdas[1, i - 1] if faulty[l] else inv_lambdas[0, i - 1]
+            filtered_rate = (alpha[l] - filtered[i - 1, l]) * inv_lambda
+            z = s[1 + i, l] - filtered[i - 1, l]                                        # (15)
+            z_gain = z_gains[1, i - 1] if faulty[l] else z_gains[0, i - 1]
+            alpha[l] = -z_gain * z - nn[i - 1, l] - s[n + 2 + i, l] + filtered_rate     # (25)/(50), (30)
+    for l in range(L):
+        u[l] = alpha[l] - (nn[n, l] if faulty[l] else 0.0)                            # (51)
+
+
+@njit(cache=True, error_model="numpy")
+def filters_advance(h, filtered, inputs, inv_lambdas, faulty, rates, stage):
+    """filters_advance (backstepping.py) per lane: one RK4 step of the filters (16)."""
+    n, L = filtered.shape
+    for j in range(4):
+        if j == 0:
+            stage[:] = filtered
+        else:
+            rk4_stage(filtered, rates[j - 1], RK4_NODES[j], h, stage)
+        for i in range(n):
+            for l in range(L):
+                inv_lambda = inv_lambdas[1, i] if faulty[l] else inv_lambdas[0, i]
+                rates[j, i, l] = (inputs[i, l] - stage[i, l]) * inv_lambda
+    rk4_combine(filtered, rates, h)
+
+
+@njit(cache=True, error_model="numpy")
+def record_step(series, k, b, x, y, s, nn, norms, e0, P, P_raw, fault_flag, raw_fault_flag, u):
+    """Row k of run b of the SERIES arrays (t excepted) that are recorded (the others have no rows)."""
+    n = x.size
+    (rec_x, rec_y, rec_x0, rec_xhat, rec_dhat, rec_nn, rec_fault_nn, rec_norms, rec_e0, rec_P, rec_P_raw,
+     rec_flag, rec_raw_flag, rec_u) = series
+    if rec_x.shape[0]:
+        rec_x[k, b] = x
+    if rec_y.shape[0]:
+        rec_y[k, b] = y
+    if rec_x0.shape[0]:
+        rec_x0[k, b] = s[0]
+    if rec_xhat.shape[0]:
+        rec_xhat[k, b] = s[1:n + 2]
+    if rec_dhat.shape[0]:
+        rec_dhat[k, b] = s[n + 2:2 * n + 3]
+    if rec_nn.shape[0]:
+        rec_nn[k, b] = nn[:n]
+    if rec_fault_nn.shape[0]:
+        rec_fault_nn[k, b] = nn[n]
+    if rec_norms.shape[0]:
+        rec_norms[k, b] = norms
+    if rec_e0.shape[0]:
+        rec_e0[k, b] = e0
+    if rec_P.shape[0]:
+        rec_P[k, b] = P
+    if rec_P_raw.shape[0]:
+        rec_P_raw[k, b] = P_raw
+    if rec_flag.shape[0]:
+        rec_flag[k, b] = fault_flag
+    if rec_raw_flag.shape[0]:
+        rec_raw_flag[k, b] = raw_fault_flag
+    if rec_u.shape[0]:
+        rec_u[k, b] = u
+
+
+@njit(cache=True, error_model="numpy")
+def _store(lane, b, s, filtered, states, filtered_states):
+    for j in range(s.shape[0]):
+        states[b, j] = s[j, lane]
+    for i in range(filtered.shape[0]):
+        filtered_states[b, i] = filtered[i, lane]
+
+
+@njit(cache=True, error_model="numpy")
+def _guard(s, bound, ok):
+    """ok[l] = every entry of lane l finite and |.| <= bound (False for NaN), as guard.within_bound."""
+    for l in range(s.shape[1]):
+        ok[l] = True
+    for j in range(s.shape[0]):
+        for l in range(s.shape[1]):
+            ok[l] = ok[l] and abs(s[j, l]) <= bound
+
+
+@njit(cache=True, error_model="numpy")
+def run_group(first, k_begin, k_end, last, dt, ftc, bounds, plant, observer, controller, diagnosis, raw_diagnosis,
+              pending, u_last, diverged_step, sups, record, series):
+    """Steps k_begin..k_end-1 of the runs first..first+LANES-1 not yet stopped, as simulation._run_steps
+    does run by run."""
+    kernels, plant_constants, amplitude, frequency, phase, fault_time, x = plant
+    constants, states = observer
+    laws, filtered_states = controller
+    arm_time, segments, ring, sums, previous, threshold, flag, detection_time = diagnosis
+    _, raw_segments, raw_ring, raw_sums, raw_previous, raw_threshold, raw_flag, raw_detection_time = raw_diagnosis
+    B, n = x.shape
+    L, size, r = LANES, states.shape[1], constants[0].size
+    run = np.empty(L, np.int64)
+    live = np.zeros(L, np.bool_)
+    for l in range(L):
+        run[l] = min(first + l, B - 1)            # a short group is padded with its last run, never stored
+        live[l] = first + l < B and diverged_step[run[l]] < 0
+    if not live.any():
+        return
+    s, filtered = np.empty((size, L)), np.empty((n, L))
+    for l in range(L):
+        s[:, l] = states[run[l]]
+        filtered[:, l] = filtered_states[run[l]]
+    N = (n + 1) * r * L
+    w = (np.empty((3, n + 1)), np.empty((3, n + 1)), np.empty((4, size, L)), np.empty((size, L)),
+         np.empty((n + 1, r, L)), np.empty((n + 1, L)), np.empty((n + 1, r, L)), np.empty(N), np.empty(N, np.int64),
+         np.empty(L))
+    basis, nn = w[4], w[5]
+    y, u, applied, norms = np.zeros(L), np.empty(L), np.empty(L), np.zeros((n + 1, L))
+    faulty, state_ok = np.zeros(L, np.bool_), np.empty(L, np.bool_)
+    inputs, filter_rates, filter_stage = np.empty((n, L)), np.empty((4, n, L)), np.empty((n, L))
+    plant_rates, plant_stage, disturbance = np.empty((4, n)), np.empty(n), np.empty(n)
+    one_s, one_nn, one_norms = np.empty(size), np.empty(n + 1), np.empty(n + 1)
+    e0, P, P_raw = np.empty(L), np.empty(L), np.empty(L)
+    fault_flag, raw_fault_flag = np.zeros(L, np.bool_), np.zeros(L, np.bool_)
+    delay = pending.shape[1]
+    for k in range(k_begin, k_end):
+        t = k * dt
+        for l in range(L):
+            if live[l]:
+                b = run[l]
+                y[l] = plant_measure(t, x[b], kernels, plant_constants, amplitude[b], frequency, phase[b])
+        networks(s, constants, basis, nn, w[6], w[7], w[8])                                # the estimate at t_k
+        for l in range(L):
+            if live[l]:
+                b = run[l]
+                e0[l] = s[0, l] - s[1, l]
+                P[l] = trailing_rms_update(b, e0[l], k, dt, segments, ring, sums, previous)              # (40)
+                P_raw[l] = trailing_rms_update(b, y[l] - s[2, l], k, dt, raw_segments, raw_ring, raw_sums,
+                                               raw_previous)
+                fault_flag[l] = latch(b, t, P[l], arm_time, threshold, flag, detection_time)
+                raw_fault_flag[l] = latch(b, t, P_raw[l], arm_time, raw_threshold, raw_flag, raw_detection_time)
+                if t >= arm_time:
+                    sups[0, b] = P[l] if np.isnan(P[l]) or P[l] > sups[0, b] else sups[0, b]
+                    sups[1, b] = P_raw[l] if np.isnan(P_raw[l]) or P_raw[l] > sups[1, b] else sups[1, b]
+                faulty[l] = fault_flag[l] and ftc
+        control_command(s, nn, faulty, k == 0, laws, filtered, inputs, u)
+        _guard(s, bounds[1], state_ok)
+        if record:
+            weight_norms(s, n, r, norms)
+        for l in range(L):
+            if not live[l]:
+                continue
+            b = run[l]
+            u_last[b] = u[l]
+            if record:
+                one_s[:], one_nn[:], one_norms[:] = s[:, l], nn[:, l], norms[:, l]
+                record_step(series, k, b, x[b], y[l], one_s, one_nn, one_norms, e0[l], P[l], P_raw[l],
+                            fault_flag[l], raw_fault_flag[l], u[l])
+            if not (within_bounds(x[b], bounds[0]) and state_ok[l] and abs(u[l]) <= bounds[2]):
+                diverged_step[b] = k
+            if diverged_step[b] >= 0 or k == last:
+                _store(l, b, s, filtered, states, filtered_states)
+                live[l] = False
+                continue
+            applied[l] = u[l]
+            if delay:
+                applied[l] = pending[b, k % delay]      # u_{k-d}, 0 for k < d
+                pending[b, k % delay] = u[l]
+            plant_step(t, dt, x[b], applied[l], kernels, plant_constants, amplitude[b], frequency, phase[b],
+                       fault_time[b], plant_rates, plant_stage, disturbance)
+        if not live.any():
+            return
+        observer_step(t, dt, s, y, applied, faulty, constants, w)
+        filters_advance(dt, filtered, inputs, laws[2], faulty, filter_rates, filter_stage)
+    for l in range(L):
+        if live[l]:
+            _store(l, run[l], s, filtered, states, filtered_states)
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def run_lanes(k_begin, k_end, last, dt, ftc, bounds, plant, observer, controller, diagnosis, raw_diagnosis,
+              pending, u_last, diverged_step, sups, record, series):
+    """simulation._run_steps with the runs in groups of LANES, the groups in parallel."""
+    kernels, plant_constants, amplitude, frequency, phase, fault_time, x = plant
+    observer_constants, states = observer
+    alpha0_gains, z_gains, inv_lambdas, gamma0 = controller[0]
+    filtered = controller[1]
+    for g in prange((x.shape[0] + LANES - 1) // LANES):
+        # the tuples are rebuilt inside the parallel loop: numba's parallel lowering takes arrays, not
+        # tuples mixing arrays and numbers
+        run_group(g * LANES, k_begin, k_end, last, dt, ftc, bounds,
+                  (kernels, plant_constants, amplitude, frequency, phase, fault_time, x),
+                  (observer_constants, states), ((alpha0_gains, z_gains, inv_lambdas, gamma0), filtered),
+                  diagnosis, raw_diagnosis, pending, u_last, diverged_step, sups, record, series)
