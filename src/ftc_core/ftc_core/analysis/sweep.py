@@ -31,7 +31,7 @@ class MonteCarloSet:
     duration: float | None = None              # None: the file's
     fault_time_range: tuple[float, float] | None = None
     false_alarm_rate: float | None = None      # None: P_th = sup
-    batch_size: int = 50
+    batch_size: int = 64
 
 
 def _split_key(key: str) -> tuple[str | None, str]:

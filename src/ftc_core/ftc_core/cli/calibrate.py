@@ -36,7 +36,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=non_negative_int, default=1, help="seed of the draws")
     ap.add_argument("--duration", type=positive_float, help="run length [s] (default: the file's duration)")
     ap.add_argument("--margin", type=non_negative_float, default=0.0, help="P_th = sup * (1 + margin)")
-    ap.add_argument("--batch-size", type=positive_int, default=50, help="runs simulated together")
+    ap.add_argument("--batch-size", type=positive_int, default=64, help="runs simulated together (default 64)")
     ap.add_argument("--json", type=output_file, help="write the calibration (per-run sups too) as JSON here")
     ap.add_argument("--false-alarm-rate", type=false_alarm_rate_type, metavar="R",
                     help="P_th for this false-alarm rate: the (a+1)-th largest sup, a = floor(R N) (default: the sup)")

@@ -135,7 +135,7 @@ def parse_arguments(argv):
                     help="fault time ~ U[LO, HI] [s] (default: the file's fault_time for every run)")
     ap.add_argument("--out", type=output_directory, help="directory for the bags (OUT/fault_free/, OUT/faulty/); omit with --no-bags")
     ap.add_argument("--no-bags", action="store_true", help="do not write bags (feed the runs to --tune only)")
-    ap.add_argument("--batch-size", type=positive_int, default=20, help="runs simulated together (default 20)")
+    ap.add_argument("--batch-size", type=positive_int, default=32, help="runs simulated together (default 32)")
     ap.add_argument("--ftc", action="store_true", help="record with FTC on (switching at the preset's P_th)")
     ap.add_argument("--fresh-runs", type=positive_int, help="fresh fault-free draws for the comparison (default N)")
     ap.add_argument("--fresh-seed", type=non_negative_int, help="their seed (default seed + 1000)")

@@ -160,7 +160,7 @@ def parse_arguments(argv):
     ap.add_argument("--fault-time-range", type=parse_range, metavar="LO,HI", help="fault time ~ U[LO, HI] [s]")
     ap.add_argument("--false-alarm-rate", type=false_alarm_rate_type, metavar="R",
                     help="P_th at each point for this rate: the (a+1)-th largest sup, a = floor(R N) (default: sup)")
-    ap.add_argument("--batch-size", type=positive_int, default=50, help="runs simulated together (default 50)")
+    ap.add_argument("--batch-size", type=positive_int, default=64, help="runs simulated together (default 64)")
     where = ap.add_mutually_exclusive_group()
     where.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, e.g. tcp://host:8786")
     where.add_argument("--workers", type=positive_int, help="local Dask cluster size (default: this machine's cores)")

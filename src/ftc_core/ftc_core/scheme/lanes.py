@@ -20,15 +20,17 @@ from ftc_core.scheme.guard import within_bounds
 from ftc_core.scheme.integrate import RK4_NODES
 from ftc_core.scheme.plant import plant_measure, plant_step
 
-LANES = 8                        # two AVX2 registers of doubles: fewer loop overheads than one
+LANES = 8                        # doubles of one run each, in two AVX2 registers
 
 _LOG2E = 1.4426950408889634
 _LN2_HI = 6.93147180369123816490e-01     # fdlibm's split of ln 2: k * _LN2_HI is exact for |k| < 2^11
 _LN2_LO = 1.90821492927058770002e-10
 _SHIFTER = 6755399441055744.0 + 1023.0   # 1.5 * 2^52 + the exponent bias: round(x) lands in the low bits
+# a * b + c as one fused multiply-add where LLVM finds it: one rounding instead of two
+FMA = {"contract"}
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=FMA)
 def exp_into(x, out, rounded, scale_bits):
     """out = exp(x) elementwise for 1-D arrays (x in [-708, 709]; below, 2^-1021 instead of 0):
     x = k ln 2 + r, |r| <= ln 2 / 2, exp(r) by its Taylor polynomial to degree 13 (remainder under
@@ -62,7 +64,7 @@ def exp_into(x, out, rounded, scale_bits):
         out[i] *= scale[i]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=FMA)
 def networks(s, constants, basis, nn, argument, rounded, scale_bits):
     """nn (n+1, L) as network_outputs, lane by lane, at xhat_1..xhat_n of s (S, L); basis (n+1, r, L)."""
     centers, widths = constants[0], constants[1]
@@ -89,7 +91,7 @@ def networks(s, constants, basis, nn, argument, rounded, scale_bits):
                 nn[i, l] += s[w0 + i * r + m, l] * basis[i, m, l]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=FMA)
 def weight_norms(s, n, r, norms):
     """(||omega_1||, ..., ||omega_n||, ||varpi||) per lane."""
     w0 = 2 * n + 3
@@ -104,30 +106,25 @@ def weight_norms(s, n, r, norms):
             norms[i, l] = np.sqrt(norms[i, l])
 
 
-@njit(cache=True, error_model="numpy")
-def observer_rate(s, y, u, faulty, gains, faulty_gains, constants, basis, nn, e0, ds):
-    """observer_rate (observer.py) per lane: (6), (10)/(44), (12), (18), (48); gains and faulty_gains the
-    (n+1,) injection gains of (10) and (44) at the rate's time, chosen per lane by `faulty`."""
+@njit(cache=True, error_model="numpy", fastmath=FMA)
+def observer_rate(s, y, u, mode, gains, constants, basis, nn, e0, ds):
+    """observer_rate (observer.py) per lane: (6), (10)/(44), (12), (18), (48); gains (n+1, L) the injection
+    gains of (10) or (44) at the rate's time, mode 1.0 where the lane is faulty, else 0.0."""
     lambda_3, lambda_4, weight_rate, weight_gain, gamma0 = (constants[7], constants[8], constants[9],
                                                             constants[10], constants[11])
-    n, r = gains.size - 1, constants[0].size
+    n, r = gains.shape[0] - 1, constants[0].size
     L = s.shape[1]
     inv_gamma0 = 1.0 / gamma0
     for l in range(L):
         e0[l] = s[0, l] - s[1, l]                                          # (11)
         ds[0, l] = (y[l] - s[0, l]) / gamma0                               # (6)
-    for i in range(n + 1):                                                 # (10), (44)
+        ds[1, l] = s[1, l] * -inv_gamma0 + s[2, l] * inv_gamma0 + s[n + 2, l] + gains[0, l] * e0[l]     # (10)
+    for i in range(1, n + 1):
         for l in range(L):
-            if i == 0:
-                linear = s[1, l] * -inv_gamma0 + s[2, l] * inv_gamma0
-            else:
-                linear = s[i + 2, l] if i < n else 0.0
-            gain = faulty_gains[i] if faulty[l] else gains[i]
-            ds[1 + i, l] = linear + s[n + 2 + i, l] + gain * e0[l]
-            if i >= 1:
-                ds[1 + i, l] += nn[i - 1, l]
+            linear = s[i + 2, l] if i < n else 0.0
+            ds[1 + i, l] = linear + s[n + 2 + i, l] + gains[i, l] * e0[l] + nn[i - 1, l]
     for l in range(L):
-        ds[n + 1, l] += u[l] + (1.0 if faulty[l] else 0.0) * nn[n, l]
+        ds[n + 1, l] += u[l] + mode[l] * nn[n, l]                          # varpi^T psi only in (44)
     for i in range(n + 1):                                                 # (12)
         for l in range(L):
             ds[n + 2 + i, l] = lambda_3[i] * (e0[l] - lambda_4[i] * s[n + 2 + i, l])
@@ -137,11 +134,12 @@ def observer_rate(s, y, u, faulty, gains, faulty_gains, constants, basis, nn, e0
             j = w0 + i * r + m
             for l in range(L):
                 ds[j, l] = weight_rate[i] * (weight_gain[i] * e0[l] * basis[i, m, l] - s[j, l])
-                if i == n:
-                    ds[j, l] *= 1.0 if faulty[l] else 0.0
+    for m in range(r):                                                     # varpi is adapted only after detection
+        for l in range(L):
+            ds[w0 + n * r + m, l] *= mode[l]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=FMA)
 def rk4_stage(state, rate, a, h, out):
     """out = state + (a h) rate, over every entry of (entry, lane) arrays."""
     ah = a * h
@@ -150,7 +148,7 @@ def rk4_stage(state, rate, a, h, out):
         flat_out[i] = flat_state[i] + ah * flat_rate[i]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=FMA)
 def rk4_combine(state, rates, h):
     """state += h/6 (k1 + 2 k2 + 2 k3 + k4) in place, as integrate.rk4_combine."""
     w = h / 6.0
@@ -172,21 +170,27 @@ def injection_gains(t, constants, gains, faulty_gains):
 
 @njit(cache=True, error_model="numpy")
 def observer_step(t, h, s, y, u, faulty, constants, w):
-    """observer_step (observer.py) per lane; on entry w.basis and w.nn hold the networks at s."""
+    """observer_step (observer.py) per lane; on entry w[4] and w[5] hold the basis and the networks at s."""
     gains, faulty_gains, rates, stage = w[0], w[1], w[2], w[3]
-    basis, nn = w[4], w[5]
+    basis, nn, lane_gains, mode = w[4], w[5], w[10], w[11]
+    L = s.shape[1]
+    for l in range(L):
+        mode[l] = 1.0 if faulty[l] else 0.0
     for j in range(3):
         injection_gains(t + 0.5 * j * h, constants, gains[j], faulty_gains[j])
+        for i in range(gains.shape[1]):
+            for l in range(L):
+                lane_gains[j, i, l] = faulty_gains[j, i] if faulty[l] else gains[j, i]
     for j in range(4):
         if j > 0:
             rk4_stage(s, rates[j - 1], RK4_NODES[j], h, stage)
             networks(stage, constants, basis, nn, w[6], w[7], w[8])
-        observer_rate(s if j == 0 else stage, y, u, faulty, gains[(j + 1) // 2], faulty_gains[(j + 1) // 2],
-                      constants, basis, nn, w[9], rates[j])
+        observer_rate(s if j == 0 else stage, y, u, mode, lane_gains[(j + 1) // 2], constants, basis, nn, w[9],
+                      rates[j])
     rk4_combine(s, rates, h)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=FMA)
 def control_command(s, nn, faulty, initialize, laws, filtered, inputs, u):
     """control_command (backstepping.py) per lane: u of (30) or (51); filtered (n, L), inputs (n, L)."""
     alpha0_gains, z_gains, inv_lambdas, gamma0 = laws
@@ -208,7 +212,7 @@ def control_command(s, nn, faulty, initialize, laws, filtered, inputs, u):
         u[l] = alpha[l] - (nn[n, l] if faulty[l] else 0.0)                            # (51)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=FMA)
 def filters_advance(h, filtered, inputs, inv_lambdas, faulty, rates, stage):
     """filters_advance (backstepping.py) per lane: one RK4 step of the filters (16)."""
     n, L = filtered.shape
@@ -304,7 +308,7 @@ def run_group(first, k_begin, k_end, last, dt, ftc, bounds, plant, observer, con
     N = (n + 1) * r * L
     w = (np.empty((3, n + 1)), np.empty((3, n + 1)), np.empty((4, size, L)), np.empty((size, L)),
          np.empty((n + 1, r, L)), np.empty((n + 1, L)), np.empty((n + 1, r, L)), np.empty(N), np.empty(N, np.int64),
-         np.empty(L))
+         np.empty(L), np.empty((3, n + 1, L)), np.empty(L))
     basis, nn = w[4], w[5]
     y, u, applied, norms = np.zeros(L), np.empty(L), np.empty(L), np.zeros((n + 1, L))
     faulty, state_ok = np.zeros(L, np.bool_), np.empty(L, np.bool_)

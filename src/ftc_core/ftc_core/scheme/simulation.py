@@ -290,7 +290,7 @@ def simulate(params: ParameterSet, *, duration: float | None = None, scenario: S
 
 
 def calibrate_threshold(params: ParameterSet, runs: int, *, seed: int, duration: float | None = None,
-                        margin: float = 0.0, batch_size: int = 50, progress=None, **randomization) -> dict:
+                        margin: float = 0.0, batch_size: int = 64, progress=None, **randomization) -> dict:
     """P_th as the sup of P over `runs` randomised fault-free runs after t_arm (docs/scheme.md), times (1 + margin).
     The runs keep law (30) and observer (9) throughout (FTC off): the file's own threshold, a placeholder
     while calibrating, must not switch them on a false alarm and so change P after it.
