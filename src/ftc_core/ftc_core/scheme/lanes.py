@@ -69,7 +69,7 @@ def networks(s, constants, basis, nn, argument, rounded, scale_bits):
     """nn (n+1, L) as network_outputs, lane by lane, at xhat_1..xhat_n of s (S, L); basis (n+1, r, L)."""
     centers, widths = constants[0], constants[1]
     n, r = widths.size - 1, centers.size
-    L = s.shape[1]
+    L = LANES
     d2 = basis[n]                                   # sum over j <= i of (x_j - c_m)^2, psi's row until exp
     d2[:] = 0.0
     for i in range(n + 1):
@@ -78,9 +78,10 @@ def networks(s, constants, basis, nn, argument, rounded, scale_bits):
                 for l in range(L):
                     d = s[2 + i, l] - centers[m]
                     d2[m, l] += d * d
+        scale = -1.0 / widths[i]                   # a product, not a quotient, per entry: within 1 ulp
         for m in range(r):
             for l in range(L):
-                argument[i, m, l] = -d2[m, l] / widths[i]
+                argument[i, m, l] = d2[m, l] * scale
     exp_into(argument.reshape(argument.size), basis.reshape(basis.size), rounded, scale_bits)
     w0 = 2 * n + 3
     for i in range(n + 1):
@@ -95,7 +96,7 @@ def networks(s, constants, basis, nn, argument, rounded, scale_bits):
 def weight_norms(s, n, r, norms):
     """(||omega_1||, ..., ||omega_n||, ||varpi||) per lane."""
     w0 = 2 * n + 3
-    L = s.shape[1]
+    L = LANES
     for i in range(n + 1):
         for l in range(L):
             norms[i, l] = 0.0
@@ -113,7 +114,7 @@ def observer_rate(s, y, u, mode, gains, constants, basis, nn, e0, ds):
     lambda_3, lambda_4, weight_rate, weight_gain, gamma0 = (constants[7], constants[8], constants[9],
                                                             constants[10], constants[11])
     n, r = gains.shape[0] - 1, constants[0].size
-    L = s.shape[1]
+    L = LANES
     inv_gamma0 = 1.0 / gamma0
     for l in range(L):
         e0[l] = s[0, l] - s[1, l]                                          # (11)
@@ -173,7 +174,7 @@ def observer_step(t, h, s, y, u, faulty, constants, w):
     """observer_step (observer.py) per lane; on entry w[4] and w[5] hold the basis and the networks at s."""
     gains, faulty_gains, rates, stage = w[0], w[1], w[2], w[3]
     basis, nn, lane_gains, mode = w[4], w[5], w[10], w[11]
-    L = s.shape[1]
+    L = LANES
     for l in range(L):
         mode[l] = 1.0 if faulty[l] else 0.0
     for j in range(3):
@@ -194,7 +195,7 @@ def observer_step(t, h, s, y, u, faulty, constants, w):
 def control_command(s, nn, faulty, initialize, laws, filtered, inputs, u):
     """control_command (backstepping.py) per lane: u of (30) or (51); filtered (n, L), inputs (n, L)."""
     alpha0_gains, z_gains, inv_lambdas, gamma0 = laws
-    n, L = filtered.shape
+    n, L = filtered.shape[0], LANES
     alpha = np.empty(L)
     for l in range(L):                                                     # (15), alpha_0 of (21)/(49)
         alpha[l] = -(alpha0_gains[1] if faulty[l] else alpha0_gains[0]) * s[0, l] - gamma0 * s[n + 2, l]
@@ -215,7 +216,7 @@ def control_command(s, nn, faulty, initialize, laws, filtered, inputs, u):
 @njit(cache=True, error_model="numpy", fastmath=FMA)
 def filters_advance(h, filtered, inputs, inv_lambdas, faulty, rates, stage):
     """filters_advance (backstepping.py) per lane: one RK4 step of the filters (16)."""
-    n, L = filtered.shape
+    n, L = filtered.shape[0], LANES
     for j in range(4):
         if j == 0:
             stage[:] = filtered
@@ -275,10 +276,10 @@ def _store(lane, b, s, filtered, states, filtered_states):
 @njit(cache=True, error_model="numpy")
 def _guard(s, bound, ok):
     """ok[l] = every entry of lane l finite and |.| <= bound (False for NaN), as guard.within_bound."""
-    for l in range(s.shape[1]):
+    for l in range(LANES):
         ok[l] = True
     for j in range(s.shape[0]):
-        for l in range(s.shape[1]):
+        for l in range(LANES):
             ok[l] = ok[l] and abs(s[j, l]) <= bound
 
 
