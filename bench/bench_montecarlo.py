@@ -1,9 +1,10 @@
 """Monte Carlo at scale: the figures of its targets, printed, not asserted.
 
-    python bench/bench_montecarlo.py [--runs 1000] [--no-bags-only] [--bags-runs N] [--keep DIR]
+    python bench/bench_montecarlo.py [--runs 1000] [--fresh-runs F] [--no-bags-only] [--bags-runs N] [--keep DIR]
 
 1. Batched simulation (the runs of a batch on numba's threads, both cores): run-steps/s of wall time, and
-   per second of CPU time (what the load of other jobs changes least). Target 1e6 run-steps/s.
+   per second of CPU time (what the load of other jobs changes least), the SIMD lanes a batch runs
+   against the one-run kernels over the same runs, and their ratio. Target 1e6 run-steps/s.
 2. One 30 s run's bag: ``write_run_bag`` (a block of steps at a time) against the same messages through
    ``BagWriter.write`` one by one (the recorder's path), in the same run.
 3. ``ftc-montecarlo --params config/practical.yaml --runs N --duration 30 --fault-time-range 15,25`` end to
@@ -44,15 +45,26 @@ def load() -> str:
 
 
 def batched(runs: int, duration: float) -> None:
+    """The lane kernels (what a batch runs) against the one-run kernels over the same runs, alternated
+    twice in this process, so that the ratio holds whatever the load."""
     params = load_parameter_file(CONFIG)
     scenario = Scenario.randomized(params["plant_sim"], np.random.default_rng(1), runs, fault=False)
-    simulate(params, duration=0.01, scenario=scenario, record=False)          # numba's cache loaded
-    wall, cpu = time.perf_counter(), time.process_time()
-    result = simulate(params, duration=duration, scenario=scenario, record=False)
-    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
-    steps = runs * result.steps
-    print(f"batched simulation, {runs} runs of {duration:g} s: {steps / wall:,.0f} run-steps/s "
-          f"(target 1e6: {steps / wall / 1e6:.2f}x), {steps / cpu:,.0f} per CPU second ({load()})", flush=True)
+    rates = {True: [], False: []}
+    for lanes in (True, False):
+        simulate(params, duration=0.01, scenario=scenario, record=False, lanes=lanes)    # numba's cache loaded
+    for _ in range(2):
+        for lanes in (True, False):
+            wall, cpu = time.perf_counter(), time.process_time()
+            result = simulate(params, duration=duration, scenario=scenario, record=False, lanes=lanes)
+            wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+            steps = runs * result.steps
+            rates[lanes].append((steps / wall, steps / cpu))
+            print(f"batched simulation, {runs} runs of {duration:g} s, {'SIMD lanes' if lanes else 'one-run kernels'}: "
+                  f"{steps / wall:,.0f} run-steps/s (target 1e6: {steps / wall / 1e6:.2f}x), {steps / cpu:,.0f} per "
+                  f"CPU second ({load()})", flush=True)
+    best = {k: (max(w for w, _ in v), max(c for _, c in v)) for k, v in rates.items()}
+    print(f"lanes / one-run kernels, best of 2 each: {best[True][0] / best[False][0]:.2f} in wall time, "
+          f"{best[True][1] / best[False][1]:.2f} per CPU second", flush=True)
 
 
 def one_by_one(path: Path, run: RunData) -> None:
@@ -93,9 +105,10 @@ def bag_writing(tmp: Path) -> None:
           f"{single:.2f} s ({single / messages * 1e6:.1f} us a message): {single / block:.0f}x ({load()})", flush=True)
 
 
-def montecarlo(runs: int, out: Path | None) -> None:
+def montecarlo(runs: int, out: Path | None, fresh_runs: int | None) -> None:
     command = [str(Path(sys.executable).with_name("ftc-montecarlo")), "--params", str(CONFIG), "--runs", str(runs),
                "--duration", "30", "--fault-time-range", "15,25", "--quiet"]
+    command += ["--fresh-runs", str(fresh_runs)] if fresh_runs else []
     command += ["--out", str(out)] if out is not None else ["--no-bags"]
     before = load()
     children = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -107,10 +120,11 @@ def montecarlo(runs: int, out: Path | None) -> None:
     if proc.returncode != 0:
         print(f"ftc-montecarlo failed ({proc.returncode}): {proc.stderr.strip()}")
         return
-    simulated = 3 * runs * 30_000 + 40_000               # N + N + N fresh runs of 30 s, and the nominal run
+    fresh = fresh_runs or runs
+    simulated = (2 * runs + fresh) * 30_000 + 40_000     # N + N runs and the fresh draws of 30 s, the nominal run
     target = 600 if out is not None else 180
     size = sum(p.stat().st_size for p in out.glob("*/*.mcap")) / 1e9 if out is not None else 0.0
-    print(f"ftc-montecarlo {runs} + {runs} runs of 30 s and {runs} fresh draws, "
+    print(f"ftc-montecarlo {runs} + {runs} runs of 30 s and {fresh} fresh draws, "
           + (f"with bags ({2 * runs} bags, {size:.1f} GB)" if out is not None else "without bags")
           + f": {wall:.1f} s, CPU {cpu:.0f} s ({simulated / wall:,.0f} run-steps/s end to end; target {target} s "
           f"for 1000 + 1000: {'met' if wall * 1000 / runs < target else 'not met'} at this rate); "
@@ -122,7 +136,8 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=1000, help="N of ftc-montecarlo (0: skip it)")
     ap.add_argument("--bags-runs", type=int, help="N of the run with bags (default: --runs)")
     ap.add_argument("--no-bags-only", action="store_true", help="ftc-montecarlo without bags only")
-    ap.add_argument("--batch-runs", type=int, default=200, help="runs of the batched simulation (of 2 s)")
+    ap.add_argument("--fresh-runs", type=int, help="ftc-montecarlo's --fresh-runs (default: N, as the tool)")
+    ap.add_argument("--batch-runs", type=int, default=192, help="runs of the batched simulation (of 2 s)")
     ap.add_argument("--keep", type=Path, help="directory for the bags, kept (default: a temporary one, deleted)")
     args = ap.parse_args()
     print(f"machine: {os.cpu_count()} cores, {load()}", flush=True)
@@ -130,11 +145,11 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="bench_mc_") as tmp:
         bag_writing(Path(tmp))
     if args.runs > 0:
-        montecarlo(args.runs, None)
+        montecarlo(args.runs, None, args.fresh_runs)
     if args.runs > 0 and not args.no_bags_only:
         out = args.keep or Path(tempfile.mkdtemp(prefix="bench_mc_bags_"))
         try:
-            montecarlo(args.bags_runs or args.runs, out / "set")
+            montecarlo(args.bags_runs or args.runs, out / "set", args.fresh_runs)
         finally:
             if args.keep is None:
                 shutil.rmtree(out, ignore_errors=True)
