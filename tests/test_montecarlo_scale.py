@@ -11,6 +11,7 @@ from ftc_core.analysis import tuning
 from ftc_core.cli.montecarlo import TUNING_SERIES, draws, tuning_run
 from ftc_core.parameters.schema import load_parameter_file
 from ftc_core.recording.runs import RunData
+from ftc_core.scheme.lanes import exp_into
 from ftc_core.scheme.plant import Scenario
 from ftc_core.scheme.simulation import SERIES, simulate
 
@@ -49,3 +50,50 @@ def test_tuning_run_is_the_run_of_a_full_recording(batch):
         assert got.recorded_detection == ref.recorded_detection or (
             math.isnan(got.recorded_detection) and math.isnan(ref.recorded_detection))
         assert got.params is ref.params
+
+
+@pytest.fixture(scope="module")
+def lanes_batch():
+    """11 runs (one group of 8 lanes and a short group) with faults, detections and a command delay."""
+    params = load_parameter_file(CONFIG / "practical.yaml").with_overrides(node="diagnoser", arm_time=1.0)
+    scenario = Scenario.randomized(params["plant_sim"], draws(7, True), 11, fault=True, fault_time_range=(1.2, 1.8))
+    options = dict(duration=2.5, threshold=2e-3, command_delay=1)
+    return params, scenario, options, simulate(params, scenario=scenario, **options)
+
+
+def test_a_run_in_lanes_does_not_depend_on_the_other_runs_of_its_batch(lanes_batch):
+    params, scenario, options, whole = lanes_batch
+    part = simulate(params, scenario=scenario.select(slice(5, 8)), **options)      # other lanes, other neighbours
+    for name in SERIES:
+        np.testing.assert_array_equal(part.series[name], whole.series[name][:, 5:8] if name != "t"
+                                      else whole.series[name], err_msg=name)
+    np.testing.assert_array_equal(part.detection_time, whole.detection_time[5:8])
+    assert np.isfinite(whole.detection_time).sum() >= 5
+
+
+def test_lanes_agree_with_the_one_run_kernels(lanes_batch):
+    """The batch through the SIMD lanes against the same batch run by run through the nodes' kernels."""
+    params, scenario, options, lanes = lanes_batch
+    one_by_one = simulate(params, scenario=scenario, lanes=False, **options)
+    np.testing.assert_array_equal(lanes.detection_time, one_by_one.detection_time)
+    assert not np.array_equal(lanes.series["xhat"], one_by_one.series["xhat"])     # two computations, not one
+    for name in SERIES:
+        want = one_by_one.series[name]
+        if want.dtype == bool:
+            np.testing.assert_array_equal(lanes.series[name], want, err_msg=name)
+        else:
+            scale = max(1.0, float(np.abs(want).max()))
+            np.testing.assert_allclose(lanes.series[name], want, rtol=0, atol=1e-12 * scale, err_msg=name)
+
+
+def test_the_lanes_exp_is_within_2_ulp_of_numpys():
+    x = np.concatenate([np.linspace(-708.0, 709.0, 100_001), np.random.default_rng(1).uniform(-40.0, 0.0, 50_000),
+                        [0.0, -1e-300, 1e-300, np.log(2.0), -np.log(2.0) / 2]])
+    out = np.empty_like(x)
+    exp_into(x, out, np.empty_like(x), np.empty(x.size, np.int64))
+    want = np.exp(x)
+    assert (np.abs(out - want) <= 2 * np.spacing(want)).all()
+    assert out[-5] == 1.0
+    below = np.array([-708.0, -708.5, -750.0, -1e5])           # clamped: exp(-708) instead of underflowing
+    exp_into(below, out[:4], np.empty(4), np.empty(4, np.int64))
+    assert (out[:4] == out[0]).all() and abs(out[0] - np.exp(-708.0)) <= 2 * np.spacing(np.exp(-708.0))

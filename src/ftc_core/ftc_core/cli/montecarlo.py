@@ -166,9 +166,10 @@ def threshold_comparison(sets: dict, runs: list, nominal, fresh: dict, window: f
             ("raw", "comparison detector (y - xhat1)", nominal.sup_P_raw_after_arm[0], fresh["raw_sup_per_run"])):
         setting = next(s for s in settings if s.detector == detector)
         fresh_sup = np.asarray(fresh_sup)
-        for label, threshold in (("nominal run alone", nominal_sup * (1 + margin)),
-                                 (f"{len(sets['fault_free'])} fault-free runs", setting.threshold)):
-            det = tuning.detection_times(sets["faulty"], window, threshold, raw=detector == "raw")[:, 0]
+        thresholds = (("nominal run alone", nominal_sup * (1 + margin)),
+                      (f"{len(sets['fault_free'])} fault-free runs", setting.threshold))
+        detections = tuning.detection_times(sets["faulty"], window, [t for _, t in thresholds], raw=detector == "raw")
+        for (label, threshold), det in zip(thresholds, detections.T):
             fault_time = np.array([r.fault_time for r in sets["faulty"]])
             delay = det - fault_time
             ok = np.isfinite(delay) & (delay >= 0)

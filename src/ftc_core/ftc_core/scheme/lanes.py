@@ -4,7 +4,7 @@ Runs go in groups of LANES; within a group the observer's and the controller's s
 (entry, lane) arrays, so that every inner loop runs over the lanes with the same operations and
 LLVM emits vector instructions for it. The arithmetic per lane is that of the one-run kernels
 (observer.py, backstepping.py), term for term, except the Gaussian basis: every entry of it is an
-exp here (by a polynomial that vectorises, within 2 ulp of libm's), where the one-run kernel uses
+exp here (by a polynomial that vectorises, within 2 ulp of numpy's), where the one-run kernel uses
 a recurrence of 4 exp per row. The plant, its model's kernels and the diagnoser stay per lane,
 through the one-run kernels themselves. A run's result does not depend on the other runs of its
 group (a short group is padded with copies that are never stored).
@@ -32,7 +32,7 @@ FMA = {"contract"}
 
 @njit(cache=True, error_model="numpy", fastmath=FMA)
 def exp_into(x, out, rounded, scale_bits):
-    """out = exp(x) elementwise for 1-D arrays (x in [-708, 709]; below, 2^-1021 instead of 0):
+    """out = exp(x) elementwise for 1-D arrays (x clamped to [-708, 709]: exp(-708), not 0, below):
     x = k ln 2 + r, |r| <= ln 2 / 2, exp(r) by its Taylor polynomial to degree 13 (remainder under
     1e-17), 2^k from the bits of the rounded float. `rounded` and `scale_bits` are float64 and int64
     work space of x's size."""
@@ -230,8 +230,8 @@ def filters_advance(h, filtered, inputs, inv_lambdas, faulty, rates, stage):
 
 
 @njit(cache=True, error_model="numpy")
-def record_step(series, k, b, x, y, s, nn, norms, e0, P, P_raw, fault_flag, raw_fault_flag, u):
-    """Row k of run b of the SERIES arrays (t excepted) that are recorded (the others have no rows)."""
+def record_lane(series, k, b, l, x, y, s, nn, norms, e0, P, P_raw, fault_flag, raw_fault_flag, u):
+    """simulation._record for lane l of the (entry, lane) arrays s, nn and norms, without copying the lane out."""
     n = x.size
     (rec_x, rec_y, rec_x0, rec_xhat, rec_dhat, rec_nn, rec_fault_nn, rec_norms, rec_e0, rec_P, rec_P_raw,
      rec_flag, rec_raw_flag, rec_u) = series
@@ -240,17 +240,18 @@ def record_step(series, k, b, x, y, s, nn, norms, e0, P, P_raw, fault_flag, raw_
     if rec_y.shape[0]:
         rec_y[k, b] = y
     if rec_x0.shape[0]:
-        rec_x0[k, b] = s[0]
-    if rec_xhat.shape[0]:
-        rec_xhat[k, b] = s[1:n + 2]
-    if rec_dhat.shape[0]:
-        rec_dhat[k, b] = s[n + 2:2 * n + 3]
-    if rec_nn.shape[0]:
-        rec_nn[k, b] = nn[:n]
+        rec_x0[k, b] = s[0, l]
+    for i in range(n + 1):
+        if rec_xhat.shape[0]:
+            rec_xhat[k, b, i] = s[1 + i, l]
+        if rec_dhat.shape[0]:
+            rec_dhat[k, b, i] = s[n + 2 + i, l]
+        if rec_norms.shape[0]:
+            rec_norms[k, b, i] = norms[i, l]
+        if rec_nn.shape[0] and i < n:
+            rec_nn[k, b, i] = nn[i, l]
     if rec_fault_nn.shape[0]:
-        rec_fault_nn[k, b] = nn[n]
-    if rec_norms.shape[0]:
-        rec_norms[k, b] = norms
+        rec_fault_nn[k, b] = nn[n, l]
     if rec_e0.shape[0]:
         rec_e0[k, b] = e0
     if rec_P.shape[0]:
@@ -315,7 +316,6 @@ def run_group(first, k_begin, k_end, last, dt, ftc, bounds, plant, observer, con
     faulty, state_ok = np.zeros(L, np.bool_), np.empty(L, np.bool_)
     inputs, filter_rates, filter_stage = np.empty((n, L)), np.empty((4, n, L)), np.empty((n, L))
     plant_rates, plant_stage, disturbance = np.empty((4, n)), np.empty(n), np.empty(n)
-    one_s, one_nn, one_norms = np.empty(size), np.empty(n + 1), np.empty(n + 1)
     e0, P, P_raw = np.empty(L), np.empty(L), np.empty(L)
     fault_flag, raw_fault_flag = np.zeros(L, np.bool_), np.zeros(L, np.bool_)
     delay = pending.shape[1]
@@ -341,7 +341,7 @@ def run_group(first, k_begin, k_end, last, dt, ftc, bounds, plant, observer, con
                 faulty[l] = fault_flag[l] and ftc
         control_command(s, nn, faulty, k == 0, laws, filtered, inputs, u)
         _guard(s, bounds[1], state_ok)
-        if record:
+        if series[7].shape[0]:
             weight_norms(s, n, r, norms)
         for l in range(L):
             if not live[l]:
@@ -349,9 +349,8 @@ def run_group(first, k_begin, k_end, last, dt, ftc, bounds, plant, observer, con
             b = run[l]
             u_last[b] = u[l]
             if record:
-                one_s[:], one_nn[:], one_norms[:] = s[:, l], nn[:, l], norms[:, l]
-                record_step(series, k, b, x[b], y[l], one_s, one_nn, one_norms, e0[l], P[l], P_raw[l],
-                            fault_flag[l], raw_fault_flag[l], u[l])
+                record_lane(series, k, b, l, x[b], y[l], s, nn, norms, e0[l], P[l], P_raw[l], fault_flag[l],
+                            raw_fault_flag[l], u[l])
             if not (within_bounds(x[b], bounds[0]) and state_ok[l] and abs(u[l]) <= bounds[2]):
                 diverged_step[b] = k
             if diverged_step[b] >= 0 or k == last:

@@ -4,7 +4,8 @@ At each t_k = k dt: the plant gives y_k; the observer's estimate at t_k is known
 e0_k and decides; the controller computes u_k with the law chosen at t_k; then plant, observer and the
 controller's filters each take one RK4 step over [t_k, t_{k+1}] with their inputs held. The ROS nodes
 run exactly these kernels (through the block classes), so a lockstep graph reproduces this loop to
-round-off. The loop itself is compiled: the runs of a batch go in parallel, each through all its steps.
+round-off. The loop itself is compiled: one run goes through these kernels, a batch through their SIMD
+lane form (lanes.py), its groups of runs in parallel.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from ftc_core.parameters.schema import ParameterSet
 from ftc_core.scheme.backstepping import BacksteppingController, control_command, filters_advance
 from ftc_core.scheme.evaluation import Diagnoser, latch, trailing_rms_update
 from ftc_core.scheme.guard import Divergence, check_bound, within_bound, within_bounds
-from ftc_core.scheme.lanes import record_step, run_lanes
+from ftc_core.scheme.lanes import run_lanes
 from ftc_core.scheme.models import resolve_model
 from ftc_core.scheme.observer import Observer, observer_estimate, observer_step
 from ftc_core.scheme.plant import Scenario, plant_measure, plant_step
@@ -148,7 +149,7 @@ def _run_steps(k_begin, k_end, last, dt, ftc, bounds, plant, observer, controlle
                                 filtered[b], inputs)
             u_last[b] = u
             if record:
-                record_step(series, k, b, x[b], y, s, nn, norms, e0, P, P_raw, fault_flag, raw_fault_flag, u)
+                _record(series, k, b, x[b], y, s, nn, norms, e0, P, P_raw, fault_flag, raw_fault_flag, u)
             if not (within_bounds(x[b], bounds[0]) and within_bound(s, bounds[1]) and abs(u) <= bounds[2]):
                 diverged_step[b] = k
                 break
@@ -162,6 +163,42 @@ def _run_steps(k_begin, k_end, last, dt, ftc, bounds, plant, observer, controlle
                        fault_time[b], plant_rates, plant_stage, disturbance)
             observer_step(t, dt, s, y, applied, faulty, observer_c, rates, stage, basis, nn, gains)
             filters_advance(dt, filtered[b], inputs, laws[2][1 if faulty else 0], filter_rates, filter_stage)
+
+
+@njit(cache=True, error_model="numpy")
+def _record(series, k, b, x, y, s, nn, norms, e0, P, P_raw, fault_flag, raw_fault_flag, u):
+    """Row k of run b of the SERIES arrays (t excepted) that are recorded (the others have no rows)."""
+    n = x.size
+    (rec_x, rec_y, rec_x0, rec_xhat, rec_dhat, rec_nn, rec_fault_nn, rec_norms, rec_e0, rec_P, rec_P_raw,
+     rec_flag, rec_raw_flag, rec_u) = series
+    if rec_x.shape[0]:
+        rec_x[k, b] = x
+    if rec_y.shape[0]:
+        rec_y[k, b] = y
+    if rec_x0.shape[0]:
+        rec_x0[k, b] = s[0]
+    if rec_xhat.shape[0]:
+        rec_xhat[k, b] = s[1:n + 2]
+    if rec_dhat.shape[0]:
+        rec_dhat[k, b] = s[n + 2:2 * n + 3]
+    if rec_nn.shape[0]:
+        rec_nn[k, b] = nn[:n]
+    if rec_fault_nn.shape[0]:
+        rec_fault_nn[k, b] = nn[n]
+    if rec_norms.shape[0]:
+        rec_norms[k, b] = norms
+    if rec_e0.shape[0]:
+        rec_e0[k, b] = e0
+    if rec_P.shape[0]:
+        rec_P[k, b] = P
+    if rec_P_raw.shape[0]:
+        rec_P_raw[k, b] = P_raw
+    if rec_flag.shape[0]:
+        rec_flag[k, b] = fault_flag
+    if rec_raw_flag.shape[0]:
+        rec_raw_flag[k, b] = raw_fault_flag
+    if rec_u.shape[0]:
+        rec_u[k, b] = u
 
 
 class _Loop:

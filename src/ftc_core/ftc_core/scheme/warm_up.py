@@ -20,7 +20,8 @@ from ftc_core.scheme.simulation import simulate
 
 
 def warm_up(params: ParameterSet) -> None:
-    """One step of each block class (the nodes' calls) and a short batched simulation (the tools')."""
+    """One step of each block class (the nodes' calls) and two short simulations: one run (ftc-sim's
+    one-run kernels) and a batch (the tools' SIMD lanes)."""
     plant_p = params["plant_sim"]
     plant = Plant(plant_p, plant_p["dt"], Scenario.nominal(plant_p))
     observer, controller = Observer(params["observer"]), BacksteppingController(params["controller"])
@@ -39,6 +40,7 @@ def warm_up(params: ParameterSet) -> None:
     plant.rate(0.0, np.zeros(1))
     plant.model.drift(plant.x)
     plant.model.fault(plant.x)
+    simulate(params, duration=10 * plant.dt)
     simulate(params, duration=10 * plant.dt, batch=2)
 
 
