@@ -57,7 +57,7 @@ def lanes_batch():
     """11 runs (one group of 8 lanes and a short group) with faults, detections and a command delay."""
     params = load_parameter_file(CONFIG / "practical.yaml").with_overrides(node="diagnoser", arm_time=1.0)
     scenario = Scenario.randomized(params["plant_sim"], draws(7, True), 11, fault=True, fault_time_range=(1.2, 1.8))
-    options = dict(duration=2.5, threshold=2e-3, command_delay=1)
+    options = {"duration": 2.5, "threshold": 2e-3, "command_delay": 1}
     return params, scenario, options, simulate(params, scenario=scenario, **options)
 
 
