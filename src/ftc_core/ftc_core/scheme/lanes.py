@@ -285,6 +285,22 @@ def _guard(s, bound, ok):
 
 
 @njit(cache=True, error_model="numpy")
+def _diagnose(b, k, dt, e0, raw_residual, diagnosis, raw_diagnosis, sups):
+    """Run b's diagnoser at step k, as simulation._run_steps has it: (P, P_raw, flag, raw flag)."""
+    arm_time, segments, ring, sums, previous, threshold, flag, detection_time = diagnosis
+    _, raw_segments, raw_ring, raw_sums, raw_previous, raw_threshold, raw_flag, raw_detection_time = raw_diagnosis
+    t = k * dt
+    P = trailing_rms_update(b, e0, k, dt, segments, ring, sums, previous)                               # (40)
+    P_raw = trailing_rms_update(b, raw_residual, k, dt, raw_segments, raw_ring, raw_sums, raw_previous)
+    fault_flag = latch(b, t, P, arm_time, threshold, flag, detection_time)
+    raw_fault_flag = latch(b, t, P_raw, arm_time, raw_threshold, raw_flag, raw_detection_time)
+    if t >= arm_time:
+        sups[0, b] = P if np.isnan(P) or P > sups[0, b] else sups[0, b]
+        sups[1, b] = P_raw if np.isnan(P_raw) or P_raw > sups[1, b] else sups[1, b]
+    return P, P_raw, fault_flag, raw_fault_flag
+
+
+@njit(cache=True, error_model="numpy")
 def run_group(first, k_begin, k_end, last, dt, ftc, bounds, plant, observer, controller, diagnosis, raw_diagnosis,
               pending, u_last, diverged_step, sups, record, series):
     """Steps k_begin..k_end-1 of the runs first..first+LANES-1 not yet stopped, as simulation._run_steps
@@ -292,8 +308,6 @@ def run_group(first, k_begin, k_end, last, dt, ftc, bounds, plant, observer, con
     kernels, plant_constants, amplitude, frequency, phase, fault_time, x = plant
     constants, states = observer
     laws, filtered_states = controller
-    arm_time, segments, ring, sums, previous, threshold, flag, detection_time = diagnosis
-    _, raw_segments, raw_ring, raw_sums, raw_previous, raw_threshold, raw_flag, raw_detection_time = raw_diagnosis
     B, n = x.shape
     L, size, r = LANES, states.shape[1], constants[0].size
     run = np.empty(L, np.int64)
@@ -328,16 +342,9 @@ def run_group(first, k_begin, k_end, last, dt, ftc, bounds, plant, observer, con
         networks(s, constants, basis, nn, w[6], w[7], w[8])                                # the estimate at t_k
         for l in range(L):
             if live[l]:
-                b = run[l]
                 e0[l] = s[0, l] - s[1, l]
-                P[l] = trailing_rms_update(b, e0[l], k, dt, segments, ring, sums, previous)              # (40)
-                P_raw[l] = trailing_rms_update(b, y[l] - s[2, l], k, dt, raw_segments, raw_ring, raw_sums,
-                                               raw_previous)
-                fault_flag[l] = latch(b, t, P[l], arm_time, threshold, flag, detection_time)
-                raw_fault_flag[l] = latch(b, t, P_raw[l], arm_time, raw_threshold, raw_flag, raw_detection_time)
-                if t >= arm_time:
-                    sups[0, b] = P[l] if np.isnan(P[l]) or P[l] > sups[0, b] else sups[0, b]
-                    sups[1, b] = P_raw[l] if np.isnan(P_raw[l]) or P_raw[l] > sups[1, b] else sups[1, b]
+                P[l], P_raw[l], fault_flag[l], raw_fault_flag[l] = _diagnose(run[l], k, dt, e0[l], y[l] - s[2, l],
+                                                                             diagnosis, raw_diagnosis, sups)
                 faulty[l] = fault_flag[l] and ftc
         control_command(s, nn, faulty, k == 0, laws, filtered, inputs, u)
         _guard(s, bounds[1], state_ok)
