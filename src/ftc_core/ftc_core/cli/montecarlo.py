@@ -133,7 +133,7 @@ def parse_arguments(argv):
                     help="fault time ~ U[LO, HI] [s] (default: the file's fault_time for every run)")
     ap.add_argument("--out", type=output_directory, help="directory for the bags (OUT/fault_free/, OUT/faulty/); omit with --no-bags")
     ap.add_argument("--no-bags", action="store_true", help="do not write bags (feed the runs to --tune only)")
-    ap.add_argument("--batch-size", type=positive_int, default=20, help="runs simulated together (default 20)")
+    ap.add_argument("--batch-size", type=positive_int, default=32, help="runs simulated together (default 32)")
     ap.add_argument("--ftc", action="store_true", help="record with FTC on (switching at the preset's P_th)")
     ap.add_argument("--fresh-runs", type=positive_int, help="fresh fault-free draws for the comparison (default N)")
     ap.add_argument("--fresh-seed", type=non_negative_int, help="their seed (default seed + 1000)")
@@ -166,9 +166,10 @@ def threshold_comparison(sets: dict, runs: list, nominal, fresh: dict, window: f
             ("raw", "comparison detector (y - xhat1)", nominal.sup_P_raw_after_arm[0], fresh["raw_sup_per_run"])):
         setting = next(s for s in settings if s.detector == detector)
         fresh_sup = np.asarray(fresh_sup)
-        for label, threshold in (("nominal run alone", nominal_sup * (1 + margin)),
-                                 (f"{len(sets['fault_free'])} fault-free runs", setting.threshold)):
-            det = tuning.detection_times(sets["faulty"], window, threshold, raw=detector == "raw")[:, 0]
+        thresholds = (("nominal run alone", nominal_sup * (1 + margin)),
+                      (f"{len(sets['fault_free'])} fault-free runs", setting.threshold))
+        detections = tuning.detection_times(sets["faulty"], window, [t for _, t in thresholds], raw=detector == "raw")
+        for (label, threshold), det in zip(thresholds, detections.T):
             fault_time = np.array([r.fault_time for r in sets["faulty"]])
             delay = det - fault_time
             ok = np.isfinite(delay) & (delay >= 0)

@@ -4,7 +4,8 @@ At each t_k = k dt: the plant gives y_k; the observer's estimate at t_k is known
 e0_k and decides; the controller computes u_k with the law chosen at t_k; then plant, observer and the
 controller's filters each take one RK4 step over [t_k, t_{k+1}] with their inputs held. The ROS nodes
 run exactly these kernels (through the block classes), so a lockstep graph reproduces this loop to
-round-off. The loop itself is compiled: the runs of a batch go in parallel, each through all its steps.
+round-off. The loop itself is compiled: one run goes through these kernels, a batch through their SIMD
+lane form (lanes.py), its groups of runs in parallel.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from ftc_core.parameters.schema import ParameterSet
 from ftc_core.scheme.backstepping import BacksteppingController, control_command, filters_advance
 from ftc_core.scheme.evaluation import Diagnoser, latch, trailing_rms_update
 from ftc_core.scheme.guard import Divergence, check_bound, within_bound, within_bounds
+from ftc_core.scheme.lanes import run_lanes
 from ftc_core.scheme.models import resolve_model
 from ftc_core.scheme.observer import Observer, observer_estimate, observer_step
 from ftc_core.scheme.plant import Scenario, plant_measure, plant_step
@@ -204,7 +206,7 @@ class _Loop:
     built by the block classes the nodes use (so the initial states are theirs)."""
 
     def __init__(self, params: ParameterSet, scenario: Scenario, ftc: bool, threshold, raw_threshold,
-                 command_delay: int, series: dict):
+                 command_delay: int, series: dict, lanes: bool):
         plant_p, obs_p, diag_p, ctrl_p = (params[n] for n in ("plant_sim", "observer", "diagnoser", "controller"))
         B = scenario.batch
         model = resolve_model(plant_p["model"])(plant_p)
@@ -228,6 +230,7 @@ class _Loop:
         self.series = tuple(series[name] if name in series else np.zeros(empty.get(name, (0, B)), _dtype(name))
                             for name in SERIES[1:])
         self.record = bool(series)
+        self.steps = run_lanes if lanes else _run_steps
 
     def _diagnosis(self, evaluation, detector) -> tuple:
         return (float(detector.arm_time), evaluation.segments, evaluation.ring, evaluation.sum, evaluation.previous,
@@ -235,7 +238,7 @@ class _Loop:
 
     def run(self, k_begin: int, k_end: int, last: int = -1) -> None:
         d = self.diagnoser
-        _run_steps(k_begin, k_end, last, self.dt, self.ftc, self.bounds, self.plant,
+        self.steps(k_begin, k_end, last, self.dt, self.ftc, self.bounds, self.plant,
                    (self.observer.constants, self.observer.state),
                    (self.controller.laws, self.controller.filter_state),
                    self._diagnosis(d.evaluation, d.detector), self._diagnosis(d.raw_evaluation, d.raw_detector),
@@ -261,7 +264,7 @@ def _dtype(name: str):
 
 def simulate(params: ParameterSet, *, duration: float | None = None, scenario: Scenario | None = None,
              batch: int = 1, ftc: bool | None = None, record: bool | tuple = True, threshold=None,
-             raw_threshold=None, command_delay: int = 0, progress=None) -> SimResult:
+             raw_threshold=None, command_delay: int = 0, progress=None, lanes: bool | None = None) -> SimResult:
     """Run the loop for duration/dt steps. `scenario` sets the per-run draws (default: nominal, B = batch).
     `record`: every series of SERIES (True), none (False) or those named (and t).
 
@@ -270,6 +273,9 @@ def simulate(params: ParameterSet, *, duration: float | None = None, scenario: S
 
     Divergence (any state non-finite or beyond state_bound, or |u| beyond command_bound) stops the run
     at that step and is reported in the result, never as NaN figures.
+
+    `lanes`: the runs as SIMD lanes (scheme/lanes.py; within 1e-12 of the one-run kernels, not bit for
+    bit) or one run at a time through the kernels the nodes use; default: lanes for a batch (B > 1).
     """
     plant_p, obs_p, diag_p, ctrl_p = (params[n] for n in ("plant_sim", "observer", "diagnoser", "controller"))
     dt = obs_p["dt"]
@@ -287,7 +293,8 @@ def simulate(params: ParameterSet, *, duration: float | None = None, scenario: S
         for name in SERIES[1:] if record is True else record:
             series[name] = np.zeros((steps, B) + width.get(name, ()), _dtype(name))
         series["t"] = np.arange(steps) * dt
-    new_loop = partial(_Loop, params, scenario, ftc, threshold, raw_threshold, command_delay, series)
+    lanes = B > 1 if lanes is None else lanes
+    new_loop = partial(_Loop, params, scenario, ftc, threshold, raw_threshold, command_delay, series, lanes)
     loop = new_loop()
     loop.run(0, 0)                          # numba compiles or loads the loop here, outside wall_s
     start = time.perf_counter()
@@ -320,7 +327,7 @@ def simulate(params: ParameterSet, *, duration: float | None = None, scenario: S
 
 
 def calibrate_threshold(params: ParameterSet, runs: int, *, seed: int, duration: float | None = None,
-                        margin: float = 0.0, batch_size: int = 50, progress=None, **randomization) -> dict:
+                        margin: float = 0.0, batch_size: int = 64, progress=None, **randomization) -> dict:
     """P_th as the sup of P over `runs` randomised fault-free runs after t_arm (docs/scheme.md), times (1 + margin).
     The runs keep law (30) and observer (9) throughout (FTC off): the file's own threshold, a placeholder
     while calibrating, must not switch them on a false alarm and so change P after it.
