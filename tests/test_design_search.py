@@ -16,6 +16,7 @@ from ftc_core.scheme.design_search import (
     FTC_CONSTANT,
     LAMBDA_1_MIN,
     PATTERN,
+    REGULATION_SHARE,
     SEARCHED,
     Candidate,
     _key,
@@ -24,6 +25,7 @@ from ftc_core.scheme.design_search import (
     _perturbed,
     design_report,
     evaluate,
+    regulation_bound,
     search,
 )
 from ftc_core.scheme.plant import Scenario
@@ -71,8 +73,9 @@ def test_ranking_of_sets_that_diverge_and_of_sets_that_fail_a_claim():
     # two that diverge at step 0: the smaller largest gain first (it is nearer to taking a step)
     assert candidate(1e3, survived=0.0).score < candidate(1e8, survived=0.0).score
     assert candidate(1e8, survived=0.5).score < candidate(1e3, survived=0.0).score
-    run = {"diverged": False, "survived": 20.0, "faulty_rms_x1": 0.1, "uncorrected_rms_x1": 0.4}
-    claims = {"detects_fault": True, "ftc_helps": True, "latency_2_samples": True}
+    run = {"diverged": False, "survived": 20.0, "faulty_rms_x1": 0.1, "uncorrected_rms_x1": 0.4,
+           "rms_x1": 0.01, "regulation_bound": 0.05}
+    claims = {"regulates": True, "detects_fault": True, "ftc_helps": True, "latency_2_samples": True}
     bounded = candidate(max_abs_u=40.0, checks={**claims, "bounded_u": True}, **run)
     near = candidate(max_abs_u=55.0, checks={**claims, "bounded_u": False}, **run)
     far = candidate(max_abs_u=500.0, checks={**claims, "bounded_u": False}, **run)
@@ -81,6 +84,31 @@ def test_ranking_of_sets_that_diverge_and_of_sets_that_fail_a_claim():
     near_but_late = candidate(max_abs_u=55.0, checks={**claims, "bounded_u": False, "latency_2_samples": False},
                               **run)
     assert near_but_late.score < far.score
+
+
+def test_a_set_that_runs_but_does_not_regulate_ranks_below_one_that_does():
+    def candidate(rms_x1, regulates, ftc_ratio):
+        report = SimpleNamespace(failures=[], largest_gain=1.0)
+        checks = {"regulates": regulates, "detects_fault": True, "ftc_helps": ftc_ratio < 0.5,
+                  "bounded_u": True, "latency_2_samples": True}
+        return Candidate({}, None, report, command_limit=100.0, regulation_bound=0.05, max_abs_u=90.0,
+                         diverged=False, survived=24.0, rms_x1=rms_x1, faulty_rms_x1=ftc_ratio,
+                         uncorrected_rms_x1=1.0, checks=checks)
+    # what the draft's search found before the claim: x1 wandering 2 rad, FTC ratio 0.78 (docs/design-search.md)
+    wanders = candidate(2.0, False, 0.78)
+    regulates_but_ftc_weak = candidate(0.001, True, 0.9)
+    assert "regulates" in wanders.failures and "regulates" not in regulates_but_ftc_weak.failures
+    assert regulates_but_ftc_weak.score < wanders.score
+    # nearer to regulating ranks first among sets that do not
+    assert candidate(0.2, False, 0.78).score < wanders.score
+
+
+def test_the_regulation_bound_is_a_share_of_the_start(paper, practical):
+    flexible = load_parameter_file(CONFIG / "flexible_joint.yaml")
+    assert regulation_bound(paper) == pytest.approx(REGULATION_SHARE * 2.0)          # x1(0) = 2
+    assert regulation_bound(flexible) == pytest.approx(REGULATION_SHARE * 0.5)       # q1(0) = 0.5 rad
+    at_origin = flexible.with_overrides(initial_state=[0.0, 0.0, 0.0, 0.0])
+    assert regulation_bound(at_origin) == pytest.approx(REGULATION_SHARE * 0.1)      # the noise amplitude
 
 
 def searched_values(params) -> dict:
@@ -93,6 +121,7 @@ def test_a_set_that_diverges_ranks_below_one_that_runs(paper, practical):
     diverges = evaluate(paper, searched_values(paper), **kwargs)
     assert diverges.diverged and diverges.survived == 0.0
     assert not runs.diverged and runs.checks["detects_fault"] and runs.checks["latency_2_samples"]
+    assert runs.checks["regulates"] and runs.rms_x1 < runs.regulation_bound
     assert runs.score < diverges.score
     assert "ineq_37" in runs.failures and "observer_hurwitz" not in runs.failures   # docs/presets.md
 

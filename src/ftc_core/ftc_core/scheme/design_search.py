@@ -9,8 +9,9 @@ constant moved by up to a decade, so that a constant far from its working value 
 times too narrow) gets there in a few rounds: the psi width when the best set detects the fault but
 FTC does not help, else the constants in turn. A candidate is judged on
 - the design check (Lemma 2.3 and the conditions after (37), scheme/design.py): each failure counts;
-- a fault-free simulation of `duration`: it must not diverge; |u| after arming within `command_limit`
-  (by default the model's, Model.command_limit);
+- a fault-free simulation of `duration`: it must not diverge; it must regulate (rms x1 over its last
+  half at most `REGULATION_SHARE` of the initial error |x1(0)|, or of the noise amplitude if larger);
+  |u| after arming within `command_limit` (by default the model's, Model.command_limit);
 - the latency margin: the same run with every command applied `delay` samples late (ftc-sim
   --command-delay) must not diverge and keep rms x1 within `LATENCY_TOLERANCE` of the prompt run;
 - a faulty run (the fault at half the duration, FTC on, P_th calibrated as ftc-calibrate does on
@@ -20,8 +21,8 @@ FTC does not help, else the constants in turn. A candidate is judged on
   that without FTC;
 and ranked: a set that diverges by how long it ran, then by its largest controller gain (a start
 that cannot take a step has gains the RK4 step cannot follow); a set that runs by the claims it fails
-(`CLAIMS`: detection, FTC better, |u| bounded), how far they are from holding (the FTC ratio, log of
-|u| over the limit), the other failures, then the FTC ratio plus the |u| excess. Pure
+(`CLAIMS`: regulation, detection, FTC better, |u| bounded), how far they are from holding (log of rms
+x1 over its bound, the FTC ratio, log of |u| over the limit), the other failures, then the FTC ratio plus the |u| excess. Pure
 numpy, no ROS.
 """
 
@@ -43,7 +44,10 @@ from ftc_core.scheme.simulation import calibrate_threshold, simulate
 SEARCHED = (("observer", "l"), ("observer", "kappa"), ("controller", "rho"), ("controller", "dsc_lambda"),
             ("observer", "lambda_1"), ("observer", "lambda_3"), ("observer", "lambda_4"),
             ("observer", "fault_rbf_width"))
-CLAIMS = ("detects_fault", "ftc_helps", "bounded_u")   # what the presets' claims tests ask of a working set
+CLAIMS = ("regulates", "detects_fault", "ftc_helps", "bounded_u")   # what the presets' claims tests ask
+# Fault-free rms x1 over the run's last half at most this share of the start's error: the presets take
+# off over 99 % of it; a set that runs with x1 wandering at the scale of its start does not regulate
+REGULATION_SHARE = 0.1
 LATENCY_TOLERANCE = 2.0      # a delayed run may have up to twice the prompt run's rms x1
 THRESHOLD_DRAWS = 6          # the faulty run's P_th: sup of P over this many randomised fault-free runs,
 THRESHOLD_MARGIN = 0.25      # plus 25 %, as ftc-calibrate sets the presets' (a nominal run's sup is far lower)
@@ -76,6 +80,7 @@ class Candidate:
     faulty_rms_x1: float = np.inf     # with the fault and FTC, last quarter of the run (RECOVERY_SHARE)
     uncorrected_rms_x1: float = np.inf  # the same without FTC
     command_limit: float = np.inf
+    regulation_bound: float = np.inf  # on rms_x1 (REGULATION_SHARE)
     max_abs_u: float = np.inf         # after arm_time, both runs
     diverged: bool = True
     survived: float = 0.0             # [s] before the guard stopped the prompt run (its duration if none)
@@ -100,9 +105,10 @@ class Candidate:
             return (True, -self.survived, float(np.nan_to_num(self.report.largest_gain, nan=np.inf)))
         failures = self.failures
         claims = sum(name in failures for name in CLAIMS)
-        excess_u = max(0.0, float(np.log(self.max_abs_u / self.command_limit))) if self.max_abs_u > 0 else 0.0
+        excess_u = _log_excess(self.max_abs_u, self.command_limit)
         # how far the failed claims are from holding ranks before the other conditions
-        shortfall = (self.ftc_ratio if "ftc_helps" in failures else 0.0) + excess_u
+        shortfall = (self.ftc_ratio if "ftc_helps" in failures else 0.0) + excess_u \
+            + _log_excess(self.rms_x1, self.regulation_bound)
         return (False, -self.survived, claims, shortfall, len(failures) - claims, self.ftc_ratio + excess_u)
 
     def format(self) -> str:
@@ -113,6 +119,18 @@ class Candidate:
                f"{self.uncorrected_rms_x1:.4g} without (ratio {self.ftc_ratio:.3g}), max |u| {self.max_abs_u:.4g}")
         return (f"{constants}\n    {run}; delayed rms x1 {self.delayed_rms_x1:.4g}\n"
                 f"    meets: {', '.join(met) or '-'}\n    fails: {', '.join(self.failures) or '-'}")
+
+
+def _log_excess(value: float, bound: float) -> float:
+    """log(value / bound) where value passes bound, else 0."""
+    return max(0.0, float(np.log(value / bound))) if value > 0 else 0.0
+
+
+def regulation_bound(params: ParameterSet) -> float:
+    """The fault-free rms x1 a set that regulates stays within: REGULATION_SHARE of the nominal start's
+    |x1(0)|, or of the measurement noise's amplitude for a start at (or near) the origin."""
+    plant_p = params["plant_sim"]
+    return REGULATION_SHARE * max(abs(float(plant_p["initial_state"][0])), float(plant_p["noise_amplitude"]))
 
 
 def _short(value) -> str:
@@ -150,7 +168,8 @@ def evaluate(base: ParameterSet, values: dict, *, duration: float, delay: int,
     judged against `command_limit`, by default the model's."""
     params = base.with_overrides(**values)
     command_limit = model_command_limit(params) if command_limit is None else command_limit
-    candidate = Candidate(values, params, design_report(params), command_limit=command_limit)
+    candidate = Candidate(values, params, design_report(params), command_limit=command_limit,
+                          regulation_bound=regulation_bound(params))
     prompt = _fault_free(params, duration, 0)
     candidate.survived = prompt.diverged_at if prompt.diverged else duration
     if prompt.diverged:
@@ -173,6 +192,7 @@ def evaluate(base: ParameterSet, values: dict, *, duration: float, delay: int,
     candidate.max_abs_u = max(prompt.summary()["max_abs_u_after_arm"] or 0.0,
                               np.inf if faulty.diverged else faulty.summary()["max_abs_u_after_arm"] or 0.0)
     candidate.checks = {
+        "regulates": candidate.rms_x1 <= candidate.regulation_bound,
         "bounded_u": candidate.max_abs_u <= command_limit,
         f"latency_{delay}_samples": candidate.delayed_rms_x1 <= LATENCY_TOLERANCE * max(candidate.rms_x1, 1e-9),
         "detects_fault": bool(detected),
