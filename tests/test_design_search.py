@@ -89,18 +89,36 @@ def test_ranking_of_sets_that_diverge_and_of_sets_that_fail_a_claim():
 def test_a_set_that_runs_but_does_not_regulate_ranks_below_one_that_does():
     def candidate(rms_x1, regulates, ftc_ratio):
         report = SimpleNamespace(failures=[], largest_gain=1.0)
-        checks = {"regulates": regulates, "detects_fault": True, "ftc_helps": ftc_ratio < 0.5,
+        checks = {"regulates": regulates, "detects_fault": regulates, "ftc_helps": regulates and ftc_ratio < 0.5,
                   "bounded_u": True, "latency_2_samples": True}
+        faulty = {"faulty_rms_x1": ftc_ratio, "uncorrected_rms_x1": 1.0} if regulates else {}
         return Candidate({}, None, report, command_limit=100.0, regulation_bound=0.05, max_abs_u=90.0,
-                         diverged=False, survived=24.0, rms_x1=rms_x1, faulty_rms_x1=ftc_ratio,
-                         uncorrected_rms_x1=1.0, checks=checks)
-    # what the draft's search found before the claim: x1 wandering 2 rad, FTC ratio 0.78 (docs/design-search.md)
-    wanders = candidate(2.0, False, 0.78)
+                         diverged=False, survived=24.0, rms_x1=rms_x1, checks=checks, **faulty)
+    # what the draft's search found before the claim: x1 wandering 2 rad (docs/design-search.md)
+    wanders = candidate(2.0, False, None)
     regulates_but_ftc_weak = candidate(0.001, True, 0.9)
     assert "regulates" in wanders.failures and "regulates" not in regulates_but_ftc_weak.failures
     assert regulates_but_ftc_weak.score < wanders.score
     # nearer to regulating ranks first among sets that do not
-    assert candidate(0.2, False, 0.78).score < wanders.score
+    assert candidate(0.2, False, None).score < wanders.score
+
+
+# a set the draft's search found before the regulation claim (seed 1, 150 candidates, 24 s): it runs,
+# with x1 wandering about 0.7 rad fault-free, and x1 drifting away was taken for a detected fault
+WANDERS = {"l": 1.032, "kappa": [13.06, 0.6495, 1.836, 1.029, 0.02178],
+           "rho": [0.9279, 0.5811, 1.687, 7.045, 0.6903], "dsc_lambda": [0.4052, 0.1447, 0.1154, 0.05972],
+           "lambda_1": [2.152, 2.711, 1.254, 1.592], "lambda_3": [0.4472, 0.5266, 0.5011, 0.09813, 0.1694],
+           "lambda_4": [39.15, 14.0, 5.767, 6.665, 19.94], "fault_rbf_width": 74.09}
+
+
+def test_a_set_that_does_not_regulate_gets_no_faulty_runs_and_no_detection():
+    flexible = load_parameter_file(CONFIG / "flexible_joint.yaml")
+    wanders = evaluate(flexible, WANDERS, duration=24.0, delay=2)
+    assert not wanders.diverged and wanders.rms_x1 > wanders.regulation_bound == pytest.approx(0.05)
+    assert {"regulates", "detects_fault", "ftc_helps"} <= set(wanders.failures)
+    assert np.isinf(wanders.faulty_rms_x1) and "no faulty runs" in wanders.format()
+    preset = evaluate(flexible, searched_values(flexible), duration=24.0, delay=2)
+    assert preset.checks["regulates"] and preset.score < wanders.score
 
 
 def test_the_regulation_bound_is_a_share_of_the_start(paper, practical):

@@ -16,7 +16,7 @@ FTC does not help, else the constants in turn. A candidate is judged on
   --command-delay) must not diverge and keep rms x1 within `LATENCY_TOLERANCE` of the prompt run;
 - a faulty run (the fault at half the duration, FTC on, P_th calibrated as ftc-calibrate does on
   `THRESHOLD_DRAWS` randomised fault-free runs, plus `THRESHOLD_MARGIN`) against the same run without
-  FTC: the fault detected, |u| within `command_limit`, and rms x1 over the last quarter of the run
+  FTC: the fault detected (on a set that regulates), |u| within `command_limit`, and rms x1 over the last quarter of the run
   (the second half of the time after the fault: FTC learns for a while first) below `FTC_GAIN` times
   that without FTC;
 and ranked: a set that diverges by how long it ran, then by its largest controller gain (a start
@@ -107,16 +107,20 @@ class Candidate:
         claims = sum(name in failures for name in CLAIMS)
         excess_u = _log_excess(self.max_abs_u, self.command_limit)
         # how far the failed claims are from holding ranks before the other conditions
-        shortfall = (self.ftc_ratio if "ftc_helps" in failures else 0.0) + excess_u \
-            + _log_excess(self.rms_x1, self.regulation_bound)
+        if "regulates" in failures:           # (its faulty runs were not made)
+            return (False, -self.survived, claims, _log_excess(self.rms_x1, self.regulation_bound) + excess_u,
+                    len(failures) - claims)
+        shortfall = (self.ftc_ratio if "ftc_helps" in failures else 0.0) + excess_u
         return (False, -self.survived, claims, shortfall, len(failures) - claims, self.ftc_ratio + excess_u)
 
     def format(self) -> str:
         constants = "  ".join(f"{k}={_short(v)}" for k, v in self.values.items())
         met = [c.key for c in self.report.conditions if c.holds] + [k for k, v in self.checks.items() if v]
+        faults = ("no faulty runs (it does not regulate)" if self.checks.get("regulates") is False else
+                  f"after the fault {self.faulty_rms_x1:.4g} with FTC and {self.uncorrected_rms_x1:.4g} without "
+                  f"(ratio {self.ftc_ratio:.3g})")
         run = (f"diverged at {self.survived:g} s" if self.diverged else
-               f"rms x1 {self.rms_x1:.4g}, after the fault {self.faulty_rms_x1:.4g} with FTC and "
-               f"{self.uncorrected_rms_x1:.4g} without (ratio {self.ftc_ratio:.3g}), max |u| {self.max_abs_u:.4g}")
+               f"rms x1 {self.rms_x1:.4g} (bound {self.regulation_bound:.3g}), {faults}, max |u| {self.max_abs_u:.4g}")
         return (f"{constants}\n    {run}; delayed rms x1 {self.delayed_rms_x1:.4g}\n"
                 f"    meets: {', '.join(met) or '-'}\n    fails: {', '.join(self.failures) or '-'}")
 
@@ -164,8 +168,8 @@ def model_command_limit(params: ParameterSet) -> float:
 
 def evaluate(base: ParameterSet, values: dict, *, duration: float, delay: int,
              command_limit: float | None = None) -> Candidate:
-    """One candidate: its design report and its fault-free runs, prompt and `delay` samples late; |u|
-    judged against `command_limit`, by default the model's."""
+    """One candidate: its design report and its fault-free runs, prompt and `delay` samples late, then,
+    if it regulates, its faulty runs; |u| judged against `command_limit`, by default the model's."""
     params = base.with_overrides(**values)
     command_limit = model_command_limit(params) if command_limit is None else command_limit
     candidate = Candidate(values, params, design_report(params), command_limit=command_limit,
@@ -176,29 +180,39 @@ def evaluate(base: ParameterSet, values: dict, *, duration: float, delay: int,
         return candidate
     candidate.diverged = False
     candidate.rms_x1 = _tail_rms(prompt)
+    candidate.max_abs_u = prompt.summary()["max_abs_u_after_arm"] or 0.0
     late = _fault_free(params, duration, delay)
     candidate.delayed_rms_x1 = np.inf if late.diverged else _tail_rms(late)
-    try:
-        threshold = calibrate_threshold(params, THRESHOLD_DRAWS, seed=0, duration=duration,
-                                        margin=THRESHOLD_MARGIN)["threshold"]
-    except Divergence:
-        threshold = np.inf                    # a draw diverged: nothing it detects counts
-    faulty = _faulty(params, duration, threshold, ftc=True)
-    detected = not faulty.diverged and faulty.detection_time[0] >= faulty.fault_time[0]
-    if not faulty.diverged:
-        candidate.faulty_rms_x1 = _tail_rms(faulty, RECOVERY_SHARE)
-    uncorrected = _faulty(params, duration, threshold, ftc=False)
-    candidate.uncorrected_rms_x1 = np.inf if uncorrected.diverged else _tail_rms(uncorrected, RECOVERY_SHARE)
-    candidate.max_abs_u = max(prompt.summary()["max_abs_u_after_arm"] or 0.0,
-                              np.inf if faulty.diverged else faulty.summary()["max_abs_u_after_arm"] or 0.0)
+    regulates = candidate.rms_x1 <= candidate.regulation_bound
+    # where x1 wanders fault-free a "detected" fault is the wandering: the faulty runs are not worth their cost
+    detected = regulates and _judge_fault(candidate, params, duration)
     candidate.checks = {
-        "regulates": candidate.rms_x1 <= candidate.regulation_bound,
+        "regulates": bool(regulates),
         "bounded_u": candidate.max_abs_u <= command_limit,
         f"latency_{delay}_samples": candidate.delayed_rms_x1 <= LATENCY_TOLERANCE * max(candidate.rms_x1, 1e-9),
         "detects_fault": bool(detected),
         "ftc_helps": bool(detected and candidate.ftc_ratio < FTC_GAIN),
     }
     return candidate
+
+
+def _judge_fault(candidate: Candidate, params: ParameterSet, duration: float) -> bool:
+    """The faulty runs with and without FTC, P_th calibrated on fault-free draws: records their rms x1
+    and |u| on `candidate`; returns whether the fault was detected."""
+    try:
+        threshold = calibrate_threshold(params, THRESHOLD_DRAWS, seed=0, duration=duration,
+                                        margin=THRESHOLD_MARGIN)["threshold"]
+    except Divergence:
+        threshold = np.inf                    # a draw diverged: nothing it detects counts
+    faulty = _faulty(params, duration, threshold, ftc=True)
+    uncorrected = _faulty(params, duration, threshold, ftc=False)
+    candidate.uncorrected_rms_x1 = np.inf if uncorrected.diverged else _tail_rms(uncorrected, RECOVERY_SHARE)
+    if faulty.diverged:
+        candidate.max_abs_u = np.inf
+        return False
+    candidate.faulty_rms_x1 = _tail_rms(faulty, RECOVERY_SHARE)
+    candidate.max_abs_u = max(candidate.max_abs_u, faulty.summary()["max_abs_u_after_arm"] or 0.0)
+    return bool(faulty.detection_time[0] >= faulty.fault_time[0])
 
 
 def _admissible(name: str, value):
