@@ -14,16 +14,16 @@ FTC does not help, else the constants in turn. A candidate is judged on
   |u| after arming within `command_limit` (by default the model's, Model.command_limit);
 - the latency margin: the same run with every command applied `delay` samples late (ftc-sim
   --command-delay) must not diverge and keep rms x1 within `LATENCY_TOLERANCE` of the prompt run;
-- a faulty run (the fault at half the duration, FTC on, P_th calibrated as ftc-calibrate does on
-  `THRESHOLD_DRAWS` randomised fault-free runs, plus `THRESHOLD_MARGIN`) against the same run without
-  FTC: the fault detected (on a set that regulates), |u| within `command_limit`, and rms x1 over the last quarter of the run
-  (the second half of the time after the fault: FTC learns for a while first) below `FTC_GAIN` times
-  that without FTC;
+- for a set that regulates only, a faulty run (the fault at half the duration, FTC on, P_th
+  calibrated as ftc-calibrate does on `THRESHOLD_DRAWS` randomised fault-free runs, plus
+  `THRESHOLD_MARGIN`) against the same run without FTC: the fault detected, |u| within
+  `command_limit`, and rms x1 over the last quarter of the run (the second half of the time after
+  the fault: FTC learns for a while first) below `FTC_GAIN` times that without FTC;
 and ranked: a set that diverges by how long it ran, then by its largest controller gain (a start
 that cannot take a step has gains the RK4 step cannot follow); a set that runs by the claims it fails
 (`CLAIMS`: regulation, detection, FTC better, |u| bounded), how far they are from holding (log of rms
-x1 over its bound, the FTC ratio, log of |u| over the limit), the other failures, then the FTC ratio plus the |u| excess. Pure
-numpy, no ROS.
+x1 over its bound, the FTC ratio, log of |u| over the limit), the other failures, then the FTC ratio
+plus the |u| excess. Pure numpy, no ROS.
 """
 
 from __future__ import annotations
@@ -45,8 +45,8 @@ SEARCHED = (("observer", "l"), ("observer", "kappa"), ("controller", "rho"), ("c
             ("observer", "lambda_1"), ("observer", "lambda_3"), ("observer", "lambda_4"),
             ("observer", "fault_rbf_width"))
 CLAIMS = ("regulates", "detects_fault", "ftc_helps", "bounded_u")   # what the presets' claims tests ask
-# Fault-free rms x1 over the run's last half at most this share of the start's error: the presets take
-# off over 99 % of it; a set that runs with x1 wandering at the scale of its start does not regulate
+# Fault-free rms x1 over the run's last half at most this share of the start's error: the searched
+# presets leave under 1 % of it; a set that runs with x1 wandering at the scale of its start does not regulate
 REGULATION_SHARE = 0.1
 LATENCY_TOLERANCE = 2.0      # a delayed run may have up to twice the prompt run's rms x1
 THRESHOLD_DRAWS = 6          # the faulty run's P_th: sup of P over this many randomised fault-free runs,
@@ -81,7 +81,7 @@ class Candidate:
     uncorrected_rms_x1: float = np.inf  # the same without FTC
     command_limit: float = np.inf
     regulation_bound: float = np.inf  # on rms_x1 (REGULATION_SHARE)
-    max_abs_u: float = np.inf         # after arm_time, both runs
+    max_abs_u: float = np.inf         # after arm_time, the fault-free run and the faulty one if made
     diverged: bool = True
     survived: float = 0.0             # [s] before the guard stopped the prompt run (its duration if none)
     delayed_rms_x1: float = np.inf
