@@ -9,20 +9,21 @@ constant moved by up to a decade, so that a constant far from its working value 
 times too narrow) gets there in a few rounds: the psi width when the best set detects the fault but
 FTC does not help, else the constants in turn. A candidate is judged on
 - the design check (Lemma 2.3 and the conditions after (37), scheme/design.py): each failure counts;
-- a fault-free simulation of `duration`: it must not diverge; |u| after arming within `command_limit`
-  (by default the model's, Model.command_limit);
+- a fault-free simulation of `duration`: it must not diverge; it must regulate (rms x1 over its last
+  half at most `REGULATION_SHARE` of the initial error |x1(0)|, or of the noise amplitude if larger);
+  |u| after arming within `command_limit` (by default the model's, Model.command_limit);
 - the latency margin: the same run with every command applied `delay` samples late (ftc-sim
   --command-delay) must not diverge and keep rms x1 within `LATENCY_TOLERANCE` of the prompt run;
-- a faulty run (the fault at half the duration, FTC on, P_th calibrated as ftc-calibrate does on
-  `THRESHOLD_DRAWS` randomised fault-free runs, plus `THRESHOLD_MARGIN`) against the same run without
-  FTC: the fault detected, |u| within `command_limit`, and rms x1 over the last quarter of the run
-  (the second half of the time after the fault: FTC learns for a while first) below `FTC_GAIN` times
-  that without FTC;
+- for a set that regulates only, a faulty run (the fault at half the duration, FTC on, P_th
+  calibrated as ftc-calibrate does on `THRESHOLD_DRAWS` randomised fault-free runs, plus
+  `THRESHOLD_MARGIN`) against the same run without FTC: the fault detected, |u| within
+  `command_limit`, and rms x1 over the last quarter of the run (the second half of the time after
+  the fault: FTC learns for a while first) below `FTC_GAIN` times that without FTC;
 and ranked: a set that diverges by how long it ran, then by its largest controller gain (a start
 that cannot take a step has gains the RK4 step cannot follow); a set that runs by the claims it fails
-(`CLAIMS`: detection, FTC better, |u| bounded), how far they are from holding (the FTC ratio, log of
-|u| over the limit), the other failures, then the FTC ratio plus the |u| excess. Pure
-numpy, no ROS.
+(`CLAIMS`: regulation, detection, FTC better, |u| bounded), how far they are from holding (log of rms
+x1 over its bound, the FTC ratio, log of |u| over the limit), the other failures, then the FTC ratio
+plus the |u| excess. Pure numpy, no ROS.
 """
 
 from __future__ import annotations
@@ -43,7 +44,10 @@ from ftc_core.scheme.simulation import calibrate_threshold, simulate
 SEARCHED = (("observer", "l"), ("observer", "kappa"), ("controller", "rho"), ("controller", "dsc_lambda"),
             ("observer", "lambda_1"), ("observer", "lambda_3"), ("observer", "lambda_4"),
             ("observer", "fault_rbf_width"))
-CLAIMS = ("detects_fault", "ftc_helps", "bounded_u")   # what the presets' claims tests ask of a working set
+CLAIMS = ("regulates", "detects_fault", "ftc_helps", "bounded_u")   # what the presets' claims tests ask
+# Fault-free rms x1 over the run's last half at most this share of the start's error: the searched
+# presets leave under 1 % of it; a set that runs with x1 wandering at the scale of its start does not regulate
+REGULATION_SHARE = 0.1
 LATENCY_TOLERANCE = 2.0      # a delayed run may have up to twice the prompt run's rms x1
 THRESHOLD_DRAWS = 6          # the faulty run's P_th: sup of P over this many randomised fault-free runs,
 THRESHOLD_MARGIN = 0.25      # plus 25 %, as ftc-calibrate sets the presets' (a nominal run's sup is far lower)
@@ -76,7 +80,8 @@ class Candidate:
     faulty_rms_x1: float = np.inf     # with the fault and FTC, last quarter of the run (RECOVERY_SHARE)
     uncorrected_rms_x1: float = np.inf  # the same without FTC
     command_limit: float = np.inf
-    max_abs_u: float = np.inf         # after arm_time, both runs
+    regulation_bound: float = np.inf  # on rms_x1 (REGULATION_SHARE)
+    max_abs_u: float = np.inf         # after arm_time, the fault-free run and the faulty one if made
     diverged: bool = True
     survived: float = 0.0             # [s] before the guard stopped the prompt run (its duration if none)
     delayed_rms_x1: float = np.inf
@@ -100,19 +105,36 @@ class Candidate:
             return (True, -self.survived, float(np.nan_to_num(self.report.largest_gain, nan=np.inf)))
         failures = self.failures
         claims = sum(name in failures for name in CLAIMS)
-        excess_u = max(0.0, float(np.log(self.max_abs_u / self.command_limit))) if self.max_abs_u > 0 else 0.0
+        excess_u = _log_excess(self.max_abs_u, self.command_limit)
         # how far the failed claims are from holding ranks before the other conditions
+        if "regulates" in failures:           # (its faulty runs were not made)
+            return (False, -self.survived, claims, _log_excess(self.rms_x1, self.regulation_bound) + excess_u,
+                    len(failures) - claims)
         shortfall = (self.ftc_ratio if "ftc_helps" in failures else 0.0) + excess_u
         return (False, -self.survived, claims, shortfall, len(failures) - claims, self.ftc_ratio + excess_u)
 
     def format(self) -> str:
         constants = "  ".join(f"{k}={_short(v)}" for k, v in self.values.items())
         met = [c.key for c in self.report.conditions if c.holds] + [k for k, v in self.checks.items() if v]
+        faults = ("no faulty runs (it does not regulate)" if self.checks.get("regulates") is False else
+                  f"after the fault {self.faulty_rms_x1:.4g} with FTC and {self.uncorrected_rms_x1:.4g} without "
+                  f"(ratio {self.ftc_ratio:.3g})")
         run = (f"diverged at {self.survived:g} s" if self.diverged else
-               f"rms x1 {self.rms_x1:.4g}, after the fault {self.faulty_rms_x1:.4g} with FTC and "
-               f"{self.uncorrected_rms_x1:.4g} without (ratio {self.ftc_ratio:.3g}), max |u| {self.max_abs_u:.4g}")
+               f"rms x1 {self.rms_x1:.4g} (bound {self.regulation_bound:.3g}), {faults}, max |u| {self.max_abs_u:.4g}")
         return (f"{constants}\n    {run}; delayed rms x1 {self.delayed_rms_x1:.4g}\n"
                 f"    meets: {', '.join(met) or '-'}\n    fails: {', '.join(self.failures) or '-'}")
+
+
+def _log_excess(value: float, bound: float) -> float:
+    """log(value / bound) where value passes bound, else 0."""
+    return max(0.0, float(np.log(value / bound))) if value > 0 else 0.0
+
+
+def regulation_bound(params: ParameterSet) -> float:
+    """The fault-free rms x1 a set that regulates stays within: REGULATION_SHARE of the nominal start's
+    |x1(0)|, or of the measurement noise's amplitude for a start at (or near) the origin."""
+    plant_p = params["plant_sim"]
+    return REGULATION_SHARE * max(abs(float(plant_p["initial_state"][0])), float(plant_p["noise_amplitude"]))
 
 
 def _short(value) -> str:
@@ -146,39 +168,51 @@ def model_command_limit(params: ParameterSet) -> float:
 
 def evaluate(base: ParameterSet, values: dict, *, duration: float, delay: int,
              command_limit: float | None = None) -> Candidate:
-    """One candidate: its design report and its fault-free runs, prompt and `delay` samples late; |u|
-    judged against `command_limit`, by default the model's."""
+    """One candidate: its design report and its fault-free runs, prompt and `delay` samples late, then,
+    if it regulates, its faulty runs; |u| judged against `command_limit`, by default the model's."""
     params = base.with_overrides(**values)
     command_limit = model_command_limit(params) if command_limit is None else command_limit
-    candidate = Candidate(values, params, design_report(params), command_limit=command_limit)
+    candidate = Candidate(values, params, design_report(params), command_limit=command_limit,
+                          regulation_bound=regulation_bound(params))
     prompt = _fault_free(params, duration, 0)
     candidate.survived = prompt.diverged_at if prompt.diverged else duration
     if prompt.diverged:
         return candidate
     candidate.diverged = False
     candidate.rms_x1 = _tail_rms(prompt)
+    candidate.max_abs_u = prompt.summary()["max_abs_u_after_arm"] or 0.0
     late = _fault_free(params, duration, delay)
     candidate.delayed_rms_x1 = np.inf if late.diverged else _tail_rms(late)
-    try:
-        threshold = calibrate_threshold(params, THRESHOLD_DRAWS, seed=0, duration=duration,
-                                        margin=THRESHOLD_MARGIN)["threshold"]
-    except Divergence:
-        threshold = np.inf                    # a draw diverged: nothing it detects counts
-    faulty = _faulty(params, duration, threshold, ftc=True)
-    detected = not faulty.diverged and faulty.detection_time[0] >= faulty.fault_time[0]
-    if not faulty.diverged:
-        candidate.faulty_rms_x1 = _tail_rms(faulty, RECOVERY_SHARE)
-    uncorrected = _faulty(params, duration, threshold, ftc=False)
-    candidate.uncorrected_rms_x1 = np.inf if uncorrected.diverged else _tail_rms(uncorrected, RECOVERY_SHARE)
-    candidate.max_abs_u = max(prompt.summary()["max_abs_u_after_arm"] or 0.0,
-                              np.inf if faulty.diverged else faulty.summary()["max_abs_u_after_arm"] or 0.0)
+    regulates = candidate.rms_x1 <= candidate.regulation_bound
+    # where x1 wanders fault-free a "detected" fault is the wandering: the faulty runs are not worth their cost
+    detected = regulates and _judge_fault(candidate, params, duration)
     candidate.checks = {
+        "regulates": bool(regulates),
         "bounded_u": candidate.max_abs_u <= command_limit,
         f"latency_{delay}_samples": candidate.delayed_rms_x1 <= LATENCY_TOLERANCE * max(candidate.rms_x1, 1e-9),
         "detects_fault": bool(detected),
         "ftc_helps": bool(detected and candidate.ftc_ratio < FTC_GAIN),
     }
     return candidate
+
+
+def _judge_fault(candidate: Candidate, params: ParameterSet, duration: float) -> bool:
+    """The faulty runs with and without FTC, P_th calibrated on fault-free draws: records their rms x1
+    and |u| on `candidate`; returns whether the fault was detected."""
+    try:
+        threshold = calibrate_threshold(params, THRESHOLD_DRAWS, seed=0, duration=duration,
+                                        margin=THRESHOLD_MARGIN)["threshold"]
+    except Divergence:
+        threshold = np.inf                    # a draw diverged: nothing it detects counts
+    faulty = _faulty(params, duration, threshold, ftc=True)
+    uncorrected = _faulty(params, duration, threshold, ftc=False)
+    candidate.uncorrected_rms_x1 = np.inf if uncorrected.diverged else _tail_rms(uncorrected, RECOVERY_SHARE)
+    if faulty.diverged:
+        candidate.max_abs_u = np.inf
+        return False
+    candidate.faulty_rms_x1 = _tail_rms(faulty, RECOVERY_SHARE)
+    candidate.max_abs_u = max(candidate.max_abs_u, faulty.summary()["max_abs_u_after_arm"] or 0.0)
+    return bool(faulty.detection_time[0] >= faulty.fault_time[0])
 
 
 def _admissible(name: str, value):
