@@ -13,7 +13,7 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from ftc_core.graph import topics as T
-from ftc_core.graph.cdr import clock_rows, joint_state_rows, serialize_clock, serialize_joint_state
+from ftc_core.graph.cdr import JointStateLayout, clock_rows, serialize_clock, serialize_joint_state
 from ftc_core.parameters.schema import load_parameter_file
 from ftc_core.recording.codec import serialize
 from ftc_core.recording.mcap_stream import McapStream
@@ -83,14 +83,14 @@ def test_joint_state_and_clock_rows_are_the_messages_one_by_one():
     rng = np.random.default_rng(1)
     stamps = np.array([0, 1, 999_999_999, 1_000_000_000, 12_345_678_901, 40 * 10**9 - 1])
     x = rng.normal(size=(stamps.size, 4))
-    names = ("x1", "x2", "x3", "x4")
-    rows = joint_state_rows(stamps, names, x[:, :3])
-    commands = joint_state_rows(stamps, T.COMMAND_NAMES, np.zeros((stamps.size, 0)), effort=x[:, 3])
+    names = ("x1", "x2", "x3")
+    rows = JointStateLayout(names).rows(stamps, x[:, :3])
+    commands = JointStateLayout(T.COMMAND_NAMES, "effort").rows(stamps, x[:, 3])
     for k, ns in enumerate(stamps):
         assert rows[k].tobytes() == serialize_joint_state(int(ns), names, x[k, :3])
         assert commands[k].tobytes() == serialize_joint_state(int(ns), T.COMMAND_NAMES, (), effort=[x[k, 3]])
         assert clock_rows(stamps)[k].tobytes() == serialize_clock(int(ns))
-    assert joint_state_rows(stamps, names[:1], x[:, 0])[2].tobytes() == serialize_joint_state(
+    assert JointStateLayout(names[:1]).rows(stamps, x[:, 0])[2].tobytes() == serialize_joint_state(
         int(stamps[2]), names[:1], [x[2, 0]])
 
 

@@ -63,26 +63,6 @@ def _stamp_rows(stamps_ns) -> np.ndarray:
     return out.view(np.uint8).reshape(stamps.size, 8)
 
 
-def joint_state_rows(stamps_ns, names: Sequence[str], position, effort=None) -> np.ndarray:
-    """K JointStates at once, one row of bytes each (uint8, K x length): row k equals
-    ``serialize_joint_state(stamps_ns[k], names, position[k], effort=effort[k])`` (no velocity)."""
-    K = len(stamps_ns)
-    position = np.ascontiguousarray(np.asarray(position, "<f8").reshape(K, -1))
-    effort = np.zeros((K, 0)) if effort is None else np.ascontiguousarray(np.asarray(effort, "<f8").reshape(K, -1))
-    template = serialize_joint_state(0, names, np.zeros(position.shape[1]), effort=np.zeros(effort.shape[1]))
-    rows = np.tile(np.frombuffer(template, np.uint8), (K, 1))
-    rows[:, 4:12] = _stamp_rows(stamps_ns)
-    _, off = _joint_state_head("", tuple(names))
-    for values in (position, None, effort):          # the offsets serialize_joint_state writes at
-        size = 0 if values is None else values.shape[1]
-        off += -off % 4 + 4
-        if size:
-            off += -off % 8
-            rows[:, 4 + off:4 + off + 8 * size] = values.view(np.uint8).reshape(K, -1)
-            off += 8 * size
-    return rows
-
-
 def clock_rows(stamps_ns) -> np.ndarray:
     """K Clocks at once (uint8, K x 12): row k equals ``serialize_clock(stamps_ns[k])``."""
     stamps = _stamp_rows(stamps_ns)
@@ -153,6 +133,18 @@ class JointStateLayout:
             raise ValueError(f"expected {len(self.names)} values, got {a.size}")
         return b"".join((_CDR_LE, _STAMP.pack(*divmod(int(stamp_ns), 1_000_000_000)), self._middle,
                          a.tobytes(), self._tail))
+
+    def rows(self, stamps_ns, values) -> np.ndarray:
+        """K messages at once, one row of bytes each (uint8, K x length): row k equals
+        ``encode(stamps_ns[k], values[k])``."""
+        stamps = np.asarray(stamps_ns, np.int64)
+        a = np.ascontiguousarray(np.asarray(values, "<f8").reshape(stamps.size, -1))
+        if a.shape[1] != len(self.names):
+            raise ValueError(f"expected {len(self.names)} values a row, got {a.shape[1]}")
+        rows = np.tile(np.frombuffer(self.encode(0, np.zeros(len(self.names))), np.uint8), (stamps.size, 1))
+        rows[:, 4:12] = _stamp_rows(stamps)
+        rows[:, self._values_at:self._values_end] = a.view(np.uint8).reshape(stamps.size, -1)
+        return rows
 
     def decode(self, data: bytes) -> tuple[int, np.ndarray] | None:
         """``(stamp_ns, values)`` of a little-endian message with exactly this layout; None for any other

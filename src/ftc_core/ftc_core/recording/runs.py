@@ -19,7 +19,7 @@ import numpy as np
 import yaml
 
 from ftc_core.graph import topics as T
-from ftc_core.graph.cdr import clock_rows, joint_state_rows
+from ftc_core.graph.cdr import JointStateLayout, clock_rows
 from ftc_core.parameters.schema import (
     NODES,
     SCHEMA,
@@ -310,10 +310,10 @@ def write_run_bag(path: str | Path, run: RunData, params_text: str | None = None
     stamps = np.asarray(run.stamp_ns, np.int64)
     fault_ns = int(round(run.fault_time * 1e9)) if math.isfinite(run.fault_time) else None
     true_msg, false_msg = serialize(T.BOOL, {"data": True}), serialize(T.BOOL, {"data": False})
-    rows = [clock_rows(stamps), joint_state_rows(stamps, state_names, run.x),
-            joint_state_rows(stamps, T.MEASUREMENT_NAMES, run.y), joint_state_rows(stamps, est_names, est),
-            joint_state_rows(stamps, eval_names, ev),
-            joint_state_rows(stamps, T.COMMAND_NAMES, np.zeros((K, 0)), effort=run.u)]
+    rows = [clock_rows(stamps), JointStateLayout(state_names).rows(stamps, run.x),
+            JointStateLayout(T.MEASUREMENT_NAMES).rows(stamps, run.y),
+            JointStateLayout(est_names).rows(stamps, est), JointStateLayout(eval_names).rows(stamps, ev),
+            JointStateLayout(T.COMMAND_NAMES, "effort").rows(stamps, run.u)]
     # the fault's message goes before the clock of the first step at or after it, the detection's
     # before the command of the detection step: positions step * len(_STEP) + slot
     events = []
