@@ -38,7 +38,7 @@ from rosgraph import domain_id, executable, ros_env, start, stop  # noqa: E402
 
 from ftc_core.cli.processes import node_command  # noqa: E402
 from ftc_core.graph import topics  # noqa: E402
-from ftc_core.parameters.schema import load_parameter_file  # noqa: E402
+from ftc_core.scheme.parameter_set import load_parameter_file  # noqa: E402
 from ftc_core.recording.codec import deserialize  # noqa: E402
 from ftc_core.recording.reader import BagReader  # noqa: E402
 from ftc_core.recording.runs import parameters_text  # noqa: E402

@@ -29,7 +29,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from ftc_core.parameters.schema import load_parameter_file
+from ftc_core.scheme.parameter_set import load_parameter_file
 from ftc_core.scheme.plant import Scenario
 from ftc_core.scheme.simulation import simulate
 

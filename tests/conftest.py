@@ -22,7 +22,7 @@ except ImportError:                         # running from a checkout without th
 def compiled_kernels():
     """The scheme's kernels compiled (or loaded from numba's cache) once, before any test starts nodes:
     after a source edit, every node process would otherwise compile them itself at its first step."""
-    from ftc_core.parameters.schema import parse_parameters
+    from ftc_core.scheme.parameter_set import parse_parameters
     from ftc_core.scheme.warm_up import warm_up
     warm_up(parse_parameters({}))
 
@@ -43,13 +43,13 @@ def snapshot_run(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def practical():
-    from ftc_core.parameters.schema import load_parameter_file
+    from ftc_core.scheme.parameter_set import load_parameter_file
     return load_parameter_file(CONFIG / "practical.yaml")
 
 
 @pytest.fixture(scope="session")
 def paper():
-    from ftc_core.parameters.schema import load_parameter_file
+    from ftc_core.scheme.parameter_set import load_parameter_file
     return load_parameter_file(CONFIG / "paper.yaml")
 
 

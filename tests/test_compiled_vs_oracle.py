@@ -8,7 +8,8 @@ import pytest
 from conftest import CONFIG
 from oracle.simulation import simulate as oracle_simulate
 
-from ftc_core.parameters.schema import parse_parameters, parse_yaml
+from ftc_core.parameters.schema import parse_yaml
+from ftc_core.scheme.parameter_set import parse_parameters
 from ftc_core.scheme.backstepping import BacksteppingController
 from ftc_core.scheme.evaluation import Diagnoser
 from ftc_core.scheme.observer import Observer

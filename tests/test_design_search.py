@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from conftest import CONFIG, console_script
 
-from ftc_core.parameters.schema import load_parameter_file
+from ftc_core.scheme.parameter_set import load_parameter_file
 from ftc_core.scheme.design_search import (
     DSC_LAMBDA_MAX,
     FTC_CONSTANT,

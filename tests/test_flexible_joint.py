@@ -10,7 +10,8 @@ import scipy.integrate
 from conftest import CONFIG, console_script
 from rosgraph import domain_id
 
-from ftc_core.parameters.schema import ParameterError, load_parameter_file, parse_parameters, parse_yaml
+from ftc_core.parameters.schema import ParameterError, parse_yaml
+from ftc_core.scheme.parameter_set import load_parameter_file, parse_parameters
 from ftc_core.recording.runs import RunData, compare, load_run, parameters_text
 from ftc_core.scheme.flexible_joint import FlexibleJointRobot
 from ftc_core.scheme.plant import Plant, Scenario

@@ -15,7 +15,7 @@ from conftest import CONFIG, console_script
 from rosgraph import domain_id, executable, ros_env, start, stop, wait_for_line
 
 from ftc_core.graph import topics
-from ftc_core.parameters.schema import load_parameter_file
+from ftc_core.scheme.parameter_set import load_parameter_file
 from ftc_core.recording.reader import BagReader
 from ftc_core.recording.runs import RunData, compare, load_run
 from ftc_core.scheme.simulation import simulate

@@ -176,7 +176,7 @@ rclpy = pytest.importorskip("rclpy")
 
 
 def short_params(tmp_path: Path) -> Path:
-    from ftc_core.parameters.schema import load_parameter_file
+    from ftc_core.scheme.parameter_set import load_parameter_file
     from ftc_core.recording.runs import parameters_text
     params = load_parameter_file(PRACTICAL).with_overrides(duration=3.5).with_overrides(node="plant_sim",
                                                                                        fault_time=2.0)
@@ -227,7 +227,7 @@ def test_two_launches_at_once_each_keep_their_own_graph(tmp_path):
 
 def test_sigkill_of_the_launcher_takes_every_child_with_it(tmp_path):
     params = short_params(tmp_path)
-    from ftc_core.parameters.schema import load_parameter_file
+    from ftc_core.scheme.parameter_set import load_parameter_file
     from ftc_core.recording.runs import parameters_text
     long = tmp_path / "long.yaml"
     long.write_text(parameters_text(load_parameter_file(params).with_overrides(duration=60.0)))
@@ -264,7 +264,7 @@ def test_a_foreign_writer_on_a_loop_topic_is_a_warn_before_it_sends(tmp_path, do
     from probe import Probe
 
     from ftc_core.graph import topics
-    from ftc_core.parameters.schema import load_parameter_file
+    from ftc_core.scheme.parameter_set import load_parameter_file
     from ftc_core.recording.codec import deserialize
     from ftc_core.recording.reader import BagReader
     from ftc_core.recording.runs import load_run, parameters_text

@@ -12,7 +12,8 @@ import pytest
 from conftest import CONFIG, REPO, console_script
 from rosgraph import domain_id
 
-from ftc_core.parameters.schema import ParameterError, load_parameter_file, parse_parameters, parse_yaml
+from ftc_core.parameters.schema import ParameterError, parse_yaml
+from ftc_core.scheme.parameter_set import load_parameter_file, parse_parameters
 from ftc_core.recording.runs import RunData, compare, load_run, parameters_text
 from ftc_core.scheme.design_search import model_command_limit
 from ftc_core.scheme.models import ENTRY_POINT_GROUP, resolve_model

@@ -31,7 +31,7 @@ from rosgraph import ros_env, start, stop, wait_for_line
 from test_graph import launch, short_params
 
 from ftc_core.graph import topics
-from ftc_core.parameters.schema import load_parameter_file
+from ftc_core.scheme.parameter_set import load_parameter_file
 from ftc_core.recording.codec import deserialize
 from ftc_core.recording.reader import BagReader
 from ftc_core.recording.runs import compare, load_run, parameters_text

@@ -18,15 +18,8 @@ from rosgraph import domain_id, executable, ros_env, start, stop
 
 from ftc_core.parameters import docs
 from ftc_core.parameters.constraints import constraints
-from ftc_core.parameters.schema import (
-    NODES,
-    SCHEMA,
-    ParameterError,
-    check_value,
-    node_params,
-    parse_parameters,
-    parse_yaml,
-)
+from ftc_core.parameters.schema import NODES, SCHEMA, ParameterError, check_value, parse_yaml
+from ftc_core.scheme.parameter_set import node_params, parse_parameters
 from ftc_core.parameters.tools import PLAYER, TOOLS
 
 rclpy = pytest.importorskip("rclpy")

@@ -161,7 +161,7 @@ FLEXIBLE_FTC_RATIO = 0.4         # rms x1 over 30-40 s with FTC / without (about
 
 @pytest.fixture(scope="module")
 def flexible():
-    from ftc_core.parameters.schema import load_parameter_file
+    from ftc_core.scheme.parameter_set import load_parameter_file
     return load_parameter_file(CONFIG / "flexible_joint.yaml")
 
 

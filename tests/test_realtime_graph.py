@@ -15,7 +15,7 @@ from rosgraph import signal_group, wait_for_line
 
 from ftc_core.graph import topics
 from ftc_core.graph.cdr import serialize_joint_state
-from ftc_core.parameters.schema import load_parameter_file
+from ftc_core.scheme.parameter_set import load_parameter_file
 from ftc_core.recording.runs import parameters_text
 
 # --- 2. stale inputs (realtime) ----------------------------------------------------------------------

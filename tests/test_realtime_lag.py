@@ -19,7 +19,7 @@ from test_realtime_nodes import DT, DT_NS, TIMEOUT, Rig, running
 
 from ftc_core.graph import topics
 from ftc_core.graph.cdr import serialize_joint_state
-from ftc_core.parameters.schema import load_parameter_file
+from ftc_core.scheme.parameter_set import load_parameter_file
 from ftc_core.scheme.backstepping import BacksteppingController
 from ftc_core.scheme.evaluation import Diagnoser
 from ftc_core.scheme.observer import Estimate, Observer

@@ -32,7 +32,7 @@ from ftc_core.graph.cdr import (
     serialize_clock,
     serialize_joint_state,
 )
-from ftc_core.parameters.schema import load_parameter_file
+from ftc_core.scheme.parameter_set import load_parameter_file
 from ftc_core.recording.runs import parameters_text
 from ftc_core.scheme.observer import Estimate, Observer
 

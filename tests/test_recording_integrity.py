@@ -20,7 +20,7 @@ import pytest
 from conftest import CONFIG, console_script
 
 from ftc_core.graph import topics as T
-from ftc_core.parameters.schema import load_parameter_file
+from ftc_core.scheme.parameter_set import load_parameter_file
 from ftc_core.recording.aside import written_aside
 from ftc_core.recording.completion import FINISHED, IncompleteRunError
 from ftc_core.recording.reader import BagReader

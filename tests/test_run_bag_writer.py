@@ -14,7 +14,7 @@ from mcap.writer import CompressionType, Writer
 
 from ftc_core.graph import topics as T
 from ftc_core.graph.cdr import JointStateLayout, clock_rows, serialize_clock, serialize_joint_state
-from ftc_core.parameters.schema import load_parameter_file
+from ftc_core.scheme.parameter_set import load_parameter_file
 from ftc_core.recording.codec import serialize
 from ftc_core.recording.mcap_stream import McapStream
 from ftc_core.recording.reader import BagReader

@@ -14,7 +14,8 @@ from conftest import CONFIG
 from ftc_core.analysis.tuning import load_tuning_run
 from ftc_core.graph import topics as T
 from ftc_core.graph.cdr import serialize_clock, serialize_joint_state
-from ftc_core.parameters.schema import parse_parameters, parse_yaml
+from ftc_core.parameters.schema import parse_yaml
+from ftc_core.scheme.parameter_set import parse_parameters
 from ftc_core.recording.codec import serialize
 from ftc_core.recording.reader import BagReader, TopicNotFoundError
 from ftc_core.recording.runs import (

@@ -12,7 +12,8 @@ from conftest import CONFIG, console_script
 
 from ftc_core.analysis import sweep
 from ftc_core.cli.sweep import run_in_process, run_on_dask
-from ftc_core.parameters.schema import ParameterError, load_parameter_file
+from ftc_core.parameters.schema import ParameterError
+from ftc_core.scheme.parameter_set import load_parameter_file
 
 # Short runs: armed at 3.5 s, faults in [4, 4.5] s.
 MC = sweep.MonteCarloSet(runs=4, seed=3, duration=5.5, fault_time_range=(4.0, 4.5), batch_size=4)

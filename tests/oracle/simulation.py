@@ -7,7 +7,7 @@ from collections import deque
 
 import numpy as np
 
-from ftc_core.parameters.schema import ParameterSet
+from ftc_core.scheme.parameter_set import ParameterSet
 from ftc_core.scheme.guard import check_bound
 from ftc_core.scheme.simulation import SERIES, SimResult
 from oracle.backstepping import BacksteppingController

@@ -18,7 +18,7 @@ from std_msgs.msg import Bool, String
 from ftc_core.graph import topics
 from ftc_core.graph.cdr import JointStateLayout, deserialize_joint_state
 from ftc_core.graph.lockstep import LOOKAHEAD
-from ftc_core.parameters.schema import load_parameter_file
+from ftc_core.scheme.parameter_set import load_parameter_file
 
 from .parameters import (
     changed_values,

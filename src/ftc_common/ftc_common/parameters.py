@@ -24,17 +24,8 @@ from rcl_interfaces.msg import (
 from rclpy.parameter import Parameter
 
 from ftc_core.parameters.constraints import constraints
-from ftc_core.parameters.schema import (
-    SCHEMA,
-    SHARED,
-    Param,
-    ParameterError,
-    check_consistency,
-    check_value,
-    load_parameter_file,
-    model_name,
-    node_params,
-)
+from ftc_core.parameters.schema import SCHEMA, SHARED, Param, ParameterError, check_value, model_name
+from ftc_core.scheme.parameter_set import check_consistency, load_parameter_file, node_params
 
 _TYPES = {
     "double": (ParameterType.PARAMETER_DOUBLE, Parameter.Type.DOUBLE),

@@ -22,7 +22,8 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_OK
-from ftc_core.parameters.schema import ParameterError, parse_parameters
+from ftc_core.parameters.schema import ParameterError
+from ftc_core.scheme.parameter_set import parse_parameters
 from ftc_core.scheme.warm_up import warm_up
 
 from . import realtime

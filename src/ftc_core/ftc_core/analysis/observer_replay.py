@@ -12,7 +12,7 @@ import numpy as np
 
 from ftc_core.analysis.running_maxima import Progress
 from ftc_core.analysis.tuning import TuningRun
-from ftc_core.parameters.schema import ParameterSet
+from ftc_core.scheme.parameter_set import ParameterSet
 from ftc_core.scheme.observer import Observer
 
 

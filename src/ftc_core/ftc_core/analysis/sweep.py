@@ -16,7 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ftc_core.analysis import rates
-from ftc_core.parameters.schema import ParameterError, ParameterSet, parse_yaml
+from ftc_core.parameters.schema import ParameterError, parse_yaml
+from ftc_core.scheme.parameter_set import ParameterSet
 from ftc_core.scheme.plant import Scenario
 from ftc_core.scheme.simulation import simulate
 

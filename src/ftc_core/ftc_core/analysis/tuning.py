@@ -28,7 +28,8 @@ import numpy as np
 from ftc_core.analysis import rates
 from ftc_core.analysis.running_maxima import Progress, running_maxima
 from ftc_core.graph import topics as T
-from ftc_core.parameters.schema import NODES, SCHEMA, ParameterSet
+from ftc_core.parameters.schema import NODES, SCHEMA
+from ftc_core.scheme.parameter_set import ParameterSet
 from ftc_core.recording.alignment import align_steps
 from ftc_core.recording.reader import BagReader
 from ftc_core.recording.runs import (

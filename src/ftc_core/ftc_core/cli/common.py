@@ -15,21 +15,20 @@ import math
 import sys
 import warnings
 from pathlib import Path
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import yaml
 
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_RUN_FAILED
-from ftc_core.parameters.schema import (
-    ParameterError,
-    ParameterSet,
-    load_parameter_file,
-    parse_yaml,
-)
+from ftc_core.parameters.schema import ParameterError, parse_yaml
 from ftc_core.recording.aside import refuse_existing, write_text_aside
+
+if TYPE_CHECKING:   # the loader is in the scheme, which loads numba: imported where a file is loaded
+    from ftc_core.scheme.parameter_set import ParameterSet
 
 
 def load_or_exit(path: str, prog: str, **overrides) -> ParameterSet:
+    from ftc_core.scheme.parameter_set import load_parameter_file
     try:
         params = load_parameter_file(path)
         return params.with_overrides(**overrides) if overrides else params

@@ -25,7 +25,7 @@ from ftc_core.cli.common import (
     yaml_file,
 )
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_DIVERGED
-from ftc_core.parameters.schema import ParameterError, load_parameter_file
+from ftc_core.parameters.schema import ParameterError
 
 
 def simulate_run_dir(run_dir: Path, params_path: str, duration: float | None) -> None:
@@ -58,6 +58,7 @@ def _design_numbers(path: Path | None) -> dict | None:
     import numpy as np
 
     from ftc_core.scheme.design_search import design_report
+    from ftc_core.scheme.parameter_set import load_parameter_file
     try:
         report = design_report(load_parameter_file(path))
     except ParameterError:

@@ -53,9 +53,12 @@ def state_names(order: int) -> list[str]:
 
 
 def estimate_names(order: int) -> list[str]:
-    # here, not at the top: the console tools take topic names before checking arguments, the scheme loads numba
-    from ftc_core.scheme.observer import Estimate
-    return Estimate.names(order)
+    """Entry names of the estimate vector (its JointState `name`): the layout scheme/observer.py's
+    Estimate writes and reads."""
+    n = order
+    return (["x0"] + [f"xhat{i}" for i in range(n + 1)] + [f"dhat{i}" for i in range(n + 1)]
+            + [f"nn{i}" for i in range(1, n + 1)] + ["fault_nn", "e0"]
+            + [f"weight_norm{i}" for i in range(1, n + 1)] + ["fault_weight_norm"])
 
 
 @dataclass(frozen=True)
@@ -86,6 +89,8 @@ GRAPH = (
           "steps recorded on the slowest loop topic (lockstep back-pressure)"),
 )
 LOOP_TOPICS = tuple(t.name for t in GRAPH if t.qos == "loop")
+#: What the player plays unless told otherwise: the recorded inputs of the observer and the diagnoser.
+PLAYED_TOPICS = (MEASUREMENT, COMMAND)
 
 
 def qos_for(kind: str, lockstep: bool) -> QosProfile:

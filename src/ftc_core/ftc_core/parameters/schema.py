@@ -1,9 +1,10 @@
-"""The parameter schema and the ROS 2 parameter-file loader.
+"""The parameter schema: the table of every node's parameters and the checks that need no model.
 
 One table (`SCHEMA`) says, for every parameter of every node, its type, default, range and whether
 it may change while running. The rclpy nodes declare their parameters from it (with descriptors),
-and the offline tools load the same ``ros__parameters`` YAML file through `load_parameter_file`,
-so a preset means the same thing online and offline.
+and the offline tools load the same ``ros__parameters`` YAML file; the loader, which adds the
+parameters and checks of the plant model a file names, is ftc_core.scheme.parameter_set (the models
+use this table, so it knows none of them).
 
 File layout (ROS 2 form)::
 
@@ -18,8 +19,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Mapping
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Any
 
 import yaml
@@ -167,30 +167,6 @@ SHARED_USE = {
 OVERRIDE_LENGTHS = {"faulty_kappa": N1, "faulty_rho": N1, "faulty_dsc_lambda": N}
 
 
-def node_params(node: str, model: str | None = None) -> list[Param]:
-    """Every parameter a node declares: its shared ones first, then its own (own_params)."""
-    shared = {p.name: p for p in _SHARED}
-    return [shared[name] for name in SHARED_USE[node]] + own_params(node, model)
-
-
-def own_params(node: str, model: str | None = None) -> list[Param]:
-    """A node's own section of the schema and, for plant_sim, the parameters of the model named `model`."""
-    extra = list(model_class(model).parameters) if node == "plant_sim" and model is not None else []
-    return SCHEMA[node] + extra
-
-
-def model_class(name: str):
-    """The Model subclass `name` names (scheme/models.py); ParameterError when there is none."""
-    from ftc_core.scheme.models import resolve_model  # the scheme imports this module
-    return resolve_model(name)
-
-
-def check_model_order(model: str, order: int) -> None:
-    fixed = model_class(model).order
-    if fixed is not None and order != fixed:
-        raise ParameterError(f"parameter 'order': the {model} model has order {fixed}, got {order}")
-
-
 def model_name(section: Mapping[str, Any]) -> str:
     """The `model` a plant_sim section gives (checked as a string), or the default."""
     param = next(p for p in _PLANT if p.name == "model")
@@ -272,8 +248,9 @@ RELATIONS = {
 }
 
 
-def check_consistency(node: str, values: Mapping[str, Any]) -> None:
-    """Conditions that involve several parameters of one node (empty override arrays mean 'same')."""
+def check_relations(node: str, values: Mapping[str, Any]) -> None:
+    """Conditions that involve several parameters of one node (empty override arrays mean 'same'), but
+    not the model plant_sim names (ftc_core.scheme.parameter_set.check_consistency adds those)."""
     order = values["order"]
     for key, length in OVERRIDE_LENGTHS.items():
         want = {N: order, N1: order + 1}[length]
@@ -285,90 +262,9 @@ def check_consistency(node: str, values: Mapping[str, Any]) -> None:
         raise ParameterError(f"parameter 'window': {values['window']} is shorter than dt {values['dt']}")
     if node == "observer" and len(values["rbf_centers"]) == 0:
         raise ParameterError("parameter 'rbf_centers': needs at least one centre")
-    if node == "plant_sim":
-        check_model_order(values["model"], order)
-        model_class(values["model"]).check(values)
-        model_class(values["model"])(values)          # its constants and bounds, at load time
     dt_ns = values["dt"] * 1e9
     if abs(dt_ns - round(dt_ns)) > 1e-6:
         raise ParameterError(f"parameter 'dt': must be a whole number of nanoseconds, got {values['dt']}")
-
-
-@dataclass
-class ParameterSet:
-    """A validated parameter file: per node, every declared parameter with its value."""
-    nodes: dict[str, dict[str, Any]]
-    source: str = ""               # the file's text, kept for bag metadata
-    path: str = ""
-    extra: dict[str, dict[str, Any]] = field(default_factory=dict)   # tool sections, unchecked
-
-    def __getitem__(self, node: str) -> dict[str, Any]:
-        return self.nodes[node]
-
-    def with_overrides(self, node: str | None = None, **values) -> ParameterSet:
-        """A copy with some values replaced (in every node that uses them when node is None), re-validated.
-        The values are typed ones (`--set`, code): an integer for a double is that double."""
-        sections = {k: dict(v) for k, v in self.nodes.items()}
-        for name, value in values.items():
-            targets = [node] if node else [n for n in NODES if name in sections[n]]
-            if not targets:
-                raise ParameterError(f"parameter '{name}': no node has it")
-            for target in targets:
-                param = next((p for p in node_params(target, sections[target].get("model")) if p.name == name), None)
-                if param is None:
-                    raise ParameterError(f"parameter '{target}.{name}': unknown")
-                sections[target][name] = check_value(param, value, sections[target]["order"], f"{target}.",
-                                                     integer_doubles=True)
-        for target in NODES:
-            check_consistency(target, sections[target])
-        return ParameterSet(sections, self.source, self.path, self.extra)
-
-
-def parse_parameters(document: Any, source: str = "", path: str = "") -> ParameterSet:
-    """Validate a parsed ROS 2 parameter document; fill defaults; raise ParameterError naming the key."""
-    if not isinstance(document, dict):
-        raise ParameterError("parameter file: expected a mapping of node names to 'ros__parameters'")
-    raw: dict[str, dict[str, Any]] = {}
-    for section, body in document.items():
-        name = str(section).lstrip("/") if section != SHARED else SHARED
-        if name not in SCHEMA and name not in TOOL_SECTIONS:
-            raise ParameterError(f"section '{section}': unknown node (known: {SHARED}, {', '.join(NODES + TOOL_SECTIONS)})")
-        if not isinstance(body, dict) or set(body) != {"ros__parameters"} or not isinstance(body["ros__parameters"], dict):
-            raise ParameterError(f"section '{section}': expected exactly one key 'ros__parameters' holding a mapping")
-        raw[name] = body["ros__parameters"]
-    shared_raw = dict(raw.get(SHARED, {}))
-    shared_raw.pop("use_sim_time", None)   # a ROS parameter every node has; not part of the scheme
-    shared_known = {p.name: p for p in _SHARED}
-    for key in shared_raw:
-        if key not in shared_known:
-            raise ParameterError(f"parameter '{SHARED}.{key}': unknown key")
-    order = shared_raw.get("order", shared_known["order"].default)
-    order = check_value(shared_known["order"], order, 3, f"{SHARED}.")
-    nodes: dict[str, dict[str, Any]] = {}
-    for node in NODES:
-        own = dict(raw.get(node, {}))
-        own.pop("use_sim_time", None)
-        model = model_name(own) if node == "plant_sim" else None
-        if model is not None:
-            check_model_order(model, order)          # before the arrays it sizes
-        specs = node_params(node, model)
-        known = {p.name: p for p in specs}
-        for key in own:
-            if key not in known:
-                raise ParameterError(f"parameter '{node}.{key}': unknown key")
-        values: dict[str, Any] = {}
-        for param in specs:
-            if param.name in own:
-                value, where = own[param.name], f"{node}."
-            elif param.name in shared_raw:
-                value, where = shared_raw[param.name], f"{SHARED}."
-            else:
-                value, where = param.default, f"{node}."
-            values[param.name] = check_value(param, value, order, where)
-        check_consistency(node, values)
-        nodes[node] = values
-    extra = {k: v for k, v in raw.items() if k in TOOL_SECTIONS}
-    return ParameterSet(nodes, source, path, extra)
 
 
 class _RosYamlLoader(yaml.SafeLoader):
@@ -385,20 +281,3 @@ _RosYamlLoader.add_implicit_resolver(
 
 def parse_yaml(text: str) -> Any:
     return yaml.load(text, Loader=_RosYamlLoader)
-
-
-def load_parameter_file(path: str | Path) -> ParameterSet:
-    """Read and validate a ROS 2 parameter YAML file (the one format of nodes and tools)."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ParameterError(f"parameter file '{path}': {exc.strerror or exc}") from None
-    try:
-        document = parse_yaml(text)
-    except yaml.YAMLError as exc:
-        raise ParameterError(f"parameter file '{path}': not valid YAML ({exc})") from None
-    try:
-        return parse_parameters(document, text, str(path))
-    except ParameterError as exc:
-        raise ParameterError(f"{path}: {exc}") from None

@@ -6,7 +6,6 @@ from __future__ import annotations
 from ftc_core.graph import topics as graph
 from ftc_core.graph.lockstep import LOOKAHEAD, RECORDER_LAG
 from ftc_core.parameters.schema import Param
-from ftc_core.recording.playback import DEFAULT_TOPICS
 
 RECORDER = [
     Param("output", "string", "", "bag directory (rosbag2 layout; must not exist or be empty) or *.mcap file "
@@ -27,7 +26,7 @@ RECORDER = [
 
 PLAYER = [
     Param("bag", "string", "", "recording to play: a bag directory or a .mcap file; required"),
-    Param("topics", "string_array", list(DEFAULT_TOPICS), "topics to play (/clock is generated, not played)"),
+    Param("topics", "string_array", list(graph.PLAYED_TOPICS), "topics to play (/clock is generated, not played)"),
     Param("rate", "double", 1.0, "playback speed factor on the wall clock (when follow is empty)", positive=True),
     Param("follow", "string", "", "lockstep: a stamped topic of the live nodes; play at most `lead` steps ahead "
                                   "of its newest stamp; empty: pace by `rate`"),

@@ -14,11 +14,8 @@ from __future__ import annotations
 import bisect
 from dataclasses import dataclass, field
 
-from ftc_core.graph.topics import CLOCK, COMMAND, MEASUREMENT
+from ftc_core.graph.topics import CLOCK, PLAYED_TOPICS
 from ftc_core.recording.reader import BagReader
-
-DEFAULT_TOPICS = (MEASUREMENT, COMMAND)
-
 
 class PlaybackError(ValueError):
     """A bag that cannot be played as asked (missing topic, nothing to play)."""
@@ -38,7 +35,7 @@ class Playback:
     dropped: int = 0                                        # steps after a gap, not played
 
     @classmethod
-    def from_bag(cls, path, topics=DEFAULT_TOPICS, until_gap: bool = False) -> "Playback":
+    def from_bag(cls, path, topics=PLAYED_TOPICS, until_gap: bool = False) -> "Playback":
         """Read the messages to play. Raises PlaybackError naming the bag when a topic is not in it or
         there is nothing to play. ``until_gap``: only the steps before the first damaged chunk (lockstep
         nodes cannot step over missing steps: they would wait for them for ever)."""

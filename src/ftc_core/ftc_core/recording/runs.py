@@ -20,17 +20,8 @@ import yaml
 
 from ftc_core.graph import topics as T
 from ftc_core.graph.cdr import JointStateLayout, clock_rows
-from ftc_core.parameters.schema import (
-    NODES,
-    SCHEMA,
-    SHARED,
-    SHARED_USE,
-    ParameterError,
-    ParameterSet,
-    own_params,
-    parse_parameters,
-    parse_yaml,
-)
+from ftc_core.parameters.schema import NODES, SCHEMA, SHARED, SHARED_USE, ParameterError, parse_yaml
+from ftc_core.scheme.parameter_set import ParameterSet, own_params, parse_parameters
 from ftc_core.recording.alignment import align_steps
 from ftc_core.recording.codec import serialize
 from ftc_core.recording.reader import BagReader

@@ -33,7 +33,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ftc_core.parameters.schema import ParameterError, ParameterSet
+from ftc_core.parameters.schema import ParameterError
+from ftc_core.scheme.parameter_set import ParameterSet
 from ftc_core.scheme.design import DesignReport, check_design
 from ftc_core.scheme.guard import Divergence
 from ftc_core.scheme.models import resolve_model

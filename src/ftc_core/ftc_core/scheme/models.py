@@ -168,32 +168,36 @@ class Model:
         return d0, out
 
 
+#: The built-in models, named like a user's (`module:Class`): they are plug-ins of the same kind, and the
+#: modules that define them import this one.
+BUILTIN_MODELS = {"one_link_robot": "ftc_core.scheme.plant:OneLinkRobot",
+                  "integrator_chain": "ftc_core.scheme.plant:IntegratorChain",
+                  "flexible_joint": "ftc_core.scheme.flexible_joint:FlexibleJointRobot"}
+
+
 def builtin_models() -> dict[str, type[Model]]:
-    from ftc_core.scheme.flexible_joint import FlexibleJointRobot
-    from ftc_core.scheme.plant import IntegratorChain, OneLinkRobot
-    return {"one_link_robot": OneLinkRobot, "integrator_chain": IntegratorChain,
-            "flexible_joint": FlexibleJointRobot}
+    return {name: resolve_model(name) for name in BUILTIN_MODELS}
 
 
 @cache
 def resolve_model(name: str) -> type[Model]:
     """The Model class `name` names; ParameterError (one line) when it cannot be found or is no Model."""
     where = f"parameter 'plant_sim.model': {name!r}"
-    found = builtin_models().get(name)
-    if found is None:
+    target = BUILTIN_MODELS.get(name)
+    if target is None:
         registered = entry_points(group=ENTRY_POINT_GROUP, name=name)
         target = next(iter(registered)).value if registered else name
-        if ":" not in target:
-            known = ", ".join(sorted([*builtin_models(), *(e.name for e in entry_points(group=ENTRY_POINT_GROUP))]))
-            raise ParameterError(f"{where} is no known model (known: {known}; or write module:Class)")
-        module_name, _, attribute = target.partition(":")
-        try:
-            module = importlib.import_module(module_name)
-        except Exception as exc:  # noqa: BLE001 -- the user's module: any error on import is a bad parameter
-            raise ParameterError(f"{where}: cannot import {module_name} ({type(exc).__name__}: {exc})") from None
-        found = getattr(module, attribute, None)
-        if found is None:
-            raise ParameterError(f"{where}: {module_name} has no {attribute}")
+    if ":" not in target:
+        known = ", ".join(sorted([*BUILTIN_MODELS, *(e.name for e in entry_points(group=ENTRY_POINT_GROUP))]))
+        raise ParameterError(f"{where} is no known model (known: {known}; or write module:Class)")
+    module_name, _, attribute = target.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except Exception as exc:  # noqa: BLE001 -- the user's module: any error on import is a bad parameter
+        raise ParameterError(f"{where}: cannot import {module_name} ({type(exc).__name__}: {exc})") from None
+    found = getattr(module, attribute, None)
+    if found is None:
+        raise ParameterError(f"{where}: {module_name} has no {attribute}")
     if not (isinstance(found, type) and issubclass(found, Model)):
         raise ParameterError(f"{where} is not a subclass of ftc_core.scheme.models.Model")
     return found

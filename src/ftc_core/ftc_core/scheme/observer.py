@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ftc_core.graph.topics import estimate_names
 from ftc_core.scheme.filter import output_filter_rate
 from ftc_core.scheme.integrate import RK4_NODES, rk4_combine, rk4_stage
 from ftc_core.scheme.rbf import gaussian_basis
@@ -181,9 +182,7 @@ class Estimate:
     @staticmethod
     def names(n: int) -> list[str]:
         """Entry names of the flat vector (the JointState `name` of /ftc/observer/estimate)."""
-        return (["x0"] + [f"xhat{i}" for i in range(n + 1)] + [f"dhat{i}" for i in range(n + 1)]
-                + [f"nn{i}" for i in range(1, n + 1)] + ["fault_nn", "e0"]
-                + [f"weight_norm{i}" for i in range(1, n + 1)] + ["fault_weight_norm"])
+        return estimate_names(n)
 
     def to_vector(self, b: int = 0) -> list[float]:
         return ([float(self.x0[b])] + self.xhat[b].tolist() + self.dhat[b].tolist() + self.nn[b].tolist()

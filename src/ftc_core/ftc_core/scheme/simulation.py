@@ -17,7 +17,7 @@ from functools import partial
 import numpy as np
 from numba import njit, prange
 
-from ftc_core.parameters.schema import ParameterSet
+from ftc_core.scheme.parameter_set import ParameterSet
 from ftc_core.scheme.backstepping import BacksteppingController, control_command, filters_advance
 from ftc_core.scheme.evaluation import Diagnoser, latch, trailing_rms_update
 from ftc_core.scheme.guard import Divergence, check_bound, within_bound, within_bounds

@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from ftc_core.parameters.schema import ParameterSet, parse_parameters
+from ftc_core.scheme.parameter_set import ParameterSet, parse_parameters
 from ftc_core.scheme.backstepping import BacksteppingController
 from ftc_core.scheme.evaluation import Diagnoser
 from ftc_core.scheme.guard import check_bound
