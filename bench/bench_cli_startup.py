@@ -20,7 +20,7 @@ import tomllib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-HEAVY = ("ftc_core.scheme.simulation", "ftc_core.scheme.design_search", "ftc_core.recording.runs",
+HEAVY = ("ftc_core.scheme.simulation", "ftc_core.scheme.design_search", "ftc_core.analysis.runs",
          "ftc_core.analysis.tuning", "ftc_core.analysis.rates")
 
 

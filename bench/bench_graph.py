@@ -41,7 +41,7 @@ from ftc_core.graph import topics  # noqa: E402
 from ftc_core.scheme.parameter_set import load_parameter_file  # noqa: E402
 from ftc_core.recording.codec import deserialize  # noqa: E402
 from ftc_core.recording.reader import BagReader  # noqa: E402
-from ftc_core.recording.runs import parameters_text  # noqa: E402
+from ftc_core.analysis.runs import parameters_text  # noqa: E402
 
 LAYOUTS = ("separate", "plant-apart", "one")     # ftc-launch --processes
 NODES = (("ftc_observer", "observer_node"), ("ftc_diagnoser", "diagnoser_node"), ("ftc_controller", "controller_node"))

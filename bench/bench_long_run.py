@@ -31,7 +31,7 @@ from ftc_core.graph import topics  # noqa: E402
 from ftc_core.graph.cdr import deserialize_joint_state
 from ftc_core.scheme.parameter_set import load_parameter_file  # noqa: E402
 from ftc_core.recording.reader import BagReader  # noqa: E402
-from ftc_core.recording.runs import parameters_text  # noqa: E402
+from ftc_core.analysis.runs import parameters_text  # noqa: E402
 
 ROLES = {"recorder": ("ftc_bag", "recorder_node"), "observer": ("ftc_observer", "observer_node"),
          "diagnoser": ("ftc_diagnoser", "diagnoser_node"), "controller": ("ftc_controller", "controller_node"),

@@ -32,8 +32,8 @@ import numpy as np
 from ftc_core.graph import topics as T
 from ftc_core.graph.cdr import serialize_clock, serialize_joint_state
 from ftc_core.scheme.parameter_set import load_parameter_file
-from ftc_core.recording.runs import LOOP, RunData, parameters_text, write_run_bag
-from ftc_core.recording.writer import BagWriter
+from ftc_core.analysis.runs import LOOP, RunData, parameters_text, write_run_bag
+from ftc_core.recording.bag_writer import BagWriter
 from ftc_core.scheme.plant import Scenario
 from ftc_core.scheme.simulation import simulate
 

@@ -25,7 +25,7 @@ from ftc_core.graph.qos import (
 from ftc_core.recording import codec, offered_qos, writer
 from ftc_core.recording.msgdefs import message_definition
 from ftc_core.recording.reader import BagReader, TopicNotFoundError
-from ftc_core.recording.writer import BagWriter
+from ftc_core.recording.bag_writer import BagWriter
 
 JS, BOOL, CLOCK, DIAG = ("sensor_msgs/msg/JointState", "std_msgs/msg/Bool",
                          "rosgraph_msgs/msg/Clock", "diagnostic_msgs/msg/DiagnosticArray")

@@ -18,7 +18,7 @@ TOOLS = {name: target.split(":")[0] for name, target in
 
 #: What a bad option must not have loaded (numpy, yaml and the parameter schema are allowed).
 HEAVY = ("numba", "scipy", "matplotlib", "dask", "ftc_core.scheme", "ftc_core.analysis", "ftc_core.recording.reader",
-         "ftc_core.recording.runs", "ftc_core.recording.writer")
+         "ftc_core.recording.bag_writer")
 
 #: The child: main(argv) of a tool's module, then the exit code, its stderr and the heavy modules it holds.
 CHILD = """

@@ -17,7 +17,7 @@ from test_graph import launch, short_params
 from ftc_core.graph import topics
 from ftc_core.recording.codec import deserialize
 from ftc_core.recording.reader import BagReader
-from ftc_core.recording.runs import RunData, compare, load_run
+from ftc_core.analysis.runs import RunData, compare, load_run
 from ftc_core.scheme.simulation import simulate
 
 CONTAINER = ("ftc_common", "container")

@@ -17,7 +17,7 @@ from rosgraph import domain_id, executable, ros_env, start, stop, wait_for_line
 from ftc_core.graph import topics
 from ftc_core.scheme.parameter_set import load_parameter_file
 from ftc_core.recording.reader import BagReader
-from ftc_core.recording.runs import RunData, compare, load_run
+from ftc_core.analysis.runs import RunData, compare, load_run
 from ftc_core.scheme.simulation import simulate
 
 # A short scenario: fault at 2 s, armed at 1.9 s (after the start-up transient), a threshold that
@@ -39,7 +39,7 @@ diagnoser:
 
 def short_params(tmp_path, duration=3.5):
     """config/practical.yaml with the short-scenario changes merged, as one file (the launcher's input)."""
-    from ftc_core.recording.runs import parameters_text
+    from ftc_core.analysis.runs import parameters_text
     base = load_parameter_file(CONFIG / "practical.yaml")
     params = base.with_overrides(duration=duration).with_overrides(node="plant_sim", fault_time=2.0)
     params = params.with_overrides(node="diagnoser", arm_time=1.9, threshold=0.005, raw_threshold=0.5)
@@ -158,7 +158,7 @@ def test_latched_topics_reach_a_late_topic_echo(tmp_path):
 @pytest.mark.realtime
 def test_realtime_mode_runs_without_stale_steps(tmp_path):
     # at dt = 5 ms: five Python processes on two cores cannot all serve a 1 kHz loop (bench/ measures that)
-    from ftc_core.recording.runs import parameters_text
+    from ftc_core.analysis.runs import parameters_text
     _, params = short_params(tmp_path, duration=3.0)
     path = tmp_path / "rt.yaml"
     # a command older than 0.2 s (40 steps) is stale, as in the hardening tests: with 0.1 s, two of the

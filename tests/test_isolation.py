@@ -177,7 +177,7 @@ rclpy = pytest.importorskip("rclpy")
 
 def short_params(tmp_path: Path) -> Path:
     from ftc_core.scheme.parameter_set import load_parameter_file
-    from ftc_core.recording.runs import parameters_text
+    from ftc_core.analysis.runs import parameters_text
     params = load_parameter_file(PRACTICAL).with_overrides(duration=3.5).with_overrides(node="plant_sim",
                                                                                        fault_time=2.0)
     params = params.with_overrides(node="diagnoser", arm_time=1.9, threshold=0.005, raw_threshold=0.5)
@@ -228,7 +228,7 @@ def test_two_launches_at_once_each_keep_their_own_graph(tmp_path):
 def test_sigkill_of_the_launcher_takes_every_child_with_it(tmp_path):
     params = short_params(tmp_path)
     from ftc_core.scheme.parameter_set import load_parameter_file
-    from ftc_core.recording.runs import parameters_text
+    from ftc_core.analysis.runs import parameters_text
     long = tmp_path / "long.yaml"
     long.write_text(parameters_text(load_parameter_file(params).with_overrides(duration=60.0)))
     out = tmp_path / "killed"
@@ -267,7 +267,7 @@ def test_a_foreign_writer_on_a_loop_topic_is_a_warn_before_it_sends(tmp_path, do
     from ftc_core.scheme.parameter_set import load_parameter_file
     from ftc_core.recording.codec import deserialize
     from ftc_core.recording.reader import BagReader
-    from ftc_core.recording.runs import load_run, parameters_text
+    from ftc_core.analysis.runs import load_run, parameters_text
     params = tmp_path / "long.yaml"
     params.write_text(parameters_text(load_parameter_file(PRACTICAL).with_overrides(duration=10.0)))
     proc = launch(tmp_path, params, "run", "--domain-id", str(domain))

@@ -14,7 +14,7 @@ from rosgraph import domain_id
 
 from ftc_core.parameters.schema import ParameterError, parse_yaml
 from ftc_core.scheme.parameter_set import load_parameter_file, parse_parameters
-from ftc_core.recording.runs import RunData, compare, load_run, parameters_text
+from ftc_core.analysis.runs import RunData, compare, load_run, parameters_text
 from ftc_core.scheme.design_search import model_command_limit
 from ftc_core.scheme.models import ENTRY_POINT_GROUP, resolve_model
 from ftc_core.scheme.simulation import simulate

@@ -34,7 +34,7 @@ from ftc_core.graph import topics
 from ftc_core.scheme.parameter_set import load_parameter_file
 from ftc_core.recording.codec import deserialize
 from ftc_core.recording.reader import BagReader
-from ftc_core.recording.runs import compare, load_run, parameters_text
+from ftc_core.analysis.runs import compare, load_run, parameters_text
 
 pytestmark = pytest.mark.netns
 

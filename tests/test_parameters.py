@@ -16,7 +16,7 @@ import pytest
 from conftest import CONFIG, REPO
 from rosgraph import domain_id, executable, ros_env, start, stop
 
-from ftc_core.parameters import docs
+from ftc_core.cli import parameter_docs as docs
 from ftc_core.parameters.constraints import constraints
 from ftc_core.parameters.schema import NODES, SCHEMA, ParameterError, check_value, parse_yaml
 from ftc_core.scheme.parameter_set import node_params, parse_parameters
@@ -129,7 +129,7 @@ def test_docs_name_every_key_of_every_section():
 
 
 def test_the_docs_command_prints_the_file():
-    out = subprocess.run([sys.executable, "-m", "ftc_core.parameters.docs"], capture_output=True, text=True,
+    out = subprocess.run([sys.executable, "-m", "ftc_core.cli.parameter_docs"], capture_output=True, text=True,
                          check=True, timeout=60).stdout
     assert out == docs.render()
 

@@ -16,7 +16,7 @@ from rosgraph import signal_group, wait_for_line
 from ftc_core.graph import topics
 from ftc_core.graph.cdr import serialize_joint_state
 from ftc_core.scheme.parameter_set import load_parameter_file
-from ftc_core.recording.runs import parameters_text
+from ftc_core.analysis.runs import parameters_text
 
 # --- 2. stale inputs (realtime) ----------------------------------------------------------------------
 # dt = 5 ms: five Python processes on two cores cannot all serve a 1 kHz loop (bench/ measures that).

@@ -33,7 +33,7 @@ from ftc_core.graph.cdr import (
     serialize_joint_state,
 )
 from ftc_core.scheme.parameter_set import load_parameter_file
-from ftc_core.recording.runs import parameters_text
+from ftc_core.analysis.runs import parameters_text
 from ftc_core.scheme.observer import Estimate, Observer
 
 rclpy = pytest.importorskip("rclpy")

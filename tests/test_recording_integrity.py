@@ -24,8 +24,8 @@ from ftc_core.scheme.parameter_set import load_parameter_file
 from ftc_core.recording.aside import written_aside
 from ftc_core.recording.completion import FINISHED, IncompleteRunError
 from ftc_core.recording.reader import BagReader
-from ftc_core.recording.runs import LOOP, RunData, load_run, parameters_text, write_run_bag
-from ftc_core.recording.writer import BagWriter
+from ftc_core.analysis.runs import LOOP, RunData, load_run, parameters_text, write_run_bag
+from ftc_core.recording.bag_writer import BagWriter
 from ftc_core.scheme.simulation import simulate
 
 DT_NS = 1_000_000
@@ -245,7 +245,7 @@ def test_report_and_tune_refuse_a_damaged_bag_by_name(damaged_run, tmp_path):
 CTRL_C_WHILE_WRITING = """
 import os, signal, sys
 from ftc_core.cli import montecarlo
-from ftc_core.recording.writer import BagWriter
+from ftc_core.recording.bag_writer import BagWriter
 real, calls = BagWriter.write_steps, [0]
 def write_steps(self, *args, **kwargs):
     calls[0] += 1

@@ -17,7 +17,7 @@ from ftc_core.graph import topics
 from ftc_core.parameters.schema import ParameterError
 from ftc_core.recording.playback import Playback, PlaybackError
 from ftc_core.recording.reader import BagReader
-from ftc_core.recording.runs import RunData, parameters_text, write_run_bag
+from ftc_core.analysis.runs import RunData, parameters_text, write_run_bag
 from ftc_core.scheme.simulation import simulate
 
 DOMAINS = (40, 59)         # shared with the tuning tests (ids are claimed with a lock)

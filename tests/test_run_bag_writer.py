@@ -18,8 +18,8 @@ from ftc_core.scheme.parameter_set import load_parameter_file
 from ftc_core.recording.codec import serialize
 from ftc_core.recording.mcap_stream import McapStream
 from ftc_core.recording.reader import BagReader
-from ftc_core.recording.runs import LOOP, RunData, load_run, parameters_text, write_run_bag
-from ftc_core.recording.writer import BagWriter
+from ftc_core.analysis.runs import LOOP, RunData, load_run, parameters_text, write_run_bag
+from ftc_core.recording.bag_writer import BagWriter
 from ftc_core.scheme.simulation import simulate
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"

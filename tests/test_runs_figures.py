@@ -1,4 +1,4 @@
-"""ftc_core.recording.runs (bag <-> arrays, summary, compare) and ftc_core.analysis.figures, on real simulator data."""
+"""ftc_core.analysis.runs (bag <-> arrays, summary, compare) and ftc_core.analysis.figures, on real simulator data."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ from ftc_core.parameters.schema import parse_yaml
 from ftc_core.scheme.parameter_set import parse_parameters
 from ftc_core.recording.codec import serialize
 from ftc_core.recording.reader import BagReader, TopicNotFoundError
-from ftc_core.recording.runs import (
+from ftc_core.analysis.runs import (
     RunData,
     compare,
     load_run,
@@ -26,7 +26,7 @@ from ftc_core.recording.runs import (
     summary,
     write_run_bag,
 )
-from ftc_core.recording.writer import BagWriter
+from ftc_core.recording.bag_writer import BagWriter
 from ftc_core.scheme.simulation import simulate
 
 # A short scenario that detects: the fault at 2 s, armed at 1.9 s (after the start-up transient of

@@ -16,7 +16,7 @@ from test_graph import short_params
 from ftc_core.graph import topics
 from ftc_core.scheme.parameter_set import load_parameter_file
 from ftc_core.recording.reader import BagReader
-from ftc_core.recording.runs import RunData, load_run, parameters_text, write_run_bag
+from ftc_core.analysis.runs import RunData, load_run, parameters_text, write_run_bag
 from ftc_core.recording.snapshots import ENTRY_OVERHEAD, SnapshotRing, snapshot_name, write_snapshot
 from ftc_core.scheme.simulation import simulate
 

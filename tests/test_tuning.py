@@ -19,8 +19,8 @@ from ftc_core.graph import topics as T
 from ftc_core.graph.cdr import serialize_joint_state
 from ftc_core.parameters.schema import parse_yaml
 from ftc_core.scheme.parameter_set import load_parameter_file, parse_parameters
-from ftc_core.recording.runs import RunData, load_run, parameters_text, write_run_bag
-from ftc_core.recording.writer import BagWriter
+from ftc_core.analysis.runs import RunData, load_run, parameters_text, write_run_bag
+from ftc_core.recording.bag_writer import BagWriter
 from ftc_core.scheme.plant import Scenario
 from ftc_core.scheme.simulation import simulate
 

@@ -2,7 +2,7 @@
 
 Discovers topics on a wall-clock timer, subscribes to each with a raw (serialized) subscription
 whose QoS is adapted to its publishers the way rosbag2 does it, and writes the CDR bytes as they
-come through :class:`ftc_core.recording.writer.BagWriter` (rosbag2-compatible MCAP). ``log_time`` and
+come through :class:`ftc_core.recording.bag_writer.BagWriter` (rosbag2-compatible MCAP). ``log_time`` and
 ``publish_time`` are the header stamp read straight from the CDR bytes (or the /clock value);
 messages without a stamp get the last /clock value (before any /clock: the newest stamp seen, or 0 with
 ``graph_mode``, where /clock always comes). Nothing is deserialized.
@@ -47,8 +47,8 @@ from ftc_core.graph.roles import RECORDER_READY
 from ftc_core.parameters.tools import RECORDER
 from ftc_core.recording.completion import FINISHED, expected_steps
 from ftc_core.recording.msgdefs import MsgDefinitionError
-from ftc_core.recording.writer import BagWriter
-from ftc_core.recording.writers import WRITERS_RECORD
+from ftc_core.recording.bag_writer import BagWriter
+from ftc_core.recording.foreign_writers import WRITERS_RECORD
 
 from .tools import (
     ParameterProblem,

@@ -1,6 +1,6 @@
 """The paper's figures (Fig. 1-12 and the Fig. 16 analogue) from recorded runs, as PNG files.
 
-Works on :class:`ftc_core.recording.runs.RunData`, so the same figures come from a bag (``load_run``) and
+Works on :class:`ftc_core.analysis.runs.RunData`, so the same figures come from a bag (``load_run``) and
 from the offline simulator (``RunData.from_sim``). Uses matplotlib's object API with the Agg
 canvas (no pyplot, no global backend switch, safe without a display).
 
@@ -20,7 +20,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from ftc_core.recording.aside import save_figure
-from ftc_core.recording.runs import RunData
+from ftc_core.analysis.runs import RunData
 
 __all__ = ["write_figures", "envelope", "DOWNSAMPLE_ABOVE", "ENVELOPE_BINS", "DPI"]
 

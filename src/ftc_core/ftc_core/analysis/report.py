@@ -13,7 +13,7 @@ import numpy as np
 from ftc_core.analysis import tuning
 from ftc_core.analysis.figures import envelope, write_figures
 from ftc_core.recording.aside import save_figure, write_text_aside
-from ftc_core.recording.runs import RunData, first_time, summary
+from ftc_core.analysis.runs import RunData, first_time, summary
 from ftc_core.scheme.simulation import simulate
 
 # What the paper states (Sec. 4): fault at 20 s, detected "at around 22s with the threshold P_th = 0.04"

@@ -25,9 +25,9 @@ from ftc_core.scheme.parameter_set import ParameterSet, own_params, parse_parame
 from ftc_core.recording.alignment import align_steps
 from ftc_core.recording.codec import serialize
 from ftc_core.recording.reader import BagReader
-from ftc_core.recording.writer import BagWriter, ctrl_c_between_steps
-from ftc_core.recording.writers import describe as describe_foreign_writers
-from ftc_core.recording.writers import foreign_writers
+from ftc_core.recording.bag_writer import BagWriter, ctrl_c_between_steps
+from ftc_core.recording.foreign_writers import describe as describe_foreign_writers
+from ftc_core.recording.foreign_writers import foreign_writers
 from ftc_core.scheme.simulation import SimResult, summarize
 
 __all__ = ["RunData", "load_run", "write_run_bag", "summary", "compare", "parameters_text",
@@ -182,7 +182,7 @@ def parameters_text(params: ParameterSet) -> str:
         doc[node] = {"ros__parameters": own[node]}
     for name, values in params.extra.items():
         doc[name] = {"ros__parameters": dict(values)}
-    return ("# effective parameters of the run (ftc_core.recording.runs.parameters_text)\n"
+    return ("# effective parameters of the run (ftc_core.analysis.runs.parameters_text)\n"
             + yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=100))
 
 
@@ -272,7 +272,7 @@ def write_run_bag(path: str | Path, run: RunData, params_text: str | None = None
                   lockstep: bool | None = None, aside: bool = True, zstd_level: int = 1) -> Path:
     """Write ``run`` as the node graph's recorder would (the inverse of :func:`load_run`).
 
-    ``path``: a bag directory or a ``.mcap`` file (see :class:`ftc_core.recording.writer.BagWriter`).
+    ``path``: a bag directory or a ``.mcap`` file (see :class:`ftc_core.recording.bag_writer.BagWriter`).
     ``params_text``: the parameter file stored in the ``ftc_ros`` metadata record under
     ``parameters``; None: :func:`parameters_text` of ``run.params`` if set; '': none.
     Topics (names, types, entry names and QoS as in :mod:`ftc_core.graph.topics`): /clock and the five

@@ -32,14 +32,14 @@ from ftc_core.parameters.schema import NODES, SCHEMA
 from ftc_core.scheme.parameter_set import ParameterSet
 from ftc_core.recording.alignment import align_steps
 from ftc_core.recording.reader import BagReader
-from ftc_core.recording.runs import (
+from ftc_core.analysis.runs import (
     METADATA_RECORD,
     RunData,
     recorded_arm_time,
     recorded_parameters,
 )
-from ftc_core.recording.writers import describe as describe_foreign_writers
-from ftc_core.recording.writers import foreign_writers
+from ftc_core.recording.foreign_writers import describe as describe_foreign_writers
+from ftc_core.recording.foreign_writers import foreign_writers
 
 __all__ = ["TuningRun", "Setting", "bag_paths", "load_tuning_run", "load_runs", "sweep", "detection_times",
            "leave_one_out", "choose", "diagnoser_snippet"]
@@ -127,13 +127,13 @@ def _parameters(reader: BagReader) -> ParameterSet | None:
 
 
 def load_tuning_run(path: str | Path, allow_incomplete: bool = True) -> TuningRun:
-    """Read what tuning needs from a bag (the same values as :func:`ftc_core.recording.runs.load_run`,
+    """Read what tuning needs from a bag (the same values as :func:`ftc_core.analysis.runs.load_run`,
     the same alignment: :func:`ftc_core.recording.alignment.align_steps`, without the plant state).
 
     An unfinished file (recorder killed) is read up to its last complete chunk, with a warning
     naming it (``truncated``); a missing loop topic raises :class:`TopicNotFoundError` (one line);
     steps missing on some topic are dropped with a warning. An incomplete recording: as in
-    :func:`ftc_core.recording.runs.load_run` (IncompleteRunError, or a warning with ``allow_incomplete``).
+    :func:`ftc_core.analysis.runs.load_run` (IncompleteRunError, or a warning with ``allow_incomplete``).
     """
     reader = BagReader(path)
     file = reader.path

@@ -22,7 +22,7 @@ from ftc_core.cli.progress import ProgressBar
 
 def run_search(args, params) -> int:
     # the scheme (numba) only now: a bad option is answered without loading it
-    from ftc_core.recording.runs import parameters_text
+    from ftc_core.analysis.runs import parameters_text
     from ftc_core.scheme.design_search import model_command_limit, search
 
     starts = [load_or_exit(path, "ftc-design") for path in args.start]

@@ -44,7 +44,7 @@ from ftc_core.graph import topics
 from ftc_core.graph.exit_codes import EXIT_DIVERGED, EXIT_INTERRUPTED
 
 if TYPE_CHECKING:
-    from ftc_core.recording.runs import RunData
+    from ftc_core.analysis.runs import RunData
 
 # The recording and analysis modules (numba, matplotlib) are imported by the functions that use them, which
 # run once the arguments are checked: a bad option is answered without loading them.
@@ -54,7 +54,7 @@ def run_graph(params, *, label: str, out: Path, env: dict, show_progress: bool =
               layout: str = "separate", snapshots: bool = False) -> dict:
     """One run of the graph; returns {'returncode', 'reason', 'bag', 'wall_s'}. `snapshots`: with a
     snapshot node writing fault snapshots to out/snapshots_<label>/."""
-    from ftc_core.recording.runs import parameters_text
+    from ftc_core.analysis.runs import parameters_text
 
     p = params["plant_sim"]
     dt, steps = p["dt"], int(round(p["duration"] / p["dt"]))
@@ -97,7 +97,7 @@ def parse_arguments(argv):
 
 def summarize_runs(args, results: dict, out: Path) -> None:
     """Each run read back from its bag: printed, summary.json (and --summary-json), the figures."""
-    from ftc_core.recording.runs import load_run, summary
+    from ftc_core.analysis.runs import load_run, summary
 
     runs, docs = {}, {}
     for label, outcome in results.items():

@@ -79,7 +79,7 @@ def simulate_set(params, *, runs: int, fault: bool, rng, fault_time_range, batch
                  pool, quiet: bool) -> list[TuningRun]:
     """`runs` randomised runs in batches; each kept for tuning and (with `out`) written as a bag."""
     from ftc_core.analysis import tuning
-    from ftc_core.recording.runs import RunData, parameters_text, write_run_bag
+    from ftc_core.analysis.runs import RunData, parameters_text, write_run_bag
     from ftc_core.scheme.guard import Divergence
     from ftc_core.scheme.plant import Scenario
     from ftc_core.scheme.simulation import simulate

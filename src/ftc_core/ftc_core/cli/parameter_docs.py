@@ -1,4 +1,4 @@
-"""docs/parameters.md, generated from the schema: `python -m ftc_core.parameters.docs > docs/parameters.md`."""
+"""docs/parameters.md, generated from the schema: `python -m ftc_core.cli.parameter_docs > docs/parameters.md`."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from ftc_core.parameters.schema import NODES, SCHEMA, SHARED, SHARED_USE, Param
 from ftc_core.parameters.tools import TOOLS
 from ftc_core.scheme.models import builtin_models
 
-COMMAND = "python -m ftc_core.parameters.docs > docs/parameters.md"
+COMMAND = "python -m ftc_core.cli.parameter_docs > docs/parameters.md"
 
 INTRO = f"""\
 <!-- Generated from the parameter schema (src/ftc_core/ftc_core/parameters/): do not edit.

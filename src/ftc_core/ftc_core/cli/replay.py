@@ -142,7 +142,7 @@ def read_recording(args):
     """(reader, schedule, parameters with --set applied) of the bag, or an exit code after one line."""
     from ftc_core.recording.playback import Playback, PlaybackError
     from ftc_core.recording.reader import BagReader, TopicNotFoundError
-    from ftc_core.recording.runs import recorded_parameters
+    from ftc_core.analysis.runs import recorded_parameters
 
     played, _ = LIVE[args.live]
     try:
@@ -181,7 +181,7 @@ def process_arguments(args, live: list[str], lockstep: bool, params_path: Path, 
 @disk_full_is_one_line("ftc-replay")
 def main(argv=None) -> int:
     args = parse_arguments(argv)
-    from ftc_core.recording.runs import parameters_text
+    from ftc_core.analysis.runs import parameters_text
 
     recording = read_recording(args)
     if isinstance(recording, int):
@@ -234,7 +234,7 @@ def _time_is_up(_signum, _frame):
 
 def report(args, reader, live: list[str], lockstep: bool, out: Path, outcome: dict) -> int:
     """The replay's decisions beside the recording's, printed and written to summary.json."""
-    from ftc_core.recording.runs import recorded_parameters
+    from ftc_core.analysis.runs import recorded_parameters
 
     if outcome["reason"]:
         print(f"  {outcome['reason']}", file=sys.stderr if outcome["returncode"] else sys.stdout)

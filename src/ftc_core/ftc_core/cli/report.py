@@ -31,7 +31,7 @@ from ftc_core.parameters.schema import ParameterError
 def simulate_run_dir(run_dir: Path, params_path: str, duration: float | None) -> None:
     """The ftc-launch layout from the offline simulator: ftc/ and no_ftc/ bags and summary.json."""
     # the scheme (numba) only now: a bad option is answered without loading it
-    from ftc_core.recording.runs import RunData, write_run_bag
+    from ftc_core.analysis.runs import RunData, write_run_bag
     from ftc_core.scheme.simulation import simulate
 
     params = load_or_exit(params_path, "ftc-report", **({"duration": duration} if duration is not None else {}))
@@ -86,7 +86,7 @@ def main(argv=None) -> int:
 def run(args) -> int:
     # the recording and analysis modules (numba, matplotlib) only now: a bad option is answered without them
     from ftc_core.analysis.report import write_report
-    from ftc_core.recording.runs import load_run
+    from ftc_core.analysis.runs import load_run
 
     one_line_warnings("ftc-report")
     run_dir = Path(args.run_dir)

@@ -1,4 +1,4 @@
-"""Reading rosbag2 MCAP recordings (see ftc_core.recording.writer), also unfinished or damaged ones, and
+"""Reading rosbag2 MCAP recordings (see ftc_core.recording.bag_writer), also unfinished or damaged ones, and
 saying so (:attr:`BagReader.completeness`)."""
 
 from __future__ import annotations

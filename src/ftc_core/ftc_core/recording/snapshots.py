@@ -19,7 +19,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
-from ftc_core.recording.writer import BagWriter
+from ftc_core.recording.bag_writer import BagWriter
 
 #: Bytes a ring entry costs beyond its payload: a 3-tuple (64), a bytes object's header (33), a stamp int (32)
 #: as sys.getsizeof reports them on CPython 3.12, and the deque's slot (8), rounded up.
