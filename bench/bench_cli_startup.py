@@ -12,6 +12,7 @@ Target: each tool's answer well under the heavy imports (ratio < 0.5).
 from __future__ import annotations
 
 import argparse
+import re
 import statistics
 import subprocess
 import sys
@@ -38,6 +39,9 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=5, help="tries per command, the median reported (default 5)")
     args = ap.parse_args()
     scripts = tomllib.loads((ROOT / "src" / "ftc_core" / "pyproject.toml").read_text())["project"]["scripts"]
+    # and the graph tools of ftc_bringup (its setup.py's console_scripts)
+    scripts |= dict(re.findall(r"'(ftc-[a-z-]+) = (ftc_bringup\.[a-z_.]+:main)'",
+                               (ROOT / "src" / "ftc_bringup" / "setup.py").read_text()))
     bare = median_wall([sys.executable, "-c", "pass"], args.repeat)
     heavy = median_wall([sys.executable, "-c", "import " + ", ".join(HEAVY)], args.repeat)
     print(f"python -c pass: {bare:.3f} s; importing the scheme, recording and analysis: {heavy:.3f} s "

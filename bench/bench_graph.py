@@ -36,7 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 from rosgraph import domain_id, executable, ros_env, start, stop  # noqa: E402
 
-from ftc_core.cli.processes import node_command  # noqa: E402
+from ftc_bringup.processes import node_command  # noqa: E402
 from ftc_core.graph import topics  # noqa: E402
 from ftc_core.scheme.parameter_set import load_parameter_file  # noqa: E402
 from ftc_core.recording.codec import deserialize  # noqa: E402

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Idempotent set-up of the development/CI environment:
-#   (a) .venv/ with CPython 3.11, (b) the pinned requirements, (c) ftc_core (editable),
+#   (a) .venv/ with CPython 3.11, (b) the pinned requirements, (c) ftc_core and ftc_bringup (editable),
 #   (d) a colcon build of the ROS 2 packages in ros2_ws/, (e) ftc_core's compiled kernels in the numba cache.
 # Every step is skipped when its inputs have not changed since its last success
 # (sha256 stamps under .venv/.ftc_stamps/), so a rerun takes a few seconds.
@@ -13,7 +13,7 @@ VENV="$ROOT/.venv"
 PY="$VENV/bin/python"
 STAMPS="$VENV/.ftc_stamps"
 WS="$ROOT/ros2_ws"
-PACKAGES=(ftc_common ftc_plant_sim ftc_observer ftc_diagnoser ftc_controller ftc_bag)
+PACKAGES=(ftc_common ftc_plant_sim ftc_observer ftc_diagnoser ftc_controller ftc_bag ftc_bringup)
 
 export PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_NO_INPUT=1
 
@@ -65,8 +65,22 @@ else
     stamp_set ftc_core "$core_sha"
 fi
 
+# ftc_bringup (the graph's start-up: ftc-launch, ftc-replay) also editable in the venv, so that its tools
+# run from .venv/bin without the workspace sourced; colcon builds it too, for `ros2 launch`
+bringup_sha="$(cat "$ROOT/src/ftc_bringup/setup.py" "$ROOT/src/ftc_bringup/setup.cfg" | sha256sum | cut -d' ' -f1)"
+bringup_found() {
+    (cd / && "$PY" -c 'import importlib.util, sys; sys.exit(importlib.util.find_spec("ftc_bringup") is None)') 2>/dev/null
+}
+if stamp_ok ftc_bringup "$bringup_sha" && bringup_found && [[ -x "$VENV/bin/ftc-launch" ]]; then
+    log "ftc_bringup: up to date (editable)"
+else
+    log "ftc_bringup: pip install -e src/ftc_bringup ..."
+    "$PY" -m pip install -q --no-deps -e "$ROOT/src/ftc_bringup"
+    stamp_set ftc_bringup "$bringup_sha"
+fi
+
 # --- (d) colcon build ------------------------------------------------------------
-# Fingerprint: path + content of every file of the six packages and config/,
+# Fingerprint: path + content of every file of the packages and config/,
 # plus the venv's interpreter (the shebangs of the installed executables point at it).
 build_fingerprint() {
     local dirs=() d

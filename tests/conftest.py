@@ -85,5 +85,5 @@ os.environ.setdefault("PYTHONHASHSEED", "0")
 
 def pytest_sessionfinish(session, exitstatus):
     """The tests SIGKILL nodes on purpose; remove the shared-memory segments those left behind."""
-    from ftc_core.cli.processes import remove_stale_shared_memory
+    from ftc_bringup.processes import remove_stale_shared_memory
     remove_stale_shared_memory()

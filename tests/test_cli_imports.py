@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 import tomllib
@@ -11,10 +12,13 @@ import tomllib
 import pytest
 from conftest import CONFIG, REPO
 
-#: The console tools, as the package declares them (a new tool is covered without editing this file).
+#: The console tools, as the packages declare them (a new tool is covered without editing this file):
+#: ftc_core's offline tools and ftc_bringup's graph tools (setup.py console_scripts).
 TOOLS = {name: target.split(":")[0] for name, target in
          tomllib.loads((REPO / "src" / "ftc_core" / "pyproject.toml").read_text())["project"]["scripts"].items()
          if target.startswith("ftc_core.cli.")}
+TOOLS |= {name: module for name, module in re.findall(r"'(ftc-[a-z-]+) = (ftc_bringup\.[a-z_.]+):main'",
+                                                     (REPO / "src" / "ftc_bringup" / "setup.py").read_text())}
 
 #: What a bad option must not have loaded (numpy, yaml and the parameter schema are allowed).
 HEAVY = ("numba", "scipy", "matplotlib", "dask", "ftc_core.scheme", "ftc_core.analysis", "ftc_core.recording.reader",

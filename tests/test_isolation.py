@@ -17,9 +17,9 @@ import pytest
 from conftest import CONFIG, console_script
 from hardening import processes_mentioning
 
-from ftc_core.cli import processes
+from ftc_bringup import processes
 from ftc_core.cli.common import make_run_directory
-from ftc_core.cli.processes import RTPS_DOMAIN_GAIN, RTPS_PORT_BASE, DomainInUse, claim_domain
+from ftc_bringup.processes import RTPS_DOMAIN_GAIN, RTPS_PORT_BASE, DomainInUse, claim_domain
 
 PRACTICAL = CONFIG / "practical.yaml"
 

@@ -16,7 +16,7 @@ from conftest import CONFIG, console_script
 from hardening import NODES, kill_pids, launcher, level_of, processes_mentioning, recorded_time, write_params
 from rosgraph import stop, wait_for_line
 
-from ftc_core.cli.processes import participant_segments, remove_stale_shared_memory
+from ftc_bringup.processes import participant_segments, remove_stale_shared_memory
 from ftc_core.graph import topics
 from ftc_core.graph.roles import RECORDER_READY
 from ftc_core.recording.codec import deserialize

@@ -12,8 +12,7 @@ import threading
 import time
 from pathlib import Path
 
-from ftc_core.cli.common import domain_id
-from ftc_core.cli.processes import (
+from ftc_bringup.processes import (
     DISCOVERY_RANGES,
     Child,
     DomainInUse,
@@ -25,6 +24,7 @@ from ftc_core.cli.processes import (
     start,
     stop_all,
 )
+from ftc_core.cli.common import domain_id
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_RUN_FAILED
 from ftc_core.graph.roles import RECORDER_READY
 
@@ -126,11 +126,6 @@ def failure_reason(child: Child) -> str:
     lines = last_lines(child.log_path, 3, "ERROR") or last_lines(child.log_path, 3, "error")
     lines = lines or last_lines(child.log_path, 3)
     return lines[-1].split("]: ", 1)[-1] if lines else "no output"
-
-
-def recorder_end_args(end_topics, end_time: float) -> list[str]:
-    """Recorder arguments: finish once every one of `end_topics` has a message stamped >= end_time."""
-    return ["-p", f"end_time:={end_time!r}", "-p", f"end_topics:=[{','.join(end_topics)}]"]
 
 
 def run_processes(*, label: str, out: Path, env: dict, recorder_args: list[str], nodes: list[tuple[str, list[str]]],

@@ -18,6 +18,14 @@ from datetime import datetime
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from ftc_bringup.graph_plan import PROCESS_LAYOUTS, group_name, node_arguments, recorder_arguments
+from ftc_bringup.graph_runs import (
+    Interrupted,
+    add_graph_options,
+    catch_interrupts,
+    graph_domain,
+    run_processes,
+)
 from ftc_core.cli.common import (
     ArgumentParser,
     disk_full_is_one_line,
@@ -30,17 +38,7 @@ from ftc_core.cli.common import (
     write_text_aside,
     yaml_file,
 )
-from ftc_core.cli.graph_runs import (
-    Interrupted,
-    add_graph_options,
-    catch_interrupts,
-    graph_domain,
-    recorder_end_args,
-    run_processes,
-)
-from ftc_core.cli.processes import PROCESS_LAYOUTS, group_name
 from ftc_core.cli.run_summary import describe
-from ftc_core.graph import topics
 from ftc_core.graph.exit_codes import EXIT_DIVERGED, EXIT_INTERRUPTED
 
 if TYPE_CHECKING:
@@ -57,16 +55,13 @@ def run_graph(params, *, label: str, out: Path, env: dict, show_progress: bool =
     from ftc_core.analysis.runs import parameters_text
 
     p = params["plant_sim"]
-    dt, steps = p["dt"], int(round(p["duration"] / p["dt"]))
     params_path = out / f"{label}_params.yaml"
     params_path.write_text(parameters_text(params))
-    common = ["--params-file", str(params_path)]
-    node_args = common + ["-p", "wait_for_recorder:=true"] + (["-p", "wait_for_snapshot:=true"] if snapshots else [])
+    node_args = node_arguments(params_path, snapshots)
     mode = "lockstep" if p["lockstep"] else "realtime"
-    recorder_args = common + recorder_end_args(topics.LOOP_TOPICS + (topics.CLOCK,), (steps - 1) * dt) + [
-        "-p", f"graph_mode:={mode}", "-p", f"metadata_file:={params_path}"]
-    snapshot = [("snapshot", common + ["-p", f"output_dir:={out / f'snapshots_{label}'}",
-                                       "-p", f"graph_mode:={mode}"])] if snapshots else []
+    recorder_args = recorder_arguments(params_path, dt=p["dt"], duration=p["duration"], lockstep=p["lockstep"])
+    snapshot = [("snapshot", ["--params-file", str(params_path), "-p", f"output_dir:={out / f'snapshots_{label}'}",
+                              "-p", f"graph_mode:={mode}"])] if snapshots else []
     return run_processes(label=label, out=out, env=env, recorder_args=recorder_args,
                          nodes=snapshot + [(group_name(group), node_args) for group in PROCESS_LAYOUTS[layout]],
                          duration=p["duration"],

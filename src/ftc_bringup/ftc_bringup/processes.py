@@ -20,24 +20,15 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ftc_core.graph.roles import CONTAINER, ROLES
-
-#: How ftc-launch places the loop nodes in processes (each group one process; the plant's group last, since
-#: it drives the run). `separate`: one process per node, as on a robot where each runs on its own;
-#: `plant-apart`: the plant in one process (as real hardware would be), the scheme's three nodes composed in
-#: another; `one`: all four composed in one process (fastest, one message hop costs 10-13 us instead of
-#: 140-180 us between processes).
-PROCESS_LAYOUTS = {
-    "separate": (("observer",), ("diagnoser",), ("controller",), ("plant_sim",)),
-    "plant-apart": (("observer", "diagnoser", "controller"), ("plant_sim",)),
-    "one": (("observer", "diagnoser", "controller", "plant_sim"),),
-}
+from ftc_bringup.graph_plan import executable
 
 
-def repository_root() -> Path | None:
-    """The checkout this ftc_core was installed from (editable install), if any."""
-    root = Path(__file__).resolve().parents[3]
-    return root if (root / "ros2_ws").is_dir() else None
+def repository_root(start: Path | None = None) -> Path | None:
+    """The checkout this package runs from, if any: the nearest folder above it that holds ros2_ws/
+    (src/ftc_bringup/ftc_bringup/ in the editable install of the venv, or the colcon install under
+    ros2_ws/install/)."""
+    here = (start or Path(__file__)).resolve()
+    return next((folder for folder in here.parents if (folder / "ros2_ws").is_dir()), None)
 
 
 def find_executable(package: str, executable: str, env: dict[str, str]) -> Path | None:
@@ -146,22 +137,15 @@ def claim_domain(requested: int | None, share: bool = False):
     raise DomainInUse(f"every ROS_DOMAIN_ID in {DOMAIN_IDS.start}..{DOMAIN_IDS.stop - 1} is in use on this machine")
 
 
-def group_name(roles: tuple[str, ...]) -> str:
-    """A process's name in logs and messages: its role, or its roles joined by '+' when composed."""
-    return "+".join(roles)
-
-
 def node_command(role: str, ros_args: list[str], env: dict[str, str]) -> list[str]:
     """The command line that starts one of the graph's nodes (`ros2 run` when the CLI is installed), or
     several composed in one container process when `role` joins them with '+'."""
-    roles = role.split("+")
-    package, executable, _ = CONTAINER if len(roles) > 1 else ROLES[role]
-    before = roles if len(roles) > 1 else []
+    package, name, before = executable(role)
     if shutil.which("ros2", path=env.get("PATH")):
-        return ["ros2", "run", package, executable, *before, "--ros-args", *ros_args]
-    path = find_executable(package, executable, env)
+        return ["ros2", "run", package, name, *before, "--ros-args", *ros_args]
+    path = find_executable(package, name, env)
     if path is None:
-        raise FileNotFoundError(f"{package}/{executable} not found in AMENT_PREFIX_PATH: run scripts/setup.sh")
+        raise FileNotFoundError(f"{package}/{name} not found in AMENT_PREFIX_PATH: run scripts/setup.sh")
     return [str(path), *before, "--ros-args", *ros_args]
 
 

@@ -24,6 +24,14 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from ftc_bringup.graph_plan import recorder_end_args
+from ftc_bringup.graph_runs import (
+    Interrupted,
+    add_graph_options,
+    catch_interrupts,
+    graph_domain,
+    run_processes,
+)
 from ftc_core.cli.common import (
     ArgumentParser,
     apply_settings,
@@ -38,14 +46,6 @@ from ftc_core.cli.common import (
     write_json,
     write_text_aside,
     yaml_file,
-)
-from ftc_core.cli.graph_runs import (
-    Interrupted,
-    add_graph_options,
-    catch_interrupts,
-    graph_domain,
-    recorder_end_args,
-    run_processes,
 )
 from ftc_core.graph import topics
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_RUN_FAILED

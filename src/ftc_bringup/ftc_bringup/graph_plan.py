@@ -1,0 +1,89 @@
+"""What a run of the graph is made of: the processes of a layout, each with its package, executable
+and arguments, and the recorder's arguments with its end criterion. ftc-launch and
+launch/graph.launch.py start the graph from this one plan.
+
+Light on purpose (the standard library, PyYAML and ftc_core's graph and schema tables): a launch file
+runs it in the launch system's own Python, without numpy or numba."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import NamedTuple
+
+import yaml
+
+from ftc_core.graph import topics
+from ftc_core.graph.roles import CONTAINER, ROLES
+from ftc_core.parameters.schema import SCHEMA, SHARED, parse_yaml
+
+#: How the loop nodes are placed in processes (each group one process; the plant's group last, since
+#: it drives the run). `separate`: one process per node, as on a robot where each runs on its own;
+#: `plant-apart`: the plant in one process (as real hardware would be), the scheme's three nodes composed in
+#: another; `one`: all four composed in one process (fastest, one message hop costs 10-13 us instead of
+#: 140-180 us between processes).
+PROCESS_LAYOUTS = {
+    "separate": (("observer",), ("diagnoser",), ("controller",), ("plant_sim",)),
+    "plant-apart": (("observer", "diagnoser", "controller"), ("plant_sim",)),
+    "one": (("observer", "diagnoser", "controller", "plant_sim"),),
+}
+
+
+class Executable(NamedTuple):
+    package: str
+    executable: str
+    arguments: tuple[str, ...]    # before --ros-args: the roles a container hosts
+
+
+def group_name(roles: tuple[str, ...]) -> str:
+    """A process's name in logs and messages: its role, or its roles joined by '+' when composed."""
+    return "+".join(roles)
+
+
+def executable(name: str) -> Executable:
+    """The executable of one role, or of the container hosting the roles `name` joins with '+'."""
+    roles = tuple(name.split("+"))
+    if len(roles) > 1:
+        return Executable(CONTAINER.package, CONTAINER.executable, roles)
+    return Executable(ROLES[name].package, ROLES[name].executable, ())
+
+
+def node_arguments(params_file: str | Path, snapshots: bool = False) -> list[str]:
+    """ROS arguments of every loop node: the parameter file, and wait for the recorder (and the
+    snapshot node) before the first step, so that the bag holds the run from its start."""
+    return (["--params-file", str(params_file), "-p", "wait_for_recorder:=true"]
+            + (["-p", "wait_for_snapshot:=true"] if snapshots else []))
+
+
+def recorder_end_args(end_topics, end_time: float) -> list[str]:
+    """Recorder arguments: finish once every one of `end_topics` has a message stamped >= end_time."""
+    return ["-p", f"end_time:={end_time!r}", "-p", f"end_topics:=[{','.join(end_topics)}]"]
+
+
+def recorder_arguments(params_file: str | Path, *, dt: float, duration: float, lockstep: bool) -> list[str]:
+    """ROS arguments of the recorder of a run (its `output` aside): every loop topic and /clock until the
+    run's last step, the graph's QoS from the start, the parameter file in the bag's metadata."""
+    steps = int(round(duration / dt))
+    return (["--params-file", str(params_file)]
+            + recorder_end_args(topics.LOOP_TOPICS + (topics.CLOCK,), (steps - 1) * dt)
+            + ["-p", f"graph_mode:={'lockstep' if lockstep else 'realtime'}", "-p", f"metadata_file:={params_file}"])
+
+
+def run_timing(params_file: str | Path) -> dict:
+    """dt, duration and lockstep of plant_sim as the file gives them (else the schema's defaults), for
+    a launch file that has not loaded it. Not a check of the file: the nodes check it when they start
+    (and exit 2 with one line on a bad one). ValueError names the file when it is not a mapping."""
+    text = Path(params_file).read_text()
+    try:
+        document = parse_yaml(text)
+    except yaml.YAMLError as exc:
+        raise ValueError(f"parameter file '{params_file}': not valid YAML ({exc})") from None
+    if not isinstance(document, dict):
+        raise ValueError(f"parameter file '{params_file}': expected a mapping of node names to 'ros__parameters'")
+
+    def section(name):
+        body = document.get(name) or document.get(name.lstrip("/")) or {}
+        return body.get("ros__parameters", {}) if isinstance(body, dict) else {}
+
+    shared, plant = section(SHARED), section("plant_sim")
+    defaults = {p.name: p.default for p in SCHEMA[SHARED]}
+    return {key: plant.get(key, shared.get(key, defaults[key])) for key in ("dt", "duration", "lockstep")}

@@ -1,0 +1,70 @@
+"""The graph of one run: the four loop nodes and the recorder, as ftc-launch starts them.
+
+    ros2 launch ftc_bringup graph.launch.py [params_file:=FILE] [processes:=separate|plant-apart|one]
+                                            [output:=BAG_DIRECTORY]
+
+The loop nodes wait for the recorder before their first step, the recorder ends itself once it has
+the run's last step, and its end (or a node's failure) ends the launch. Unlike ftc-launch this picks
+no ROS domain of its own (set ROS_DOMAIN_ID) and draws no figures (ftc-report reads the bag).
+Needs launch and launch_ros (a ROS 2 installation; they are not on PyPI) and, in the launch's Python,
+ftc_core's graph tables (the standard library and PyYAML only).
+"""
+
+import os
+import time
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, EmitEvent, LogInfo, OpaqueFunction, RegisterEventHandler
+from launch.event_handlers import OnProcessExit
+from launch.events import Shutdown
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+from ftc_bringup.graph_plan import (
+    PROCESS_LAYOUTS,
+    executable,
+    group_name,
+    node_arguments,
+    recorder_arguments,
+    run_timing,
+)
+
+
+def generate_launch_description():
+    default_params = os.path.join(get_package_share_directory('ftc_common'), 'config', 'practical.yaml')
+    return LaunchDescription([
+        DeclareLaunchArgument('params_file', default_value=default_params,
+                              description='ROS 2 parameter file of the nodes (the presets: share/ftc_common/config)'),
+        DeclareLaunchArgument('processes', default_value='separate', choices=list(PROCESS_LAYOUTS),
+                              description='where the four loop nodes run: a process each, the plant apart '
+                                          'from the other three composed in one, or all four in one'),
+        DeclareLaunchArgument('output', default_value='',
+                              description='the bag directory (must not exist); empty: ftc_graph_<stamp> here'),
+        OpaqueFunction(function=graph),
+    ])
+
+
+def graph(context):
+    params_file = os.path.abspath(LaunchConfiguration('params_file').perform(context))
+    layout = LaunchConfiguration('processes').perform(context)
+    output = LaunchConfiguration('output').perform(context) or time.strftime('ftc_graph_%Y%m%d-%H%M%S')
+    recorder = Node(package='ftc_bag', executable='recorder_node', output='screen',
+                    ros_arguments=recorder_arguments(params_file, **run_timing(params_file))
+                    + ['-p', f'output:={os.path.abspath(output)}'])
+    actions = [recorder, RegisterEventHandler(OnProcessExit(
+        target_action=recorder,
+        on_exit=[LogInfo(msg=f'the recorder has ended: {output}'), EmitEvent(event=Shutdown(reason='run ended'))]))]
+    for group in PROCESS_LAYOUTS[layout]:
+        package, name, roles = executable(group_name(group))
+        node = Node(package=package, executable=name, arguments=list(roles), output='screen',
+                    ros_arguments=node_arguments(params_file))
+        actions += [node, RegisterEventHandler(OnProcessExit(target_action=node, on_exit=end_on_failure))]
+    return actions
+
+
+def end_on_failure(event, _context):
+    """A loop node that fails ends the run (one that exits 0 has done its part)."""
+    if event.returncode != 0:
+        return [EmitEvent(event=Shutdown(reason=f'{event.action.name} exited with code {event.returncode}'))]
+    return None

@@ -1,0 +1,91 @@
+"""ftc_bringup: ftc-launch from a fresh shell (the environment not sourced), the plan the launch file
+shares with ftc-launch, and launch/graph.launch.py where launch_ros can be imported."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import CONFIG, REPO
+from hardening import launcher, write_params
+from rosgraph import stop
+
+from ftc_bringup.graph_plan import PROCESS_LAYOUTS, executable, group_name, recorder_arguments, run_timing
+from ftc_bringup.processes import repository_root
+from ftc_core.graph import topics
+from ftc_core.recording.reader import BagReader
+from ftc_core.scheme.parameter_set import load_parameter_file
+
+#: What sourcing scripts/env.sh adds to a shell (the venv, the colcon workspace, the RMW).
+SOURCED = ("AMENT_PREFIX_PATH", "COLCON_PREFIX_PATH", "CMAKE_PREFIX_PATH", "PYTHONPATH", "LD_LIBRARY_PATH",
+           "VIRTUAL_ENV", "RMW_IMPLEMENTATION", "ROS_DISTRO", "ROS_VERSION", "ROS_PYTHON_VERSION")
+
+
+def fresh_shell() -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k not in SOURCED}
+    env["PATH"] = "/usr/local/bin:/usr/bin:/bin"
+    return env
+
+
+def test_ftc_launch_runs_from_a_fresh_shell(tmp_path, domain):
+    """.venv/bin/ftc-launch without `source scripts/env.sh`: the workspace is sourced for the children."""
+    params = write_params(tmp_path / "short.yaml", duration=0.2)
+    out = tmp_path / "run"
+    proc = launcher(tmp_path, params, out, domain, fresh_shell())
+    try:
+        code = proc.wait(180)
+    finally:
+        stop(proc)
+    output = (tmp_path / "run.log").read_text()
+    assert code == 0, output
+    marked = BagReader(out / "ftc").completeness
+    assert marked.complete and marked.recorded == marked.expected == 200, output
+
+
+def test_repository_root_is_found_from_the_source_and_from_the_colcon_install():
+    assert repository_root(REPO / "src" / "ftc_bringup" / "ftc_bringup" / "processes.py") == REPO
+    installed = REPO / "ros2_ws" / "install" / "ftc_bringup" / "lib" / "python3.11" / "site-packages"
+    assert repository_root(installed / "ftc_bringup" / "processes.py") == REPO
+    assert repository_root(Path("/usr/lib/python3/processes.py")) is None
+
+
+@pytest.mark.parametrize("preset", sorted(p.name for p in CONFIG.glob("*.yaml") if p.name != "diagnostic_aggregator.yaml"))
+def test_the_launch_files_timing_is_the_loaders(preset):
+    """run_timing (the launch file reads the file without the loader) gives the loader's dt, duration, lockstep."""
+    plant = load_parameter_file(CONFIG / preset)["plant_sim"]
+    assert run_timing(CONFIG / preset) == {key: plant[key] for key in ("dt", "duration", "lockstep")}
+
+
+def test_the_plan_of_each_layout():
+    assert [executable(group_name(g)) for g in PROCESS_LAYOUTS["plant-apart"]] == [
+        ("ftc_common", "container", ("observer", "diagnoser", "controller")), ("ftc_plant_sim", "plant_sim_node", ())]
+    args = recorder_arguments("p.yaml", dt=0.001, duration=2.0, lockstep=True)
+    assert args[args.index("-p") + 1] == "end_time:=1.999"
+    assert f"end_topics:=[{','.join(topics.LOOP_TOPICS + (topics.CLOCK,))}]" in args and "graph_mode:=lockstep" in args
+
+
+def test_a_bad_file_is_one_line_for_the_launch_file(tmp_path):
+    (tmp_path / "bad.yaml").write_text("plant_sim: {ros__parameters: [1, 2\n")
+    with pytest.raises(ValueError, match="not valid YAML"):
+        run_timing(tmp_path / "bad.yaml")
+
+
+def test_graph_launch_file_runs_the_graph(tmp_path, domain, monkeypatch):
+    """`ros2 launch ftc_bringup graph.launch.py`, through the launch API: a short run, its bag complete."""
+    pytest.importorskip("launch_ros", reason="launch_ros is not on PyPI: this needs a ROS 2 installation")
+    from launch import LaunchDescription, LaunchService
+    from launch.actions import IncludeLaunchDescription
+    from launch.launch_description_sources import PythonLaunchDescriptionSource
+
+    params = write_params(tmp_path / "short.yaml", duration=0.2)
+    bag = tmp_path / "bag"
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
+    service = LaunchService(argv=sys.argv[:1])
+    service.include_launch_description(LaunchDescription([IncludeLaunchDescription(
+        PythonLaunchDescriptionSource(str(REPO / "src" / "ftc_bringup" / "launch" / "graph.launch.py")),
+        launch_arguments={"params_file": str(params), "processes": "plant-apart", "output": str(bag)}.items())]))
+    assert service.run() == 0
+    marked = BagReader(bag).completeness
+    assert marked.complete and marked.recorded == marked.expected == 200
