@@ -18,6 +18,7 @@ own FTC switch are not exact for the closed loop and are counted in ``Setting.pa
 from __future__ import annotations
 
 import math
+import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -405,3 +406,35 @@ def diagnoser_snippet(setting: Setting, raw: Setting | None = None, *, comment: 
     if setting.arm_time is not None:
         lines.append(f"    arm_time: {_yaml_float(setting.arm_time)}")
     return "\n".join(lines) + "\n"
+
+
+def threshold_rule(false_alarm_rate: float | None, fault_free: int, margin: float) -> str:
+    """How P_th is set, in words (the table's note and the snippet's comment)."""
+    rule = "sup of P after t_arm over the fault-free runs" if false_alarm_rate is None else (
+        f"the (a+1)-th largest sup of P after t_arm over the {fault_free} fault-free runs, "
+        f"a = floor({false_alarm_rate:g} x {fault_free}) = {rates.allowed_alarms(false_alarm_rate, fault_free)}")
+    return rule + (f" x (1 + {margin:g})" if margin else "")
+
+
+@dataclass
+class Tuned:
+    """A tuning of a set of runs: every setting tried, the one chosen and its diagnoser section."""
+    settings: list[Setting]
+    chosen: Setting
+    rule: str                # threshold_rule
+    snippet: str             # diagnoser_snippet of the chosen setting (its raw detector's threshold too)
+    wall_s: float            # the sweep's wall time
+
+
+def tune_runs(runs: Sequence[TuningRun], windows, *, arm_time: float | None, margin: float, raw: bool,
+              window: float | None = None, false_alarm_rate: float | None = None, progress: Progress = None) -> Tuned:
+    """Sweep the windows, choose a setting (`window`, else the best) and write its diagnoser section."""
+    start = time.perf_counter()
+    settings = sweep(runs, windows, arm_time=arm_time, margin=margin, raw=raw, progress=progress,
+                     false_alarm_rate=false_alarm_rate)
+    wall = time.perf_counter() - start
+    chosen = choose(settings, window)
+    rule = threshold_rule(false_alarm_rate, sum(not r.faulty for r in runs), margin)
+    raw_match = next((s for s in settings if s.detector == "raw" and s.window == chosen.window), None)
+    snippet = diagnoser_snippet(chosen, raw_match, comment=f"ftc-tune: T = {chosen.window:g} s, P_th = {rule}")
+    return Tuned(list(settings), chosen, rule, snippet, wall)

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import sys
-import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Sequence
 
@@ -48,7 +47,7 @@ def tune(runs: Sequence[TuningRun], *, windows: Sequence[float], arm_time: float
          source: str, stream=None, false_alarm_rate: float | None = None) -> dict:
     """Sweep, print the table, write the JSON, the diagnoser snippet and the plots; returns the JSON document."""
     # the analysis (numba) only now: a bad option is answered without loading it
-    from ftc_core.analysis import rates, tuning
+    from ftc_core.analysis import tuning
     from ftc_core.analysis.tuning_report import rates_table, table, tuning_document, write_plots
 
     stream = stream or sys.stdout
@@ -62,19 +61,14 @@ def tune(runs: Sequence[TuningRun], *, windows: Sequence[float], arm_time: float
         + f"; dt = {runs[0].dt:g} s; armed from {', '.join(f'{a:g}' for a in sorted(arms))} s"
         + f"{' (each run its own)' if arm_time is None and len(arms) > 1 else ''}; margin {margin:g}")
     bar = ProgressBar("sweep", not quiet)
-    start = time.perf_counter()
-    settings = tuning.sweep(runs, windows, arm_time=arm_time, margin=margin, raw=raw, progress=bar,
-                            false_alarm_rate=false_alarm_rate)
+    tuned = tuning.tune_runs(runs, windows, arm_time=arm_time, margin=margin, raw=raw, window=choose,
+                             false_alarm_rate=false_alarm_rate, progress=bar)
     bar.done()
-    wall = time.perf_counter() - start
-    chosen = tuning.choose(settings, choose)
+    settings, chosen, snippet, wall = tuned.settings, tuned.chosen, tuned.snippet, tuned.wall_s
     say(f"  {len(runs)} runs x {len({s.window for s in settings})} windows"
         + (" x 2 detectors" if raw else "") + f" in {wall:.2f} s")
     say("\n".join(table(settings, chosen)))
-    rule = "sup of P after t_arm over the fault-free runs" if false_alarm_rate is None else (
-        f"the (a+1)-th largest sup of P after t_arm over the {len(free)} fault-free runs, "
-        f"a = floor({false_alarm_rate:g} x {len(free)}) = {rates.allowed_alarms(false_alarm_rate, len(free))}")
-    say(f"  P_th = {rule}" + (f" x (1 + {margin:g})" if margin else "")
+    say(f"  P_th = {tuned.rule}"
         + "; false alarms: fault-free runs above it + faulty runs alarming before their fault;")
     say("  LOO: fault-free runs above the threshold set from the others (estimates false alarms on fresh draws)")
     say("\n".join(rates_table(settings)))
@@ -91,10 +85,6 @@ def tune(runs: Sequence[TuningRun], *, windows: Sequence[float], arm_time: float
     if incomplete:
         say(f"  {len(incomplete)} incomplete runs, tuned on the steps they have (--allow-incomplete):")
         say("    " + "\n    ".join(incomplete))
-    raw_match = next((s for s in settings if s.detector == "raw" and s.window == chosen.window), None)
-    snippet = tuning.diagnoser_snippet(
-        chosen, raw_match, comment=f"ftc-tune: T = {chosen.window:g} s, P_th = {rule}"
-                                   f"{f' x (1 + {margin:g})' if margin else ''}")
     out.mkdir(parents=True, exist_ok=True)
     write_text_aside(out / "diagnoser.yaml", snippet, replace=False)
     say(f"  chosen: {chosen.detector}, T = {chosen.window:g} s"
