@@ -8,7 +8,7 @@ import pytest
 from conftest import CONFIG
 
 from ftc_core.analysis import tuning
-from ftc_core.cli.montecarlo import TUNING_SERIES, draws, tuning_run
+from ftc_core.analysis.montecarlo import TUNING_SERIES, draws, tuning_run
 from ftc_core.scheme.parameter_set import load_parameter_file
 from ftc_core.analysis.runs import RunData
 from ftc_core.scheme.lanes import exp_into

@@ -14,7 +14,7 @@ from conftest import CONFIG, console_script
 from rosgraph import domain_id
 
 from ftc_core.analysis import observer_replay, tuning
-from ftc_core.cli.montecarlo import draws
+from ftc_core.analysis.montecarlo import draws
 from ftc_core.graph import topics as T
 from ftc_core.graph.cdr import serialize_joint_state
 from ftc_core.parameters.schema import parse_yaml
