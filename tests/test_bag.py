@@ -22,7 +22,7 @@ from ftc_core.graph.qos import (
     LATCHED_QOS,
     LOOP_QOS,
 )
-from ftc_core.recording import codec, offered_qos, writer
+from ftc_core.recording import bag_writer, codec, offered_qos
 from ftc_core.recording.msgdefs import message_definition
 from ftc_core.recording.reader import BagReader, TopicNotFoundError
 from ftc_core.recording.bag_writer import BagWriter
@@ -298,9 +298,9 @@ def test_topic_messages_are_the_messages_by_topic(tmp_path: Path, compression: s
 _KILLED_WRITER = textwrap.dedent("""
     import sys, time
     from ftc_core.graph import cdr, qos
-    from ftc_core.recording import codec, offered_qos, reader, writer
+    from ftc_core.recording import bag_writer, codec, offered_qos, reader
     path, n = sys.argv[1], int(sys.argv[2])
-    w = writer.BagWriter(path, chunk_size=4096, flush_interval=None)
+    w = bag_writer.BagWriter(path, chunk_size=4096, flush_interval=None)
     w.add_topic('/js', 'sensor_msgs/msg/JointState', qos.LOOP_QOS)
     w.add_topic('/clock', 'rosgraph_msgs/msg/Clock', qos.CLOCK_QOS)
     for k in range(n):
@@ -316,7 +316,7 @@ _KILLED_WRITER = textwrap.dedent("""
 def test_sigkilled_writer_leaves_readable_chunks(tmp_path: Path) -> None:
     path = tmp_path / "killed"
     n = 2000
-    src = Path(writer.__file__).resolve().parents[1]
+    src = Path(bag_writer.__file__).resolve().parents[1]
     env = {**os.environ,
            "PYTHONPATH": os.pathsep.join([str(src), os.environ.get("PYTHONPATH", "")])}
     proc = subprocess.Popen([sys.executable, "-c", _KILLED_WRITER, str(path), str(n)],

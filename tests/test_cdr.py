@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from ftc_core.graph import cdr
-from ftc_core.recording import codec, writer
+from ftc_core.recording import bag_writer, codec
 
 JS, BOOL, CLOCK, DIAG = ("sensor_msgs/msg/JointState", "std_msgs/msg/Bool",
                          "rosgraph_msgs/msg/Clock", "diagnostic_msgs/msg/DiagnosticArray")
@@ -163,7 +163,7 @@ def test_bag_module_does_not_import_rclpy() -> None:
     code = ("import sys, ftc_core.recording.codec as b\n"
             "b.deserialize('std_msgs/Bool', b.serialize('std_msgs/Bool', {'data': True}))\n"
             "assert 'rclpy' not in sys.modules, 'rclpy imported'\n")
-    src = Path(writer.__file__).resolve().parents[1]
+    src = Path(bag_writer.__file__).resolve().parents[1]
     env = {**os.environ,
            "PYTHONPATH": os.pathsep.join([str(src), os.environ.get("PYTHONPATH", "")])}
     subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=60)

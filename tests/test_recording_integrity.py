@@ -102,7 +102,7 @@ def test_an_exception_while_writing_leaves_a_partial_bag_marked_with_its_steps(t
     class Stop(Exception):
         pass
 
-    from ftc_core.recording import runs
+    from ftc_core.analysis import runs
     real = BagWriter.write_steps
     calls = [0]
 
