@@ -33,10 +33,13 @@ ROS = ("rclpy", "rcl_interfaces", "ament_index_python", "launch", "launch_ros", 
 
 
 def project_modules(src: Path) -> dict[str, Path]:
-    """Every module of the project's packages under src/: dotted name -> file (setup.py files left out)."""
+    """Every module of the project's packages under src/: dotted name -> file (setup.py files left out).
+    A file of a package folder outside its Python package (a launch file) is named under the package."""
     modules = {}
     for path in sorted(src.glob("*/*/**/*.py")):
-        parts = path.relative_to(src).with_suffix("").parts[1:]   # src/<package dir>/<package>/...
+        folder, *parts = path.relative_to(src).with_suffix("").parts     # src/<package dir>/<package>/...
+        if parts[0] != folder:
+            parts = [folder, *".".join(parts).split(".")]
         if parts[-1] == "__init__":
             parts = parts[:-1]
         modules[".".join(parts)] = path
