@@ -18,15 +18,12 @@ from ftc_core.graph import topics
 from ftc_core.recording.reader import BagReader
 from ftc_core.scheme.parameter_set import load_parameter_file
 
-#: What sourcing scripts/env.sh adds to a shell (the venv, the colcon workspace, the RMW).
-SOURCED = ("AMENT_PREFIX_PATH", "COLCON_PREFIX_PATH", "CMAKE_PREFIX_PATH", "PYTHONPATH", "LD_LIBRARY_PATH",
-           "VIRTUAL_ENV", "RMW_IMPLEMENTATION", "ROS_DISTRO", "ROS_VERSION", "ROS_PYTHON_VERSION")
-
-
 def fresh_shell() -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if k not in SOURCED}
-    env["PATH"] = "/usr/local/bin:/usr/bin:/bin"
-    return env
+    """The environment of a new login shell (as `env -i` leaves it), with this test's discovery range:
+    nothing of scripts/env.sh (venv, workspace, RMW) nor of the ROS wheels' start-up (LD_LIBRARY_PATH and
+    its guard variable) inherited from this process."""
+    kept = ("HOME", "USER", "LANG", "TMPDIR", "ROS_AUTOMATIC_DISCOVERY_RANGE")
+    return {"PATH": "/usr/local/bin:/usr/bin:/bin", **{k: os.environ[k] for k in kept if k in os.environ}}
 
 
 def test_ftc_launch_runs_from_a_fresh_shell(tmp_path, domain):
