@@ -4,8 +4,9 @@
                                             [output:=BAG_DIRECTORY]
 
 The loop nodes wait for the recorder before their first step, the recorder ends itself once it has
-the run's last step, and its end (or a node's failure) ends the launch. Unlike ftc-launch this picks
-no ROS domain of its own (set ROS_DOMAIN_ID) and draws no figures (ftc-report reads the bag).
+the run's last step, and the launch ends when it and the plant have ended (or when a process fails).
+Unlike ftc-launch this picks no ROS domain of its own (set ROS_DOMAIN_ID) and draws no figures
+(ftc-report reads the bag).
 Needs launch and launch_ros (a ROS 2 installation; they are not on PyPI) and, in the launch's Python,
 ftc_core's graph tables (the standard library and PyYAML only).
 """
@@ -30,6 +31,9 @@ from ftc_bringup.graph_plan import (
     run_timing,
 )
 
+#: Wall seconds a loop process gets to stop after SIGINT before SIGTERM (an idle loop node took 9 s at load 15).
+STOP_TIMEOUT_S = '20'
+
 
 def generate_launch_description():
     default_params = os.path.join(get_package_share_directory('ftc_common'), 'config', 'practical.yaml')
@@ -52,19 +56,25 @@ def graph(context):
     recorder = Node(package='ftc_bag', executable='recorder_node', output='screen',
                     ros_arguments=recorder_arguments(params_file, **run_timing(params_file))
                     + ['-p', f'output:={os.path.abspath(output)}'])
-    actions = [recorder, RegisterEventHandler(OnProcessExit(
-        target_action=recorder,
-        on_exit=[LogInfo(msg=f'the recorder has ended: {output}'), EmitEvent(event=Shutdown(reason='run ended'))]))]
+    loop = []
     for group in PROCESS_LAYOUTS[layout]:
         package, name, roles = executable(group_name(group))
-        node = Node(package=package, executable=name, arguments=list(roles), output='screen',
-                    ros_arguments=node_arguments(params_file))
-        actions += [node, RegisterEventHandler(OnProcessExit(target_action=node, on_exit=end_on_failure))]
-    return actions
+        loop.append(Node(package=package, executable=name, arguments=list(roles), output='screen',
+                         ros_arguments=node_arguments(params_file), sigterm_timeout=STOP_TIMEOUT_S))
+    # the run has ended once the plant's process (the last group drives the run) and the recorder (it ends
+    # itself after the last step) have; the other loop processes are then stopped. A failure ends it at once.
+    awaited = {id(recorder), id(loop[-1])}
 
+    def on_exit(event, _context):
+        if not awaited:
+            return None                      # the run has ended: the rest are being stopped
+        if event.returncode != 0:
+            awaited.clear()
+            return [EmitEvent(event=Shutdown(reason=f'{event.action.name} exited with code {event.returncode}'))]
+        awaited.discard(id(event.action))
+        if not awaited:
+            return [LogInfo(msg=f'the run has ended: {output}'), EmitEvent(event=Shutdown(reason='run ended'))]
+        return None
 
-def end_on_failure(event, _context):
-    """A loop node that fails ends the run (one that exits 0 has done its part)."""
-    if event.returncode != 0:
-        return [EmitEvent(event=Shutdown(reason=f'{event.action.name} exited with code {event.returncode}'))]
-    return None
+    actions = [recorder, *loop]
+    return actions + [RegisterEventHandler(OnProcessExit(target_action=action, on_exit=on_exit)) for action in actions]
