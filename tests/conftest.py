@@ -1,4 +1,5 @@
-"""Shared fixtures: the repository paths, the presets, a ROS domain of a test's own and the diagnoser rig."""
+"""Shared fixtures of both wings (tests/core: ftc_core without a ROS graph; tests/graph: nodes, processes,
+DDS): the repository paths, the presets, a ROS domain of a test's own and the diagnoser rig."""
 
 from __future__ import annotations
 
@@ -11,6 +12,10 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
 BIN = Path(sys.executable).parent          # the venv's bin (console scripts live there)
+
+# the graph wing's helpers (hardening, rosgraph, probe, test_graph's launch), which the fixtures below
+# import, are importable from a test of any wing
+sys.path.insert(0, str(Path(__file__).resolve().parent / "graph"))
 
 try:
     import ftc_core  # noqa: F401
@@ -65,7 +70,7 @@ def domain(monkeypatch):
 
 @pytest.fixture
 def rig(tmp_path, domain):
-    """The diagnoser alone in lockstep, fed by a probe (tests/hardening.py)."""
+    """The diagnoser alone in lockstep, fed by a probe (tests/graph/hardening.py)."""
     from hardening import DiagnoserRig
     rig = DiagnoserRig(tmp_path, domain)
     try:

@@ -1,4 +1,4 @@
-"""The compiled scheme against its numpy form (tests/oracle): every recorded signal to 1e-12 of the signal's
+"""The compiled scheme against its numpy form (tests/core/oracle): every recorded signal to 1e-12 of the signal's
 scale, and the same detection step, for the presets, batches, delays, divergence and any order n."""
 
 from __future__ import annotations

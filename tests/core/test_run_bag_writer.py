@@ -22,7 +22,7 @@ from ftc_core.analysis.runs import LOOP, RunData, load_run, parameters_text, wri
 from ftc_core.recording.bag_writer import BagWriter
 from ftc_core.scheme.simulation import simulate
 
-CONFIG = Path(__file__).resolve().parents[1] / "config"
+CONFIG = Path(__file__).resolve().parents[2] / "config"
 
 
 def random_messages(rng, count, channels):

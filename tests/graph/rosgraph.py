@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 from typing import IO, Sequence
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 INSTALL = ROOT / "ros2_ws" / "install"
 
 _counter = itertools.count()

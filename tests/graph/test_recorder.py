@@ -35,7 +35,7 @@ except FileNotFoundError as e:  # pragma: no cover
     pytest.skip(str(e), allow_module_level=True)
 pytest.importorskip("rclpy")
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 PARAMS_FILE = REPO / "config" / "practical.yaml"
 DT_NS = 1_000_000
 NAMES = ["p", "pdot", "tau"]

@@ -5,7 +5,7 @@ sensor_data profile, asks for reliable only if every publisher offers it and for
 if every publisher offers it (so a late subscriber gets a latched sample), and prints the first
 message as YAML followed by `---`.
 
-    python tests/topic_echo.py TOPIC [--timeout S]
+    python tests/graph/topic_echo.py TOPIC [--timeout S]
 """
 
 from __future__ import annotations

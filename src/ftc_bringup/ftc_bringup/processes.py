@@ -104,7 +104,7 @@ def domain_has_participants(domain: int, ports: set[int] | None = None) -> bool:
 
 
 def _try_lock(domain: int):
-    """The domain's lock file (`$TMPDIR/ros_domain_<id>.lock`, as tests/rosgraph.py takes it), held, or
+    """The domain's lock file (`$TMPDIR/ros_domain_<id>.lock`, as tests/graph/rosgraph.py takes it), held, or
     None when another process holds it."""
     handle = open(_LOCK_DIR / f"ros_domain_{domain}.lock", "w")
     try:
