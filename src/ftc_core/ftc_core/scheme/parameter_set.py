@@ -45,7 +45,7 @@ def own_params(node: str, model: str | None = None) -> list[Param]:
 
 def model_class(name: str):
     """The Model subclass `name` names (scheme/models.py); ParameterError when there is none."""
-    from ftc_core.scheme.models import resolve_model  # numba, loaded when a model is first named
+    from ftc_core.scheme.models import resolve_model  # its compiled kernels: built when a model is first named
     return resolve_model(name)
 
 
