@@ -13,7 +13,7 @@ VENV="$ROOT/.venv"
 PY="$VENV/bin/python"
 STAMPS="$VENV/.ftc_stamps"
 WS="$ROOT/ros2_ws"
-PACKAGES=(ftc_common ftc_plant_sim ftc_observer ftc_diagnoser ftc_controller ftc_bag)
+PACKAGES=(ftc_common ftc_plant_sim ftc_observer ftc_diagnoser ftc_controller ftc_bag ftc_robot)
 
 export PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_NO_INPUT=1
 
@@ -66,7 +66,7 @@ else
 fi
 
 # --- (d) colcon build ------------------------------------------------------------
-# Fingerprint: path + content of every file of the six packages and config/,
+# Fingerprint: path + content of every file of the packages and config/,
 # plus the venv's interpreter (the shebangs of the installed executables point at it).
 build_fingerprint() {
     local dirs=() d

@@ -36,6 +36,8 @@ LEVEL_NAMES = {OK: "OK", WARN: "WARN", ERROR: "ERROR", STALE: "STALE"}
 # rmw names a writer so until its node's announcement arrives; one that stays so is a plain DDS writer
 UNDISCOVERED_NODE = "_NODE_NAME_UNKNOWN_"
 UNDISCOVERED_GRACE_S = 3.0
+#: How often a loop node asks the graph whether the plant has ended (end_with_plant).
+PLANT_CHECK_S = 0.1
 
 
 class NodeStopped(Exception):
@@ -374,6 +376,25 @@ class LoopNode(Hosted, Node):
 
     def exit_code(self) -> int | None:
         return None if self.stopped is None else self.stopped.code
+
+    # --- the end of the scenario (issue 23 item 9) ------------------------------------------------------
+    _plant_checked = 0.0
+
+    def on_spin(self) -> None:
+        """End cleanly once the plant has ended, unless `end_with_plant` is false (a robot has no end)."""
+        now = time.monotonic()
+        if self.stopped is not None or not self.p.get("end_with_plant") or now - self._plant_checked < PLANT_CHECK_S:
+            return
+        self._plant_checked = now
+        if self.plant_has_ended():
+            self.stop(0, f"the plant has ended (its scenario's last step, t = {(self.steps - 1) * self.dt:g} s, "
+                         f"and no /clock publisher left): done", level=OK)
+
+    def plant_has_ended(self) -> bool:
+        """The scenario's last step has come on /clock and /clock has no publisher left: the plant (or the
+        player) finished its scenario and its process is gone."""
+        k = self.current_step()
+        return k is not None and self.scenario_over(k) and self.count_publishers(topics.CLOCK) == 0
 
     def finish(self, signal_name: str | None) -> None:
         self.close()

@@ -1,4 +1,5 @@
-"""controller node: DSC backstepping, law (30) until the fault flag, then the FTC law (51).
+"""controller node: DSC backstepping, law (30) until the fault flag, then the FTC law (51); back to (30)
+when the flag is reset after repair.
 
 For each step k it needs the estimate at t_k and the decision at t_k (the diagnoser's evaluation),
 matched by stamp in lockstep; it publishes u_k and then advances its first-order filters (16).
@@ -54,11 +55,12 @@ class ControllerNode(LoopNode):
     def step(self, k: int, estimate: np.ndarray, fault: bool) -> None:
         self.start_outputs(self.command_pub, topics.COMMAND, k)
         faulty = fault and self.p["ftc_enabled"]
-        if faulty and not self.faulty:
-            self.faulty = True
-            self.law_pub.publish(String(data=LAWS[True]))
-            self.message = f"law {LAWS[True]}"
-            self.get_logger().info(f"fault flag at t = {k * self.dt:.6f} s: switching control law (30) -> (51)")
+        if faulty != self.faulty:              # the flag rose, or was reset after repair (the diagnoser's ~/reset)
+            self.faulty = faulty
+            self.law_pub.publish(String(data=LAWS[faulty]))
+            self.message = f"law {LAWS[faulty]}"
+            self.get_logger().info(f"fault flag {'up' if faulty else 'reset'} at t = {k * self.dt:.6f} s: switching "
+                                   f"control law {LAWS[not faulty]} -> {LAWS[faulty]}")
         u = self.controller.command(Estimate.from_vector(self.n, estimate), np.array([faulty]))
         message = check_bound("command", ["u"], u, self.p["command_bound"], k * self.dt, k)
         if message:
@@ -104,7 +106,7 @@ class ControllerNode(LoopNode):
             self.inbox.put("fault", k, fault)
             self.drain()
         else:
-            self.latest_fault = self.latest_fault or fault
+            self.latest_fault = fault            # the diagnoser latches it (and a reset clears it)
 
     def drain(self) -> None:
         for k, inputs in self.inbox.ready():

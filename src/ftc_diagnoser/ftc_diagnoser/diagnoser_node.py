@@ -3,7 +3,8 @@ comparison detector on the raw output error y - xhat_1.
 
 For each step k (estimate_k and y_k matched by stamp in lockstep) it publishes the evaluation vector,
 and the latched /ftc/fault_detected when the flag rises. `threshold`, `raw_threshold`, `window` and
-`arm_time` can be changed with `ros2 param set`; they take effect at the next step. Realtime: the steps
+`arm_time` can be changed with `ros2 param set`; they take effect at the next step, as does a reset
+after repair (the `~/reset` Trigger service, refused while P > P_th). Realtime: the steps
 between two estimates it got (one lost in between) enter the evaluation window with the earlier
 estimate's errors held, so that the window still spans `window` steps of time.
 """
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 from std_msgs.msg import Bool
+from std_srvs.srv import Trigger
 
 from ftc_common import process
 from ftc_common.inbox import StepInbox
@@ -44,6 +46,11 @@ class DiagnoserNode(LoopNode):
         self.skipped_steps = 0
         for topic in (topics.ESTIMATE, topics.MEASUREMENT):                     # realtime only
             self.watch_input(topic, self.p["input_timeout"])
+        # reset after repair: `ros2 service call /diagnoser/reset std_srvs/srv/Trigger`
+        self.history: list[str] = []         # every detection and reset, on /diagnostics (and so in the bag)
+        self.reset_pending = False           # accepted; applied at the next step, as parameter changes are
+        self.last_t = None                   # the time of the last step evaluated
+        self.create_service(Trigger, "~/reset", self.on_reset)
 
     def on_parameters_changed(self, names):
         self.pending_changes |= names
@@ -60,11 +67,44 @@ class DiagnoserNode(LoopNode):
             self.diagnoser.raw_detector.threshold[:] = self.p["raw_threshold"]
         self.get_logger().info("applied " + ", ".join(f"{n} = {self.p[n]}" for n in sorted(names)))
 
+    def on_reset(self, request, response):
+        """Clear the latched flag (the controller and the observer go back to (30) and (10)); detection
+        re-arms arm_time after the reset. Refused while P is still above P_th: the fault is still there."""
+        P, threshold = self.last["P"], float(self.diagnoser.detector.threshold[0])
+        if not self.flag:
+            response.success, response.message = False, "refused: no fault is latched"
+        elif self.reset_pending:
+            response.success, response.message = False, "refused: a reset is already waiting for the next step"
+        elif not P <= threshold:
+            response.success, response.message = False, (f"refused: the evaluation P = {P:.6g} is still above "
+                                                         f"P_th = {threshold:.6g}")
+        else:
+            self.reset_pending = True
+            response.success, response.message = True, (f"reset at the next step after t = {self.last_t:.6f} s "
+                                                        f"(P = {P:.6g} <= P_th = {threshold:.6g}); detection re-arms "
+                                                        f"{self.p['arm_time']:g} s later")
+        self.get_logger().info(f"reset requested: {response.message}")
+        return response
+
+    def apply_reset(self, t: float) -> None:
+        self.reset_pending, self.flag = False, False
+        self.diagnoser.detector.flag[:] = False
+        self.diagnoser.detector.detection_time[:] = np.nan
+        self.diagnoser.set_arm_time(t + self.p["arm_time"])
+        self.flag_pub.publish(Bool(data=False))
+        self.history.append(f"reset at t = {t:.6f} s")
+        self.message = f"no fault (reset at t = {t:.6f} s; armed from t = {t + self.p['arm_time']:.6f} s)"
+        self.get_logger().info(self.message)
+        self.publish_diagnostics()
+
     def step(self, k: int, estimate: np.ndarray, y: float) -> None:
         self.start_outputs(self.evaluation_pub, topics.EVALUATION, k)
         if self.pending_changes:
             self.apply_changes()
         t = k * self.dt
+        if self.reset_pending:
+            self.apply_reset(t)
+        self.last_t = t
         est = Estimate.from_vector(self.n, estimate)
         errors = (est.e0, y - est.xhat[:, 1])
         P, P_raw, flag, raw_flag = self.diagnoser.update(t, *errors)
@@ -79,14 +119,17 @@ class DiagnoserNode(LoopNode):
             self.flag = True
             self.flag_pub.publish(Bool(data=True))
             self.message = f"fault detected at t = {t:.6f} s"
+            self.history.append(f"detected at t = {t:.6f} s")
             self.get_logger().info(f"fault detected at t = {t:.6f} s: P = {P[0]:.6g} > P_th = "
                                    f"{self.diagnoser.detector.threshold[0]:.6g}")
+            self.publish_diagnostics()
 
     def on_start(self) -> None:
         self.flag_pub.publish(Bool(data=False))
 
     def restart(self, k: int) -> None:
         self.diagnoser, self.flag, self.message = Diagnoser(self.p), False, "no fault"
+        self.reset_pending = False
         self.held_errors = None
         self.on_start()
 
@@ -125,7 +168,8 @@ class DiagnoserNode(LoopNode):
         return {"P": f"{self.last['P']:.6g}", "P_th": self.p["threshold"], "P_raw": f"{self.last['P_raw']:.6g}",
                 "P_raw_th": self.p["raw_threshold"], "window": self.p["window"], "arm_time": self.p["arm_time"],
                 "fault_detected": self.flag, "next_step": self.inbox.next,
-                "skipped_steps": self.skipped_steps}
+                "skipped_steps": self.skipped_steps, "detections": sum(e.startswith("detected") for e in self.history),
+                "resets": sum(e.startswith("reset") for e in self.history), "fault_history": "; ".join(self.history)}
 
 
 def main(argv=None):

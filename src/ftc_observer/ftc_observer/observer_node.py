@@ -63,11 +63,12 @@ class ObserverNode(LoopNode):
         """`steps` RK4 steps from t_k (one in lockstep) with y, u and the mode decided at t_k held; then
         publish the estimate at the step reached."""
         faulty = fault and self.p["ftc_enabled"]
-        if faulty and not self.faulty:
-            self.faulty = True
-            self.mode_pub.publish(String(data=LAWS[True]))
-            self.message = f"observer {LAWS[True]}"
-            self.get_logger().info(f"fault flag at t = {self.k * self.dt:.6f} s: switching observer (10) -> (44)")
+        if faulty != self.faulty:              # the flag rose, or was reset after repair (the diagnoser's ~/reset)
+            self.faulty = faulty
+            self.mode_pub.publish(String(data=LAWS[faulty]))
+            self.message = f"observer {LAWS[faulty]}"
+            self.get_logger().info(f"fault flag {'up' if faulty else 'reset'} at t = {self.k * self.dt:.6f} s: "
+                                   f"switching observer {LAWS[not faulty]} -> {LAWS[faulty]}")
         y, u, faulty = np.array([y]), np.array([u]), np.array([faulty])
         for _ in range(steps):
             self.observer.step(self.k * self.dt, y, u, faulty)

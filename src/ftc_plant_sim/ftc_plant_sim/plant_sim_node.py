@@ -26,7 +26,7 @@ from ftc_core.graph.cdr import serialize_clock
 from ftc_core.graph.exit_codes import EXIT_DIVERGED
 from ftc_core.graph.lockstep import RECORDER_LAG
 from ftc_core.scheme.guard import check_bound
-from ftc_core.scheme.plant import Plant, Scenario
+from ftc_core.scheme.plant import Scenario, make_plant
 
 LATE_FRACTION = 0.2      # realtime: a step later than 0.2 dt counts as late
 RECORDER_WAIT_S = 30.0    # after the last step: how long a lockstep plant waits for the recorder to have it all
@@ -37,15 +37,14 @@ class PlantSimNode(LoopNode):
 
     def __init__(self, argv):
         super().__init__("plant_sim", argv)
-        self.plant = Plant(self.p, self.dt, Scenario.nominal(self.p))
+        self.plant = make_plant(self.p, self.dt, Scenario.nominal(self.p))
         self.names = topics.state_names(self.n)
         self.k = 0
         self.fault_published = None
         self.clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, graph_qos("clock", self.lockstep))
         self.state_pub = self.vector_publisher(topics.PLANT_STATE, self.names)
-        self.measurement_pub = self.vector_publisher(topics.MEASUREMENT, topics.MEASUREMENT_NAMES)
         self.fault_pub = self.latched_bool(topics.PLANT_FAULT)
-        self.subscribe_vector(topics.COMMAND, topics.COMMAND_NAMES, self.on_command, "effort")
+        self.connect_loop()
         self.latest_command = None           # realtime: (u, wall time of arrival)
         self.recorded = 0                    # lockstep: steps the recorder has on every loop topic
         self.finish_timer = None             # lockstep with a recorder: waiting for it after the last step
@@ -69,6 +68,23 @@ class PlantSimNode(LoopNode):
         if not self.lockstep:
             self.lock = threading.Lock()
 
+    def connect_loop(self) -> None:
+        """The loop's side of the plant: the measurement it publishes and the command it takes."""
+        self.measurement_pub = self.vector_publisher(topics.MEASUREMENT, topics.MEASUREMENT_NAMES)
+        self.subscribe_vector(topics.COMMAND, topics.COMMAND_NAMES, self.on_command, "effort")
+
+    def loop_waiting(self) -> list[str]:
+        """What the start still waits for on the loop's side (readers of the measurement, the command)."""
+        waiting = [f"{name} ({missing} reader(s))"
+                   for name, pub in ((topics.MEASUREMENT, self.measurement_pub), (topics.PLANT_STATE, self.state_pub))
+                   if (missing := self.readers_missing(pub, name))]
+        if "controller" in self.p["loop_nodes"] and self.count_publishers(topics.COMMAND) == 0:
+            waiting.append(topics.COMMAND)
+        return waiting
+
+    def publish_measurement(self, t: float) -> None:
+        self.publish_vector(self.measurement_pub, self.k, self.plant.measure(t))
+
     def start_when_matched(self) -> None:
         """Start once the controller's command reaches us and our measurement and state publishers are
         matched with their readers: lockstep publishes step 0 (the other nodes hold their first outputs
@@ -77,11 +93,7 @@ class PlantSimNode(LoopNode):
         realtime tickers, the plant at twice real time)."""
         if self.start_timer is None:
             return
-        waiting = [f"{name} ({missing} reader(s))"
-                   for name, pub in ((topics.MEASUREMENT, self.measurement_pub), (topics.PLANT_STATE, self.state_pub))
-                   if (missing := self.readers_missing(pub, name))]
-        if "controller" in self.p["loop_nodes"] and self.count_publishers(topics.COMMAND) == 0:
-            waiting.append(topics.COMMAND)
+        waiting = self.loop_waiting()
         if not self.lockstep and self.p["wait_for_recorder"] and not self.recorder_ready:
             waiting.append("the recorder (matched with every loop topic)")   # realtime outputs are volatile
         now = time.monotonic()
@@ -119,7 +131,7 @@ class PlantSimNode(LoopNode):
             if active:
                 self.get_logger().info(f"fault injected at t = {t:.6f} s")
         self.publish_vector(self.state_pub, self.k, self.plant.x[0])
-        self.publish_vector(self.measurement_pub, self.k, self.plant.measure(t))
+        self.publish_measurement(t)
 
     def advance(self, u: float) -> None:
         """Apply u_k over [t_k, t_{k+1}]; stop on divergence or at the end of the scenario."""

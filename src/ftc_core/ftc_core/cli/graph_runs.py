@@ -163,8 +163,9 @@ def run_processes(*, label: str, out: Path, env: dict, recorder_args: list[str],
             dead = [c for c in children[1:] if c.returncode is not None]
             if driver in dead and driver.returncode == 0:
                 break
+            dead = [c for c in dead if c.returncode != 0]   # a loop node ends by itself (0) when the plant has ended
             if dead:
-                failed = next((c for c in dead if c.returncode != 0), dead[0])
+                failed = dead[0]
                 returncode = EXIT_DIVERGED if failed.returncode == EXIT_DIVERGED else EXIT_RUN_FAILED
                 reason = f"{failed.role} exited with {exit_text(failed.returncode)}: {failure_reason(failed)}"
                 break

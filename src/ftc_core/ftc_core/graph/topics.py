@@ -79,7 +79,8 @@ GRAPH = (
     Topic(EVALUATION, JOINT_STATE, "loop", "diagnoser", "P, P_th, decision, comparison detector",
           ("observer", "controller")),
     Topic(FAULT_DETECTED, BOOL, "latched", "diagnoser", "the latched fault flag, published on change"),
-    Topic(COMMAND, JOINT_STATE, "loop", "controller", "control input u (effort)", ("plant_sim", "observer")),
+    Topic(COMMAND, JOINT_STATE, "loop", "controller", "control input u (effort)",
+          ("plant_sim", "observer", "robot_adapter")),
     Topic(CONTROLLER_LAW, STRING, "latched", "controller", "active law: (30) or (51)"),
     Topic(DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray", "diagnostics", "every node", "node health"),
     Topic(RECORDER_PROGRESS, "std_msgs/msg/UInt64", "clock", "recorder",
@@ -100,10 +101,14 @@ def topic(name: str) -> Topic:
 
 #: The node that writes the recorded inputs in a replay (ftc_bag's player).
 PLAYER = "player"
+#: The node that writes the measurement from a ros2_control robot's /joint_states (src/ftc_robot).
+ROBOT_ADAPTER = "robot_adapter"
 
 
 def expected_writer(name: str, live_nodes) -> str:
     """The one node that may write loop topic `name`: its publisher in GRAPH when that node is live,
     else the player (a replay plays the recorded messages of the nodes that are not running)."""
     publisher = topic(name).publisher
+    if publisher == "plant_sim" and ROBOT_ADAPTER in live_nodes:
+        return ROBOT_ADAPTER             # the adapter to a ros2_control robot stands in the plant's place
     return publisher if publisher in live_nodes else PLAYER

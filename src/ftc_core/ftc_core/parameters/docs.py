@@ -6,7 +6,7 @@ import json
 import sys
 
 from ftc_core.parameters.constraints import constraints
-from ftc_core.parameters.schema import NODES, SCHEMA, SHARED, SHARED_USE, Param
+from ftc_core.parameters.schema import NODES, ROBOT_ADAPTER, SCHEMA, SHARED, SHARED_USE, Param
 from ftc_core.parameters.tools import TOOLS
 from ftc_core.scheme.models import builtin_models
 
@@ -52,7 +52,7 @@ def _table(params: list[Param], node: str, shared: bool = False) -> list[str]:
     head = ["key", "type", "default", "constraints", "run time"] + (["used by"] if shared else []) + ["description"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for param in params:
-        used_by = ", ".join(n for n in NODES if param.name in SHARED_USE[n]) if shared else None
+        used_by = ", ".join(n for n in NODES + (ROBOT_ADAPTER,) if param.name in SHARED_USE[n]) if shared else None
         lines.append(_row(param, node, used_by))
     return lines
 
@@ -61,7 +61,7 @@ def render() -> str:
     lines = [INTRO, f"## Shared (`{SHARED}`)", "",
              "Given once for every node; each node declares the ones it uses.", ""]
     lines += _table(SCHEMA[SHARED], "*", shared=True)
-    for node in NODES:
+    for node in NODES + (ROBOT_ADAPTER,):
         lines += ["", f"## {node}", ""] + _table(SCHEMA[node], node)
     for name, model in builtin_models().items():
         if model.parameters:

@@ -26,6 +26,9 @@ import yaml
 
 SHARED = "/**"
 NODES = ("plant_sim", "observer", "diagnoser", "controller")
+# A node that may stand in the plant's place: the adapter to a ros2_control robot (src/ftc_robot). Its
+# section is optional and checked when present; the offline tools do not use it.
+ROBOT_ADAPTER = "robot_adapter"
 # Sections a parameter file may hold besides the loop nodes (tools with parameters of their own).
 TOOL_SECTIONS = ("recorder", "player", "snapshot")
 
@@ -79,12 +82,16 @@ _SHARED = [
     _p("wait_for_snapshot", "bool", False, "lockstep: ... and a snapshot node too (each subscription it "
        "adds could otherwise stand in for an expected reader still being matched, which loses the first step)"),
     _p("loop_nodes", "string_array", list(NODES), "lockstep: the loop nodes running in this graph (a replay runs "
-       "some of them); a node holds its first output until those that read it are matched", choices=NODES),
+       "some of them); a node holds its first output until those that read it are matched",
+       choices=NODES + (ROBOT_ADAPTER,)),
+    _p("end_with_plant", "bool", True, "end the node once the plant has ended (the scenario's last step came on "
+       "/clock and /clock has no publisher left); false: stay up (a realtime robot has no end)"),
     _p("state_bound", "double", 1e6, "divergence guard: |state| beyond this stops the node", positive=True),
 ]
 
 _PLANT = [
     _p("model", "string", "one_link_robot", "plant model of (1): one_link_robot, integrator_chain, flexible_joint, "
+       "mujoco_one_link (MuJoCo, docs/robot.md), "
        "a name registered in the entry point group ftc_ros.models, or module:Class (docs/models.md)"),
     _p("inertia", "double", 1.0, "one-link robot T [kg m^2] of (52)", positive=True),
     _p("friction", "double", 0.1, "one-link robot R [N m s/rad] of (52)", min=0.0),
@@ -145,21 +152,38 @@ _CONTROLLER = [
     _p("safe_command", "double", 0.0, "command published while the estimate is stale"),
 ]
 
+_ROBOT_ADAPTER = [
+    _p("joint_states_topic", "string", "/joint_states", "the robot's sensor_msgs/JointState (joint_state_broadcaster)"),
+    _p("joint", "string", "joint1", "the joint whose measurement is the scheme's output y (by name)"),
+    _p("measurement_field", "string", "position", "which field of that joint is y", choices=("position", "velocity")),
+    _p("measurement_scale", "double", 1.0, "y = measurement_scale * the joint's value (units of the model's x1)"),
+    _p("command_topic", "string", "/effort_controller/commands",
+       "the forward command controller's std_msgs/Float64MultiArray topic"),
+    _p("command_joints", "string_array", ["joint1"], "the controller's joints, in its order; `joint` gets "
+       "command_scale * u, the others 0"),
+    _p("command_scale", "double", 1.0, "the robot's command per unit of the scheme's u (e.g. N m or V per unit)"),
+    _p("publish_clock", "bool", False, "publish /clock (t_k = k dt, k counted from the first joint state's stamp): "
+       "for a robot without a simulator's /clock"),
+]
+
 SCHEMA: dict[str, list[Param]] = {
     SHARED: _SHARED,
     "plant_sim": _PLANT,
     "observer": _OBSERVER,
     "diagnoser": _DIAGNOSER,
     "controller": _CONTROLLER,
+    ROBOT_ADAPTER: _ROBOT_ADAPTER,
 }
 
 # Which shared parameters each node uses (the others are ignored by it, not errors).
 SHARED_USE = {
     "plant_sim": ("dt", "order", "lockstep", "loop_nodes", "duration", "wait_for_recorder", "wait_for_snapshot", "state_bound"),
-    "observer": ("dt", "order", "lockstep", "loop_nodes", "duration", "wait_for_recorder", "wait_for_snapshot", "ftc_enabled", "gamma0", "l", "kappa", "faulty_l", "faulty_kappa", "state_bound"),
-    "diagnoser": ("dt", "order", "lockstep", "loop_nodes", "duration", "wait_for_recorder", "wait_for_snapshot"),
+    "observer": ("dt", "order", "lockstep", "loop_nodes", "duration", "wait_for_recorder", "wait_for_snapshot", "ftc_enabled", "gamma0", "l", "kappa", "faulty_l", "faulty_kappa", "state_bound", "end_with_plant"),
+    "diagnoser": ("dt", "order", "lockstep", "loop_nodes", "duration", "wait_for_recorder", "wait_for_snapshot", "end_with_plant"),
     "controller": ("dt", "order", "lockstep", "loop_nodes", "duration", "wait_for_recorder", "wait_for_snapshot", "ftc_enabled", "gamma0", "l", "kappa", "theta_max", "faulty_l",
-                   "faulty_kappa", "state_bound"),
+                   "faulty_kappa", "state_bound", "end_with_plant"),
+    ROBOT_ADAPTER: ("dt", "order", "lockstep", "loop_nodes", "duration", "wait_for_recorder", "wait_for_snapshot",
+                    "end_with_plant"),
 }
 
 
@@ -283,6 +307,10 @@ def check_consistency(node: str, values: Mapping[str, Any]) -> None:
         raise ParameterError(f"parameter 'window': {values['window']} exceeds max_window {values['max_window']}")
     if node == "diagnoser" and values["window"] < values["dt"]:
         raise ParameterError(f"parameter 'window': {values['window']} is shorter than dt {values['dt']}")
+    if node == ROBOT_ADAPTER and values["command_scale"] == 0.0:
+        raise ParameterError("parameter 'command_scale': must not be 0")
+    if node == ROBOT_ADAPTER and values["joint"] not in values["command_joints"]:
+        raise ParameterError(f"parameter 'command_joints': must name the joint {values['joint']!r}")
     if node == "observer" and len(values["rbf_centers"]) == 0:
         raise ParameterError("parameter 'rbf_centers': needs at least one centre")
     if node == "plant_sim":
@@ -332,7 +360,8 @@ def parse_parameters(document: Any, source: str = "", path: str = "") -> Paramet
     for section, body in document.items():
         name = str(section).lstrip("/") if section != SHARED else SHARED
         if name not in SCHEMA and name not in TOOL_SECTIONS:
-            raise ParameterError(f"section '{section}': unknown node (known: {SHARED}, {', '.join(NODES + TOOL_SECTIONS)})")
+            raise ParameterError(f"section '{section}': unknown node (known: {SHARED}, "
+                                 f"{', '.join(NODES + (ROBOT_ADAPTER,) + TOOL_SECTIONS)})")
         if not isinstance(body, dict) or set(body) != {"ros__parameters"} or not isinstance(body["ros__parameters"], dict):
             raise ParameterError(f"section '{section}': expected exactly one key 'ros__parameters' holding a mapping")
         raw[name] = body["ros__parameters"]
@@ -367,6 +396,17 @@ def parse_parameters(document: Any, source: str = "", path: str = "") -> Paramet
             values[param.name] = check_value(param, value, order, where)
         check_consistency(node, values)
         nodes[node] = values
+    if ROBOT_ADAPTER in raw:                          # checked like a loop node's, kept beside the tool sections
+        own = dict(raw[ROBOT_ADAPTER])
+        own.pop("use_sim_time", None)
+        known = {p.name: p for p in node_params(ROBOT_ADAPTER)}
+        for key in own:
+            if key not in known:
+                raise ParameterError(f"parameter '{ROBOT_ADAPTER}.{key}': unknown key")
+        values = {p.name: check_value(p, own.get(p.name, shared_raw.get(p.name, p.default)), order,
+                                      f"{ROBOT_ADAPTER}." if p.name in own or p.name not in shared_raw else f"{SHARED}.")
+                  for p in known.values()}
+        check_consistency(ROBOT_ADAPTER, values)
     extra = {k: v for k, v in raw.items() if k in TOOL_SECTIONS}
     return ParameterSet(nodes, source, path, extra)
 

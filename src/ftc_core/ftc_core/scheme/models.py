@@ -170,9 +170,10 @@ class Model:
 
 def builtin_models() -> dict[str, type[Model]]:
     from ftc_core.scheme.flexible_joint import FlexibleJointRobot
+    from ftc_core.plants.mujoco_link import MujocoOneLink
     from ftc_core.scheme.plant import IntegratorChain, OneLinkRobot
     return {"one_link_robot": OneLinkRobot, "integrator_chain": IntegratorChain,
-            "flexible_joint": FlexibleJointRobot}
+            "flexible_joint": FlexibleJointRobot, "mujoco_one_link": MujocoOneLink}
 
 
 @cache

@@ -192,3 +192,12 @@ class Plant:
             # 0.15 ms: a tenth of a step at 1 kHz; the argument types never change, so type them once
             self._step = plant_step_batch.compile(tuple(typeof(a) for a in args))
         self._step(*args)
+
+
+def make_plant(plant_params: dict, dt: float, scenario: Scenario):
+    """The plant of `plant_params`: its model's own Python plant when it has one (the MuJoCo robot,
+    ftc_core/plants), else the compiled Plant."""
+    model = resolve_model(plant_params["model"])
+    if hasattr(model, "python_plant"):
+        return model.python_plant(plant_params, dt, scenario)
+    return Plant(plant_params, dt, scenario)

@@ -278,6 +278,12 @@ def simulate(params: ParameterSet, *, duration: float | None = None, scenario: S
     bit) or one run at a time through the kernels the nodes use; default: lanes for a batch (B > 1).
     """
     plant_p, obs_p, diag_p, ctrl_p = (params[n] for n in ("plant_sim", "observer", "diagnoser", "controller"))
+    model_class = resolve_model(plant_p["model"])
+    if hasattr(model_class, "python_plant"):         # a plant stepped in Python (the MuJoCo robot): no compiled loop
+        from ftc_core.plants.loop import simulate_python_plant
+        return simulate_python_plant(params, model_class, duration=duration, scenario=scenario, batch=batch, ftc=ftc,
+                                     record=record, threshold=threshold, raw_threshold=raw_threshold,
+                                     command_delay=command_delay, progress=progress)
     dt = obs_p["dt"]
     duration = plant_p["duration"] if duration is None else duration
     steps = int(round(duration / dt))
