@@ -38,7 +38,7 @@ from ftc_core.cli.graph_runs import (
     recorder_end_args,
     run_processes,
 )
-from ftc_core.cli.processes import PROCESS_LAYOUTS, group_name
+from ftc_core.cli.processes import PROCESS_LAYOUTS, group_name, layout_groups
 from ftc_core.cli.run_summary import describe
 from ftc_core.graph import topics
 from ftc_core.graph.exit_codes import EXIT_DIVERGED, EXIT_INTERRUPTED
@@ -68,7 +68,8 @@ def run_graph(params, *, label: str, out: Path, env: dict, show_progress: bool =
     snapshot = [("snapshot", common + ["-p", f"output_dir:={out / f'snapshots_{label}'}",
                                        "-p", f"graph_mode:={mode}"])] if snapshots else []
     return run_processes(label=label, out=out, env=env, recorder_args=recorder_args,
-                         nodes=snapshot + [(group_name(group), node_args) for group in PROCESS_LAYOUTS[layout]],
+                         nodes=snapshot + [(group_name(group), node_args)
+                                          for group in layout_groups(layout, p["loop_nodes"])],
                          duration=p["duration"],
                          show_progress=show_progress)
 

@@ -146,6 +146,16 @@ def claim_domain(requested: int | None, share: bool = False):
     raise DomainInUse(f"every ROS_DOMAIN_ID in {DOMAIN_IDS.start}..{DOMAIN_IDS.stop - 1} is in use on this machine")
 
 
+def layout_groups(layout: str, loop_nodes) -> tuple[tuple[str, ...], ...]:
+    """The processes of `layout`; with robot_adapter among the loop nodes, the plant's place is taken by
+    the adapter and the MuJoCo robot on ros2_control topics (docs/robot.md), the robot still last."""
+    groups = PROCESS_LAYOUTS[layout]
+    if "robot_adapter" not in loop_nodes:
+        return groups
+    robot = ("robot_adapter", "mujoco_plant")
+    return tuple(sum((robot if role == "plant_sim" else (role,) for role in group), ()) for group in groups)
+
+
 def group_name(roles: tuple[str, ...]) -> str:
     """A process's name in logs and messages: its role, or its roles joined by '+' when composed."""
     return "+".join(roles)

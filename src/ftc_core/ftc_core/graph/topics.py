@@ -110,5 +110,6 @@ def expected_writer(name: str, live_nodes) -> str:
     else the player (a replay plays the recorded messages of the nodes that are not running)."""
     publisher = topic(name).publisher
     if publisher == "plant_sim" and ROBOT_ADAPTER in live_nodes:
-        return ROBOT_ADAPTER             # the adapter to a ros2_control robot stands in the plant's place
+        # the adapter to a ros2_control robot stands in the plant's place; the rest is a simulated robot's
+        return ROBOT_ADAPTER if name == MEASUREMENT else publisher
     return publisher if publisher in live_nodes else PLAYER

@@ -328,7 +328,7 @@ class ParameterSet:
     nodes: dict[str, dict[str, Any]]
     source: str = ""               # the file's text, kept for bag metadata
     path: str = ""
-    extra: dict[str, dict[str, Any]] = field(default_factory=dict)   # tool sections, unchecked
+    extra: dict[str, dict[str, Any]] = field(default_factory=dict)   # tool sections (unchecked), robot_adapter
 
     def __getitem__(self, node: str) -> dict[str, Any]:
         return self.nodes[node]
@@ -407,7 +407,7 @@ def parse_parameters(document: Any, source: str = "", path: str = "") -> Paramet
                                       f"{ROBOT_ADAPTER}." if p.name in own or p.name not in shared_raw else f"{SHARED}.")
                   for p in known.values()}
         check_consistency(ROBOT_ADAPTER, values)
-    extra = {k: v for k, v in raw.items() if k in TOOL_SECTIONS}
+    extra = {k: v for k, v in raw.items() if k in TOOL_SECTIONS or k == ROBOT_ADAPTER}
     return ParameterSet(nodes, source, path, extra)
 
 

@@ -1,0 +1,114 @@
+"""The scheme on a robot (docs/robot.md): the MuJoCo one-link robot against the built-in model, its
+actuator fault and bad models; the graph on ros2_control-shaped topics (mujoco_plant, robot_adapter)
+in lockstep equal to the offline loop, and in realtime."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import CONFIG
+from test_graph import launch
+
+from ftc_core.parameters.schema import ParameterError, load_parameter_file, parse_parameters
+from ftc_core.recording.runs import RunData, compare, load_run, parameters_text
+from ftc_core.scheme.plant import Plant, Scenario
+
+pytest.importorskip("mujoco", reason="the MuJoCo robot needs mujoco (requirements.txt)")
+
+from ftc_core.plants.mujoco_link import MujocoOneLinkPlant  # noqa: E402
+
+# the paper's artificial terms, the disturbances and the noise off; no fault
+PHYSICAL = {"noise_amplitude": 0.0, "disturbance_amplitude": [0.0, 0.0, 0.0], "fault_enabled": False}
+
+
+def plant_params(**values) -> dict:
+    return parse_parameters({"plant_sim": {"ros__parameters": values}})["plant_sim"]
+
+
+def open_loop(plant, dt: float, duration: float) -> np.ndarray:
+    """x over [0, duration] under u(t) = 1 + 2 sin(1.3 t), held over each step."""
+    xs = [plant.x[0].copy()]
+    for k in range(int(round(duration / dt))):
+        t = k * dt
+        plant.step(t, np.array([1.0 + 2.0 * np.sin(1.3 * t)]))
+        xs.append(plant.x[0].copy())
+    return np.array(xs)
+
+
+def test_mujoco_one_link_agrees_with_the_builtin_model_open_loop():
+    """10 s open loop, dt = 5 ms: MuJoCo's RK4 of mjcf/one_link.xml and the compiled RK4 of (52) without
+    its artificial terms integrate the same ODE with the same scheme, so they differ by round-off only
+    (measured 1e-14); 1e-9 leaves room for other BLAS or compilers, a modelling error would be >> 1e-3."""
+    dt = 0.005
+    builtin = plant_params(model="ftc_core.plants.physical_one_link:PhysicalOneLink", **PHYSICAL)
+    mujoco = plant_params(model="mujoco_one_link", **PHYSICAL)
+    a = open_loop(Plant(builtin, dt, Scenario.nominal(builtin)), dt, 10.0)
+    b = open_loop(MujocoOneLinkPlant(mujoco, dt, Scenario.nominal(mujoco)), dt, 10.0)
+    assert np.abs(a[:, 0]).max() > 0.5                  # the link moves: the comparison means something
+    assert np.abs(a[:, 0] - b[:, 0]).max() < 1e-9
+    assert np.abs(a - b).max() < 1e-9                    # rate and torque too
+
+
+def test_actuator_fault_from_fault_time():
+    """A torque bias and a loss of effectiveness change nothing before fault_time and the motion after it."""
+    dt = 0.005
+    healthy = plant_params(model="mujoco_one_link", **{**PHYSICAL, "fault_enabled": True}, fault_time=1.0,
+                           actuator_bias=0.0, actuator_loss=0.0)
+    runs = {}
+    for name, fault in {"healthy": {}, "bias": {"actuator_bias": 2.0}, "loss": {"actuator_loss": 1.0}}.items():
+        p = {**healthy, **fault}
+        runs[name] = open_loop(MujocoOneLinkPlant(p, dt, Scenario.nominal(p)), dt, 2.0)
+    before = int(round(1.0 / dt))                       # x at 1.0 s is the last one before the fault acts
+    for name in ("bias", "loss"):
+        assert np.array_equal(runs[name][: before + 1], runs["healthy"][: before + 1]), name
+        assert np.abs(runs[name][-1, 0] - runs["healthy"][-1, 0]) > 1e-3, name
+
+
+def test_bad_mujoco_models_are_one_line(tmp_path):
+    with pytest.raises(ParameterError, match="plant_sim.mjcf.*no such file"):
+        plant_params(model="mujoco_one_link", mjcf=str(tmp_path / "missing.xml"))
+    (tmp_path / "broken.xml").write_text("<mujoco><worldbody><body></mujoco>")
+    p = plant_params(model="mujoco_one_link", mjcf=str(tmp_path / "broken.xml"))
+    with pytest.raises(ParameterError, match="plant_sim.mjcf") as caught:
+        MujocoOneLinkPlant(p, 0.001, Scenario.nominal(p))
+    assert "\n" not in str(caught.value)
+    (tmp_path / "no_motor.xml").write_text('<mujoco><worldbody><body><joint name="joint1" type="hinge"/>'
+                                           '<geom size="0.1"/></body></worldbody></mujoco>')
+    p = plant_params(model="mujoco_one_link", mjcf=str(tmp_path / "no_motor.xml"))
+    with pytest.raises(ParameterError, match="one actuator of dyntype 'user'"):
+        MujocoOneLinkPlant(p, 0.001, Scenario.nominal(p))
+
+
+def test_robot_adapter_section_is_checked():
+    base = {"/**": {"ros__parameters": {}}}
+    with pytest.raises(ParameterError, match="robot_adapter.joints"):
+        parse_parameters({**base, "robot_adapter": {"ros__parameters": {"joints": ["a"]}}})
+    with pytest.raises(ParameterError, match="command_joints.*must name the joint 'joint2'"):
+        parse_parameters({**base, "robot_adapter": {"ros__parameters": {"joint": "joint2"}}})
+    with pytest.raises(ParameterError, match="command_scale.*must not be 0"):
+        parse_parameters({**base, "robot_adapter": {"ros__parameters": {"command_scale": 0.0}}})
+
+
+def robot_params(tmp_path, duration: float, **shared):
+    """config/mujoco_robot.yaml, shortened: the MuJoCo robot on ros2_control topics."""
+    params = load_parameter_file(CONFIG / "mujoco_robot.yaml").with_overrides(duration=duration, **shared)
+    path = tmp_path / "robot.yaml"
+    path.write_text(parameters_text(params))
+    assert "robot_adapter" in load_parameter_file(path).extra
+    return path, params
+
+
+def test_lockstep_robot_graph_equals_the_offline_loop(tmp_path):
+    """mujoco_plant + robot_adapter + observer, diagnoser, controller (composed: one process start instead
+    of five) and the recorder, 1 s at dt = 1 ms: the bag is the offline loop of the same robot to 1e-9."""
+    path, params = robot_params(tmp_path, 1.0)
+    proc, out, doc = launch(tmp_path, path, "--processes", "one")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    graph = load_run(out / "ftc")
+    from ftc_core.scheme.simulation import simulate
+    offline = RunData.from_sim(simulate(params), params=params)
+    diff = compare(graph, offline)
+    assert diff["same_steps"] and graph.steps == 1000, diff
+    assert diff["max"] <= 1e-9, diff
+    logs = "".join(log.read_text() for log in (out / "logs" / "ftc").glob("*.log"))
+    assert "rejected" not in logs and "foreign" not in logs
