@@ -112,3 +112,38 @@ def test_lockstep_robot_graph_equals_the_offline_loop(tmp_path):
     assert diff["max"] <= 1e-9, diff
     logs = "".join(log.read_text() for log in (out / "logs" / "ftc").glob("*.log"))
     assert "rejected" not in logs and "foreign" not in logs
+
+
+def realtime_robot_run(tmp_path, duration: float):
+    """ftc-launch --mode realtime at dt = 5 ms on the robot graph (the robot apart), a stale command after 0.2 s
+    (as test_graph's realtime test); the plant's last status from the bag and the run."""
+    path, params = robot_params(tmp_path, duration, dt=0.005)
+    params = params.with_overrides(node="plant_sim", command_timeout=0.2)
+    path.write_text(parameters_text(params))
+    proc, out, doc = launch(tmp_path, path, "--mode", "realtime", "--processes", "plant-apart", name="rt")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    from ftc_core.graph import topics
+    from ftc_core.recording.codec import deserialize
+    from ftc_core.recording.reader import BagReader
+    last = {}
+    for _, _, data in BagReader(out / "ftc").messages([topics.DIAGNOSTICS]):
+        for status in deserialize("diagnostic_msgs/msg/DiagnosticArray", data).status:
+            last[status.name] = {kv.key: kv.value for kv in status.values}
+    return last, load_run(out / "ftc")
+
+
+def test_realtime_robot_graph_runs_through_ros2_control_topics(tmp_path):
+    """3 s on the wall clock: the adapter forwarded joint states and commands (its counts), the plant ran
+    realtime; nothing about timing is asserted (the default suite runs on a loaded machine)."""
+    last, run = realtime_robot_run(tmp_path, 3.0)
+    assert last["plant_sim"]["mode"] == "realtime" and last["robot_adapter"]["mode"] == "realtime"
+    assert int(last["robot_adapter"]["commands_sent"]) > 0 and int(last["robot_adapter"]["step"]) > 0
+    assert run.steps > 0 and np.isfinite(run.u).all() and np.isfinite(run.xhat).all()
+
+
+@pytest.mark.realtime
+def test_realtime_robot_graph_keeps_up_for_40_s(tmp_path):
+    """The issue's 40 s at dt = 5 ms through the ros2_control-shaped topics, without a stale command."""
+    last, run = realtime_robot_run(tmp_path, 40.0)
+    assert int(last["plant_sim"]["stale_steps"]) == 0, last["plant_sim"]
+    assert run.steps > 0.9 * 8000

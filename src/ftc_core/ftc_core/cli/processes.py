@@ -148,12 +148,18 @@ def claim_domain(requested: int | None, share: bool = False):
 
 def layout_groups(layout: str, loop_nodes) -> tuple[tuple[str, ...], ...]:
     """The processes of `layout`; with robot_adapter among the loop nodes, the plant's place is taken by
-    the adapter and the MuJoCo robot on ros2_control topics (docs/robot.md), the robot still last."""
+    the MuJoCo robot on ros2_control topics (still last: it drives the run), and the adapter runs beside
+    the observer, diagnoser and controller, as on a robot (docs/robot.md)."""
     groups = PROCESS_LAYOUTS[layout]
     if "robot_adapter" not in loop_nodes:
         return groups
-    robot = ("robot_adapter", "mujoco_plant")
-    return tuple(sum((robot if role == "plant_sim" else (role,) for role in group), ()) for group in groups)
+    groups = [tuple("mujoco_plant" if role == "plant_sim" else role for role in group) for group in groups]
+    beside = next((i for i, group in enumerate(groups) if len(group) > 1 and "observer" in group), None)
+    if beside is None:                   # the adapter in a process of its own, started before the robot's
+        return tuple(groups[:-1]) + (("robot_adapter",), groups[-1])
+    groups[beside] = tuple(role for role in groups[beside] if role != "mujoco_plant") + ("robot_adapter",) + (
+        ("mujoco_plant",) if "mujoco_plant" in groups[beside] else ())
+    return tuple(groups)
 
 
 def group_name(roles: tuple[str, ...]) -> str:

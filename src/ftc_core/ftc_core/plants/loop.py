@@ -3,7 +3,7 @@
 
 At t_k: y_k from the plant; the observer's estimate at t_k; the diagnoser's P_k and decision; the
 controller's u_k with the law of that decision, then its filters (16); the observer's step with y_k,
-u_k and the decision held; the plant's step with u_k. The plant gets u_k times `command_scale` (the
+u_k and the decision held; the plant's step with u_k (u_{k-d} for both with a command delay d). The plant gets u_k times `command_scale` (the
 robot adapter's scale), as the graph delivers it. Slower than the compiled loop (Python per step and
 per run), the result is the same SimResult.
 """
@@ -28,8 +28,8 @@ def simulate_python_plant(params: ParameterSet, model_class, *, duration: float 
                           progress=None, command_scale: float = 1.0, **_ignored):
     from ftc_core.scheme.simulation import SERIES, SimResult   # simulation dispatches here
 
-    if command_delay:
-        raise ValueError("command_delay: not supported for a plant stepped in Python")
+    if command_delay < 0:
+        raise ValueError(f"command_delay: {command_delay} must be >= 0")
     plant_p, obs_p, diag_p, ctrl_p = (params[n] for n in ("plant_sim", "observer", "diagnoser", "controller"))
     dt = obs_p["dt"]
     duration = plant_p["duration"] if duration is None else duration
@@ -42,6 +42,7 @@ def simulate_python_plant(params: ParameterSet, model_class, *, duration: float 
     controller = BacksteppingController(ctrl_p, B)
     diagnoser = Diagnoser(diag_p, B, threshold, raw_threshold)
     arm_time = diag_p["arm_time"]
+    pending = [np.zeros(B)] * command_delay            # u_{k-d}: the commands not yet applied
     names = SERIES[1:] if record is True else (tuple(record) if record else ())
     series: dict[str, list] = {name: [] for name in names}
     sups = np.full((2, B), -np.inf)
@@ -73,6 +74,9 @@ def simulate_python_plant(params: ParameterSet, model_class, *, duration: float 
             stop = k
             break
         controller.advance()
+        if command_delay:
+            pending.append(u)
+            u = pending.pop(0)
         observer.step(t, y, u, faulty)
         plant.step(t, u * command_scale)
     kept = steps if stop is None else stop + 1
