@@ -4,6 +4,8 @@ in lockstep equal to the offline loop, and in realtime."""
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 from conftest import CONFIG
@@ -132,18 +134,82 @@ def realtime_robot_run(tmp_path, duration: float):
     return last, load_run(out / "ftc")
 
 
-def test_realtime_robot_graph_runs_through_ros2_control_topics(tmp_path):
-    """3 s on the wall clock: the adapter forwarded joint states and commands (its counts), the plant ran
-    realtime; nothing about timing is asserted (the default suite runs on a loaded machine)."""
-    last, run = realtime_robot_run(tmp_path, 3.0)
-    assert last["plant_sim"]["mode"] == "realtime" and last["robot_adapter"]["mode"] == "realtime"
-    assert int(last["robot_adapter"]["commands_sent"]) > 0 and int(last["robot_adapter"]["step"]) > 0
-    assert run.steps > 0 and np.isfinite(run.u).all() and np.isfinite(run.xhat).all()
-
-
 @pytest.mark.realtime
-def test_realtime_robot_graph_keeps_up_for_40_s(tmp_path):
-    """The issue's 40 s at dt = 5 ms through the ros2_control-shaped topics, without a stale command."""
-    last, run = realtime_robot_run(tmp_path, 40.0)
+@pytest.mark.parametrize("duration", [3.0, 40.0])
+def test_realtime_robot_graph_keeps_up(tmp_path, duration):
+    """dt = 5 ms on the wall clock through the ros2_control-shaped topics, without a stale command. Opt-in
+    (-m realtime) as the other closed-loop realtime tests: at dt = 5 ms this loop (built-in plant or MuJoCo)
+    diverges with 3 steps of command latency (simulate(..., command_delay=3)), which a loaded 2-core
+    machine gives it (seen here at load 15-28: u beyond command_bound after 0.75-1.04 s)."""
+    last, run = realtime_robot_run(tmp_path, duration)
+    assert last["plant_sim"]["mode"] == "realtime" and int(last["robot_adapter"]["commands_sent"]) > 0
     assert int(last["plant_sim"]["stale_steps"]) == 0, last["plant_sim"]
-    assert run.steps > 0.9 * 8000
+    assert run.steps > 0.9 * duration / 0.005
+
+
+def test_realtime_adapter_on_a_robot_of_its_own_time(tmp_path):
+    """The adapter alone in realtime with publish_clock (a robot without a simulator's /clock), the probe
+    as the robot and its controllers: joint states stamped on the robot's own clock, 5 ms apart with
+    jitter, become measurements of steps 0, 1, 2, ... (and /clock t_k = k dt), the named joint's position
+    scaled; a command u of step k reaches the forward command controller as command_scale * u at the
+    joint's place among command_joints; a joint state without the joint, or of a step already sent,
+    is refused and counted. No closed loop, so nothing depends on the machine's load."""
+    import rclpy
+    from probe import Probe
+    from rosgraph import domain_id, executable, ros_env, start, stop
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from ftc_common.qos import graph_qos
+    from ftc_core.graph import topics
+    from ftc_core.graph.cdr import serialize_joint_state
+
+    params = load_parameter_file(CONFIG / "mujoco_robot.yaml").with_overrides(dt=0.005, lockstep=False)
+    params.extra["robot_adapter"] = {"joint": "elbow", "command_joints": ["shoulder", "elbow"],
+                                     "command_scale": 2.5, "measurement_scale": -1.0, "publish_clock": True,
+                                     "command_topic": "/arm_controller/commands"}
+    path = tmp_path / "robot.yaml"
+    path.write_text(parameters_text(params))
+    domain = domain_id(60, 89)
+    adapter = start([executable("ftc_robot", "robot_adapter_node"), "--ros-args", "--params-file", path],
+                    ros_env(domain), log=tmp_path / "adapter.log")
+    probe = Probe(domain, lockstep=False)
+    received: dict[str, list] = {"commands": [], "clock": []}
+    try:
+        node = probe.node
+        joints = node.create_publisher(JointState, "/joint_states", 10)
+        node.create_subscription(Float64MultiArray, "/arm_controller/commands",
+                                 lambda m: received["commands"].append(list(m.data)), 10)
+        node.create_subscription(Clock, topics.CLOCK, lambda m: received["clock"].append(
+            m.clock.sec * 10**9 + m.clock.nanosec), graph_qos("clock", False))
+        probe.record(topics.MEASUREMENT)
+        probe.watch_diagnostics()
+        probe.wait(lambda: joints.get_subscription_count() and probe.matched(topics.COMMAND)
+                   and node.count_publishers(topics.MEASUREMENT) and node.count_publishers(topics.CLOCK)
+                   and node.count_publishers("/arm_controller/commands"), 60, "the adapter", [adapter])
+        time.sleep(1.0)                                    # the adapter's side of the matching, too
+        origin = 1_700_000_000 * 10**9 + 123_456_789      # the robot's own clock
+        jitter = [0, 400_000, -300_000, 100_000]           # within half a step
+        for i in range(4):
+            msg = JointState(name=["shoulder", "elbow"], position=[9.0, 0.1 * (i + 1)], velocity=[0.0, 0.0])
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(origin + i * 5_000_000 + jitter[i], 10**9)
+            joints.publish(msg)
+            time.sleep(0.05)
+        joints.publish(JointState(name=["shoulder"], position=[1.0]))      # no elbow: refused
+        probe.wait(lambda: len(probe.messages(topics.MEASUREMENT)) >= 4, 30, "4 measurements", [adapter])
+        probe.dt_ns = 5_000_000
+        steps = probe.vectors(topics.MEASUREMENT)
+        assert [k for k, _ in steps] == [0, 1, 2, 3]
+        assert np.allclose([v[0] for _, v in steps], [-0.1, -0.2, -0.3, -0.4], rtol=0, atol=1e-15)
+        probe.publish(topics.COMMAND, serialize_joint_state(3 * 5_000_000, ["u"], [], effort=[0.8]))
+        probe.wait(lambda: received["commands"], 30, "the forwarded command", [adapter])
+        assert received["commands"][0] == [0.0, 2.0]
+        probe.wait(lambda: received["clock"] and received["clock"][-1] == 3 * 5_000_000, 30, "/clock", [adapter])
+        status = probe.wait(lambda: next((s for s in reversed(probe.status("robot_adapter"))
+                                          if any(k.startswith("rejected") for k in s[2])), None), 30,
+                            "a rejection on /diagnostics", [adapter])
+        assert status[2]["rejected /joint_states:names"] == "1"
+    finally:
+        probe.close()
+        stop(adapter)
