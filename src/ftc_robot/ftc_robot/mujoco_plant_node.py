@@ -21,6 +21,7 @@ from std_msgs.msg import Float64MultiArray
 
 from ftc_common import process
 from ftc_common.node import Rejected
+from ftc_core.graph import topics
 from ftc_core.parameters.schema import ParameterError
 from ftc_plant_sim.plant_sim_node import PlantSimNode
 
@@ -37,6 +38,8 @@ class MujocoPlantNode(PlantSimNode):
 
     def loop_waiting(self) -> list[str]:
         waiting = [] if self.joint_states_pub.get_subscription_count() else [f"{self.p['joint_states_topic']} (a reader)"]
+        if missing := self.readers_missing(self.state_pub, topics.PLANT_STATE):      # the recorder's
+            waiting.append(f"{topics.PLANT_STATE} ({missing} reader(s))")
         if self.count_publishers(self.p["command_topic"]) == 0:
             waiting.append(self.p["command_topic"])
         return waiting
