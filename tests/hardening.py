@@ -304,7 +304,10 @@ def run_lockstep_graph(tmp_path: Path, name: str, disturb: bool):
                          10, f"the {role}'s diagnostics")
         statuses = {role: g.status(role) for role in ("observer", "diagnoser", "controller", "plant_sim")}
         g.finish_recording()
-        alive = {role: g.procs[role].poll() is None for role in ("observer", "diagnoser", "controller")}
+        # still up, or ended by themselves once the plant had (end_with_plant), not knocked over
+        alive = {role: g.procs[role].poll() is None or (g.procs[role].returncode == 0 and
+                                                        "the plant has ended" in g.log(role))
+                 for role in ("observer", "diagnoser", "controller")}
     finally:
         g.close()
     return g, injected, expected, statuses, alive

@@ -136,7 +136,9 @@ def test_paper_preset_through_the_graph_stops_cleanly(tmp_path):
 def test_latched_topics_reach_a_late_topic_echo(tmp_path):
     path, _ = short_params(tmp_path, duration=3.0)
     env = ros_env(domain_id(10, 39))
-    nodes = [start([executable(pkg, exe), "--ros-args", "--params-file", path], env, log=tmp_path / f"{exe}.log")
+    # the nodes stay up after the plant has ended (end_with_plant false), for the late subscriber
+    nodes = [start([executable(pkg, exe), "--ros-args", "--params-file", path, "-p", "end_with_plant:=false"], env,
+                   log=tmp_path / f"{exe}.log")
              for pkg, exe in (("ftc_observer", "observer_node"), ("ftc_diagnoser", "diagnoser_node"),
                               ("ftc_controller", "controller_node"))]
     plant = start([executable("ftc_plant_sim", "plant_sim_node"), "--ros-args", "--params-file", path], env,

@@ -38,6 +38,8 @@ UNDISCOVERED_NODE = "_NODE_NAME_UNKNOWN_"
 UNDISCOVERED_GRACE_S = 3.0
 #: How often a loop node asks the graph whether the plant has ended (end_with_plant).
 PLANT_CHECK_S = 0.1
+#: Realtime: how long a node whose output fell short of the scenario's last step waits once the plant is gone.
+END_GRACE_S = 2.0
 
 
 class NodeStopped(Exception):
@@ -123,6 +125,7 @@ class LoopNode(Hosted, Node):
     def publish_vector(self, publisher, k: int, values) -> None:
         """Publish one value per name (see vector_publisher) stamped t_k, encoded into the topic's template."""
         publisher.publish(self._layouts[publisher].encode(k * self.dt_ns, values))
+        self.output_step = k
 
     def subscribe_vector(self, topic: str, names, on_vector, field: str = "position"):
         """Subscribe to a named vector; `on_vector(k, values)` gets only checked input (names, length,
@@ -379,6 +382,8 @@ class LoopNode(Hosted, Node):
 
     # --- the end of the scenario (issue 23 item 9) ------------------------------------------------------
     _plant_checked = 0.0
+    _clock_gone_since: float | None = None
+    output_step = -1                              # the step of the node's latest output (publish_vector)
 
     def on_spin(self) -> None:
         """End cleanly once the plant has ended, unless `end_with_plant` is false (a robot has no end)."""
@@ -391,10 +396,18 @@ class LoopNode(Hosted, Node):
                          f"and no /clock publisher left): done", level=OK)
 
     def plant_has_ended(self) -> bool:
-        """The scenario's last step has come on /clock and /clock has no publisher left: the plant (or the
-        player) finished its scenario and its process is gone."""
+        """The scenario's last step has come on /clock and /clock has no publisher left (the plant, or the
+        player, finished its scenario and its process is gone), and the node has given its own output of
+        that step: inputs still queued are worked off first. Realtime, where an input may be lost, an
+        output short of it is waited for END_GRACE_S."""
         k = self.current_step()
-        return k is not None and self.scenario_over(k) and self.count_publishers(topics.CLOCK) == 0
+        if k is None or not self.scenario_over(k) or self.count_publishers(topics.CLOCK):
+            self._clock_gone_since = None
+            return False
+        now = time.monotonic()
+        if self._clock_gone_since is None:
+            self._clock_gone_since = now
+        return self.scenario_over(self.output_step) or (not self.lockstep and now - self._clock_gone_since > END_GRACE_S)
 
     def finish(self, signal_name: str | None) -> None:
         self.close()
