@@ -115,7 +115,7 @@ def test_a_model_whose_bounds_are_wrong_is_refused(user_plants):
     ({"coulomb_friction": -1.0}, "must be >= 0.0"),
     ({"coulomb_friction": 6.0}, "above 5.0 the link sticks"),
     ({"inertia_typo": 1.0}, "parameter 'plant_sim.inertia_typo': unknown key"),
-    ({"model": "no_such_plant"}, "is no known model (known: coulomb, flexible_joint, integrator_chain, one_link_robot;"),
+    ({"model": "no_such_plant"}, "is no known model (known: coulomb, flexible_joint, integrator_chain, mujoco_one_link, one_link_robot;"),
     ({"model": "user_plants.missing:Plant"}, "cannot import user_plants.missing (ModuleNotFoundError"),
     ({"model": "user_plants.coulomb:Missing"}, "user_plants.coulomb has no Missing"),
     ({"model": "user_plants.coulomb:NotAModel"}, "is not a subclass of ftc_core.scheme.models.Model"),
