@@ -13,7 +13,7 @@ VENV="$ROOT/.venv"
 PY="$VENV/bin/python"
 STAMPS="$VENV/.ftc_stamps"
 WS="$ROOT/ros2_ws"
-PACKAGES=(ftc_common ftc_plant_sim ftc_observer ftc_diagnoser ftc_controller ftc_bag ftc_bringup)
+PACKAGES=(ftc_common ftc_plant_sim ftc_observer ftc_diagnoser ftc_controller ftc_bag ftc_bringup ftc_robot)
 
 export PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_NO_INPUT=1
 
