@@ -20,10 +20,12 @@ FLOORS = (
     ("ftc_core.graph",),                                  # topics, QoS, wire layouts: the graph's contract
     ("ftc_core.parameters",),                             # the schema: every node's parameters, no model
     ("ftc_core.scheme", "ftc_core.recording"),            # the paper's maths; bags (no maths)
+    ("ftc_core.plants",),                                 # plants stepped in Python (the MuJoCo robot)
     ("ftc_core.analysis",),                               # runs read from bags, tuning, figures, reports
     ("ftc_core.cli",),                                    # the console tools: parse, call, print
     ("ftc_common",),                                      # rclpy: the node base, processes, containers
     ("ftc_plant_sim", "ftc_observer", "ftc_diagnoser", "ftc_controller", "ftc_bag"),   # the nodes
+    ("ftc_robot",),                                       # a ros2_control robot in the plant's place
     ("ftc_bringup",),                                     # starting the graph: processes, domains, launch
 )
 
@@ -184,6 +186,6 @@ def test_the_check_sees_a_cycle_and_an_upward_arrow(tmp_path):
     (package / "scheme" / "b.py").write_text("from ftc_core.scheme.a import f\nimport rclpy\n")
     graph, lines, ros = dependency_graph(tmp_path)
     assert upward_arrows(graph, lines) == [
-        "ftc_core.graph.topics:1 -> ftc_core.cli.tool (ftc_core.graph on floor 1, ftc_core.cli on floor 5)"]
+        "ftc_core.graph.topics:1 -> ftc_core.cli.tool (ftc_core.graph on floor 1, ftc_core.cli on floor 6)"]
     assert cycles(graph) == [["ftc_core.scheme.a", "ftc_core.scheme.b"]]
     assert ros == ["ftc_core.scheme.b:2 -> rclpy"]

@@ -86,6 +86,13 @@ class MujocoOneLink(Model):
         return MujocoOneLinkPlant(plant_params, dt, scenario)
 
     @classmethod
+    def simulate_python(cls, params, **options):
+        """The offline run (scheme.simulation.simulate hands it here: a plant stepped in Python has no
+        compiled loop, and the scheme may not import the plants above it)."""
+        from ftc_core.plants.loop import simulate_python_plant
+        return simulate_python_plant(params, cls, **options)
+
+    @classmethod
     def check(cls, values: dict) -> None:
         path = mjcf_path(values["mjcf"])
         if not path.is_file():

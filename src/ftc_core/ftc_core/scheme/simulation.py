@@ -280,10 +280,9 @@ def simulate(params: ParameterSet, *, duration: float | None = None, scenario: S
     plant_p, obs_p, diag_p, ctrl_p = (params[n] for n in ("plant_sim", "observer", "diagnoser", "controller"))
     model_class = resolve_model(plant_p["model"])
     if hasattr(model_class, "python_plant"):         # a plant stepped in Python (the MuJoCo robot): no compiled loop
-        from ftc_core.plants.loop import simulate_python_plant
-        return simulate_python_plant(params, model_class, duration=duration, scenario=scenario, batch=batch, ftc=ftc,
-                                     record=record, threshold=threshold, raw_threshold=raw_threshold,
-                                     command_delay=command_delay, progress=progress)
+        return model_class.simulate_python(params, duration=duration, scenario=scenario, batch=batch, ftc=ftc,
+                                      record=record, threshold=threshold, raw_threshold=raw_threshold,
+                                      command_delay=command_delay, progress=progress)
     dt = obs_p["dt"]
     duration = plant_p["duration"] if duration is None else duration
     steps = int(round(duration / dt))
