@@ -145,6 +145,54 @@ def test_a_killed_writer_leaves_no_mark_and_the_expected_steps(tmp_path, short_r
     assert_every_written_step_readable(cut, c.recorded)
 
 
+def rewritten(source: Path, target: Path, keep) -> Path:
+    """`source` written again as a finished MCAP file with the messages `keep(channel topic, log time)` takes
+    and every metadata record as it was (its completion mark among them): what a tool that cuts a bag
+    and copies its metadata leaves."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+    with open(source, "rb") as f, open(target, "wb") as out:
+        reader = make_reader(f)
+        writer = Writer(out)
+        writer.start(profile="ros2", library="test")
+        summary = reader.get_summary()
+        schema_ids = {sid: writer.register_schema(s.name, s.encoding, s.data) for sid, s in summary.schemas.items()}
+        channel_ids = {cid: writer.register_channel(c.topic, c.message_encoding, schema_ids[c.schema_id], c.metadata)
+                       for cid, c in summary.channels.items()}
+        for _, channel, message in reader.iter_messages(log_time_order=False):
+            if keep(channel.topic, message.log_time):
+                writer.add_message(channel_ids[channel.id], message.log_time, message.data, message.publish_time)
+        for record in reader.iter_metadata():
+            writer.add_metadata(record.name, record.metadata)
+        writer.finish()
+    return target
+
+
+def test_a_mark_kept_on_a_cut_bag_is_checked_against_what_the_file_holds(tmp_path, short_run):
+    """The second half of the steps removed, the completion mark kept: the reader checks the mark's steps,
+    range and per-topic counts against the file, says which are wrong, and the tools refuse the bag."""
+    path = write_run_bag(tmp_path / "run.mcap", short_run)
+    assert BagReader(path).completeness.complete
+    half = rewritten(path, tmp_path / "half.mcap", lambda topic, t: t < 1_500 * DT_NS)
+    c = BagReader(half).completeness
+    assert c.marked and not c.complete and c.recorded == 1500
+    line = c.describe(half)
+    assert line.startswith(f"{half}: incomplete run, 1,500 of 3,000 steps (t = 0.000-1.499 s)"), line
+    assert "its completion mark does not match the file (steps: the mark says 3,000, the file holds 1,500; " \
+           "range: the mark says t = 0.000-2.999 s, the file holds t = 0.000-1.499 s; " in line
+    assert f"{T.MEASUREMENT}: the mark says 3,000 messages, the file holds 1,500" in line
+    with pytest.raises(IncompleteRunError, match="does not match the file"):
+        load_run(half, allow_incomplete=False)
+    # one topic's messages thinned out, the steps all there: the per-topic counts say which topic
+    thinned = rewritten(path, tmp_path / "thinned.mcap", lambda topic, t: topic != T.COMMAND or t % (2 * DT_NS) == 0)
+    c = BagReader(thinned).completeness
+    assert not c.complete and c.recorded == 3000
+    assert c.contradictions == [f"{T.COMMAND}: the mark says 3,000 messages, the file holds 1,500"]
+    proc = run_cli("ftc-tune", thinned, thinned, "--out", tmp_path / "tuning")
+    assert proc.returncode == 2 and "does not match the file" in proc.stderr, proc.stderr
+    assert not (tmp_path / "tuning").exists()
+
+
 def test_written_aside_removes_a_failed_output_and_refuses_an_existing_one(tmp_path):
     target = tmp_path / "tuning.json"
     with pytest.raises(ZeroDivisionError), written_aside(target) as aside:

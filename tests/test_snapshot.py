@@ -38,6 +38,38 @@ def test_ring_stays_within_its_bound_and_counts_what_a_window_lost():
     assert [m[0] for m in messages] == [k * MS for k in range(151, 200)] and ring.window is None
 
 
+def test_a_snapshot_whose_ring_was_too_small_says_so_in_its_bag_and_never_replaces_another(tmp_path):
+    """The window the bag holds is in its mark (it reads as incomplete), not only on /diagnostics; a
+    second snapshot of the same detection time (a restarted plant) is written beside the first."""
+    ring = SnapshotRing(before_s=10.0, after_s=0.0, max_bytes=50 * (100 + ENTRY_OVERHEAD), latched=(),
+                        end_topics=("/a",))
+    for k in range(200):
+        ring.add("/a", bytes(100), k * MS)
+    ring.detect(199 * MS)
+    ring.add("/a", bytes(100), 200 * MS)
+    evicted = ring.evicted_early
+    window, messages = ring.take()
+    types = {"/a": ("std_msgs/msg/String", [])}
+    path = write_snapshot(tmp_path, window, messages, types, {}, evicted=evicted)
+    reader = BagReader(path)
+    assert reader.metadata["ftc_ros_snapshot"]["evicted_early"] == "1"
+    assert reader.metadata["ftc_ros_snapshot"]["whole_window"] == "false"
+    c = reader.completeness
+    assert not c.complete
+    assert ("ring too small (max_bytes): it holds t = 0.151-0.199 s of the window t = -9.801-0.199 s, "
+            "1 messages of it evicted") in c.describe(path)
+    first = path.read_bytes()
+    whole = SnapshotRing(before_s=0.01, after_s=0.0, max_bytes=1 << 20, latched=(), end_topics=("/a",))
+    for k in range(200):
+        whole.add("/a", bytes(100), k * MS)
+    whole.detect(199 * MS)
+    window, messages = whole.take()
+    again = write_snapshot(tmp_path, window, messages, types, {}, evicted=whole.evicted_early)
+    assert again.name == snapshot_name(199 * MS).replace(".mcap", "_2.mcap") and path.read_bytes() == first
+    assert BagReader(again).completeness.complete and BagReader(again).metadata["ftc_ros_snapshot"]["whole_window"] == "true"
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([path.name, again.name])
+
+
 def test_ring_window_keeps_latched_values_from_before_it():
     ring = SnapshotRing(before_s=0.010, after_s=0.005, max_bytes=1 << 20, latched=LATCHED,
                         end_topics=("/a",))

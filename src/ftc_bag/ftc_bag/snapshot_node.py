@@ -100,8 +100,10 @@ class SnapshotNode(Hosted, Node):
     def _write_if_complete(self, force: bool = False) -> None:
         if self._ring.window is None or not (force or self._ring.complete()):
             return
+        whole, evicted = self._ring.complete(), self._ring.evicted_early
         window, messages = self._ring.take()
-        path = write_snapshot(self._dir, window, messages, self._topics, self._metadata)
+        path = write_snapshot(self._dir, window, messages, self._topics, self._metadata, evicted=evicted,
+                              window_complete=whole)
         self.written.append(path)
         print(f"snapshot: wrote {path} ({len(messages)} messages, t_d={window.detection_ns / 1e9:.6f})", flush=True)
 

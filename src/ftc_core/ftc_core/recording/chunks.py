@@ -148,6 +148,25 @@ def chunk_counts(f: Any, summary: Any) -> list[dict[int, int] | None]:
     return found
 
 
+def channel_time_range(f: Any, summary: Any, channel_id: int) -> tuple[int, int] | None:
+    """(first, last) log time of a channel's messages, from the message indexes of the first and the last
+    chunk holding it (None: no chunk holds it, or an index is unreadable)."""
+    holding = [index for index in summary.chunk_indexes if channel_id in index.message_index_offsets]
+    ends = []
+    for index in (holding[0], holding[-1]) if holding else ():
+        f.seek(index.message_index_offsets[channel_id])
+        head = f.read(9 + 2 + 4)
+        if len(head) < 15 or head[0] != _MESSAGE_INDEX:
+            return None
+        count = int.from_bytes(head[11:15], "little") // 16
+        pairs = np.frombuffer(f.read(16 * count), "<u8")
+        if pairs.size != 2 * count or count == 0:
+            return None
+        times = pairs[0::2]
+        ends.append((int(times.min()), int(times.max())))
+    return (ends[0][0], ends[-1][1]) if ends else None
+
+
 def chunked_messages(f: Any, summary: Any, topics: list[str], skip: frozenset[int] = frozenset()
                      ) -> tuple[Messages, dict[int, str]]:
     """(log times (N,) int64, data) per topic in file order, from the open file ``f`` and its mcap

@@ -4,12 +4,15 @@ reader makes of it and of the chunks it could not read.
 The mark is the MCAP metadata record ``ftc_ros_completion`` (also copied into the ``custom_data`` of a
 bag directory's metadata.yaml), written when the writer closes: why it ended (``finished`` for a run
 that ended normally), the steps expected (empty: not known) and recorded, the topic that counts the
-steps and the log times of its first and last step. A file without the mark (its writer was killed,
-or its disk filled before the summary) is incomplete by definition.
+steps, the log times of its first and last step, and the messages written on each topic. A file without
+the mark (its writer was killed, or its disk filled before the summary) is incomplete by definition; a
+mark that says other than the file holds (part of the file removed and the mark kept) makes it
+incomplete too, and the reader says which of the mark's figures is wrong (``contradictions``).
 """
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -75,11 +78,34 @@ class Completeness:
     last_ns: int | None
     step_topic: str = ""
     damaged: list[DamagedChunk] = field(default_factory=list)
+    topic_counts: dict[str, int] | None = None       # messages per topic, as the mark says (None: not said)
+    contradictions: list[str] = field(default_factory=list)   # where the mark and the file disagree
 
     @property
     def complete(self) -> bool:
         short = self.expected is not None and (self.recorded or 0) < self.expected
-        return self.marked and self.ended == FINISHED and not short and not self.damaged
+        return (self.marked and self.ended == FINISHED and not short and not self.damaged
+                and not self.contradictions)
+
+    def check_against(self, steps: int | None, first_ns: int | None, last_ns: int | None,
+                      counts: Mapping[str, int]) -> None:
+        """Compare the mark with what the file holds (its steps on the step topic, their first and last
+        log time, the messages per topic); each disagreement goes into ``contradictions``, and the
+        file's figures replace the mark's, so that describe() says what there is."""
+        found = []
+        if steps is not None and self.recorded is not None and steps != self.recorded:
+            found.append(f"steps: the mark says {self.recorded:,}, the file holds {steps:,}")
+        if steps and self.first_ns is not None and self.last_ns is not None and (first_ns, last_ns) != (
+                self.first_ns, self.last_ns):
+            found.append(f"range: the mark says t = {self.first_ns / 1e9:.3f}-{self.last_ns / 1e9:.3f} s, the file "
+                         f"holds t = {first_ns / 1e9:.3f}-{last_ns / 1e9:.3f} s")
+        for topic in sorted(set(self.topic_counts or {}) | (set(counts) if self.topic_counts is not None else set())):
+            said, held = (self.topic_counts or {}).get(topic, 0), counts.get(topic, 0)
+            if said != held:
+                found.append(f"{topic}: the mark says {said:,} messages, the file holds {held:,}")
+        self.contradictions = [*self.contradictions, *found]
+        if found:
+            self.recorded, self.first_ns, self.last_ns = steps, first_ns, last_ns
 
     @property
     def steps_lost(self) -> int:
@@ -99,6 +125,8 @@ class Completeness:
         if readable and self.first_ns is not None and self.last_ns is not None:
             holds += f" (t = {self.first_ns / 1e9:.3f}-{self.last_ns / 1e9:.3f} s)"
         why += [d.describe(path) for d in self.damaged]
+        if self.contradictions:
+            why.append(f"its completion mark does not match the file ({'; '.join(self.contradictions)})")
         return f"{path}: incomplete run, {holds}; {'; '.join(why) or 'fewer steps than expected'}"
 
     def to_metadata(self) -> dict[str, str]:
@@ -106,7 +134,9 @@ class Completeness:
             return "" if v is None else str(v)
         return {"ended": self.ended, "steps_expected": text(self.expected), "steps_recorded": text(self.recorded),
                 "step_topic": self.step_topic, "first_step_ns": text(self.first_ns),
-                "last_step_ns": text(self.last_ns)}
+                "last_step_ns": text(self.last_ns),
+                **({"topic_counts": json.dumps(dict(sorted(self.topic_counts.items())))}
+                   if self.topic_counts is not None else {})}
 
     @classmethod
     def from_metadata(cls, record: Mapping[str, str] | None) -> Completeness:
@@ -119,7 +149,14 @@ class Completeness:
                 return int(record.get(key, ""))
             except ValueError:
                 return None
+        counts, unreadable = None, []
+        if record.get("topic_counts"):
+            try:
+                counts = {str(k): int(v) for k, v in json.loads(record["topic_counts"]).items()}
+            except (ValueError, TypeError, AttributeError):
+                unreadable = ["topic_counts: not a mapping of topics to counts"]
         return cls(marked=True, ended=record.get("ended", "") or "not said", expected=number("steps_expected"),
                    recorded=number("steps_recorded"), first_ns=number("first_step_ns"),
-                   last_ns=number("last_step_ns"), step_topic=record.get("step_topic", ""))
+                   last_ns=number("last_step_ns"), step_topic=record.get("step_topic", ""),
+                   topic_counts=counts, contradictions=unreadable)
 

@@ -20,7 +20,13 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from ftc_core.graph.cdr import deserialize_joint_state
 from ftc_core.graph.qos import QosProfile
 from ftc_core.graph.topics import CLOCK, PLANT_STATE
-from ftc_core.recording.chunks import chunk_counts, chunk_problems, chunked_messages, ordered_messages
+from ftc_core.recording.chunks import (
+    channel_time_range,
+    chunk_counts,
+    chunk_problems,
+    chunked_messages,
+    ordered_messages,
+)
 from ftc_core.recording.completion import MARK_RECORD, Completeness, DamagedChunk, IncompleteRunError
 from ftc_core.recording.offered_qos import parse_offered_qos
 
@@ -203,9 +209,36 @@ class BagReader:
                 found.recorded = int(times.size)
                 found.first_ns, found.last_ns = (int(times[0]), int(times[-1])) if times.size else (None, None)
                 found.step_topic = topic
+            elif topic is not None:
+                held = self._held_counts()
+                found.check_against(*self._held_steps(topic, held[topic]), held)
             found.damaged = list(self.damaged)
             self._completeness = found
         return self._completeness
+
+    def _held_counts(self) -> dict[str, int]:
+        """Messages per topic the file holds, damaged chunks included (they are reported apart): from
+        the chunks' message indexes, not from the statistics a writer put in the summary."""
+        if self._summary is None or not self._summary.chunk_indexes:
+            return dict(self._counts)
+        held = dict.fromkeys(self.topics, 0)
+        with open(self.path, "rb") as f:
+            for counts in chunk_counts(f, self._summary):
+                for cid, n in (counts or {}).items():
+                    held[self._summary.channels[cid].topic] += n
+        return held
+
+    def _held_steps(self, topic: str, steps: int) -> tuple[int, int | None, int | None]:
+        """(steps, first and last log time) the file holds on the step topic, of which it holds `steps`."""
+        cid = next((c for c, ch in (self._summary.channels if self._summary else {}).items() if ch.topic == topic), None)
+        span = None
+        if cid is not None and self._summary.chunk_indexes:
+            with open(self.path, "rb") as f:
+                span = channel_time_range(f, self._summary, cid)
+        if span is None and steps:
+            times = self.topic_messages([topic])[topic][0]
+            span = (int(times.min()), int(times.max())) if times.size else None
+        return (steps, *span) if span else (steps, None, None)
 
     def check_complete(self, allow_incomplete: bool = True) -> str:
         """'' for a complete recording; else its one line (:meth:`Completeness.describe`), raised as

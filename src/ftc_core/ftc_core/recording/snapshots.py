@@ -19,6 +19,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
+from ftc_core.recording.completion import FINISHED
 from ftc_core.recording.writer import BagWriter
 
 #: Bytes a ring entry costs beyond its payload: a 3-tuple (64), a bytes object's header (33), a stamp int (32)
@@ -119,27 +120,61 @@ def snapshot_name(detection_ns: int) -> str:
     return f"snapshot_t{detection_ns / 1e9:011.6f}s.mcap"
 
 
+def snapshot_ending(window: Window, messages, evicted: int, window_complete: bool = True) -> str:
+    """How the snapshot's completion mark says it ended: FINISHED for a whole window; else what of the
+    window it holds (the ring too small for it, or the node stopped before the window's end)."""
+    inside = [log_ns for log_ns, _, _ in messages if log_ns >= window.start_ns]
+    held = (f"t = {inside[0] / 1e9:.3f}-{inside[-1] / 1e9:.3f} s" if inside else "nothing")
+    of = f"of the window t = {window.start_ns / 1e9:.3f}-{window.end_ns / 1e9:.3f} s"
+    if evicted:
+        return f"ring too small (max_bytes): it holds {held} {of}, {evicted:,} messages of it evicted"
+    if not window_complete:
+        return f"stopped before the window's end: it holds {held} {of}"
+    return FINISHED
+
+
 def write_snapshot(directory: Path, window: Window, messages, topics: dict[str, tuple[str, list]],
-                   metadata: dict[str, dict[str, str]]) -> Path:
+                   metadata: dict[str, dict[str, str]], evicted: int = 0, window_complete: bool = True) -> Path:
     """Write the messages as a bag in `directory`, named by the detection time: into `.writing/` first, then
-    renamed, so that a reader never sees half a snapshot. `topics`: {topic: (type, [QosProfile])}."""
+    linked under its name, so that a reader never sees half a snapshot, and an earlier snapshot of that
+    name (a plant restarted, detecting at the same time again) is never replaced: the new one is then
+    `..._2.mcap`. `topics`: {topic: (type, [QosProfile])}. `evicted`: messages of the window the ring
+    dropped to stay within its bound; with them, or a window cut short, the bag's mark says what of the
+    window it holds (and it reads as incomplete)."""
     aside_dir = directory / ".writing"
     aside_dir.mkdir(parents=True, exist_ok=True)
     name = snapshot_name(window.detection_ns)
-    aside = aside_dir / name
+    aside = aside_dir / f"{os.getpid()}_{name}"
+    ended = snapshot_ending(window, messages, evicted, window_complete)
     meta = {k: dict(v) for k, v in metadata.items()}
     meta["ftc_ros_snapshot"] = {"detection_time": f"{window.detection_ns / 1e9:.9f}",
                                 "window_start": f"{window.start_ns / 1e9:.9f}",
-                                "window_end": f"{window.end_ns / 1e9:.9f}", **meta.get("ftc_ros_snapshot", {})}
+                                "window_end": f"{window.end_ns / 1e9:.9f}", "evicted_early": str(evicted),
+                                "whole_window": str(ended == FINISHED).lower(),
+                                **meta.get("ftc_ros_snapshot", {})}
     with BagWriter(aside, metadata=meta, flush_interval=None) as writer:
         for topic in sorted(topics):         # every channel, even one that sent nothing in the window
             writer.add_topic(topic, *topics[topic])
         for log_ns, topic, data in messages:
             writer.write(topic, data, log_ns)
-    final = directory / name
-    os.replace(aside, final)
+        writer.close(ended)
+    final = _link_under_a_free_name(aside, directory, name)
+    aside.unlink()
     try:
         aside_dir.rmdir()
     except OSError:                     # another snapshot is being written there
         pass
     return final
+
+
+def _link_under_a_free_name(path: Path, directory: Path, name: str) -> Path:
+    """`path` hard-linked as directory/name, or name_2, name_3, ... when taken (a link never replaces)."""
+    stem, suffix = name.rsplit(".", 1)
+    for n in range(1, 10_000):
+        final = directory / (name if n == 1 else f"{stem}_{n}.{suffix}")
+        try:
+            os.link(path, final)
+            return final
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"{directory}: no free name for another {name}")

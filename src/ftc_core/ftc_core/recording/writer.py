@@ -366,7 +366,7 @@ class BagWriter:
         recorded = self.stats.per_topic.get(self.step_topic) if topic is not None else None
         return Completeness(marked=True, ended=ended, expected=self.expected_steps, recorded=recorded,
                             first_ns=self._first_step_ns, last_ns=topic.last_log_time if topic else None,
-                            step_topic=self.step_topic or "")
+                            step_topic=self.step_topic or "", topic_counts=dict(self.stats.per_topic))
 
     def close(self, ended: str = FINISHED) -> None:
         """Write the completion mark (the run ended as ``ended``: FINISHED when normally), the
