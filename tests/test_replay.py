@@ -276,5 +276,54 @@ def test_player_warns_when_a_subscriber_cannot_match_the_recorded_qos(tmp_path, 
     finally:
         stop(player, diagnoser)
     text = log.read_text()
-    assert f"{topics.MEASUREMENT}: a subscriber's QoS is incompatible" in text and "DURABILITY" in text, text
+    assert f"{topics.MEASUREMENT}: the QoS of diagnoser is incompatible" in text and "DURABILITY" in text, text
     assert "playing anyway" in text
+
+
+def realtime_recording(tmp_path, practical, duration=0.5):
+    """A recording of a realtime run as the recorder writes one: its loop topics offered volatile."""
+    params = practical.with_overrides(duration=duration, lockstep=False)
+    run = RunData.from_sim(simulate(params), params=params)
+    bag = write_run_bag(tmp_path / "realtime.mcap", run)
+    assert BagReader(bag).topics[topics.MEASUREMENT][1][0].durability == "volatile"
+    return bag
+
+
+def test_a_realtime_recording_replays_in_lockstep_to_its_recorded_decisions(tmp_path, practical):
+    """The player offers the live nodes' own QoS (lockstep: transient_local), not the recorded volatile one
+    that no lockstep node matches (before: a handful of steps, then a wait until --timeout)."""
+    bag = realtime_recording(tmp_path, practical)
+    proc, result, replayed = replay(tmp_path, bag, "--timeout", "120")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    for topic in (topics.ESTIMATE, topics.EVALUATION):
+        t_rec, rec = joint_states(bag, topic)
+        t_new, new = joint_states(replayed, topic)
+        assert t_new.size == t_rec.size == 500 and (t_new == t_rec).all() and (new == rec).all(), topic
+    assert result["steps_compared"] == 500 and result["decisions_differ"] == 0
+
+
+def test_a_subscriber_that_cannot_match_the_replay_ends_it_at_once_in_one_line(recording, tmp_path):
+    """A lockstep diagnoser (transient_local) on the domain of a realtime replay (volatile offer): the replay
+    stops within seconds, not at --timeout, and says which subscriber and which policy, in one line."""
+    bag, _, params = recording
+    domain = domain_id(*DOMAINS)
+    lockstep_file = tmp_path / "lockstep.yaml"
+    lockstep_file.write_text(parameters_text(params.with_overrides(loop_nodes=["diagnoser"])))
+    stranger = start([executable("ftc_diagnoser", "diagnoser_node"), "--ros-args", "--params-file", lockstep_file,
+                      "-r", "__node:=stranger"], ros_env(domain), log=tmp_path / "stranger.log")
+    try:
+        out = tmp_path / "replay"
+        proc = subprocess.run([console_script("ftc-replay"), str(bag), "--out", str(out), "--quiet", "--rate", "1",
+                               "--live", "diagnoser", "--domain-id", str(domain), "--share-domain",
+                               "--timeout", "120"], capture_output=True, text=True, timeout=180)
+    finally:
+        stop(stranger)
+    assert proc.returncode == 4, proc.stdout + proc.stderr
+    failed = [line for line in proc.stderr.splitlines() if line.startswith("ftc-replay: replay failed:")]
+    assert len(failed) == 1, proc.stderr
+    assert "player exited with code 4" in failed[0], failed
+    # named once discovery knows the subscriber's node name (a loaded machine may take longer than the player waits)
+    assert "the QoS of stranger is incompatible" in failed[0] or "the QoS of a subscriber is" in failed[0], failed
+    assert "DURABILITY" in failed[0]
+    summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {}
+    assert summary.get("wall_s", 0) < 60

@@ -2,8 +2,9 @@
 
 Publishes the recorded CDR bytes of the chosen topics (by default the measurement and the command,
 which is what a live observer and diagnoser need), each with the QoS its publisher offered in the
-recording (a latched topic replays latched), and ``/clock`` at every recorded step, so that nodes
-with ``use_sim_time`` run on the recording's time. The schedule is :mod:`ftc_core.recording.playback`.
+recording (a latched topic replays latched; with ``offer`` a mode, the loop topics with that mode's
+QoS instead, which its live nodes match whatever mode the recording was made in), and ``/clock`` at
+every recorded step, so that nodes with ``use_sim_time`` run on the recording's time. The schedule is :mod:`ftc_core.recording.playback`.
 
 Pacing:
 - ``follow`` empty: at ``rate`` times the recorded speed on the wall clock (realtime nodes).
@@ -16,7 +17,7 @@ Start: once every played topic has a matched subscriber (and the followed topic 
 ``delay`` seconds; or after ``wait_timeout`` seconds anyway, with a warning. End: after the last step
 (follow: once the followed topic has reached it). Exit codes: 0 played to the end or stopped by
 SIGINT/SIGTERM, 2 bad parameter or unplayable bag (one line naming it), 4 the followed topic stalled
-for ``wait_timeout`` seconds. An incomplete recording (:attr:`BagReader.completeness`) is played as far
+for ``wait_timeout`` seconds, or (``fail_on_incompatible_qos``) a subscriber's QoS cannot match the offer. An incomplete recording (:attr:`BagReader.completeness`) is played as far
 as it goes, with a warning naming it; in follow mode only up to its first damaged chunk, since lockstep
 nodes would wait for the lost steps for ever.
 
@@ -35,7 +36,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import UInt64
 
@@ -61,6 +62,7 @@ from .tools import (
 NODE_NAME = "player"
 PROGRESS_PERIOD = 2.0     # s wall
 LINGER = 0.5              # s wall after the last step: let reliable samples reach slow readers
+NAME_WAIT = 5.0           # s wall an unmatched subscriber's node name is waited for before it is reported
 
 
 class Player(Hosted, Node):
@@ -78,6 +80,7 @@ class Player(Hosted, Node):
         if pb.incomplete:
             self.get_logger().warning(pb.describe())
         self.outputs = {}
+        self.unmatched: dict[str, tuple[str, float]] = {}   # topic -> (policy, since when) not yet said
         for topic in self.p["topics"]:
             events = PublisherEventCallbacks(incompatible_qos=lambda info, topic=topic: self._incompatible(topic, info))
             self.outputs[topic] = self.create_publisher(
@@ -124,8 +127,11 @@ class Player(Hosted, Node):
         return values
 
     def _qos(self, topic: str) -> QoSProfile:
-        """The QoS the recording's publisher offered (the first, if several); rosbag2's default when
-        the bag says nothing."""
+        """The QoS the recording's publisher offered (the first, if several; rosbag2's default when
+        the bag says nothing), or with `offer` a mode, the graph's loop QoS of that mode: a realtime
+        recording's loop topics are volatile, which lockstep nodes (transient_local) cannot match."""
+        if self.p["offer"] != "recorded" and topic in graph.LOOP_TOPICS:
+            return graph_qos("loop", self.p["offer"] == "lockstep")
         offered = self.playback.qos[topic]
         return to_rclpy(offered[0] if offered else BagQos())
 
@@ -136,10 +142,41 @@ class Player(Hosted, Node):
             raise ParameterProblem(f"follow: {self.p['follow']} is not a topic of the ftc_ros graph") from None
 
     def _incompatible(self, topic: str, info) -> None:
-        self.get_logger().warning(
-            f"{topic}: a subscriber's QoS is incompatible with the recorded offer ({info.last_policy_kind.name}); "
-            f"it receives nothing (e.g. a lockstep node, transient_local, on a realtime recording, volatile: "
-            f"run the nodes with lockstep:=false)")
+        # said once the graph knows the subscriber's node name (discovery of names lags the event)
+        self.unmatched.setdefault(topic, (info.last_policy_kind.name, time.monotonic()))
+
+    def _report_unmatched(self) -> None:
+        for topic, (policy, since) in list(self.unmatched.items()):
+            names = self._unmatched_subscribers(topic)
+            if names or time.monotonic() - since > NAME_WAIT:
+                del self.unmatched[topic]
+                self._say_unmatched(topic, policy, ", ".join(names) or "a subscriber")
+
+    def _say_unmatched(self, topic: str, policy: str, who: str) -> None:
+        line = (f"{topic}: the QoS of {who} is incompatible with the offer ({policy}, offered "
+                f"{self.outputs[topic].qos_profile.durability.name.lower()}/"
+                f"{self.outputs[topic].qos_profile.reliability.name.lower()}); it receives nothing (e.g. a lockstep "
+                f"node, transient_local, on a realtime recording, volatile: give offer:=lockstep, or run the nodes "
+                f"with lockstep:=false)")
+        if self.p["fail_on_incompatible_qos"]:
+            self.get_logger().error(line)
+            self._finish(EXIT_RUN_FAILED)
+        else:
+            self.get_logger().warning(line)
+
+    def _unmatched_subscribers(self, topic: str) -> list[str]:
+        """The nodes subscribed to `topic` whose durability or reliability the offer cannot serve."""
+        offered = self.outputs[topic].qos_profile
+        names = []
+        for info in self.get_subscriptions_info_by_topic(topic):
+            wants = info.qos_profile
+            durable = (wants.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                       and offered.durability != DurabilityPolicy.TRANSIENT_LOCAL)
+            reliable = (wants.reliability == ReliabilityPolicy.RELIABLE
+                        and offered.reliability != ReliabilityPolicy.RELIABLE)
+            if (durable or reliable) and info.node_name != "_NODE_NAME_UNKNOWN_":
+                names.append(info.node_name)
+        return names
 
     # -- start
 
@@ -237,6 +274,8 @@ class Player(Hosted, Node):
 
     def on_spin(self) -> None:
         self.check_stall()
+        if self.unmatched:
+            self._report_unmatched()
 
     def finish(self, signal_name: str | None) -> None:
         self.closing = True

@@ -142,16 +142,20 @@ def read_recording(args):
     """(reader, schedule, parameters with --set applied) of the bag, or an exit code after one line."""
     from ftc_core.recording.playback import Playback, PlaybackError
     from ftc_core.recording.reader import BagReader, TopicNotFoundError
+    from ftc_core.recording.run_sets import check_replay_parameters
     from ftc_core.recording.runs import recorded_parameters
 
     played, _ = LIVE[args.live]
     try:
         reader = BagReader(args.bag)
         schedule = Playback.from_bag(args.bag, played, until_gap=args.rate is None)   # as the player reads it
-        base = load_or_exit(args.params, "ftc-replay") if args.params else recorded_parameters(reader)
+        recorded = recorded_parameters(reader)
+        base = load_or_exit(args.params, "ftc-replay") if args.params else recorded
         if base is None:
             raise ParameterError(f"{args.bag} holds no parameter file: give one with --params")
-        return reader, schedule, apply_settings(base, args.set)
+        changed = apply_settings(base, args.set)
+        check_replay_parameters(str(args.bag), recorded, changed, args.params or "--set")
+        return reader, schedule, changed
     except yaml.YAMLError:
         print(f"ftc-replay: error: {args.bag}: its metadata.yaml is not YAML", file=sys.stderr)
     except (PlaybackError, TopicNotFoundError, ParameterError, OSError, ValueError) as exc:
@@ -167,8 +171,11 @@ def process_arguments(args, live: list[str], lockstep: bool, params_path: Path, 
     outputs = recorded_topics + (topics.CLOCK,)
     recorder_args = common + ["-p", f"topics:=[{','.join(outputs)}]", "-p", f"metadata_file:={params_path}",
                               "-p", f"graph_mode:={'lockstep' if lockstep else 'realtime'}"]
+    # the live nodes' own QoS, whatever mode the recording was made in; a subscriber that cannot match it
+    # would wait for ever: the player ends the replay at once, naming it
     player_args = ["-p", f"bag:={Path(args.bag).resolve()}", "-p", f"topics:=[{','.join(played)}]",
-                   "-p", "wait_for_recorder:=true"]
+                   "-p", "wait_for_recorder:=true", "-p", f"offer:={'lockstep' if lockstep else 'realtime'}",
+                   "-p", "fail_on_incompatible_qos:=true"]
     if lockstep:
         end_topics = [t for t in recorded_topics if t in topics.LOOP_TOPICS]
         recorder_args += recorder_end_args(end_topics, last)
@@ -236,12 +243,15 @@ def report(args, reader, live: list[str], lockstep: bool, out: Path, outcome: di
     """The replay's decisions beside the recording's, printed and written to summary.json."""
     from ftc_core.recording.runs import recorded_parameters
 
-    if outcome["reason"]:
-        print(f"  {outcome['reason']}", file=sys.stderr if outcome["returncode"] else sys.stdout)
+    if outcome["reason"] and not outcome["returncode"]:
+        print(f"  {outcome['reason']}")
     try:
         doc = comparison(Path(args.bag), outcome["bag"])
-    except Exception as exc:                 # an empty or unreadable bag after a failure
-        print(f"ftc-replay: the replay's bag {outcome['bag']} is not readable: {exc}", file=sys.stderr)
+    except Exception as exc:                 # an empty or unreadable bag, mostly after a failure
+        if outcome["returncode"]:            # the failure is the one line to read
+            print(f"ftc-replay: replay failed: {outcome['reason']}", file=sys.stderr)
+        else:
+            print(f"ftc-replay: the replay's bag {outcome['bag']} is not readable: {exc}", file=sys.stderr)
         return outcome["returncode"] or EXIT_BAD_INPUT
     recorded = recorded_parameters(reader)
     switched = recorded is not None and recorded["observer"]["ftc_enabled"]

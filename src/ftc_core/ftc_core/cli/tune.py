@@ -148,17 +148,22 @@ def run(args) -> int:
     # the recording and analysis modules (numba) only now: a bad option is answered without loading them
     from ftc_core.analysis import tuning
     from ftc_core.analysis.observer_replay import reobserved
-    from ftc_core.recording.reader import TopicNotFoundError
+    from ftc_core.recording.reader import TopicNotFoundError, bag_file
+    from ftc_core.recording.run_sets import check_one_set, distinct_recordings
 
     one_line_warnings("ftc-tune")
     refuse_existing_outputs("ftc-tune", Path(args.json) if args.json else Path(args.out) / "tuning.json",
                             Path(args.out) / "diagnoser.yaml")
     try:
-        paths = tuning.bag_paths(args.bags)
+        paths, repeated = distinct_recordings(tuning.bag_paths(args.bags), mcap_file=bag_file)
+        for path, first in repeated:
+            print(f"ftc-tune: warning: {path} holds the same recording as {first}: counted once", file=sys.stderr)
         bar = ProgressBar("reading", not args.quiet)
         with warnings_if_it_succeeds():
             runs = tuning.load_runs(paths, bar, args.allow_incomplete)
         bar.done()
+        # the recorded e0 is tuned on unless the observer is rerun: then its constants must agree too
+        check_one_set([(r.path, r.params) for r in runs], constants=not args.reobserve)
         source = f"{len(paths)} bags"
         if args.reobserve:
             if args.params:

@@ -41,6 +41,13 @@ PLAYER = [
     Param("delay", "double", 0.5, "wall seconds between the subscribers being matched and the first step", min=0.0),
     Param("wait_timeout", "double", 30.0, "wall seconds to wait for subscribers before playing anyway, and for "
                                           "the followed topic to advance before giving up", min=0.0),
+    Param("offer", "string", "recorded", "the QoS the played topics are offered with: the recording's "
+                                         "publishers' (recorded), or the graph's loop QoS of a mode, which the "
+                                         "live nodes of that mode match whatever mode the recording was made in",
+          choices=("recorded", "lockstep", "realtime")),
+    Param("fail_on_incompatible_qos", "bool", False, "a subscriber whose QoS cannot match the offer ends the "
+                                                     "playback at once (exit 4, one line naming it) instead of a "
+                                                     "warning"),
 ]
 
 SNAPSHOT = [

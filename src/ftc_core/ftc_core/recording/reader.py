@@ -70,6 +70,11 @@ def _complete_prefix(f: Any, size: int) -> int:
     return pos
 
 
+def bag_file(path: str | os.PathLike) -> Path:
+    """The .mcap file of a recording: the file itself, or a bag directory's one file."""
+    return BagReader._mcap_file(Path(path))
+
+
 class BagReader:
     """Read a recording written by :class:`BagWriter` or by ``ros2 bag record -s mcap``.
 
