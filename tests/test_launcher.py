@@ -235,3 +235,39 @@ def test_launcher_stops_the_run_when_a_node_is_killed(role, tmp_path, domain):
     assert not reader.truncated and reader.counts[topics.COMMAND] > 0
 
 
+
+
+def test_a_node_stuck_in_teardown_after_a_recorded_run_is_killed_and_the_run_counted_complete(tmp_path, domain):
+    """The plant finishes its scenario and then hangs, deaf to SIGINT and SIGTERM (as one spinning in its DDS
+    participant's teardown did for minutes): ftc-launch kills it a bounded time after the recorder finished
+    the bag, counts the run as complete (exit 0, summary read back) and says which process stalled. The hang
+    is a real process: the plant's executable, found first on AMENT_PREFIX_PATH, is a wrapper that runs the
+    real plant, then ignores both signals and sleeps."""
+    from ftc_core.cli.graph_runs import TEARDOWN_S
+    from ftc_core.cli.processes import find_executable
+    real = find_executable("ftc_plant_sim", "plant_sim_node", dict(os.environ))
+    assert real is not None
+    prefix = tmp_path / "stuck_prefix"
+    (prefix / "share" / "ament_index" / "resource_index" / "packages").mkdir(parents=True)
+    (prefix / "share" / "ament_index" / "resource_index" / "packages" / "ftc_plant_sim").touch()
+    wrapper = prefix / "lib" / "ftc_plant_sim" / "plant_sim_node"
+    wrapper.parent.mkdir(parents=True)
+    wrapper.write_text(f'#!/bin/sh\n"{real}" "$@"\ntrap "" INT TERM\necho "work done; stuck in teardown"\n'
+                       'while :; do sleep 1; done\n')
+    wrapper.chmod(0o755)
+    env = dict(os.environ, AMENT_PREFIX_PATH=f"{prefix}{os.pathsep}{os.environ['AMENT_PREFIX_PATH']}")
+    params = write_params(tmp_path / "short.yaml", duration=1.0)
+    out = tmp_path / "run"
+    proc = launcher(tmp_path, params, out, domain, env)
+    try:
+        code = proc.wait(timeout=240)
+    finally:
+        stop(proc)
+    log = (tmp_path / "run.log").read_text()
+    assert code == 0, log
+    assert "stuck in teardown" in (out / "logs" / "ftc" / "plant_sim.log").read_text()
+    assert (f"plant_sim did not exit within {TEARDOWN_S:g} s after it (stuck in its teardown): killed; "
+            "the run is complete") in log, log
+    assert "read back 1000 steps" in log, log
+    assert BagReader(out / "ftc").completeness.complete
+    assert not processes_mentioning(str(wrapper)), "the stuck wrapper is still running"

@@ -30,6 +30,12 @@ from ftc_core.graph.roles import RECORDER_READY
 
 #: How long the recorder may take to open its bag (a loaded machine, a cold numba cache) before the run fails.
 RECORDER_START_S = 60.0
+#: Once the recorder has finished the bag by itself (every end topic at the last step), how long the other
+#: processes may take to exit: their work is done and recorded, and one seen spinning in its DDS teardown
+#: (rcl_node_fini) for minutes is killed after this, the run counted as complete and the stall reported.
+TEARDOWN_S = 15.0
+#: A run whose recorder reports no new step for this long, with every process alive, has stalled: stopped.
+NO_PROGRESS_S = 300.0
 
 
 class Interrupted(Exception):
@@ -158,10 +164,25 @@ def run_processes(*, label: str, out: Path, env: dict, recorder_args: list[str],
         for role, args in nodes:
             _start_child(children, role, node_command(role, args, env), env, logs)
         driver = children[-1]
+        recorded_at = None                 # when the recorder finished the bag by itself
+        progress_seen = (progress.t, time.monotonic())
         while True:
             time.sleep(0.05)
+            now = time.monotonic()
             dead = [c for c in children[1:] if c.returncode is not None]
             if driver in dead and driver.returncode == 0:
+                break
+            if recorder_ends_itself and recorder.returncode == 0 and not [c for c in dead if c.returncode != 0]:
+                recorded_at = recorded_at or now
+                if now - recorded_at > TEARDOWN_S:
+                    reason = _kill_the_stuck(children[1:])
+                    break
+                continue
+            if progress.t != progress_seen[0]:
+                progress_seen = (progress.t, now)
+            elif now - progress_seen[1] > NO_PROGRESS_S and not dead and recorder.returncode is None:
+                returncode, reason = EXIT_RUN_FAILED, (f"no progress for {NO_PROGRESS_S:g} s (the recorder is "
+                                                       f"at t = {progress.t:g} s): stopped every process")
                 break
             if dead:
                 failed = next((c for c in dead if c.returncode != 0), dead[0])
@@ -182,6 +203,16 @@ def run_processes(*, label: str, out: Path, env: dict, recorder_args: list[str],
         if progress is not None:
             progress.done()
     return {"returncode": returncode, "reason": reason, "bag": bag, "wall_s": time.monotonic() - started}
+
+
+def _kill_the_stuck(children: list[Child]) -> str:
+    """SIGKILL the processes still running after the recorded end of the run; what to report."""
+    stuck = [c for c in children if c.returncode is None]
+    for child in stuck:
+        child.signal(signal.SIGKILL)
+    names = ", ".join(c.role for c in stuck)
+    return (f"the run was recorded to its end, but {names} did not exit within {TEARDOWN_S:g} s after it "
+            f"(stuck in its teardown): killed; the run is complete")
 
 
 def add_graph_options(ap: argparse.ArgumentParser) -> None:

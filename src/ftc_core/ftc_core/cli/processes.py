@@ -225,7 +225,10 @@ def stop_all(children: list[Child], timeout: float = 10.0) -> None:
             child.process.wait(remaining)
         except subprocess.TimeoutExpired:
             child.signal(signal.SIGKILL)
-            child.process.wait()
+            try:
+                child.process.wait(timeout)       # bounded too: a process in uninterruptible sleep stays
+            except subprocess.TimeoutExpired:
+                pass
         child.signal(signal.SIGKILL)          # anything the child itself left in its group
         killed = killed or child.process.returncode == -signal.SIGKILL
         if child.log is not None:
