@@ -269,3 +269,12 @@ def disk_full_is_one_line(prog: str):
                 return EXIT_RUN_FAILED
         return guarded
     return wrap
+
+
+def refuse_runs_shorter_than_a_step(prog: str, duration: float, dt: float) -> None:
+    """One line and exit 2 for a run of no step at all (duration < dt): nothing would be simulated,
+    recorded or summarised."""
+    if duration < dt * (1 - 1e-9):
+        print(f"{prog}: error: duration {duration:g} s is shorter than one step (dt = {dt:g} s): "
+              f"there would be nothing to run", file=sys.stderr)
+        raise SystemExit(EXIT_BAD_INPUT)

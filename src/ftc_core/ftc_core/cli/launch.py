@@ -26,6 +26,7 @@ from ftc_core.cli.common import (
     new_run_directory,
     output_file,
     positive_float,
+    refuse_runs_shorter_than_a_step,
     write_json,
     write_text_aside,
     yaml_file,
@@ -132,6 +133,7 @@ def main(argv=None) -> int:
 
     base = load_or_exit(args.params, "ftc-launch")
     duration = args.duration if args.duration is not None else base["plant_sim"]["duration"]
+    refuse_runs_shorter_than_a_step("ftc-launch", duration, base["plant_sim"]["dt"])
     env, _domain_lock = graph_domain(args, "ftc-launch")
     out = make_run_directory(args.out, datetime.now().strftime("%Y%m%d-%H%M%S"), "ftc-launch")
 

@@ -11,6 +11,7 @@ from ftc_core.cli.common import (
     non_negative_int,
     output_file,
     positive_float,
+    refuse_runs_shorter_than_a_step,
     write_json,
     yaml_file,
 )
@@ -62,6 +63,7 @@ def run(args) -> int:
         print(report.format())
     duration = args.duration if args.duration is not None else plant_p["duration"]
     dt = params["observer"]["dt"]
+    refuse_runs_shorter_than_a_step("ftc-sim", duration, dt)
     print(f"ftc-sim: {args.params}, {duration:g} s at dt = {dt:g} s"
           f"{', no fault' if not fault else ''}{', FTC off' if args.no_ftc else ''}"
           f"{f', seed {args.seed}' if args.seed is not None else ''}"

@@ -99,6 +99,8 @@ def summarize(*, dt, steps, arm_time, fault_time, detection_time, threshold, raw
         last = t >= t[-1] - 10.0 + 0.5 * dt
         armed = t >= arm_time
         out["rms_x1_last_10s"] = _finite_or_none(np.sqrt(np.mean(x1[last] ** 2)))
+        out["rms_x1_window_s"] = float(min(10.0, len(t) * dt))   # less than 10 s: the whole run
+        out["run_end"] = float(t[-1] + dt)
         out["max_abs_u_after_arm"] = _finite_or_none(np.max(np.abs(u[armed]))) if armed.any() else None
         out["u0"] = _finite_or_none(u[0])
     return out
