@@ -52,6 +52,17 @@ def load() -> str:
     return " ".join(Path("/proc/loadavg").read_text().split()[:3])
 
 
+def warmed_up(directory: Path, roles, timeout: float = 180.0) -> None:
+    """Until each role's log says its realtime process is ready (kernels loaded, priority set)."""
+    deadline = time.monotonic() + timeout
+    for role in roles:
+        log = directory / f"{role}.log"
+        while "realtime process:" not in (log.read_text() if log.exists() else ""):
+            if time.monotonic() > deadline:
+                raise SystemExit(f"bench_realtime_soak: {role} not ready after {timeout:g} s")
+            time.sleep(0.2)
+
+
 def growth_per_third(t_min: np.ndarray, rss: np.ndarray) -> list[float]:
     """The least-squares slope [MB/min] of RSS over each third of the run."""
     edges = np.linspace(t_min[0], t_min[-1], 4)
@@ -100,6 +111,8 @@ def main() -> int:
                                   env, log=tmp / "recorder.log")
         time.sleep(2.0)
         for role in ("observer", "diagnoser", "controller", "plant_sim"):
+            if role == "plant_sim":        # once the others have loaded their kernels: a loaded machine takes
+                warmed_up(tmp, ("observer", "diagnoser", "controller"))    # seconds, while the plant would run
             procs[role] = start([executable(*ROLES[role]), *common, "-p", "wait_for_recorder:=true"], env,
                                 log=tmp / f"{role}.log")
         started = time.monotonic()

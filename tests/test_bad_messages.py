@@ -133,5 +133,11 @@ def test_bad_messages_on_every_loop_topic_leave_the_lockstep_run_bit_identical(t
             if level_of(s) == "WARN" and any(kv.key.startswith("rejected") for kv in s.values):
                 warned.add(s.name)
     assert warned == {"observer", "diagnoser", "controller", "plant_sim"}
+    # and read back from it, the refusals for stamps, which a launcher's summary reports
+    from ftc_core.recording.rejections import STAMP_REASONS, refused_for_stamps, rejected_inputs
+    stamps = {role: {k.removeprefix("rejected "): n for k, n in expected[role].items()
+                     if k.rsplit(":", 1)[-1] in STAMP_REASONS} for role in expected}
+    assert refused_for_stamps(rejected_inputs(BagReader(g.bag))) == {r: s for r, s in stamps.items() if s}
+    assert refused_for_stamps(rejected_inputs(BagReader(clean.bag))) == {}
 
 

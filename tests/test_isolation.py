@@ -280,6 +280,8 @@ def test_a_foreign_writer_on_a_loop_topic_is_a_warn_before_it_sends(tmp_path, do
         probe = Probe(domain, name="intruder")
         for topic in (topics.EVALUATION, topics.COMMAND):
             probe.publisher(topic)                     # it never sends anything
+        from rosgraph_msgs.msg import Clock
+        probe.node.create_publisher(Clock, topics.CLOCK, 10)
         assert proc.wait(300) == 0, (tmp_path / "run.log").read_text()
     finally:
         if probe is not None:
@@ -297,11 +299,15 @@ def test_a_foreign_writer_on_a_loop_topic_is_a_warn_before_it_sends(tmp_path, do
     assert {"controller", "plant_sim", "observer"} <= warned.keys(), warned
     assert warned["controller"][f"foreign writers {topics.EVALUATION}"] == "/intruder"
     assert warned["plant_sim"][f"foreign writers {topics.COMMAND}"] == "/intruder"
+    # /clock is guarded as the loop topics are: every node on simulated time lists its foreign writer
+    assert warned["observer"][f"foreign writers {topics.CLOCK}"] == "/intruder"
+    assert warned["controller"][f"foreign writers {topics.CLOCK}"] == "/intruder"
     assert not any(k.startswith("rejected") for v in warned.values() for k in v)
     # the bag names it too, and a reader of the run is told
     with pytest.warns(UserWarning, match="written by other nodes"):
         run = load_run(tmp_path / "run" / "ftc")
-    assert run.foreign_writers == {topics.COMMAND: ["/intruder"], topics.EVALUATION: ["/intruder"]}
+    assert run.foreign_writers == {topics.COMMAND: ["/intruder"], topics.EVALUATION: ["/intruder"],
+                                   topics.CLOCK: ["/intruder"]}
 
 
 def test_a_full_disk_is_one_line(tmp_path, capsys):

@@ -85,6 +85,8 @@ class LoopNode(Hosted, Node):
         self.rejections: Counter[str] = Counter()
         self.foreign_writers: dict[str, list[str]] = {}   # loop topic -> the writers besides the expected one
         self.undiscovered_since: dict[str, float] = {}    # loop topic -> when a writer of no known node appeared
+        if self.get_parameter("use_sim_time").value:      # /clock is an input too: its writers are checked alike
+            self.foreign_writers[topics.CLOCK] = []
         self._last_warning: dict[str, float] = {}
         self.level, self.message = OK, "starting"
         self.wall = Clock(clock_type=ClockType.STEADY_TIME)

@@ -98,6 +98,9 @@ def parse_arguments(argv):
 
 def summarize_runs(args, results: dict, out: Path) -> None:
     """Each run read back from its bag: printed, summary.json (and --summary-json), the figures."""
+    from ftc_core.recording.reader import BagReader
+    from ftc_core.recording.rejections import describe as describe_refusals
+    from ftc_core.recording.rejections import refused_for_stamps, rejected_inputs
     from ftc_core.recording.runs import load_run, summary
 
     runs, docs = {}, {}
@@ -112,10 +115,15 @@ def summarize_runs(args, results: dict, out: Path) -> None:
                       wall_s=results[label]["wall_s"])
         doc.update(params=args.params, mode=args.mode, ftc=label == "ftc" and not args.no_ftc,
                    bag=str(results[label]["bag"]))
+        bag = results[label]["bag"]
+        refused = refused_for_stamps(rejected_inputs(BagReader(bag)))
+        doc["inputs_refused_for_stamps"] = refused
         docs[label] = doc
-        print(f"  [{label}] read back {run.steps} steps from {results[label]['bag']} "
+        print(f"  [{label}] read back {run.steps} steps from {bag} "
               f"(the run took {results[label]['wall_s']:.1f} s of wall time, start-up included)")
         print("\n".join(describe(doc)))
+        if refused:
+            print(f"  [{label}] warning: {describe_refusals(refused)}")
     if not args.no_figures and "ftc" in runs and runs["ftc"].steps > 1:
         paths = write_figures_for(out, runs)
         print(f"  figures: {', '.join(p.name for p in paths)}")

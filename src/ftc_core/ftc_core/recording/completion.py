@@ -95,8 +95,9 @@ class Completeness:
         found = []
         if steps is not None and self.recorded is not None and steps != self.recorded:
             found.append(f"steps: the mark says {self.recorded:,}, the file holds {steps:,}")
-        if steps and self.first_ns is not None and self.last_ns is not None and (first_ns, last_ns) != (
-                self.first_ns, self.last_ns):
+        # the file may not span less than the mark says (the mark's ends are the first and last written)
+        if steps and self.first_ns is not None and self.last_ns is not None and (
+                first_ns > self.first_ns or last_ns < self.last_ns):
             found.append(f"range: the mark says t = {self.first_ns / 1e9:.3f}-{self.last_ns / 1e9:.3f} s, the file "
                          f"holds t = {first_ns / 1e9:.3f}-{last_ns / 1e9:.3f} s")
         for topic in sorted(set(self.topic_counts or {}) | (set(counts) if self.topic_counts is not None else set())):

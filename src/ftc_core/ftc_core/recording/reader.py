@@ -214,7 +214,7 @@ class BagReader:
                 found.recorded = int(times.size)
                 found.first_ns, found.last_ns = (int(times[0]), int(times[-1])) if times.size else (None, None)
                 found.step_topic = topic
-            elif topic is not None:
+            elif topic is not None and not self.damaged:     # a damaged file says so by its chunks
                 held = self._held_counts()
                 found.check_against(*self._held_steps(topic, held[topic]), held)
             found.damaged = list(self.damaged)

@@ -1,5 +1,5 @@
-"""Who wrote a recording's loop topics: the recorder lists, in the bag's ``ftc_ros_writers`` record, every
-node it saw writing each loop topic during the run. A node other than the topic's one expected writer
+"""Who wrote a recording's loop topics and /clock: the recorder lists, in the bag's ``ftc_ros_writers`` record,
+every node it saw writing each of them during the run. A node other than the topic's one expected writer
 (another graph's, or any other program's) may have sent messages that the loop took as its own: rclpy
 cannot tell the writer of a message, so a reader of the bag is told at the level of the run."""
 
@@ -18,7 +18,7 @@ def foreign_writers(metadata: Mapping[str, Mapping[str, str]], loop_nodes) -> di
     record = metadata.get(WRITERS_RECORD, {})
     foreign = {}
     for topic, names in record.items():
-        if topic not in topics.LOOP_TOPICS:
+        if topic not in topics.LOOP_TOPICS and topic != topics.CLOCK:      # /clock: an input like them
             continue
         others = sorted(set(names.split()) - {f"/{topics.expected_writer(topic, loop_nodes)}"})
         if others:
