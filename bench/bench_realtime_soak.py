@@ -24,14 +24,14 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "tests" / "graph"))
 import numpy as np  # noqa: E402
 from rosgraph import domain_id, executable, ros_env, signal_group, start, stop  # noqa: E402
 
 from ftc_core.graph import topics  # noqa: E402
 from ftc_core.parameters.schema import load_parameter_file  # noqa: E402
 from ftc_core.recording.reader import BagReader  # noqa: E402
-from ftc_core.recording.runs import parameters_text  # noqa: E402
+from ftc_core.analysis.runs import parameters_text  # noqa: E402
 
 ROLES = {"recorder": ("ftc_bag", "recorder_node"), "observer": ("ftc_observer", "observer_node"),
          "diagnoser": ("ftc_diagnoser", "diagnoser_node"), "controller": ("ftc_controller", "controller_node"),

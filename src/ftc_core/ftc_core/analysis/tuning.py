@@ -18,6 +18,7 @@ own FTC switch are not exact for the closed loop and are counted in ``Setting.pa
 from __future__ import annotations
 
 import math
+import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,17 +29,18 @@ import numpy as np
 from ftc_core.analysis import rates
 from ftc_core.analysis.running_maxima import Progress, running_maxima
 from ftc_core.graph import topics as T
-from ftc_core.parameters.schema import NODES, SCHEMA, ParameterSet
+from ftc_core.parameters.schema import NODES, SCHEMA
+from ftc_core.scheme.parameter_set import ParameterSet
 from ftc_core.recording.alignment import align_steps
 from ftc_core.recording.reader import BagReader
-from ftc_core.recording.runs import (
+from ftc_core.analysis.runs import (
     METADATA_RECORD,
     RunData,
     recorded_arm_time,
     recorded_parameters,
 )
-from ftc_core.recording.writers import describe as describe_foreign_writers
-from ftc_core.recording.writers import foreign_writers
+from ftc_core.recording.foreign_writers import describe as describe_foreign_writers
+from ftc_core.recording.foreign_writers import foreign_writers
 
 __all__ = ["TuningRun", "Setting", "bag_paths", "load_tuning_run", "load_runs", "sweep", "detection_times",
            "leave_one_out", "choose", "diagnoser_snippet"]
@@ -126,13 +128,13 @@ def _parameters(reader: BagReader) -> ParameterSet | None:
 
 
 def load_tuning_run(path: str | Path, allow_incomplete: bool = True) -> TuningRun:
-    """Read what tuning needs from a bag (the same values as :func:`ftc_core.recording.runs.load_run`,
+    """Read what tuning needs from a bag (the same values as :func:`ftc_core.analysis.runs.load_run`,
     the same alignment: :func:`ftc_core.recording.alignment.align_steps`, without the plant state).
 
     An unfinished file (recorder killed) is read up to its last complete chunk, with a warning
     naming it (``truncated``); a missing loop topic raises :class:`TopicNotFoundError` (one line);
     steps missing on some topic are dropped with a warning. An incomplete recording: as in
-    :func:`ftc_core.recording.runs.load_run` (IncompleteRunError, or a warning with ``allow_incomplete``).
+    :func:`ftc_core.analysis.runs.load_run` (IncompleteRunError, or a warning with ``allow_incomplete``).
     """
     reader = BagReader(path)
     file = reader.path
@@ -404,3 +406,35 @@ def diagnoser_snippet(setting: Setting, raw: Setting | None = None, *, comment: 
     if setting.arm_time is not None:
         lines.append(f"    arm_time: {_yaml_float(setting.arm_time)}")
     return "\n".join(lines) + "\n"
+
+
+def threshold_rule(false_alarm_rate: float | None, fault_free: int, margin: float) -> str:
+    """How P_th is set, in words (the table's note and the snippet's comment)."""
+    rule = "sup of P after t_arm over the fault-free runs" if false_alarm_rate is None else (
+        f"the (a+1)-th largest sup of P after t_arm over the {fault_free} fault-free runs, "
+        f"a = floor({false_alarm_rate:g} x {fault_free}) = {rates.allowed_alarms(false_alarm_rate, fault_free)}")
+    return rule + (f" x (1 + {margin:g})" if margin else "")
+
+
+@dataclass
+class Tuned:
+    """A tuning of a set of runs: every setting tried, the one chosen and its diagnoser section."""
+    settings: list[Setting]
+    chosen: Setting
+    rule: str                # threshold_rule
+    snippet: str             # diagnoser_snippet of the chosen setting (its raw detector's threshold too)
+    wall_s: float            # the sweep's wall time
+
+
+def tune_runs(runs: Sequence[TuningRun], windows, *, arm_time: float | None, margin: float, raw: bool,
+              window: float | None = None, false_alarm_rate: float | None = None, progress: Progress = None) -> Tuned:
+    """Sweep the windows, choose a setting (`window`, else the best) and write its diagnoser section."""
+    start = time.perf_counter()
+    settings = sweep(runs, windows, arm_time=arm_time, margin=margin, raw=raw, progress=progress,
+                     false_alarm_rate=false_alarm_rate)
+    wall = time.perf_counter() - start
+    chosen = choose(settings, window)
+    rule = threshold_rule(false_alarm_rate, sum(not r.faulty for r in runs), margin)
+    raw_match = next((s for s in settings if s.detector == "raw" and s.window == chosen.window), None)
+    snippet = diagnoser_snippet(chosen, raw_match, comment=f"ftc-tune: T = {chosen.window:g} s, P_th = {rule}")
+    return Tuned(list(settings), chosen, rule, snippet, wall)

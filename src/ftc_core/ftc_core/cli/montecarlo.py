@@ -1,7 +1,6 @@
 """ftc-montecarlo: N fault-free and N faulty randomised runs of the offline simulator, written as bags.
 
-Each run draws its noise and disturbance phases (uniform) and amplitudes (nominal x U[0.5, 1.5]), its
-initial state (nominal +- 0.2) and, if faulty, its fault time. The runs are recorded with FTC off by
+The set is analysis.montecarlo's (each run's draws are described there). The runs are recorded with FTC off by
 default, so that the recorded e0 is the fault-free observer's throughout: a detection the tuner finds
 for any threshold is then exactly the closed loop's (which is the same up to its switch).
 
@@ -12,13 +11,9 @@ on a fresh set of fault-free draws (another seed).
 from __future__ import annotations
 
 import json
-import math
 import sys
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import TYPE_CHECKING
-
-import numpy as np
 
 from ftc_core.cli.common import (
     DEFAULT_WINDOWS,
@@ -42,85 +37,8 @@ from ftc_core.cli.progress import ProgressBar
 from ftc_core.cli.tune import tune
 from ftc_core.graph.exit_codes import EXIT_DIVERGED, EXIT_INTERRUPTED
 
-if TYPE_CHECKING:
-    from ftc_core.analysis.tuning import TuningRun
-
 # The scheme, recording and analysis modules (numba) are imported by the functions that use them, which run
 # once the arguments are checked: a bad option is answered without loading them.
-
-
-def draws(seed: int, fault: bool) -> np.random.Generator:
-    """The random stream of the fault-free (or faulty) runs of a seed."""
-    return np.random.default_rng([seed, int(fault)])
-
-
-#: The series the tuner takes of a run (t besides); a run written as a bag records all of them.
-TUNING_SERIES = ("e0", "y", "xhat", "u", "flag")
-
-
-def tuning_run(result, i: int, params) -> TuningRun:
-    """Run i of a batch as ``TuningRun.from_run(RunData.from_sim(result, i, params))`` has it, from the
-    TUNING_SERIES alone (the batch's t shared)."""
-    from ftc_core.analysis import tuning
-
-    s = result.series
-    y = s["y"][:, i].copy()
-    steps = len(s["t"])
-    return tuning.TuningRun(
-        path="", t=s["t"], dt=float(result.dt), e0=s["e0"][:, i].copy(), raw_residual=y - s["xhat"][:, i, 1], y=y,
-        u=s["u"][:, i].copy(), flag=s["flag"][:, i].astype(bool), fault_time=float(result.fault_time[i]),
-        arm_time=float(result.arm_time), recorded_window=float(params["diagnoser"]["window"]) if steps else math.nan,
-        recorded_threshold=float(result.threshold[i]) if steps else math.nan,
-        recorded_detection=float(result.detection_time[i]), ftc=bool(params["observer"]["ftc_enabled"]),
-        params=params)
-
-
-def simulate_set(params, *, runs: int, fault: bool, rng, fault_time_range, batch_size: int, out: Path | None,
-                 pool, quiet: bool) -> list[TuningRun]:
-    """`runs` randomised runs in batches; each kept for tuning and (with `out`) written as a bag."""
-    from ftc_core.analysis import tuning
-    from ftc_core.recording.runs import RunData, parameters_text, write_run_bag
-    from ftc_core.scheme.guard import Divergence
-    from ftc_core.scheme.plant import Scenario
-    from ftc_core.scheme.simulation import simulate
-
-    kind = "faulty" if fault else "fault_free"
-    collected: list[TuningRun] = []
-    pending: list[Future] = []
-    if out is not None:
-        (out / kind).mkdir(parents=True, exist_ok=True)
-    text = parameters_text(params)             # each bag's copy of the parameter file
-    done = 0
-    bar = ProgressBar(f"{kind.replace('_', '-')} runs", not quiet, unit="runs")
-    while done < runs:
-        b = min(batch_size, runs - done)
-        scenario = Scenario.randomized(params["plant_sim"], rng, b, fault=fault,
-                                       fault_time_range=fault_time_range if fault else None)
-        result = simulate(params, scenario=scenario, batch=b, record=True if out is not None else TUNING_SERIES,
-                          progress=lambda k, steps: bar(done + b * k / steps, runs))
-        bar(done + b, runs)
-        if result.diverged:
-            bar.done()
-            raise Divergence(f"a {kind} run diverged: {result.divergence}")
-        previous, pending = pending, []
-        for i in range(b):
-            if out is None:
-                collected.append(tuning_run(result, i, params))
-                continue
-            run = RunData.from_sim(result, i, params)
-            run.path = str(out / kind / f"run_{done + i:04d}.mcap")
-            if pool is not None:
-                pending.append(pool.submit(write_run_bag, run.path, run, text))
-            else:
-                write_run_bag(run.path, run, text)
-            collected.append(tuning.TuningRun.from_run(run))
-        for f in previous:                     # at most two batches in memory or on their way to disk
-            f.result()
-        done += b
-    for f in pending:
-        f.result()
-    bar.done()
-    return collected
 
 
 def parse_arguments(argv):
@@ -154,37 +72,6 @@ def parse_arguments(argv):
     return ap, args
 
 
-def threshold_comparison(sets: dict, runs: list, nominal, fresh: dict, window: float, margin: float) -> list[dict]:
-    """P_th at the file's window from the nominal run alone and from the set, per detector: its false alarms
-    on the fresh draws and in the set, and its detection delays."""
-    from ftc_core.analysis import rates, tuning
-
-    settings = tuning.sweep(runs, [window], margin=margin, raw=True)
-    rows = []
-    for detector, name, nominal_sup, fresh_sup in (
-            ("e0", "filtered detector (e0)", nominal.sup_P_after_arm[0], fresh["sup_per_run"]),
-            ("raw", "comparison detector (y - xhat1)", nominal.sup_P_raw_after_arm[0], fresh["raw_sup_per_run"])):
-        setting = next(s for s in settings if s.detector == detector)
-        fresh_sup = np.asarray(fresh_sup)
-        thresholds = (("nominal run alone", nominal_sup * (1 + margin)),
-                      (f"{len(sets['fault_free'])} fault-free runs", setting.threshold))
-        detections = tuning.detection_times(sets["faulty"], window, [t for _, t in thresholds], raw=detector == "raw")
-        for (label, threshold), det in zip(thresholds, detections.T):
-            fault_time = np.array([r.fault_time for r in sets["faulty"]])
-            delay = det - fault_time
-            ok = np.isfinite(delay) & (delay >= 0)
-            rows.append({
-                "detector": detector, "name": name, "threshold_from": label, "threshold": float(threshold),
-                "fresh_false_alarms": int((fresh_sup > threshold).sum()), "fresh_runs": int(fresh_sup.size),
-                "fresh_false_alarm_rate": rates.rate(int((fresh_sup > threshold).sum()), int(fresh_sup.size)),
-                "set_false_alarms": int((setting.fault_free_sup > threshold).sum() + (det < fault_time).sum()),
-                "set_runs": len(runs),
-                "delay_median": float(np.median(delay[ok])) if ok.any() else None,
-                "delay_max": float(delay[ok].max()) if ok.any() else None,
-                "misses": int(np.isnan(det).sum()), "faulty_runs": int(det.size)})
-    return rows
-
-
 def print_comparison(rows: list[dict], window: float, fresh_runs: int, fresh_seed: int) -> None:
     from ftc_core.analysis import rates
 
@@ -203,6 +90,7 @@ def print_comparison(rows: list[dict], window: float, fresh_runs: int, fresh_see
 @disk_full_is_one_line("ftc-montecarlo")
 def main(argv=None) -> int:
     ap, args = parse_arguments(argv)
+    from ftc_core.analysis.montecarlo import draws, simulate_set, threshold_comparison
     from ftc_core.scheme.guard import Divergence
     from ftc_core.scheme.plant import Scenario
     from ftc_core.scheme.simulation import calibrate_threshold, simulate
@@ -232,9 +120,13 @@ def main(argv=None) -> int:
     try:
         sets = {}
         for kind, fault in (("fault_free", False), ("faulty", True)):
-            sets[kind] = simulate_set(params, runs=args.runs, fault=fault, rng=draws(args.seed, fault),
-                                      fault_time_range=args.fault_time_range, batch_size=args.batch_size,
-                                      out=bags, pool=pool, quiet=args.quiet)
+            bar = ProgressBar(f"{kind.replace('_', '-')} runs", not args.quiet, unit="runs")
+            try:
+                sets[kind] = simulate_set(params, runs=args.runs, fault=fault, rng=draws(args.seed, fault),
+                                          fault_time_range=args.fault_time_range, batch_size=args.batch_size,
+                                          out=bags, pool=pool, progress=bar)
+            finally:
+                bar.done()
         # P_th from the nominal fault-free run alone, and the fresh draws (sup of P after t_arm per run)
         nominal = simulate(params, scenario=Scenario.nominal(plant_p, 1, fault=False), record=False)
         print(f"  {fresh_runs} fresh fault-free draws (seed {fresh_seed}) and the nominal run ...", flush=True)
