@@ -29,7 +29,7 @@ import numpy as np  # noqa: E402
 from rosgraph import domain_id, executable, ros_env, signal_group, start, stop  # noqa: E402
 
 from ftc_core.graph import topics  # noqa: E402
-from ftc_core.parameters.schema import load_parameter_file  # noqa: E402
+from ftc_core.scheme.parameter_set import load_parameter_file  # noqa: E402
 from ftc_core.recording.reader import BagReader  # noqa: E402
 from ftc_core.analysis.runs import parameters_text  # noqa: E402
 

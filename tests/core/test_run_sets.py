@@ -1,7 +1,7 @@
 """Sets of recordings that do not belong together (issue 24 item 5), through the console tools on real bags:
 ftc-tune refuses runs of different plants or observer constants in one line and counts the same bag
 given twice once; ftc-replay refuses a parameter file of another plant than the recording's before it
-starts a node. The matching itself: ftc_core.recording.run_sets."""
+starts a node. The matching itself: ftc_core.analysis.run_sets."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ import subprocess
 import pytest
 from conftest import CONFIG, console_script
 
-from ftc_core.parameters.schema import load_parameter_file
-from ftc_core.recording.run_sets import SetMismatch, check_one_set, differences
+from ftc_core.analysis.run_sets import SetMismatch, check_one_set, differences
 from ftc_core.analysis.runs import RunData, write_run_bag
+from ftc_core.scheme.parameter_set import load_parameter_file
 from ftc_core.scheme.simulation import simulate
 
 

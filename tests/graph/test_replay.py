@@ -322,7 +322,7 @@ def test_a_subscriber_that_cannot_match_the_replay_ends_it_at_once_in_one_line(r
     failed = [line for line in proc.stderr.splitlines() if line.startswith("ftc-replay: replay failed:")]
     assert len(failed) == 1, proc.stderr
     assert "player exited with code 4" in failed[0], failed
-    # named once discovery knows the subscriber's node name (a loaded machine may take longer than the player waits)
+    # named once discovery knows the subscriber's node name (a loaded machine may take longer than that)
     assert "the QoS of stranger is incompatible" in failed[0] or "the QoS of a subscriber is" in failed[0], failed
     assert "DURABILITY" in failed[0]
     summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {}

@@ -66,7 +66,8 @@ def test_a_snapshot_whose_ring_was_too_small_says_so_in_its_bag_and_never_replac
     window, messages = whole.take()
     again = write_snapshot(tmp_path, window, messages, types, {}, evicted=whole.evicted_early)
     assert again.name == snapshot_name(199 * MS).replace(".mcap", "_2.mcap") and path.read_bytes() == first
-    assert BagReader(again).completeness.complete and BagReader(again).metadata["ftc_ros_snapshot"]["whole_window"] == "true"
+    assert BagReader(again).completeness.complete
+    assert BagReader(again).metadata["ftc_ros_snapshot"]["whole_window"] == "true"
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([path.name, again.name])
 
 

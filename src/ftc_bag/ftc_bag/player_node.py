@@ -4,7 +4,8 @@ Publishes the recorded CDR bytes of the chosen topics (by default the measuremen
 which is what a live observer and diagnoser need), each with the QoS its publisher offered in the
 recording (a latched topic replays latched; with ``offer`` a mode, the loop topics with that mode's
 QoS instead, which its live nodes match whatever mode the recording was made in), and ``/clock`` at
-every recorded step, so that nodes with ``use_sim_time`` run on the recording's time. The schedule is :mod:`ftc_core.recording.playback`.
+every recorded step, so that nodes with ``use_sim_time`` run on the recording's time. The schedule is
+:mod:`ftc_core.recording.playback`.
 
 Pacing:
 - ``follow`` empty: at ``rate`` times the recorded speed on the wall clock (realtime nodes).
@@ -17,8 +18,8 @@ Start: once every played topic has a matched subscriber (and the followed topic 
 ``delay`` seconds; or after ``wait_timeout`` seconds anyway, with a warning. End: after the last step
 (follow: once the followed topic has reached it). Exit codes: 0 played to the end or stopped by
 SIGINT/SIGTERM, 2 bad parameter or unplayable bag (one line naming it), 4 the followed topic stalled
-for ``wait_timeout`` seconds, or (``fail_on_incompatible_qos``) a subscriber's QoS cannot match the offer. An incomplete recording (:attr:`BagReader.completeness`) is played as far
-as it goes, with a warning naming it; in follow mode only up to its first damaged chunk, since lockstep
+for ``wait_timeout`` seconds, or (``fail_on_incompatible_qos``) a subscriber's QoS cannot match the
+offer. An incomplete recording (:attr:`BagReader.completeness`) is played as far as it goes, with a warning naming it; in follow mode only up to its first damaged chunk, since lockstep
 nodes would wait for the lost steps for ever.
 
 Stdout: ``player: t=<sim s> steps=<i>/<n>`` every ~2 s of wall time and ``player: played <n> steps

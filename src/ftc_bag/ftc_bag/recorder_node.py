@@ -115,7 +115,8 @@ class Recorder(Hosted, Node):
         self._subs: dict[str, Any] = {}
         self._skipped: set[str] = set()
         self._lost: dict[str, int] = {}   # samples DDS reports lost, per topic
-        self._writers: dict[str, set[str]] = {t: set() for t in (*graph.LOOP_TOPICS, graph.CLOCK)}   # every node seen writing
+        # every node seen writing a loop topic or /clock
+        self._writers: dict[str, set[str]] = {t: set() for t in (*graph.LOOP_TOPICS, graph.CLOCK)}
         self._write_failed = ""           # why a write failed (then the recording stops)
 
         self._writer = self._open_writer(p, argv if argv is not None else sys.argv)

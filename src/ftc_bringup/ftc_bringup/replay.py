@@ -143,7 +143,7 @@ def read_recording(args):
     from ftc_core.recording.playback import Playback, PlaybackError
     from ftc_core.recording.reader import BagReader, TopicNotFoundError
     from ftc_core.analysis.runs import recorded_parameters
-    from ftc_core.recording.run_sets import check_replay_parameters
+    from ftc_core.analysis.run_sets import check_replay_parameters
 
     played, _ = LIVE[args.live]
     try:

@@ -14,7 +14,8 @@ def describe(summary: dict) -> list[str]:
     if summary["fault_time"] is None:
         lines.append("  no fault injected")
     elif end is not None and summary["fault_time"] >= end:
-        lines.append(f"  no fault injected: its time, {summary['fault_time']:.3f} s, is after the run's end ({end:g} s)")
+        lines.append(f"  no fault injected: its time, {summary['fault_time']:.3f} s, is after the run's end "
+                     f"({end:g} s)")
     else:
         lines.append(f"  fault injected at {summary['fault_time']:.3f} s")
     if summary["detection_time"] is None:
@@ -30,7 +31,8 @@ def describe(summary: dict) -> list[str]:
                  + ("no alarm" if raw is None else f"alarm at {raw:.3f} s"))
     if summary["rms_x1_last_10s"] is not None:
         window = summary.get("rms_x1_window_s", 10.0)
-        over = "the last 10 s" if window >= 10.0 else f"the whole run ({window:g} s, shorter than the 10 s of the figure)"
+        over = ("the last 10 s" if window >= 10.0
+                else f"the whole run ({window:g} s, shorter than the 10 s of the figure)")
         lines.append(f"  rms x1 over {over}: {summary['rms_x1_last_10s']:.4g}; "
                      f"max |u| after arming: {_fmt(summary['max_abs_u_after_arm'])}; u(0) = {_fmt(summary['u0'])}")
     return lines

@@ -139,7 +139,7 @@ def run(args) -> int:
     from ftc_core.analysis import tuning
     from ftc_core.analysis.observer_replay import reobserved
     from ftc_core.recording.reader import TopicNotFoundError, bag_file
-    from ftc_core.recording.run_sets import check_one_set, distinct_recordings
+    from ftc_core.analysis.run_sets import check_one_set, distinct_recordings
 
     one_line_warnings("ftc-tune")
     refuse_existing_outputs("ftc-tune", Path(args.json) if args.json else Path(args.out) / "tuning.json",

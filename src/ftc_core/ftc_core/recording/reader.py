@@ -235,7 +235,8 @@ class BagReader:
 
     def _held_steps(self, topic: str, steps: int) -> tuple[int, int | None, int | None]:
         """(steps, first and last log time) the file holds on the step topic, of which it holds `steps`."""
-        cid = next((c for c, ch in (self._summary.channels if self._summary else {}).items() if ch.topic == topic), None)
+        channels = self._summary.channels if self._summary else {}
+        cid = next((c for c, ch in channels.items() if ch.topic == topic), None)
         span = None
         if cid is not None and self._summary.chunk_indexes:
             with open(self.path, "rb") as f:

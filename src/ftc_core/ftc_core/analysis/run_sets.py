@@ -12,8 +12,10 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Iterable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from ftc_core.parameters.schema import ParameterSet
+if TYPE_CHECKING:
+    from ftc_core.scheme.parameter_set import ParameterSet
 
 #: Observer keys that say how a run was driven, not what its e0 is made of.
 RUN_CONTROL = frozenset({"duration", "lockstep", "loop_nodes", "input_timeout", "wait_for_recorder",
