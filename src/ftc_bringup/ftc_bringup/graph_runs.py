@@ -167,7 +167,8 @@ def run_processes(*, label: str, out: Path, env: dict, recorder_args: list[str],
             dead = [c for c in children[1:] if c.returncode is not None]
             if driver in dead and driver.returncode == 0:
                 break
-            if recorder_ends_itself and recorder.returncode == 0 and not [c for c in dead if c.returncode != 0]:
+            dead = [c for c in dead if c.returncode != 0]   # a loop node ends by itself (0) when the plant has ended
+            if recorder_ends_itself and recorder.returncode == 0 and not dead:
                 recorded_at = recorded_at or now
                 if now - recorded_at > TEARDOWN_S:
                     reason = _kill_the_stuck(children[1:])
@@ -180,7 +181,7 @@ def run_processes(*, label: str, out: Path, env: dict, recorder_args: list[str],
                                                        f"at t = {progress.t:g} s): stopped every process")
                 break
             if dead:
-                failed = next((c for c in dead if c.returncode != 0), dead[0])
+                failed = dead[0]
                 returncode = EXIT_DIVERGED if failed.returncode == EXIT_DIVERGED else EXIT_RUN_FAILED
                 reason = f"{failed.role} exited with {exit_text(failed.returncode)}: {failure_reason(failed)}"
                 break

@@ -18,7 +18,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from ftc_bringup.graph_plan import PROCESS_LAYOUTS, group_name, node_arguments, recorder_arguments
+from ftc_bringup.graph_plan import PROCESS_LAYOUTS, group_name, layout_groups, node_arguments, recorder_arguments
 from ftc_bringup.graph_runs import (
     Interrupted,
     add_graph_options,
@@ -64,7 +64,8 @@ def run_graph(params, *, label: str, out: Path, env: dict, show_progress: bool =
     snapshot = [("snapshot", ["--params-file", str(params_path), "-p", f"output_dir:={out / f'snapshots_{label}'}",
                               "-p", f"graph_mode:={mode}"])] if snapshots else []
     return run_processes(label=label, out=out, env=env, recorder_args=recorder_args,
-                         nodes=snapshot + [(group_name(group), node_args) for group in PROCESS_LAYOUTS[layout]],
+                         nodes=snapshot + [(group_name(group), node_args)
+                                          for group in layout_groups(layout, p["loop_nodes"])],
                          duration=p["duration"],
                          show_progress=show_progress)
 

@@ -172,7 +172,8 @@ class Model:
 #: modules that define them import this one.
 BUILTIN_MODELS = {"one_link_robot": "ftc_core.scheme.plant:OneLinkRobot",
                   "integrator_chain": "ftc_core.scheme.plant:IntegratorChain",
-                  "flexible_joint": "ftc_core.scheme.flexible_joint:FlexibleJointRobot"}
+                  "flexible_joint": "ftc_core.scheme.flexible_joint:FlexibleJointRobot",
+                  "mujoco_one_link": "ftc_core.plants.mujoco_link:MujocoOneLink"}
 
 
 def builtin_models() -> dict[str, type[Model]]:

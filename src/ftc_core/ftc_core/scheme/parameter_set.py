@@ -18,6 +18,7 @@ import yaml
 
 from ftc_core.parameters.schema import (
     NODES,
+    ROBOT_ADAPTER,
     SCHEMA,
     SHARED,
     SHARED_USE,
@@ -45,7 +46,7 @@ def own_params(node: str, model: str | None = None) -> list[Param]:
 
 def model_class(name: str):
     """The Model subclass `name` names (scheme/models.py); ParameterError when there is none."""
-    from ftc_core.scheme.models import resolve_model  # numba, loaded when a model is first named
+    from ftc_core.scheme.models import resolve_model  # its compiled kernels: built when a model is first named
     return resolve_model(name)
 
 
@@ -71,7 +72,7 @@ class ParameterSet:
     nodes: dict[str, dict[str, Any]]
     source: str = ""               # the file's text, kept for bag metadata
     path: str = ""
-    extra: dict[str, dict[str, Any]] = field(default_factory=dict)   # tool sections, unchecked
+    extra: dict[str, dict[str, Any]] = field(default_factory=dict)   # tool sections (unchecked), robot_adapter
 
     def __getitem__(self, node: str) -> dict[str, Any]:
         return self.nodes[node]
@@ -103,7 +104,8 @@ def parse_parameters(document: Any, source: str = "", path: str = "") -> Paramet
     for section, body in document.items():
         name = str(section).lstrip("/") if section != SHARED else SHARED
         if name not in SCHEMA and name not in TOOL_SECTIONS:
-            raise ParameterError(f"section '{section}': unknown node (known: {SHARED}, {', '.join(NODES + TOOL_SECTIONS)})")
+            raise ParameterError(f"section '{section}': unknown node (known: {SHARED}, "
+                                 f"{', '.join(NODES + (ROBOT_ADAPTER,) + TOOL_SECTIONS)})")
         if not isinstance(body, dict) or set(body) != {"ros__parameters"} or not isinstance(body["ros__parameters"], dict):
             raise ParameterError(f"section '{section}': expected exactly one key 'ros__parameters' holding a mapping")
         raw[name] = body["ros__parameters"]
@@ -138,7 +140,18 @@ def parse_parameters(document: Any, source: str = "", path: str = "") -> Paramet
             values[param.name] = check_value(param, value, order, where)
         check_consistency(node, values)
         nodes[node] = values
-    extra = {k: v for k, v in raw.items() if k in TOOL_SECTIONS}
+    if ROBOT_ADAPTER in raw:                          # checked like a loop node's, kept beside the tool sections
+        own = dict(raw[ROBOT_ADAPTER])
+        own.pop("use_sim_time", None)
+        known = {p.name: p for p in node_params(ROBOT_ADAPTER)}
+        for key in own:
+            if key not in known:
+                raise ParameterError(f"parameter '{ROBOT_ADAPTER}.{key}': unknown key")
+        values = {p.name: check_value(p, own.get(p.name, shared_raw.get(p.name, p.default)), order,
+                                      f"{ROBOT_ADAPTER}." if p.name in own or p.name not in shared_raw else f"{SHARED}.")
+                  for p in known.values()}
+        check_consistency(ROBOT_ADAPTER, values)
+    extra = {k: v for k, v in raw.items() if k in TOOL_SECTIONS or k == ROBOT_ADAPTER}
     return ParameterSet(nodes, source, path, extra)
 
 
