@@ -34,6 +34,7 @@ from ftc_core.cli.common import (
     new_run_directory,
     output_file,
     positive_float,
+    refuse_runs_shorter_than_a_step,
     write_json,
     write_text_aside,
     yaml_file,
@@ -94,6 +95,9 @@ def parse_arguments(argv):
 def summarize_runs(args, results: dict, out: Path) -> None:
     """Each run read back from its bag: printed, summary.json (and --summary-json), the figures."""
     from ftc_core.analysis.runs import load_run, summary
+    from ftc_core.recording.reader import BagReader
+    from ftc_core.recording.rejections import describe as describe_refusals
+    from ftc_core.recording.rejections import refused_for_stamps, rejected_inputs
 
     runs, docs = {}, {}
     for label, outcome in results.items():
@@ -107,10 +111,15 @@ def summarize_runs(args, results: dict, out: Path) -> None:
                       wall_s=results[label]["wall_s"])
         doc.update(params=args.params, mode=args.mode, ftc=label == "ftc" and not args.no_ftc,
                    bag=str(results[label]["bag"]))
+        bag = results[label]["bag"]
+        refused = refused_for_stamps(rejected_inputs(BagReader(bag)))
+        doc["inputs_refused_for_stamps"] = refused
         docs[label] = doc
-        print(f"  [{label}] read back {run.steps} steps from {results[label]['bag']} "
+        print(f"  [{label}] read back {run.steps} steps from {bag} "
               f"(the run took {results[label]['wall_s']:.1f} s of wall time, start-up included)")
         print("\n".join(describe(doc)))
+        if refused:
+            print(f"  [{label}] warning: {describe_refusals(refused)}")
     if not args.no_figures and "ftc" in runs and runs["ftc"].steps > 1:
         paths = write_figures_for(out, runs)
         print(f"  figures: {', '.join(p.name for p in paths)}")
@@ -128,6 +137,7 @@ def main(argv=None) -> int:
 
     base = load_or_exit(args.params, "ftc-launch")
     duration = args.duration if args.duration is not None else base["plant_sim"]["duration"]
+    refuse_runs_shorter_than_a_step("ftc-launch", duration, base["plant_sim"]["dt"])
     env, _domain_lock = graph_domain(args, "ftc-launch")
     out = make_run_directory(args.out, datetime.now().strftime("%Y%m%d-%H%M%S"), "ftc-launch")
 
