@@ -11,7 +11,7 @@ import struct
 from pathlib import Path
 from typing import Any
 
-import yaml
+from ftc_core.parameters.safe_yaml import load_bounded
 
 from ftc_common.parameters import declare, given_value
 from ftc_core.parameters.schema import Param, ParameterError, check_value
@@ -88,7 +88,7 @@ def params_file_from_argv(argv: list[str]) -> str:
 def mode_of(text: str) -> str:
     """'lockstep' / 'realtime' from the shared section of a parameter file ('' if not said)."""
     try:
-        data = yaml.safe_load(text)
+        data = load_bounded(text, ros=True)
         lockstep = data["/**"]["ros__parameters"]["lockstep"]
     except Exception:  # noqa: BLE001 - any file we cannot read that way simply says nothing
         return ""

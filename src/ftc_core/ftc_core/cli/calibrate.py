@@ -7,6 +7,7 @@ import sys
 
 from ftc_core.cli.common import (
     ArgumentParser,
+    add_force_option,
     disk_full_is_one_line,
     false_alarm_rate_type,
     load_or_exit,
@@ -36,6 +37,7 @@ def main(argv=None) -> int:
     ap.add_argument("--false-alarm-rate", type=false_alarm_rate_type, metavar="R",
                     help="P_th for this false-alarm rate: the (a+1)-th largest sup, a = floor(R N) (default: the sup)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_force_option(ap)
     return run(ap.parse_args(argv), argv)
 
 
@@ -48,8 +50,7 @@ def run(args, argv) -> int:
     from ftc_core.scheme.simulation import calibrate_threshold
 
     params = load_or_exit(args.params, "ftc-calibrate")
-    if args.json:
-        refuse_existing_outputs("ftc-calibrate", args.json)
+    refuse_existing_outputs("ftc-calibrate", args.json, force=args.force)
     duration = args.duration or params["plant_sim"]["duration"]
     if duration <= params["diagnoser"]["arm_time"]:
         print(f"ftc-calibrate: error: the runs ({duration:g} s) end before the detector is armed "
@@ -84,7 +85,7 @@ def run(args, argv) -> int:
     print("  diagnoser parameters:")
     print(f"    threshold: {cal['threshold']:.6g}          # {command}")
     print(f"    raw_threshold: {cal['raw_threshold']:.6g}")
-    write_json(args.json, cal)
+    write_json(args.json, cal, force=args.force)
     return 0
 
 

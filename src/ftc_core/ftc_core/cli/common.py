@@ -20,6 +20,7 @@ from typing import Sequence
 import yaml
 
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_RUN_FAILED
+from ftc_core.parameters.safe_yaml import describe_yaml_error, load_bounded
 from ftc_core.parameters.schema import (
     ParameterError,
     ParameterSet,
@@ -38,10 +39,11 @@ def load_or_exit(path: str, prog: str, **overrides) -> ParameterSet:
         raise SystemExit(EXIT_BAD_INPUT) from None
 
 
-def write_json(path: str | None, document: dict) -> None:
+def write_json(path: str | None, document: dict, force: bool = False) -> None:
+    """`document` as JSON at `path` (written aside, renamed); an existing file only with `force`."""
     if path:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
-        write_text_aside(Path(path), json.dumps(document, indent=2, allow_nan=False) + "\n")
+        write_text_aside(Path(path), json.dumps(document, indent=2, allow_nan=False) + "\n", replace=force)
 
 
 def apply_settings(params: ParameterSet, assignments: Sequence[str]) -> ParameterSet:
@@ -141,13 +143,11 @@ def yaml_file(text: str) -> str:
     """An existing file that parses as YAML."""
     existing_file(text)
     try:
-        yaml.safe_load(Path(text).read_text())
+        load_bounded(Path(text).read_text(), ros=True)
     except (OSError, UnicodeDecodeError) as exc:
         raise argparse.ArgumentTypeError(f"{text}: cannot read it ({exc.__class__.__name__})") from None
     except yaml.YAMLError as exc:
-        where = getattr(exc, "problem_mark", None)
-        line = f" at line {where.line + 1}" if where is not None else ""
-        raise argparse.ArgumentTypeError(f"{text} is not YAML{line}") from None
+        raise argparse.ArgumentTypeError(f"{text} is not YAML that can be read: {describe_yaml_error(exc)}") from None
     return text
 
 
@@ -218,9 +218,17 @@ def make_run_directory(out: str | None, stem: str, prog: str) -> Path:
     raise AssertionError("unreachable")
 
 
-def refuse_existing_outputs(prog: str, *paths: Path) -> None:
-    """One line and exit 2 when one of a tool's outputs is already there, before anything is written."""
-    for path in paths:
+def add_force_option(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--force", action="store_true",
+                    help="replace outputs that already exist (default: refuse them before doing anything)")
+
+
+def refuse_existing_outputs(prog: str, *paths: Path | str | None, force: bool = False) -> None:
+    """One line and exit 2 when one of a tool's outputs is already there (unless `force`), before anything
+    is written; None (an option not given) is skipped."""
+    if force:
+        return
+    for path in filter(None, paths):
         try:
             refuse_existing(Path(path))
         except FileExistsError as exc:
@@ -232,6 +240,20 @@ def add_incomplete_option(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--allow-incomplete", action="store_true",
                     help="go on with a recording that does not hold its whole run (interrupted, cut short, damaged "
                          "chunks), with a warning naming it and the steps it has (default: refuse it)")
+
+
+def add_allow_model_option(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--allow-model", action="append", default=[], metavar="MODULE",
+                    help="a plug-in model (module, module:Class or entry point name) the recordings may name; "
+                         "it is imported, so name only code you trust (default: built-in models only)")
+
+
+def allow_models(names: Sequence[str]) -> None:
+    """The --allow-model names, vouched for by the user (after parsing: the scheme is not light)."""
+    if names:
+        from ftc_core.scheme.models import allow_model
+        for name in names:
+            allow_model(name)
 
 
 def one_line_warnings(prog: str) -> None:

@@ -8,11 +8,13 @@ from pathlib import Path
 
 from ftc_core.cli.common import (
     ArgumentParser,
+    add_force_option,
     load_or_exit,
     non_negative_int,
     output_file,
     positive_float,
     positive_int,
+    refuse_existing_outputs,
     write_json,
     write_text_aside,
     yaml_file,
@@ -44,7 +46,7 @@ def run_search(args, params) -> int:
                 f"--duration {args.duration:g} --delay {args.delay}{options}\n"
                 f"# fails: {', '.join(best[0].failures) or 'nothing'}; the detector's thresholds still come "
                 f"from ftc-calibrate\n" + parameters_text(best[0].params))
-        write_text_aside(Path(args.out), text)
+        write_text_aside(Path(args.out), text, replace=args.force)
         print(f"wrote {args.out}")
     return 0 if not best[0].diverged else 1
 
@@ -66,7 +68,9 @@ def main(argv=None) -> int:
     search_args.add_argument("--keep", type=positive_int, default=5, help="best sets kept and printed (5)")
     search_args.add_argument("--out", type=output_file, help="write the best set as a parameter file here")
     search_args.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_force_option(ap)
     args = ap.parse_args(argv)
+    refuse_existing_outputs("ftc-design", args.json, args.out if args.search else None, force=args.force)
     params = load_or_exit(args.params, "ftc-design")
     if args.search:
         return run_search(args, params)
@@ -80,7 +84,7 @@ def run_check(args, params) -> int:
     report = design_report(params)
     print(f"design check of {args.params}:")
     print(report.format())
-    write_json(args.json, report.to_dict())
+    write_json(args.json, report.to_dict(), force=args.force)
     return 1 if args.strict and not report.ok else 0
 
 

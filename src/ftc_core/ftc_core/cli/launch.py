@@ -20,12 +20,14 @@ from typing import TYPE_CHECKING
 
 from ftc_core.cli.common import (
     ArgumentParser,
+    add_force_option,
     disk_full_is_one_line,
     load_or_exit,
     make_run_directory,
     new_run_directory,
     output_file,
     positive_float,
+    refuse_existing_outputs,
     write_json,
     write_text_aside,
     yaml_file,
@@ -92,7 +94,10 @@ def parse_arguments(argv):
     ap.add_argument("--processes", choices=tuple(PROCESS_LAYOUTS), default="separate",
                     help="where the four loop nodes run: a process each (default), the plant apart from the other "
                          "three composed in one, or all four in one (the recorder always runs apart)")
-    return ap.parse_args(argv)
+    add_force_option(ap)
+    args = ap.parse_args(argv)
+    refuse_existing_outputs("ftc-launch", args.summary_json, force=args.force)
+    return args
 
 
 def summarize_runs(args, results: dict, out: Path) -> None:
@@ -123,7 +128,7 @@ def summarize_runs(args, results: dict, out: Path) -> None:
         if "no_ftc" in docs:
             main_doc["no_ftc"] = docs["no_ftc"]
         write_text_aside(out / "summary.json", json.dumps(main_doc, indent=2, allow_nan=False) + "\n")
-        write_json(args.summary_json, main_doc)
+        write_json(args.summary_json, main_doc, force=args.force)
 
 
 @disk_full_is_one_line("ftc-launch")

@@ -26,6 +26,9 @@ import yaml
 
 from ftc_core.cli.common import (
     ArgumentParser,
+    add_allow_model_option,
+    add_force_option,
+    allow_models,
     apply_settings,
     disk_full_is_one_line,
     existing_path,
@@ -48,6 +51,7 @@ from ftc_core.cli.graph_runs import (
     run_processes,
 )
 from ftc_core.graph import topics
+from ftc_core.parameters.safe_yaml import describe_yaml_error
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_RUN_FAILED
 from ftc_core.parameters.schema import ParameterError
 
@@ -134,6 +138,8 @@ def parse_arguments(argv):
     ap.add_argument("--timeout", type=positive_float, default=DEFAULT_TIMEOUT,
                     help=f"give up (stop every node, exit 4) after this many wall seconds (default {DEFAULT_TIMEOUT:g})")
     add_graph_options(ap)
+    add_allow_model_option(ap)
+    add_force_option(ap)
     ap.add_argument("--quiet", action="store_true", help="no live progress line")
     return ap.parse_args(argv)
 
@@ -148,12 +154,15 @@ def read_recording(args):
     try:
         reader = BagReader(args.bag)
         schedule = Playback.from_bag(args.bag, played, until_gap=args.rate is None)   # as the player reads it
-        base = load_or_exit(args.params, "ftc-replay") if args.params else recorded_parameters(reader)
+        allow_models(args.allow_model)
+        recorded = recorded_parameters(reader)      # refuses a plug-in model the user did not name
+        base = load_or_exit(args.params, "ftc-replay") if args.params else recorded
         if base is None:
             raise ParameterError(f"{args.bag} holds no parameter file: give one with --params")
         return reader, schedule, apply_settings(base, args.set)
-    except yaml.YAMLError:
-        print(f"ftc-replay: error: {args.bag}: its metadata.yaml is not YAML", file=sys.stderr)
+    except yaml.YAMLError as exc:
+        print(f"ftc-replay: error: {args.bag}: its metadata.yaml is not YAML that can be read: "
+              f"{describe_yaml_error(exc)}", file=sys.stderr)
     except (PlaybackError, TopicNotFoundError, ParameterError, OSError, ValueError) as exc:
         print(f"ftc-replay: error: {' '.join(str(exc).split())}", file=sys.stderr)
     return EXIT_BAD_INPUT
@@ -187,8 +196,7 @@ def main(argv=None) -> int:
     if isinstance(recording, int):
         return recording
     reader, schedule, changed = recording
-    if args.summary_json:
-        refuse_existing_outputs("ftc-replay", args.summary_json)
+    refuse_existing_outputs("ftc-replay", args.summary_json, force=args.force)
     live = ["observer", "diagnoser"] if args.live == "observer" else ["diagnoser"]
     lockstep = args.rate is None
     dt = changed["diagnoser"]["dt"]
@@ -251,7 +259,7 @@ def report(args, reader, live: list[str], lockstep: bool, out: Path, outcome: di
     print("\n".join(describe(doc)))
     print(f"  replayed in {outcome['wall_s']:.1f} s; bag {outcome['bag']}")
     write_text_aside(out / "summary.json", json.dumps(doc, indent=2, allow_nan=False) + "\n")
-    write_json(args.summary_json, doc)
+    write_json(args.summary_json, doc, force=args.force)
     if outcome["returncode"]:
         print(f"ftc-replay: replay failed: {outcome['reason']}", file=sys.stderr)
     return outcome["returncode"]

@@ -14,7 +14,9 @@ from pathlib import Path
 
 from ftc_core.cli.common import (
     ArgumentParser,
+    add_allow_model_option,
     add_incomplete_option,
+    allow_models,
     load_or_exit,
     one_line_warnings,
     output_directory,
@@ -75,6 +77,7 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=positive_float, help="--simulate: run length [s] (default: the file's)")
     ap.add_argument("--paper-params", type=yaml_file, help="the paper preset, for its design-check numbers "
                                            "(default: paper.yaml beside the run's parameter file, if any)")
+    add_allow_model_option(ap)
     add_incomplete_option(ap)
     args = ap.parse_args(argv)
     if args.simulate and not args.params:
@@ -88,6 +91,7 @@ def run(args) -> int:
     from ftc_core.recording.runs import load_run
 
     one_line_warnings("ftc-report")
+    allow_models(args.allow_model)
     run_dir = Path(args.run_dir)
     out = Path(args.out) if args.out else run_dir / "report"
     refuse_existing_outputs("ftc-report", out / "report.md", out / "report.json",

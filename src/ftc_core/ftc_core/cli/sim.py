@@ -6,11 +6,13 @@ import sys
 
 from ftc_core.cli.common import (
     ArgumentParser,
+    add_force_option,
     disk_full_is_one_line,
     load_or_exit,
     non_negative_int,
     output_file,
     positive_float,
+    refuse_existing_outputs,
     write_json,
     yaml_file,
 )
@@ -32,7 +34,10 @@ def main(argv=None) -> int:
                     help="apply each command STEPS steps late (the loop latency a realtime run may have)")
     ap.add_argument("--summary-json", type=output_file, help="write the run's summary as JSON here")
     ap.add_argument("--quiet", action="store_true", help="no design report")
-    return run(ap.parse_args(argv))
+    add_force_option(ap)
+    args = ap.parse_args(argv)
+    refuse_existing_outputs("ftc-sim", args.summary_json, force=args.force)
+    return run(args)
 
 
 def run(args) -> int:
@@ -77,7 +82,7 @@ def run(args) -> int:
         print("  (the design check above says why; no result figures are reported)")
     else:
         print("\n".join(describe(summary)))
-    write_json(args.summary_json, summary)
+    write_json(args.summary_json, summary, force=args.force)
     return EXIT_DIVERGED if result.diverged else 0
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from ftc_core.cli.common import (
     ArgumentParser,
+    add_force_option,
     disk_full_is_one_line,
     false_alarm_rate_type,
     load_or_exit,
@@ -26,12 +27,14 @@ from ftc_core.cli.common import (
     parse_range,
     positive_float,
     positive_int,
+    refuse_existing_outputs,
     write_text_aside,
     yaml_file,
 )
 from ftc_core.cli.progress import ProgressBar
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT
 from ftc_core.parameters.schema import ParameterError
+from ftc_core.recording.aside import written_aside
 
 # The sweep's analysis module (numba), Dask and matplotlib are imported by the functions that use them, which
 # run once the arguments are checked: a bad option is answered without loading them.
@@ -90,16 +93,20 @@ def run_on_dask(params, points, mc, progress, *, scheduler: str | None, workers:
     return rows, where
 
 
-def write_table(path: Path, rows: list[dict], columns: list[str]) -> None:
+def write_table(path: Path, rows: list[dict], columns: list[str], force: bool = False) -> None:
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, fieldnames=columns, extrasaction="ignore", lineterminator="\n")
     writer.writeheader()
     for row in rows:
         writer.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in columns})
-    write_text_aside(path, buffer.getvalue())
+    write_text_aside(path, buffer.getvalue(), replace=force)
 
 
-def plot_sweep(out: Path, rows: list[dict], keys: list[str]) -> list[Path]:
+def figure_paths(out: Path, keys: list[str]) -> dict[str, Path]:
+    return {key: out / f"sweep_{key.replace('.', '_')}.png" for key in keys}
+
+
+def plot_sweep(out: Path, rows: list[dict], keys: list[str], force: bool = False) -> list[Path]:
     """Per swept constant: median delay (bars 5-95 %) and the leave-one-out false-alarm rate against it;
     diverged points as red crosses on the delay axis."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -135,8 +142,9 @@ def plot_sweep(out: Path, rows: list[dict], keys: list[str]) -> list[Path]:
         for ax in (top, bottom):
             ax.grid(True, lw=0.4, alpha=0.5)
         top.set_title(f"ftc-sweep over {key} ({len(rows)} points)", fontsize=10)
-        path = out / f"sweep_{key.replace('.', '_')}.png"
-        fig.savefig(path)
+        path = figure_paths(out, [key])[key]
+        with written_aside(path, replace=force) as aside:
+            fig.savefig(aside, format="png")
         paths.append(path)
     return paths
 
@@ -174,6 +182,7 @@ def parse_arguments(argv):
     ap.add_argument("--out", type=output_directory, default="sweep", help="output directory (default ./sweep)")
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_force_option(ap)
     return ap.parse_args(argv)
 
 
@@ -198,6 +207,9 @@ def main(argv=None) -> int:
                              fault_time_range=args.fault_time_range, false_alarm_rate=args.false_alarm_rate,
                              batch_size=args.batch_size)
     keys = list(dict.fromkeys(k for p in points for k in p))
+    out = Path(args.out)
+    refuse_existing_outputs("ftc-sweep", out / "sweep.csv",
+                            *(() if args.no_plots else figure_paths(out, keys).values()), force=args.force)
     print(f"ftc-sweep: {len(points)} points ({mode} over {', '.join(keys)}) x {args.runs} fault-free + "
           f"{args.runs} faulty runs of {args.params}, {duration:g} s, seed {args.seed}", flush=True)
     bar = ProgressBar("points", not args.quiet, unit="points")
@@ -215,16 +227,15 @@ def main(argv=None) -> int:
             return EXIT_BAD_INPUT
     bar.done()
     wall = time.perf_counter() - start
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    write_table(out / "sweep.csv", rows, sweep.table_columns(points))
+    write_table(out / "sweep.csv", rows, sweep.table_columns(points), force=args.force)
     runs = 2 * args.runs * len(points)
     print(f"  {runs} runs {where} in {wall:.1f} s ({runs * duration / max(wall, 1e-9):,.0f} simulated s per s); "
           f"{sum(r['status'] == 'ok' for r in rows)} points ok, {sum(r['status'] == 'diverged' for r in rows)} diverged")
     print_best(rows, keys, args.false_alarm_rate)
     print(f"  table: {out / 'sweep.csv'}")
     if not args.no_plots:
-        paths = plot_sweep(out, rows, keys)
+        paths = plot_sweep(out, rows, keys, force=args.force)
         if paths:
             print(f"  plots: {', '.join(map(str, paths))}")
     return 0

@@ -19,7 +19,9 @@ from typing import TYPE_CHECKING, Sequence
 from ftc_core.cli.common import (
     DEFAULT_WINDOWS,
     ArgumentParser,
+    add_allow_model_option,
     add_incomplete_option,
+    allow_models,
     apply_settings,
     existing_path,
     false_alarm_rate_type,
@@ -135,6 +137,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=output_file, help="JSON path (default OUT/tuning.json)")
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_allow_model_option(ap)
     add_incomplete_option(ap)
     args = ap.parse_args(argv)
     if (args.params or args.set) and not args.reobserve:
@@ -151,6 +154,7 @@ def run(args) -> int:
     from ftc_core.recording.reader import TopicNotFoundError
 
     one_line_warnings("ftc-tune")
+    allow_models(args.allow_model)
     refuse_existing_outputs("ftc-tune", Path(args.json) if args.json else Path(args.out) / "tuning.json",
                             Path(args.out) / "diagnoser.yaml")
     try:

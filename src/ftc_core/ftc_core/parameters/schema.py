@@ -16,13 +16,14 @@ File layout (ROS 2 form)::
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import yaml
+
+from ftc_core.parameters.safe_yaml import MAX_CHARACTERS, describe_yaml_error, load_bounded
 
 SHARED = "/**"
 NODES = ("plant_sim", "observer", "diagnoser", "controller")
@@ -185,6 +186,15 @@ def model_class(name: str):
     return resolve_model(name)
 
 
+def _vouch_for_model(name: str, recorded: bool, source: str) -> None:
+    """A recording's model: refused unless built in or named by the user; a user's file: named by them."""
+    from ftc_core.scheme.models import allow_model, check_recorded_model
+    if recorded:
+        check_recorded_model(name, source or "a recording")
+    else:
+        allow_model(name)
+
+
 def check_model_order(model: str, order: int) -> None:
     fixed = model_class(model).order
     if fixed is not None and order != fixed:
@@ -201,6 +211,12 @@ def _expected_length(param: Param, order: int) -> int | None:
     return {N: order, N1: order + 1}.get(param.length)
 
 
+def _shown(value: Any, limit: int = 80) -> str:
+    """A value in an error line, cut to `limit` characters (a file may hold a value of megabytes)."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text):,} characters)"
+
+
 def check_value(param: Param, value: Any, order: int, where: str = "", integer_doubles: bool = False) -> Any:
     """Check one value against its schema entry; return it normalised (floats, lists); raise ParameterError.
 
@@ -214,46 +230,46 @@ def check_value(param: Param, value: Any, order: int, where: str = "", integer_d
 
     def number(v, label=""):
         if isinstance(v, bool) or not isinstance(v, (int, float)):
-            fail(f"{label}expected a number, got {v!r}")
+            fail(f"{label}expected a number, got {_shown(v)}")
         if param.type in ("double", "double_array") and isinstance(v, int) and not integer_doubles:
-            fail(f"{label}expected a double, got the integer {v!r} (write {v}.0)")
+            fail(f"{label}expected a double, got the integer {_shown(v)} (write {v}.0)")
         v = float(v) if param.type != "integer" else int(v)
         if not math.isfinite(v):
-            fail(f"{label}must be finite, got {v!r}")
+            fail(f"{label}must be finite, got {_shown(v)}")
         if param.positive and v <= 0:
-            fail(f"{label}must be > 0, got {v!r}")
+            fail(f"{label}must be > 0, got {_shown(v)}")
         if param.min is not None and v < param.min:
-            fail(f"{label}must be >= {param.min}, got {v!r}")
+            fail(f"{label}must be >= {param.min}, got {_shown(v)}")
         if param.max is not None and v > param.max:
-            fail(f"{label}must be <= {param.max}, got {v!r}")
+            fail(f"{label}must be <= {param.max}, got {_shown(v)}")
         return v
 
     if param.type == "bool":
         if not isinstance(value, bool):
-            fail(f"expected true or false, got {value!r}")
+            fail(f"expected true or false, got {_shown(value)}")
         return value
     if param.type == "string":
         if not isinstance(value, str):
-            fail(f"expected a string, got {value!r}")
+            fail(f"expected a string, got {_shown(value)}")
         if param.choices and value not in param.choices:
-            fail(f"must be one of {', '.join(param.choices)}, got {value!r}")
+            fail(f"must be one of {', '.join(param.choices)}, got {_shown(value)}")
         return value
     if param.type == "integer":
         if isinstance(value, bool) or not isinstance(value, int):
-            fail(f"expected an integer, got {value!r}")
+            fail(f"expected an integer, got {_shown(value)}")
         return number(value)
     if param.type == "double":
         return number(value)
     if param.type == "string_array":
         if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
-            fail(f"expected a list of strings, got {value!r}")
+            fail(f"expected a list of strings, got {_shown(value)}")
         bad = [v for v in value if param.choices and v not in param.choices]
         if bad:
-            fail(f"entries must be among {', '.join(param.choices)}, got {bad[0]!r}")
+            fail(f"entries must be among {', '.join(param.choices)}, got {_shown(bad[0])}")
         return list(value)
     if param.type == "double_array":
         if not isinstance(value, (list, tuple)):
-            fail(f"expected a list of doubles, got {value!r}")
+            fail(f"expected a list of doubles, got {_shown(value)}")
         values = [number(v, f"entry {i}: ") for i, v in enumerate(value)]
         want = _expected_length(param, order)
         if want is not None and len(values) != want:
@@ -324,8 +340,17 @@ class ParameterSet:
         return ParameterSet(sections, self.source, self.path, self.extra)
 
 
-def parse_parameters(document: Any, source: str = "", path: str = "") -> ParameterSet:
-    """Validate a parsed ROS 2 parameter document; fill defaults; raise ParameterError naming the key."""
+def _check_use_sim_time(value: Any, section: str) -> None:
+    """rclpy declares use_sim_time as a bool and a node given anything else fails at start: refuse it here too."""
+    if not isinstance(value, bool):
+        raise ParameterError(f"parameter '{section}.use_sim_time': expected true or false, got {_shown(value)}")
+
+
+def parse_parameters(document: Any, source: str = "", path: str = "", recorded: bool = False) -> ParameterSet:
+    """Validate a parsed ROS 2 parameter document; fill defaults; raise ParameterError naming the key.
+
+    `recorded`: the document comes from a recording, whose plug-in model is not imported unless the user
+    named it (RecordedModelRefused); otherwise the document is the user's and the model it names is theirs."""
     if not isinstance(document, dict):
         raise ParameterError("parameter file: expected a mapping of node names to 'ros__parameters'")
     raw: dict[str, dict[str, Any]] = {}
@@ -337,7 +362,7 @@ def parse_parameters(document: Any, source: str = "", path: str = "") -> Paramet
             raise ParameterError(f"section '{section}': expected exactly one key 'ros__parameters' holding a mapping")
         raw[name] = body["ros__parameters"]
     shared_raw = dict(raw.get(SHARED, {}))
-    shared_raw.pop("use_sim_time", None)   # a ROS parameter every node has; not part of the scheme
+    _check_use_sim_time(shared_raw.pop("use_sim_time", False), SHARED)   # every ROS node has it; not the scheme's
     shared_known = {p.name: p for p in _SHARED}
     for key in shared_raw:
         if key not in shared_known:
@@ -347,9 +372,10 @@ def parse_parameters(document: Any, source: str = "", path: str = "") -> Paramet
     nodes: dict[str, dict[str, Any]] = {}
     for node in NODES:
         own = dict(raw.get(node, {}))
-        own.pop("use_sim_time", None)
+        _check_use_sim_time(own.pop("use_sim_time", False), node)
         model = model_name(own) if node == "plant_sim" else None
         if model is not None:
+            _vouch_for_model(model, recorded, path)   # before anything imports it
             check_model_order(model, order)          # before the arrays it sizes
         specs = node_params(node, model)
         known = {p.name: p for p in specs}
@@ -371,33 +397,27 @@ def parse_parameters(document: Any, source: str = "", path: str = "") -> Paramet
     return ParameterSet(nodes, source, path, extra)
 
 
-class _RosYamlLoader(yaml.SafeLoader):
-    """YAML as rcl reads parameter files: '1e-3' is a double (PyYAML alone would make it a string)."""
-
-
-_RosYamlLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:[0-9][0-9_]*\.[0-9_]*|\.[0-9_]+|[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)?$"
-               r"|^[-+]?\.(?:inf|Inf|INF)$|^\.(?:nan|NaN|NAN)$"),
-    list("-+0123456789."),
-)
-
-
 def parse_yaml(text: str) -> Any:
-    return yaml.load(text, Loader=_RosYamlLoader)
+    """A parameter file's or a typed value's YAML, read as rcl reads it, within safe_yaml's bounds."""
+    return load_bounded(text, ros=True)
 
 
 def load_parameter_file(path: str | Path) -> ParameterSet:
     """Read and validate a ROS 2 parameter YAML file (the one format of nodes and tools)."""
     path = Path(path)
     try:
+        if path.stat().st_size > MAX_CHARACTERS * 4:      # the characters are checked once it is read
+            raise ParameterError(f"parameter file '{path}': refused: {path.stat().st_size:,} bytes, more than "
+                                 f"a parameter file holds")
         text = path.read_text()
     except OSError as exc:
         raise ParameterError(f"parameter file '{path}': {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ParameterError(f"parameter file '{path}': not text ({exc.reason} at byte {exc.start})") from None
     try:
         document = parse_yaml(text)
     except yaml.YAMLError as exc:
-        raise ParameterError(f"parameter file '{path}': not valid YAML ({exc})") from None
+        raise ParameterError(f"parameter file '{path}': not valid YAML ({describe_yaml_error(exc)})") from None
     try:
         return parse_parameters(document, text, str(path))
     except ParameterError as exc:

@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-import yaml
+from ftc_core.parameters.safe_yaml import load_bounded
 
 MARK_RECORD = "ftc_ros_completion"
 FINISHED = "finished"
@@ -23,7 +23,7 @@ NO_MARK = "no completion mark (the writer did not finish: killed, or its disk fi
 def _dt_of(text: str) -> float | None:
     """The sampling period dt of a parameter file (shared section first; None if not said)."""
     try:
-        data = yaml.safe_load(text)
+        data = load_bounded(text)
         sections = [data.get("/**", {})] + [v for k, v in data.items() if k != "/**"]
         return next(float(s["ros__parameters"]["dt"]) for s in sections
                     if isinstance(s, dict) and "dt" in s.get("ros__parameters", {}))

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Any, Iterable, Mapping, Sequence
 
-import yaml
+from ftc_core.parameters.safe_yaml import load_bounded
 
 from ftc_core.graph.qos import DURATIONS, FOXY_INFINITE, INFINITE, POLICIES, QosProfile
 
@@ -52,7 +52,7 @@ def parse_offered_qos(text: str | Sequence[Mapping[str, Any]] | None) -> list[Qo
     """Inverse of :func:`offered_qos_yaml`; also reads the integer enums of metadata <= v8."""
     if not text:
         return []
-    items = yaml.safe_load(text) if isinstance(text, str) else text
+    items = load_bounded(text) if isinstance(text, str) else text
     if items is None:
         return []
     if not isinstance(items, list):

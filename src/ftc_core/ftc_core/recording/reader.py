@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any, Iterable, Iterator, Mapping
 
 import numpy as np
-import yaml
+from ftc_core.parameters.safe_yaml import load_bounded
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Footer, Message, MessageIndex, Metadata, Schema
@@ -110,7 +110,7 @@ class BagReader:
         meta = path / "metadata.yaml"
         files: list[Path] = []
         if meta.exists():
-            info = yaml.safe_load(meta.read_text(encoding="utf-8"))["rosbag2_bagfile_information"]
+            info = load_bounded(meta.read_text(encoding="utf-8"))["rosbag2_bagfile_information"]
             files = [path / Path(p).name for p in info.get("relative_file_paths", [])]
         if not files:
             files = sorted(path.glob("*.mcap"))

@@ -31,12 +31,14 @@ from ftc_core.parameters.schema import (
     parse_parameters,
     parse_yaml,
 )
+from ftc_core.parameters.safe_yaml import describe_yaml_error
 from ftc_core.recording.alignment import align_steps
 from ftc_core.recording.codec import serialize
 from ftc_core.recording.reader import BagReader
 from ftc_core.recording.writer import BagWriter, ctrl_c_between_steps
 from ftc_core.recording.writers import describe as describe_foreign_writers
 from ftc_core.recording.writers import foreign_writers
+from ftc_core.scheme.models import RecordedModelRefused
 from ftc_core.scheme.simulation import SimResult, summarize
 
 __all__ = ["RunData", "load_run", "write_run_bag", "summary", "compare", "parameters_text",
@@ -201,9 +203,15 @@ def recorded_parameters(reader: BagReader) -> ParameterSet | None:
     if text is None:
         return None
     try:
-        return parse_parameters(parse_yaml(text), text, f"{reader.path}#{METADATA_RECORD}.{METADATA_KEY}")
+        return parse_parameters(parse_yaml(text), text, f"{reader.path}#{METADATA_RECORD}.{METADATA_KEY}",
+                                recorded=True)
+    except RecordedModelRefused:
+        raise                        # refused, not ignored: the run is of a model nobody here named
     except (ParameterError, yaml.YAMLError) as exc:
-        warnings.warn(f"{reader.path}: ignoring the parameters in its metadata: {exc}", stacklevel=3)
+        reason = describe_yaml_error(exc) if isinstance(exc, yaml.YAMLError) else str(exc)
+        if len(reason) > 300:                  # a forged record may hold megabytes: never echo them
+            reason = f"{reason[:300]}... ({len(reason):,} characters)"
+        warnings.warn(f"{reader.path}: ignoring the parameters in its metadata: {reason}", stacklevel=3)
         return None
 
 

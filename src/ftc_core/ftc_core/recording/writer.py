@@ -43,6 +43,7 @@ import yaml
 from mcap.writer import __version__ as _MCAP_VERSION
 
 from ftc_core.graph.qos import QosProfile
+from ftc_core.parameters.safe_yaml import load_bounded
 from ftc_core.recording.aside import partial_path, publish, refuse_existing
 from ftc_core.recording.codec import full_type
 from ftc_core.recording.completion import FINISHED, MARK_RECORD, Completeness
@@ -138,7 +139,7 @@ _DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
 
 @functools.lru_cache(maxsize=64)
 def _parsed(text: str):
-    return yaml.safe_load(text)
+    return load_bounded(text)
 
 
 _COMPRESSION = {"zstd": "zstd", "lz4": "lz4", "none": "", "": "", None: ""}

@@ -8,7 +8,9 @@ first-class function values, so it is compiled (and cached) once for every model
 any module runs in the nodes, ftc-sim, the Monte Carlo tools and the replay unchanged.
 
 The parameter file names the model (`plant_sim.model`): a built-in name, a name registered in the
-entry point group `ftc_ros.models`, or `package.module:ClassName`.
+entry point group `ftc_ros.models`, or `package.module:ClassName`. A plug-in is code: it is imported
+when the user names it (their own parameter file, `--allow-model`), never because a recording names
+it (`check_recorded_model`, docs/security.md).
 """
 
 from __future__ import annotations
@@ -173,6 +175,41 @@ def builtin_models() -> dict[str, type[Model]]:
     from ftc_core.scheme.plant import IntegratorChain, OneLinkRobot
     return {"one_link_robot": OneLinkRobot, "integrator_chain": IntegratorChain,
             "flexible_joint": FlexibleJointRobot}
+
+
+#: The plug-in models this process's user named (their parameter files, --allow-model): a recording may
+#: name these, and no others besides the built-in ones.
+_USER_NAMED: set[str] = set()
+
+
+class RecordedModelRefused(ParameterError):
+    """A recording names a plug-in model the user did not name: it is not imported."""
+
+
+def allow_model(name: str) -> None:
+    """Let recordings name the plug-in `name` (a module, `module:Class`, or an entry point name)."""
+    _USER_NAMED.add(name)
+
+
+def _plugin_module(name: str) -> str:
+    """The module a plug-in name would import, read from the entry points' metadata (nothing imported)."""
+    registered = entry_points(group=ENTRY_POINT_GROUP, name=name)
+    target = next(iter(registered)).value if registered else name
+    return target.partition(":")[0]
+
+
+def user_named(name: str) -> bool:
+    return name in builtin_models() or name in _USER_NAMED or _plugin_module(name) in _USER_NAMED
+
+
+def check_recorded_model(name: object, source: str) -> None:
+    """RecordedModelRefused unless the model a recording (`source`) names is built in or named by the user."""
+    if not isinstance(name, str) or user_named(name):
+        return                                   # a value that is no string is refused by the schema
+    shown = name if len(name) <= 80 else f"{name[:80]}..."
+    raise RecordedModelRefused(
+        f"{source}: names the plug-in model {shown!r}: reading a recording never imports code it names; "
+        f"if you trust it, name it yourself (--allow-model {_plugin_module(name)[:80]}, or your own --params)")
 
 
 @cache
