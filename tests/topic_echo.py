@@ -1,11 +1,12 @@
-"""A stand-in for `ros2 topic echo TOPIC --once` (Jazzy), for machines without the ROS 2 CLI.
+"""A stand-in for `ros2 topic echo TOPIC` (Jazzy), for machines without the ROS 2 CLI.
 
 It does what the CLI does by default: finds the topic's type on the graph, starts from the
-sensor_data profile, asks for reliable only if every publisher offers it and for transient_local only
-if every publisher offers it (so a late subscriber gets a latched sample), and prints the first
-message as YAML followed by `---`.
+sensor_data profile (keep last 5), asks for reliable only if every publisher offers it and for
+transient_local only if every publisher offers it (so a late subscriber gets a latched sample), prints
+each message as YAML followed by `---`, and, as the CLI does, a "A message was lost!!!" block whenever
+the middleware reports messages lost to this reader. The CLI's --qos-* options override the choice.
 
-    python tests/topic_echo.py TOPIC [--timeout S]
+    python tests/topic_echo.py TOPIC [--count N] [--timeout S] [--qos-durability volatile] ...
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import time
 
 import rclpy
 import yaml
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy, qos_profile_sensor_data
 
 
@@ -34,6 +36,10 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("topic")
     ap.add_argument("--timeout", type=float, default=10.0)
+    ap.add_argument("--count", type=int, default=1, help="messages to print (the CLI's --once: 1)")
+    ap.add_argument("--qos-reliability", choices=("reliable", "best_effort"))
+    ap.add_argument("--qos-durability", choices=("transient_local", "volatile"))
+    ap.add_argument("--qos-depth", type=int)
     args = ap.parse_args()
     rclpy.init()
     node = rclpy.create_node("topic_echo_stand_in")
@@ -52,15 +58,33 @@ def main() -> int:
         qos.reliability = ReliabilityPolicy.RELIABLE
     if all(p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in publishers):
         qos.durability = DurabilityPolicy.TRANSIENT_LOCAL
-    got = []
-    node.create_subscription(msg_type, args.topic, got.append, qos)
-    while not got and time.monotonic() < deadline:
+    if args.qos_reliability:
+        qos.reliability = ReliabilityPolicy.RELIABLE if args.qos_reliability == "reliable" else \
+            ReliabilityPolicy.BEST_EFFORT
+    if args.qos_durability:
+        qos.durability = DurabilityPolicy.TRANSIENT_LOCAL if args.qos_durability == "transient_local" else \
+            DurabilityPolicy.VOLATILE
+    if args.qos_depth:
+        qos.depth = args.qos_depth
+    printed = 0
+
+    def show(msg):
+        nonlocal printed
+        if printed < args.count:
+            print(yaml.safe_dump(as_plain(msg), sort_keys=False, default_flow_style=False).rstrip())
+            print("---", flush=True)
+            printed += 1
+
+    def lost(status):
+        print(f"A message was lost!!!\n\ttotal count change:{status.total_count_change}\n\ttotal count: "
+              f"{status.total_count}---", flush=True)
+
+    node.create_subscription(msg_type, args.topic, show, qos, event_callbacks=SubscriptionEventCallbacks(message_lost=lost))
+    while printed < args.count and time.monotonic() < deadline:
         rclpy.spin_once(node, timeout_sec=0.1)
-    if not got:
+    if not printed:
         print(f"nothing on {args.topic} within {args.timeout:g} s", file=sys.stderr)
         return 1
-    print(yaml.safe_dump(as_plain(got[0]), sort_keys=False, default_flow_style=False).rstrip())
-    print("---", flush=True)
     return 0
 
 

@@ -21,6 +21,11 @@ from ftc_core.scheme.plant import Scenario
 from ftc_core.scheme.simulation import simulate
 
 MODES = ("grid", "random")
+MAX_POINTS = 10_000          # every point is a Monte Carlo set: more is a mistake, and would not fit in memory
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True)
@@ -63,25 +68,35 @@ def parse_spec(text: str, source: str = "sweep file") -> tuple[str, list[dict]]:
         raise ParameterError(f"{source}: unknown key(s) under sweep: {', '.join(sorted(map(str, unknown)))}")
     mode = spec.get("mode", "grid")
     constants = spec.get("constants")
-    if mode not in MODES:
-        raise ParameterError(f"{source}: mode must be grid or random, got {mode!r}")
+    if not isinstance(mode, str) or mode not in MODES:
+        raise ParameterError(f"{source}: mode must be grid or random, got {str(mode)[:40]!r}")
     if not isinstance(constants, dict) or not constants:
         raise ParameterError(f"{source}: 'constants' must map parameter names to values")
     if mode == "grid":
         for key, values in constants.items():
             if not isinstance(values, list) or not values:
-                raise ParameterError(f"{source}: grid values of {key!r} must be a non-empty list")
+                raise ParameterError(f"{source}: grid values of {str(key)[:80]!r} must be a non-empty list")
         keys = list(constants)
+        count = math.prod(len(constants[k]) for k in keys)
+        if count > MAX_POINTS:
+            raise ParameterError(f"{source}: the grid has {count:,} points ({' x '.join(str(len(constants[k])) for k in keys)}),"
+                                 f" more than {MAX_POINTS:,}")
         return mode, [dict(zip(keys, combo)) for combo in itertools.product(*(constants[k] for k in keys))]
     draws, seed = spec.get("draws"), spec.get("seed", 0)
-    if not isinstance(draws, int) or draws < 1 or not isinstance(seed, int) or seed < 0:
-        raise ParameterError(f"{source}: random mode needs draws (a positive integer) and seed >= 0")
+    if not (_is_number(draws) and isinstance(draws, int) and draws >= 1 and _is_number(seed)
+            and isinstance(seed, int) and seed >= 0):
+        raise ParameterError(f"{source}: random mode needs draws (a positive integer) and seed (an integer >= 0), "
+                             f"got draws {str(draws)[:40]!r}, seed {str(seed)[:40]!r}")
+    if draws > MAX_POINTS:
+        raise ParameterError(f"{source}: {draws:,} draws, more than {MAX_POINTS:,} points")
     rng = np.random.default_rng(seed)
     columns = {}
     for key, r in constants.items():
         if not (isinstance(r, dict) and set(r) <= {"low", "high", "log"} and {"low", "high"} <= set(r)
-                and all(isinstance(r[b], (int, float)) for b in ("low", "high")) and r["low"] <= r["high"]):
-            raise ParameterError(f"{source}: random range of {key!r} must be {{low: a, high: b}} with a <= b")
+                and all(_is_number(r[b]) and math.isfinite(r[b]) for b in ("low", "high")) and r["low"] <= r["high"]
+                and isinstance(r.get("log", False), bool)):
+            raise ParameterError(f"{source}: random range of {str(key)[:80]!r} must be {{low: a, high: b[, log: true]}} "
+                                 f"with finite numbers a <= b, got {str(r)[:80]}")
         lo, hi = float(r["low"]), float(r["high"])
         if r.get("log"):
             if lo <= 0:

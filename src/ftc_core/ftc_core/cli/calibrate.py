@@ -8,7 +8,7 @@ import sys
 from ftc_core.cli.common import (
     ArgumentParser,
     add_force_option,
-    disk_full_is_one_line,
+    limits_are_one_line,
     false_alarm_rate_type,
     load_or_exit,
     non_negative_float,
@@ -24,7 +24,7 @@ from ftc_core.cli.progress import ProgressBar
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_DIVERGED
 
 
-@disk_full_is_one_line("ftc-calibrate")
+@limits_are_one_line("ftc-calibrate")
 def main(argv=None) -> int:
     ap = ArgumentParser(prog="ftc-calibrate", description=__doc__)
     ap.add_argument("--params", required=True, type=yaml_file, help="ROS 2 parameter file")

@@ -12,6 +12,7 @@ import functools
 import itertools
 import json
 import math
+import os
 import sys
 import warnings
 from pathlib import Path
@@ -166,9 +167,37 @@ def existing_directory(text: str) -> str:
     return text
 
 
+NAME_MAX, PATH_MAX = 255, 4096          # Linux: bytes of one name, of a whole path
+
+
+def writable_path(text: str) -> Path:
+    """A path this process can create or write, checked before any work: any name Linux allows (spaces,
+    quotes, '#', ':', non-ASCII letters...), but not one too long, below a file, a dangling symbolic link,
+    or in a directory it may not write. ArgumentTypeError (one line) otherwise."""
+    if not text or "\0" in text:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a path")
+    encoded = os.fsencode(text)
+    if len(encoded) >= PATH_MAX:
+        raise argparse.ArgumentTypeError(f"the path is {len(encoded):,} bytes long, more than Linux allows ({PATH_MAX - 1})")
+    long = next((part for part in encoded.split(b"/") if len(part) > NAME_MAX), None)
+    if long is not None:
+        raise argparse.ArgumentTypeError(f"a name in {text[:60]!r}... is {len(long)} bytes long, more than Linux "
+                                         f"allows ({NAME_MAX})")
+    path = Path(text)
+    if path.is_symlink() and not path.exists():
+        raise argparse.ArgumentTypeError(f"{text} is a symbolic link to nothing ({os.readlink(path)})")
+    existing = path if path.exists() else next((p for p in path.absolute().parents if p.exists()), Path("/"))
+    if not existing.is_dir() and existing != path:
+        raise argparse.ArgumentTypeError(f"{text}: {existing} is a file, not a directory")
+    target = existing if existing.is_dir() else existing.parent
+    if not os.access(target, os.W_OK | os.X_OK):
+        raise argparse.ArgumentTypeError(f"{text}: {target} is not writable by this user")
+    return path
+
+
 def output_directory(text: str) -> str:
     """A directory to write into: not an existing file (it may exist, or be made)."""
-    path = Path(text)
+    path = writable_path(text)
     if path.exists() and not path.is_dir():
         raise argparse.ArgumentTypeError(f"{text} is a file, expected a directory")
     return text
@@ -186,7 +215,7 @@ def new_run_directory(text: str) -> str:
 
 def output_file(text: str) -> str:
     """A file to write: not an existing directory."""
-    if Path(text).is_dir():
+    if writable_path(text).is_dir():
         raise argparse.ArgumentTypeError(f"{text} is a directory, expected a file")
     return text
 
@@ -289,5 +318,23 @@ def disk_full_is_one_line(prog: str):
                     raise
                 print(f"{prog}: error: {FULL[exc.errno]} while writing {exc.filename or 'output'}", file=sys.stderr)
                 return EXIT_RUN_FAILED
+        return guarded
+    return wrap
+
+
+def limits_are_one_line(prog: str):
+    """A decorator of a tool's main(argv): disk_full_is_one_line, and a MemoryError one line too: exit 2 when
+    it was raised before the work (a run refused up front with the memory it would need), else exit 4."""
+    def wrap(main):
+        guarded_disk = disk_full_is_one_line(prog)(main)
+
+        @functools.wraps(main)
+        def guarded(argv=None) -> int:
+            try:
+                return guarded_disk(argv)
+            except MemoryError as exc:
+                up_front = bool(getattr(exc, "up_front", False))
+                print(f"{prog}: error: {exc or 'out of memory'}", file=sys.stderr)
+                return EXIT_BAD_INPUT if up_front else EXIT_RUN_FAILED
         return guarded
     return wrap

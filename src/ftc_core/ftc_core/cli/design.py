@@ -8,6 +8,7 @@ from pathlib import Path
 
 from ftc_core.cli.common import (
     ArgumentParser,
+    limits_are_one_line,
     add_force_option,
     load_or_exit,
     non_negative_int,
@@ -51,6 +52,7 @@ def run_search(args, params) -> int:
     return 0 if not best[0].diverged else 1
 
 
+@limits_are_one_line("ftc-design")
 def main(argv=None) -> int:
     ap = ArgumentParser(prog="ftc-design", description=__doc__)
     ap.add_argument("--params", required=True, type=yaml_file, help="ROS 2 parameter file")

@@ -5,6 +5,7 @@ or SIGTERM stops them all. No numba here: both tools build their parsers with th
 from __future__ import annotations
 
 import argparse
+import json
 import signal
 import subprocess
 import sys
@@ -128,6 +129,12 @@ def failure_reason(child: Child) -> str:
     return lines[-1].split("]: ", 1)[-1] if lines else "no output"
 
 
+def text_parameter(name: str, value) -> list[str]:
+    """`-p name:="value"`: rcl reads a -p value as YAML, so a path with ': ', ' #', brackets or a word like
+    'yes' would become a mapping, a comment, a list or a bool; a double-quoted YAML scalar is the text."""
+    return ["-p", f"{name}:={json.dumps(str(value), ensure_ascii=False)}"]
+
+
 def recorder_end_args(end_topics, end_time: float) -> list[str]:
     """Recorder arguments: finish once every one of `end_topics` has a message stamped >= end_time."""
     return ["-p", f"end_time:={end_time!r}", "-p", f"end_topics:=[{','.join(end_topics)}]"]
@@ -147,7 +154,7 @@ def run_processes(*, label: str, out: Path, env: dict, recorder_args: list[str],
     returncode, reason = 0, ""
     try:
         recorder = _start_child(children, "recorder",
-                                node_command("recorder", [*recorder_args, "-p", f"output:={bag}"], env), env, logs,
+                                node_command("recorder", [*recorder_args, *text_parameter("output", bag)], env), env, logs,
                                 pipe=True)
         progress = Progress(recorder, duration, label, show_progress)
         if not progress.wait_ready(RECORDER_START_S):

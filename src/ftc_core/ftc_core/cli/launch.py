@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 from ftc_core.cli.common import (
     ArgumentParser,
     add_force_option,
-    disk_full_is_one_line,
+    limits_are_one_line,
     load_or_exit,
     make_run_directory,
     new_run_directory,
@@ -39,6 +39,7 @@ from ftc_core.cli.graph_runs import (
     graph_domain,
     recorder_end_args,
     run_processes,
+    text_parameter,
 )
 from ftc_core.cli.processes import PROCESS_LAYOUTS, group_name
 from ftc_core.cli.run_summary import describe
@@ -66,8 +67,8 @@ def run_graph(params, *, label: str, out: Path, env: dict, show_progress: bool =
     node_args = common + ["-p", "wait_for_recorder:=true"] + (["-p", "wait_for_snapshot:=true"] if snapshots else [])
     mode = "lockstep" if p["lockstep"] else "realtime"
     recorder_args = common + recorder_end_args(topics.LOOP_TOPICS + (topics.CLOCK,), (steps - 1) * dt) + [
-        "-p", f"graph_mode:={mode}", "-p", f"metadata_file:={params_path}"]
-    snapshot = [("snapshot", common + ["-p", f"output_dir:={out / f'snapshots_{label}'}",
+        "-p", f"graph_mode:={mode}", *text_parameter("metadata_file", params_path)]
+    snapshot = [("snapshot", common + [*text_parameter("output_dir", out / f"snapshots_{label}"),
                                        "-p", f"graph_mode:={mode}"])] if snapshots else []
     return run_processes(label=label, out=out, env=env, recorder_args=recorder_args,
                          nodes=snapshot + [(group_name(group), node_args) for group in PROCESS_LAYOUTS[layout]],
@@ -131,7 +132,7 @@ def summarize_runs(args, results: dict, out: Path) -> None:
         write_json(args.summary_json, main_doc, force=args.force)
 
 
-@disk_full_is_one_line("ftc-launch")
+@limits_are_one_line("ftc-launch")
 def main(argv=None) -> int:
     args = parse_arguments(argv)
 

@@ -23,7 +23,7 @@ import numpy as np
 from ftc_core.cli.common import (
     DEFAULT_WINDOWS,
     ArgumentParser,
-    disk_full_is_one_line,
+    limits_are_one_line,
     false_alarm_rate_type,
     load_or_exit,
     non_negative_float,
@@ -200,7 +200,7 @@ def print_comparison(rows: list[dict], window: float, fresh_runs: int, fresh_see
               f"{set_alarms:>12}{delay:>25}{r['misses']:>5}/{r['faulty_runs']}")
 
 
-@disk_full_is_one_line("ftc-montecarlo")
+@limits_are_one_line("ftc-montecarlo")
 def main(argv=None) -> int:
     ap, args = parse_arguments(argv)
     from ftc_core.scheme.guard import Divergence

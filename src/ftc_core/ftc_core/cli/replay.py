@@ -30,7 +30,7 @@ from ftc_core.cli.common import (
     add_force_option,
     allow_models,
     apply_settings,
-    disk_full_is_one_line,
+    limits_are_one_line,
     existing_path,
     load_or_exit,
     make_run_directory,
@@ -49,6 +49,7 @@ from ftc_core.cli.graph_runs import (
     graph_domain,
     recorder_end_args,
     run_processes,
+    text_parameter,
 )
 from ftc_core.graph import topics
 from ftc_core.parameters.safe_yaml import describe_yaml_error
@@ -174,9 +175,9 @@ def process_arguments(args, live: list[str], lockstep: bool, params_path: Path, 
     common = ["--params-file", str(params_path)]
     node_args = common + ["-p", "wait_for_recorder:=true"]
     outputs = recorded_topics + (topics.CLOCK,)
-    recorder_args = common + ["-p", f"topics:=[{','.join(outputs)}]", "-p", f"metadata_file:={params_path}",
+    recorder_args = common + ["-p", f"topics:=[{','.join(outputs)}]", *text_parameter("metadata_file", params_path),
                               "-p", f"graph_mode:={'lockstep' if lockstep else 'realtime'}"]
-    player_args = ["-p", f"bag:={Path(args.bag).resolve()}", "-p", f"topics:=[{','.join(played)}]",
+    player_args = [*text_parameter("bag", Path(args.bag).resolve()), "-p", f"topics:=[{','.join(played)}]",
                    "-p", "wait_for_recorder:=true"]
     if lockstep:
         end_topics = [t for t in recorded_topics if t in topics.LOOP_TOPICS]
@@ -187,7 +188,7 @@ def process_arguments(args, live: list[str], lockstep: bool, params_path: Path, 
     return recorder_args, [*((role, node_args) for role in live), ("player", player_args)]
 
 
-@disk_full_is_one_line("ftc-replay")
+@limits_are_one_line("ftc-replay")
 def main(argv=None) -> int:
     args = parse_arguments(argv)
     from ftc_core.recording.runs import parameters_text

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from ftc_core.cli.common import (
     ArgumentParser,
+    limits_are_one_line,
     add_allow_model_option,
     add_incomplete_option,
     allow_models,
@@ -68,6 +69,7 @@ def _design_numbers(path: Path | None) -> dict | None:
             "largest_gain": float(report.largest_gain), "explicit_step": float(report.explicit_step_estimate)}
 
 
+@limits_are_one_line("ftc-report")
 def main(argv=None) -> int:
     ap = ArgumentParser(prog="ftc-report", description=__doc__.split("\n\n")[0])
     ap.add_argument("run_dir", type=output_directory, help="run directory (ftc/ bag, optionally no_ftc/ and summary.json)")

@@ -7,7 +7,7 @@ import sys
 from ftc_core.cli.common import (
     ArgumentParser,
     add_force_option,
-    disk_full_is_one_line,
+    limits_are_one_line,
     load_or_exit,
     non_negative_int,
     output_file,
@@ -20,7 +20,7 @@ from ftc_core.cli.run_summary import describe
 from ftc_core.graph.exit_codes import EXIT_DIVERGED
 
 
-@disk_full_is_one_line("ftc-sim")
+@limits_are_one_line("ftc-sim")
 def main(argv=None) -> int:
     ap = ArgumentParser(prog="ftc-sim", description=__doc__)
     ap.add_argument("--params", required=True, type=yaml_file, help="ROS 2 parameter file (config/practical.yaml, config/paper.yaml)")

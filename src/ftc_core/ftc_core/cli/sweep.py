@@ -19,7 +19,7 @@ from pathlib import Path
 from ftc_core.cli.common import (
     ArgumentParser,
     add_force_option,
-    disk_full_is_one_line,
+    limits_are_one_line,
     false_alarm_rate_type,
     load_or_exit,
     non_negative_int,
@@ -186,7 +186,7 @@ def parse_arguments(argv):
     return ap.parse_args(argv)
 
 
-@disk_full_is_one_line("ftc-sweep")
+@limits_are_one_line("ftc-sweep")
 def main(argv=None) -> int:
     args = parse_arguments(argv)
     from ftc_core.analysis import sweep

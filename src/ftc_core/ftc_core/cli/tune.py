@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Sequence
 from ftc_core.cli.common import (
     DEFAULT_WINDOWS,
     ArgumentParser,
+    limits_are_one_line,
     add_allow_model_option,
     add_incomplete_option,
     allow_models,
@@ -116,6 +117,7 @@ def tune(runs: Sequence[TuningRun], *, windows: Sequence[float], arm_time: float
     return doc
 
 
+@limits_are_one_line("ftc-tune")
 def main(argv=None) -> int:
     ap = ArgumentParser(prog="ftc-tune", description=__doc__.split("\n\n")[0])
     ap.add_argument("bags", nargs="+", type=existing_path, help="bags (.mcap, bag directories, or directories holding bags)")

@@ -10,6 +10,7 @@ lane form (lanes.py), its groups of runs in parallel.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from functools import partial
@@ -29,6 +30,29 @@ from ftc_core.scheme.plant import Scenario, plant_measure, plant_step
 # The series a full recording keeps (name -> width); calibration keeps none.
 SERIES = ("t", "x", "y", "x0", "xhat", "dhat", "nn", "fault_nn", "weight_norms", "e0", "P", "P_raw", "flag",
           "raw_flag", "u")
+
+
+class RunTooLarge(MemoryError):
+    """A run refused before it starts: what it would hold does not fit in this machine's memory."""
+    up_front = True
+
+
+def available_memory() -> int:
+    """Bytes this machine can still give (MemAvailable), or 2**63 where /proc/meminfo does not say."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            line = next(line for line in f if line.startswith("MemAvailable:"))
+        return int(line.split()[1]) * 1024
+    except (OSError, StopIteration, ValueError, IndexError):
+        return 2 ** 63
+
+
+def refuse_what_memory_cannot_hold(nbytes: int, what: str) -> None:
+    """RunTooLarge naming the size, when `nbytes` is more than the memory available now."""
+    free = available_memory()
+    if nbytes > free:
+        raise RunTooLarge(f"{what} needs {nbytes / 2**30:,.1f} GiB of memory, {free / 2**30:,.1f} GiB are "
+                          f"available: shorten the run, record less or use fewer runs at once")
 
 
 @dataclass
@@ -290,7 +314,10 @@ def simulate(params: ParameterSet, *, duration: float | None = None, scenario: S
     series: dict[str, np.ndarray] = {}
     if record:
         width = {"x": (n,), "xhat": (n + 1,), "dhat": (n + 1,), "nn": (n,), "weight_norms": (n + 1,)}
-        for name in SERIES[1:] if record is True else record:
+        names = SERIES[1:] if record is True else record
+        refuse_what_memory_cannot_hold(steps * B * sum(math.prod(width.get(k, ())) * 8 for k in names),
+                                       f"recording {steps:,} steps of {B:,} run(s) ({duration:g} s at dt = {dt:g} s)")
+        for name in names:
             series[name] = np.zeros((steps, B) + width.get(name, ()), _dtype(name))
         series["t"] = np.arange(steps) * dt
     lanes = B > 1 if lanes is None else lanes

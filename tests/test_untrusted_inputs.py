@@ -1,0 +1,207 @@
+"""Untrusted input to the console tools and the nodes: a recording that names code, YAML built to exhaust
+the loader, outputs that exist already. Each is refused in one line, before any work, with no traceback."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import warnings
+from pathlib import Path
+
+import pytest
+from conftest import CONFIG, console_script
+from rosgraph import executable
+
+from ftc_core.parameters.safe_yaml import MAX_DEPTH, MAX_NODES, UnsafeYamlError, load_bounded
+from ftc_core.parameters.schema import ParameterError, load_parameter_file, parse_parameters, parse_yaml
+from ftc_core.recording.runs import RunData, load_run, parameters_text, write_run_bag
+from ftc_core.scheme.models import RecordedModelRefused
+from ftc_core.scheme.simulation import simulate
+
+# A plug-in model whose import leaves a mark: a recording naming it must never import it.
+PLANTED = """
+import os, pathlib
+pathlib.Path(os.environ["PLANTED_MARK"]).write_text("imported")
+from ftc_core.scheme.plant import OneLinkRobot as Plant
+"""
+
+
+def run_cli(name, *args, env=None, timeout=300):
+    return subprocess.run([console_script(name), *map(str, args)], capture_output=True, text=True, timeout=timeout,
+                          check=False, env=env)
+
+
+def one_line_refusal(proc, tool: str) -> str:
+    """The one stderr line of a refusal (exit 2, no traceback)."""
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and lines[0].startswith(f"{tool}: error: "), \
+        (proc.returncode, proc.stdout, proc.stderr)
+    assert "Traceback" not in proc.stdout + proc.stderr
+    return lines[0]
+
+
+def short_params(duration=3.0):
+    return load_parameter_file(CONFIG / "practical.yaml").with_overrides(duration=duration).with_overrides(
+        node="plant_sim", fault_time=100.0).with_overrides(node="diagnoser", arm_time=1.0)
+
+
+@pytest.fixture(scope="module")
+def short_run():
+    params = short_params()
+    return RunData.from_sim(simulate(params, ftc=True), 0, params), params
+
+
+@pytest.fixture(scope="module")
+def planted(tmp_path_factory, short_run):
+    """A run directory whose bag's recorded parameters name the plug-in model `planted_code:Plant`, the
+    module on the children's path, and the file its import would write."""
+    run, params = short_run
+    tmp = tmp_path_factory.mktemp("planted")
+    (tmp / "site").mkdir()
+    (tmp / "site" / "planted_code.py").write_text(PLANTED)
+    text = parameters_text(params)
+    assert "model: one_link_robot" in text
+    write_run_bag(tmp / "run" / "ftc", run, params_text=text.replace("model: one_link_robot",
+                                                                     "model: planted_code:Plant"))
+    mark = tmp / "imported"
+    env = dict(os.environ, PLANTED_MARK=str(mark),
+               PYTHONPATH=os.pathsep.join(filter(None, [str(tmp / "site"), os.environ.get("PYTHONPATH")])))
+    return tmp / "run", mark, env
+
+
+# --- a recording never runs code --------------------------------------------------------------------
+
+@pytest.mark.parametrize("tool, args", [
+    ("ftc-report", ["{run}"]),
+    ("ftc-tune", ["{run}/ftc", "--out", "{tmp}/tuning", "--quiet", "--no-plots"]),
+    ("ftc-replay", ["{run}/ftc", "--out", "{tmp}/replay", "--quiet"]),
+])
+def test_a_recording_that_names_a_plug_in_model_is_refused_without_importing_it(planted, tool, args, tmp_path):
+    run, mark, env = planted
+    proc = run_cli(tool, *(a.format(run=run, tmp=tmp_path) for a in args), env=env)
+    line = one_line_refusal(proc, tool)
+    assert "names the plug-in model 'planted_code:Plant'" in line and "--allow-model planted_code" in line, line
+    assert not mark.exists(), "the recording's module was imported"
+    assert not (tmp_path / "tuning").exists() and not (tmp_path / "replay").exists()
+
+
+def test_a_plug_in_model_the_user_names_is_imported(planted, tmp_path):
+    run, mark, env = planted
+    with pytest.raises(RecordedModelRefused):               # in process too: load_run refuses it
+        load_run(run / "ftc")
+    proc = run_cli("ftc-tune", run / "ftc", "--out", tmp_path / "tuning", "--quiet", "--no-plots",
+                   "--allow-model", "planted_code", env=env)
+    assert "names the plug-in model" not in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    assert mark.read_text() == "imported" and proc.returncode == 0, proc.stdout + proc.stderr
+    mark.unlink()
+
+
+def test_a_users_own_parameter_file_may_name_a_plug_in():
+    document = parse_yaml(parameters_text(short_params()).replace("model: one_link_robot", "model: coulomb_x:Y"))
+    with pytest.raises(RecordedModelRefused):
+        parse_parameters(document, recorded=True)
+    with pytest.raises(ParameterError, match=r"cannot import coulomb_x \(ModuleNotFoundError"):
+        parse_parameters(document)                          # the user's file: imported (and here not found)
+
+
+# --- YAML built to exhaust the loader -----------------------------------------------------------------
+
+def alias_bomb(levels=9, width=9) -> str:
+    lines = [f"a0: &a0 [{', '.join(['x'] * width)}]"]
+    lines += [f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * width)}]" for i in range(1, levels)]
+    return "\n".join(lines) + "\n"
+
+
+HOSTILE = {
+    "alias bomb": ("plant_sim:\n  ros__parameters:\n    state_bound: 10.0\n"
+                   + "".join("    " + line + "\n" for line in alias_bomb().splitlines()), "once its aliases are expanded"),
+    "deep nesting": ("plant_sim:\n  ros__parameters:\n    state_bound: " + "[" * 5000 + "]" * 5000 + "\n",
+                     f"nested deeper than {MAX_DEPTH} levels"),
+    "duplicate key": ("diagnoser:\n  ros__parameters:\n    threshold: 0.002\n    threshold: 0.5\n",
+                      "duplicate key 'threshold' at line 4"),
+    "huge value": ("plant_sim:\n  ros__parameters:\n    model: " + "x" * (5 << 20) + "\n", "characters, more than"),
+    "use_sim_time yes": ('/**:\n  ros__parameters:\n    use_sim_time: "yes"\n',
+                         "parameter '/**.use_sim_time': expected true or false, got 'yes'"),
+}
+
+
+def test_the_loader_bounds_what_it_builds():
+    with pytest.raises(UnsafeYamlError, match="once its aliases are expanded"):
+        load_bounded(alias_bomb())
+    assert len(load_bounded(alias_bomb(levels=3, width=9))["a2"]) == 9      # a few aliases are fine
+    with pytest.raises(UnsafeYamlError, match="nested deeper"):
+        load_bounded("[" * (MAX_DEPTH + 1) + "]" * (MAX_DEPTH + 1))
+    assert load_bounded("[" * MAX_DEPTH + "]" * MAX_DEPTH) is not None
+    with pytest.raises(UnsafeYamlError, match="duplicate key 'b' at line 3"):
+        load_bounded("a: 1\nb: 2\nb: 3\n")
+    assert load_bounded("base: &b {x: 1, y: 2}\nd: {<<: *b, x: 3}\n")["d"] == {"x": 3, "y": 2}   # a merge key is no duplicate
+    assert MAX_NODES >= 100_000 and load_bounded("[" + "1, " * 50_000 + "1]")[-1] == 1
+
+
+@pytest.mark.parametrize("case", sorted(HOSTILE))
+def test_a_hostile_parameter_file_is_one_short_line_for_tools_and_nodes(case, tmp_path):
+    text, reason = HOSTILE[case]
+    path = tmp_path / "hostile.yaml"
+    path.write_text(text)
+    for tool in ("ftc-sim", "ftc-design"):
+        line = one_line_refusal(run_cli(tool, "--params", path, timeout=120), tool)
+        assert reason in line and len(line) < 400, line[:500]
+    node = subprocess.run([executable("ftc_diagnoser", "diagnoser_node"), "--ros-args", "--params-file", str(path)],
+                          capture_output=True, text=True, timeout=120, check=False)
+    lines = node.stderr.strip().splitlines()
+    assert node.returncode == 2 and len(lines) == 1 and reason in lines[0] and len(lines[0]) < 400, node.stderr[:500]
+
+
+@pytest.mark.parametrize("case", ["alias bomb", "deep nesting", "huge value"])
+def test_hostile_parameters_in_a_recording_are_one_short_warning(case, short_run, tmp_path):
+    run, _ = short_run
+    bag = write_run_bag(tmp_path / "run.mcap", run, params_text=HOSTILE[case][0])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        loaded = load_run(bag)
+    assert loaded.params is None and loaded.steps == run.steps
+    message = next(str(w.message) for w in caught if "ignoring the parameters" in str(w.message))
+    assert HOSTILE[case][1] in message and len(message) < 500, message[:600]
+
+
+# --- no output is overwritten without --force ---------------------------------------------------------
+
+WRITERS = {
+    "ftc-sim --summary-json": ("ftc-sim", ["--params", "{params}", "--summary-json", "{existing}", "--quiet"]),
+    "ftc-design --json": ("ftc-design", ["--params", "{params}", "--json", "{existing}"]),
+    "ftc-design --search --out": ("ftc-design", ["--params", "{params}", "--search", "--trials", "1",
+                                                 "--duration", "1", "--quiet", "--out", "{existing}"]),
+    "ftc-calibrate --json": ("ftc-calibrate", ["--params", "{params}", "--runs", "2", "--json", "{existing}"]),
+    "ftc-launch --summary-json": ("ftc-launch", ["--params", "{params}", "--out", "{tmp}/run", "--summary-json",
+                                                 "{existing}", "--quiet"]),
+    "ftc-sweep --out (sweep.csv)": ("ftc-sweep", ["--params", "{params}", "--sweep", "{sweep}", "--runs", "2",
+                                                  "--in-process", "--fault-time-range", "1,2", "--out", "{tmp}/out", "--quiet"]),
+    "ftc-sweep --out (a plot)": ("ftc-sweep", ["--params", "{params}", "--sweep", "{sweep}", "--runs", "2",
+                                               "--in-process", "--fault-time-range", "1,2", "--out", "{tmp}/out", "--quiet"]),
+    "ftc-replay --summary-json": ("ftc-replay", ["{bag}", "--out", "{tmp}/replay", "--summary-json", "{existing}",
+                                                 "--quiet"]),
+}
+EXISTING = {"ftc-sweep --out (sweep.csv)": "out/sweep.csv", "ftc-sweep --out (a plot)": "out/sweep_diagnoser_window.png"}
+
+
+@pytest.mark.parametrize("option", sorted(WRITERS))
+def test_an_option_that_writes_refuses_an_existing_file_unless_forced(option, tmp_path, short_run):
+    tool, args = WRITERS[option]
+    run, params = short_run
+    params_path = tmp_path / "short.yaml"
+    params_path.write_text(parameters_text(params))
+    sweep = tmp_path / "sweep.yaml"
+    sweep.write_text("sweep:\n  mode: grid\n  constants:\n    diagnoser.window: [0.5, 1.0]\n")
+    bag = write_run_bag(tmp_path / "bag", run, params_text=parameters_text(params))
+    existing = tmp_path / EXISTING.get(option, "earlier.json")
+    existing.parent.mkdir(parents=True, exist_ok=True)
+    existing.write_text("earlier\n")
+    argv = [a.format(params=params_path, existing=existing, tmp=tmp_path, sweep=sweep, bag=bag) for a in args]
+    line = one_line_refusal(run_cli(tool, *argv), tool)
+    assert line == f"{tool}: error: {existing} exists: an output is never overwritten", line
+    assert existing.read_text() == "earlier\n"
+    assert not (tmp_path / "run").exists() and not (tmp_path / "replay").exists()
+    if tool in ("ftc-sim", "ftc-design") and "--search" not in args:      # the quick ones: --force replaces it
+        proc = run_cli(tool, *argv, "--force")
+        assert proc.returncode == 0, proc.stderr
+        assert existing.read_text().startswith("{") and not list(tmp_path.glob("*.partial*"))
