@@ -205,3 +205,85 @@ def test_an_option_that_writes_refuses_an_existing_file_unless_forced(option, tm
         proc = run_cli(tool, *argv, "--force")
         assert proc.returncode == 0, proc.stderr
         assert existing.read_text().startswith("{") and not list(tmp_path.glob("*.partial*"))
+
+
+# --- every path Linux allows; one line for a path that cannot work -------------------------------------
+
+ODD = "odd: #1 [yes] 'q' \"d\" $HOME;&`x` * déjà ✓"      # spaces, shell and YAML syntax, non-ASCII
+
+
+def test_an_odd_but_legal_path_works_for_the_launcher_its_recorder_and_the_tools(tmp_path, domain, short_run):
+    _, params = short_run
+    path = tmp_path / f"{ODD}.yaml"
+    path.write_text(parameters_text(params.with_overrides(duration=0.5)))
+    out, summary = tmp_path / ODD / "run", tmp_path / ODD / "summary.json"
+    proc = run_cli("ftc-launch", "--params", path, "--out", out, "--summary-json", summary, "--quiet", "--no-figures",
+                   "--domain-id", domain,
+                   env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1"))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert load_run(out / "ftc").steps == 500 and summary.is_file()
+    tuned = tmp_path / ODD / "tuning"
+    proc = run_cli("ftc-tune", out / "ftc", "--arm-time", "0.1", "--windows", "0.25", "--out", tuned, "--quiet")
+    assert proc.returncode == 0 and (tuned / "diagnoser.yaml").is_file(), proc.stdout + proc.stderr
+
+
+def impossible_paths(tmp_path) -> dict[str, tuple[Path, str]]:
+    (tmp_path / "a_file").write_text("")
+    (tmp_path / "dangling").symlink_to(tmp_path / "nowhere" / "x")
+    return {
+        "below a file": (tmp_path / "a_file" / "out.json", "a_file is a file, not a directory"),
+        "a dangling symbolic link": (tmp_path / "dangling", "is a symbolic link to nothing"),
+        "a name too long": (tmp_path / ("n" * 300 + ".json"), "is 305 bytes long, more than Linux allows (255)"),
+        "a path too long": (tmp_path / "/".join(["d" * 200] * 21), "more than Linux allows (4095)"),
+    }
+
+
+@pytest.mark.parametrize("case", ["below a file", "a dangling symbolic link", "a name too long", "a path too long"])
+@pytest.mark.parametrize("tool, option", [("ftc-sim", "--summary-json"), ("ftc-launch", "--out"),
+                                          ("ftc-tune", "--out")])
+def test_a_path_that_cannot_work_is_one_line_before_any_work(case, tool, option, tmp_path):
+    path, reason = impossible_paths(tmp_path)[case]
+    first = {"ftc-tune": [tmp_path]}.get(tool, ["--params", CONFIG / "practical.yaml"])
+    line = one_line_refusal(run_cli(tool, *first, option, path, timeout=120), tool)
+    assert line.startswith(f"{tool}: error: argument {option}: ") and reason in line, line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "dangling"]
+
+
+# --- sweep and search values ---------------------------------------------------------------------------
+
+def spec(mode="random", **constants) -> str:
+    head = {"random": "  mode: random\n  draws: 4\n  seed: 1\n", "grid": "  mode: grid\n"}.get(mode, mode)
+    body = "".join(f"    {k}: {v}\n" for k, v in constants.items())
+    return f"sweep:\n{head}  constants:\n{body}"
+
+
+@pytest.mark.parametrize("text, reason", [
+    (spec(**{"diagnoser.window": "{low: 0.1, high: .inf}"}), "with finite numbers a <= b"),
+    (spec(**{"diagnoser.window": "{low: 2.0, high: 1.0}"}), "with finite numbers a <= b"),
+    (spec(**{"diagnoser.window": "{low: true, high: 1.0}"}), "with finite numbers a <= b"),
+    (spec(**{"diagnoser.window": "{low: '0.1', high: 1.0}"}), "with finite numbers a <= b"),
+    (spec("  mode: random\n  draws: true\n", **{"diagnoser.window": "{low: 0.1, high: 1.0}"}), "draws (a positive integer)"),
+    (spec("  mode: random\n  draws: 1000000000000\n", **{"diagnoser.window": "{low: 0.1, high: 1.0}"}),
+     "1,000,000,000,000 draws, more than 10,000 points"),
+    (spec("grid", **{f"observer.kappa_{i}": "[" + ", ".join(["1.0"] * 10) + "]" for i in range(5)}),
+     "the grid has 100,000 points (10 x 10 x 10 x 10 x 10), more than 10,000"),
+    (spec("grid", **{"diagnoser.window": "[0.5, much]"}), "point 1 (diagnoser.window=much): parameter"),
+    (spec("grid", **{"diagnoser.threshold": "[true]"}), "expected a number, got True"),
+    (spec("grid", **{"diagnoser.threshold": "[.inf]"}), "must be finite"),
+    (spec("grid", **{"diagnoser.window": "[-1.0]"}), "point 0"),
+])
+def test_bad_sweep_values_are_one_line_before_any_work(text, reason, short_run):
+    from ftc_core.analysis.sweep import parse_spec, validate_points
+    _, params = short_run
+    with pytest.raises(ParameterError) as caught:
+        _, points = parse_spec(text, "sweep.yaml")
+        validate_points(params, points)
+    assert reason in str(caught.value) and "\n" not in str(caught.value), str(caught.value)
+
+
+def test_a_sweep_grid_too_large_is_refused_by_the_tool_before_it_starts(tmp_path):
+    path = tmp_path / "sweep.yaml"
+    path.write_text(spec("grid", **{f"diagnoser.k{i}": "[" + ", ".join(["1.0"] * 100) + "]" for i in range(10)}))
+    line = one_line_refusal(run_cli("ftc-sweep", "--params", CONFIG / "practical.yaml", "--sweep", path, "--runs", "2",
+                                    "--in-process", "--out", tmp_path / "out"), "ftc-sweep")
+    assert "the grid has 100,000,000,000,000,000,000 points" in line and not (tmp_path / "out").exists(), line

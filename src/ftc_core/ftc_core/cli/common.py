@@ -126,8 +126,8 @@ def parse_range(text: str) -> tuple[float, float]:
         lo, hi = (float(v) for v in text.split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected LO,HI in seconds, got {text!r}") from None
-    if not (0 <= lo <= hi):
-        raise argparse.ArgumentTypeError(f"expected 0 <= LO <= HI, got {text!r}")
+    if not (0 <= lo <= hi < math.inf):
+        raise argparse.ArgumentTypeError(f"expected finite 0 <= LO <= HI, got {text!r}")
     return lo, hi
 
 
