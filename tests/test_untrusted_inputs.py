@@ -287,3 +287,32 @@ def test_a_sweep_grid_too_large_is_refused_by_the_tool_before_it_starts(tmp_path
     line = one_line_refusal(run_cli("ftc-sweep", "--params", CONFIG / "practical.yaml", "--sweep", path, "--runs", "2",
                                     "--in-process", "--out", tmp_path / "out"), "ftc-sweep")
     assert "the grid has 100,000,000,000,000,000,000 points" in line and not (tmp_path / "out").exists(), line
+
+
+# --- recorded runs that are not what the tool needs -------------------------------------------------------
+
+def recorded_bag(path: Path, duration: float, forge=lambda text: text) -> Path:
+    params = short_params(duration)
+    write_run_bag(path, RunData.from_sim(simulate(params, ftc=True), 0, params), params_text=forge(parameters_text(params)))
+    return path
+
+
+@pytest.mark.parametrize("case, reason", [
+    ("fault-free run short of t_arm", "short.mcap ends at t = 0.499 s, before t_arm = 1 s: it cannot set P_th"),
+    ("dt forged", "its stamps are not on the grid of its recorded dt = 0.002 s (they are 0.001 s apart)"),
+    ("arm_time forged", "the parameters it records are not valid (parameter 'diagnoser.arm_time': expected a number"),
+])
+def test_ftc_tune_refuses_recorded_runs_it_cannot_tune_from_naming_the_file(case, reason, tmp_path):
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    recorded_bag(runs / "long.mcap", 2.0)
+    if case == "fault-free run short of t_arm":
+        recorded_bag(runs / "short.mcap", 0.5)
+    elif case == "dt forged":
+        recorded_bag(runs / "forged.mcap", 2.0, lambda text: text.replace("dt: 0.001", "dt: 0.002"))
+    else:
+        recorded_bag(runs / "forged.mcap", 2.0, lambda text: text.replace("arm_time: 1.0", "arm_time: 'soon'"))
+    proc = run_cli("ftc-tune", runs, "--out", tmp_path / "tuning", "--quiet", "--no-plots")
+    line = one_line_refusal(proc, "ftc-tune")
+    assert reason in line and str(runs) in line, line
+    assert "threshold" not in proc.stdout and not (tmp_path / "tuning").exists(), proc.stdout

@@ -121,7 +121,7 @@ def _parameters(reader: BagReader) -> ParameterSet | None:
     """The run's parameters from its metadata, parsed once per distinct text (a Monte Carlo set shares one)."""
     key = repr(sorted(reader.metadata.get(METADATA_RECORD, {}).items()))
     if key not in _PARAMETERS:
-        _PARAMETERS[key] = recorded_parameters(reader)
+        _PARAMETERS[key] = recorded_parameters(reader, strict=True)
     return _PARAMETERS[key]
 
 
@@ -294,6 +294,17 @@ def _tradeoff(thresholds: np.ndarray, sups: np.ndarray, det_t: np.ndarray, fault
     return out
 
 
+def refuse_runs_that_end_before_arming(runs: Sequence[TuningRun], arms: Sequence[float], kind: str, why: str) -> None:
+    """ValueError naming the runs (at most three) whose last step comes before their t_arm."""
+    short = [(r, a) for r, a in zip(runs, arms) if not (r.t.size and r.t[-1] >= a)]
+    if short:
+        named = "; ".join(f"{r.path} ends at t = {r.t[-1] if r.t.size else 0:g} s, before t_arm = {a:g} s"
+                          for r, a in short[:3])
+        more = f" (and {len(short) - 3} more)" if len(short) > 3 else ""
+        raise ValueError(f"{len(short)} of the {kind} runs never reach t_arm: {named}{more}: {why} "
+                         f"(leave it out, or give an earlier --arm-time)")
+
+
 def recorded_max_window(runs: Sequence[TuningRun]) -> float:
     """The diagnoser's max_window of the recordings (the default where a bag has no parameters)."""
     default = next(p.default for p in SCHEMA["diagnoser"] if p.name == "max_window")
@@ -315,6 +326,10 @@ def sweep(runs: Sequence[TuningRun], windows, *, arm_time: float | None = None, 
     faulty = [i for i, r in enumerate(runs) if r.faulty]
     if not free:
         raise ValueError("no fault-free run: P_th is the sup over fault-free runs (record some without the fault)")
+    refuse_runs_that_end_before_arming([runs[i] for i in free], [arms[i] for i in free], "fault-free",
+                                       "it cannot set P_th")
+    refuse_runs_that_end_before_arming([runs[i] for i in faulty], [arms[i] for i in faulty], "faulty",
+                                       "its detection cannot be counted")
     detectors = [("e0", [r.e0 for r in runs])] + ([("raw", [r.raw_residual for r in runs])] if raw else [])
     signals = [s for _, sig in detectors for s in sig]
     maxima = running_maxima(signals, dt, windows, arm_steps * len(detectors), max_window=recorded_max_window(runs),

@@ -199,7 +199,8 @@ def align_steps(reader: BagReader, topics: Sequence[str], dt: float | None) -> A
     steps on all of them. ``dt``: the run's recorded sampling period (None: from the stamps).
 
     Raises :class:`ftc_core.recording.reader.TopicNotFoundError` (one line) for a missing topic,
-    ValueError for one of another type, without messages, or when no step is complete; warns about
+    ValueError for one of another type, without messages, when no step is complete or when the stamps are
+    off the grid of the recorded ``dt`` (forged or mismatched parameters); warns about
     dropped steps, repeated stamps and a missing /ftc/plant/fault (fault time then +inf)."""
     topics = reader.check_topics(topics)
     for topic in topics:
@@ -210,7 +211,11 @@ def align_steps(reader: BagReader, topics: Sequence[str], dt: float | None) -> A
     raw = reader.topic_messages(topics + ([T.PLANT_FAULT] if has_fault else []))
     decoded = {topic: _decoded(reader.path, topic, raw[topic][1]) for topic in topics}
     stamps, rows = _common_steps(reader.path, {topic: d[0] for topic, d in decoded.items()})
+    recorded_dt = dt
     t, dt, grid = _time_axis(stamps, dt)
+    if recorded_dt is not None and stamps.size > 1 and dt != recorded_dt:
+        raise ValueError(f"{reader.path}: its stamps are not on the grid of its recorded dt = {recorded_dt:g} s "
+                         f"(they are {dt:g} s apart): its parameters do not belong to this recording")
     if has_fault:
         fault_time = _fault_time(raw[T.PLANT_FAULT], grid)
     else:

@@ -197,7 +197,10 @@ def parameters_text(params: ParameterSet) -> str:
             + yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=100))
 
 
-def recorded_parameters(reader: BagReader) -> ParameterSet | None:
+def recorded_parameters(reader: BagReader, strict: bool = False) -> ParameterSet | None:
+    """The parameter file a bag records, validated (None when it has none). One it holds that is not valid
+    is ignored with a warning or, `strict` (a tool that must know the run's set-up), a ParameterError naming
+    the bag; a plug-in model the user did not name is always refused (RecordedModelRefused)."""
     record = reader.metadata.get(METADATA_RECORD, {})
     text = next((record[k] for k in (METADATA_KEY, *_LEGACY_KEYS) if record.get(k)), None)
     if text is None:
@@ -211,6 +214,9 @@ def recorded_parameters(reader: BagReader) -> ParameterSet | None:
         reason = describe_yaml_error(exc) if isinstance(exc, yaml.YAMLError) else str(exc)
         if len(reason) > 300:                  # a forged record may hold megabytes: never echo them
             reason = f"{reason[:300]}... ({len(reason):,} characters)"
+        if strict:
+            raise ParameterError(f"{reader.path}: the parameters it records are not valid ({reason}): its set-up "
+                                 f"is unknown") from None
         warnings.warn(f"{reader.path}: ignoring the parameters in its metadata: {reason}", stacklevel=3)
         return None
 
