@@ -316,3 +316,48 @@ def test_ftc_tune_refuses_recorded_runs_it_cannot_tune_from_naming_the_file(case
     line = one_line_refusal(proc, "ftc-tune")
     assert reason in line and str(runs) in line, line
     assert "threshold" not in proc.stdout and not (tmp_path / "tuning").exists(), proc.stdout
+
+
+# --- no console tool answers an error with a traceback ------------------------------------------------------
+
+def error_paths(tmp: Path, planted_run: Path, forged_bag: Path) -> dict[str, list[list]]:
+    """Per console tool, command lines that must each end in one error line: hostile files, impossible
+    paths, recordings it must refuse, runs too large for memory."""
+    practical = CONFIG / "practical.yaml"
+    bomb, duplicate = tmp / "bomb.yaml", tmp / "duplicate.yaml"
+    bomb.write_text(HOSTILE["alias bomb"][0])
+    duplicate.write_text(HOSTILE["duplicate key"][0])
+    below_file = tmp / "a_file" / "out"
+    (tmp / "a_file").write_text("")
+    (tmp / "bomb_run" / "ftc").mkdir(parents=True)
+    (tmp / "bomb_run" / "ftc" / "metadata.yaml").write_text(alias_bomb())
+    return {
+        "ftc-sim": [["--params", bomb], ["--params", practical, "--summary-json", below_file],
+                    ["--params", practical, "--duration", "1e9", "--quiet"]],
+        "ftc-calibrate": [["--params", duplicate], ["--params", practical, "--json", tmp / ("n" * 300)]],
+        "ftc-design": [["--params", bomb], ["--params", practical, "--search", "--out", below_file]],
+        "ftc-launch": [["--params", duplicate], ["--params", practical, "--out", below_file]],
+        "ftc-replay": [[bag, "--out", tmp / f"replay{i}"] for i, bag in
+                       enumerate([planted_run / "ftc", forged_bag, tmp / "bomb_run" / "ftc"])],
+        "ftc-tune": [[planted_run / "ftc"], [forged_bag], [tmp / "a_file", "--out", tmp / "tuning"]],
+        "ftc-montecarlo": [["--params", bomb, "--runs", "2"], ["--params", practical, "--runs", "2", "--out", below_file]],
+        "ftc-report": [[planted_run], [tmp / "bomb_run"], [tmp / "empty_run", "--simulate", "--params", practical,
+                                                          "--duration", "1e9"]],
+        "ftc-sweep": [["--params", practical, "--sweep", bomb, "--runs", "2", "--in-process"]],
+    }
+
+
+def test_every_console_tool_answers_its_error_paths_in_one_line_without_a_traceback(tmp_path, planted):
+    from test_cli_imports import TOOLS
+    run, mark, env = planted
+    forged = recorded_bag(tmp_path / "forged.mcap", 1.0, lambda text: text.replace("dt: 0.001", "dt: 0.002"))
+    cases = error_paths(tmp_path, run, forged)
+    assert set(cases) == set(TOOLS)
+    for tool, argvs in cases.items():
+        for argv in argvs:
+            proc = run_cli(tool, *argv, env=env)
+            output = proc.stdout + proc.stderr
+            assert "Traceback" not in output and proc.returncode in (2, 4), (tool, argv, output[-2000:])
+            last = proc.stderr.strip().splitlines()[-1]
+            assert last.startswith(f"{tool}: error: ") and len(last) < 600, (tool, argv, last[:700])
+    assert not mark.exists()

@@ -295,8 +295,12 @@ def _tradeoff(thresholds: np.ndarray, sups: np.ndarray, det_t: np.ndarray, fault
 
 
 def refuse_runs_that_end_before_arming(runs: Sequence[TuningRun], arms: Sequence[float], kind: str, why: str) -> None:
-    """ValueError naming the runs (at most three) whose last step comes before their t_arm."""
+    """ValueError naming the runs (at most three) whose last step comes before their t_arm. An incomplete
+    recording the user let in (--allow-incomplete) is a warning instead: it counts, with nothing after t_arm."""
     short = [(r, a) for r, a in zip(runs, arms) if not (r.t.size and r.t[-1] >= a)]
+    for r, a in [(r, a) for r, a in short if r.incomplete]:
+        warnings.warn(f"{r.path}: incomplete, it ends before t_arm = {a:g} s: {why}", stacklevel=3)
+    short = [(r, a) for r, a in short if not r.incomplete]
     if short:
         named = "; ".join(f"{r.path} ends at t = {r.t[-1] if r.t.size else 0:g} s, before t_arm = {a:g} s"
                           for r, a in short[:3])

@@ -160,13 +160,25 @@ def read_recording(args):
         base = load_or_exit(args.params, "ftc-replay") if args.params else recorded
         if base is None:
             raise ParameterError(f"{args.bag} holds no parameter file: give one with --params")
-        return reader, schedule, apply_settings(base, args.set)
+        changed = apply_settings(base, args.set)
+        check_stamps_on_grid(args.bag, schedule.times, changed["diagnoser"]["dt"])
+        return reader, schedule, changed
     except yaml.YAMLError as exc:
         print(f"ftc-replay: error: {args.bag}: its metadata.yaml is not YAML that can be read: "
               f"{describe_yaml_error(exc)}", file=sys.stderr)
     except (PlaybackError, TopicNotFoundError, ParameterError, OSError, ValueError) as exc:
         print(f"ftc-replay: error: {' '.join(str(exc).split())}", file=sys.stderr)
     return EXIT_BAD_INPUT
+
+
+def check_stamps_on_grid(bag, times_ns, dt: float) -> None:
+    """ValueError when the steps to play are not on the live nodes' dt grid: they would wait for steps that
+    never come (parameters of another run, or a forged dt)."""
+    dt_ns = round(dt * 1e9)
+    off = next((int(t) for t in times_ns if int(t) % dt_ns), None)
+    if off is not None:
+        raise ValueError(f"{bag}: its step stamped {off / 1e9:g} s is not on the grid of dt = {dt:g} s the live nodes "
+                         f"would run at: the parameters do not belong to this recording")
 
 
 def process_arguments(args, live: list[str], lockstep: bool, params_path: Path, last: float):
