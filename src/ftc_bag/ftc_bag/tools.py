@@ -11,9 +11,8 @@ import struct
 from pathlib import Path
 from typing import Any
 
-from ftc_core.parameters.safe_yaml import load_bounded
-
 from ftc_common.parameters import declare, given_value
+from ftc_core.parameters.safe_yaml import load_bounded
 from ftc_core.parameters.schema import Param, ParameterError, check_value
 
 try:

@@ -38,8 +38,8 @@ from ftc_core.cli.common import (
     add_force_option,
     allow_models,
     apply_settings,
-    limits_are_one_line,
     existing_path,
+    limits_are_one_line,
     load_or_exit,
     make_run_directory,
     new_run_directory,
@@ -51,8 +51,8 @@ from ftc_core.cli.common import (
     yaml_file,
 )
 from ftc_core.graph import topics
-from ftc_core.parameters.safe_yaml import describe_yaml_error
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_RUN_FAILED
+from ftc_core.parameters.safe_yaml import describe_yaml_error
 from ftc_core.parameters.schema import ParameterError
 
 # The recording modules (numba) are imported by the functions that use them, which run once the arguments

@@ -8,8 +8,8 @@ from pathlib import Path
 
 from ftc_core.cli.common import (
     ArgumentParser,
-    limits_are_one_line,
     add_force_option,
+    limits_are_one_line,
     load_or_exit,
     non_negative_int,
     output_file,

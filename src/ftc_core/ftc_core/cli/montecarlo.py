@@ -18,8 +18,8 @@ from pathlib import Path
 from ftc_core.cli.common import (
     DEFAULT_WINDOWS,
     ArgumentParser,
-    limits_are_one_line,
     false_alarm_rate_type,
+    limits_are_one_line,
     load_or_exit,
     non_negative_float,
     non_negative_int,

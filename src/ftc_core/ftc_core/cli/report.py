@@ -14,10 +14,10 @@ from pathlib import Path
 
 from ftc_core.cli.common import (
     ArgumentParser,
-    limits_are_one_line,
     add_allow_model_option,
     add_incomplete_option,
     allow_models,
+    limits_are_one_line,
     load_or_exit,
     one_line_warnings,
     output_directory,

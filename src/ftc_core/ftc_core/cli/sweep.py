@@ -19,8 +19,8 @@ from pathlib import Path
 from ftc_core.cli.common import (
     ArgumentParser,
     add_force_option,
-    limits_are_one_line,
     false_alarm_rate_type,
+    limits_are_one_line,
     load_or_exit,
     non_negative_int,
     output_directory,

@@ -5,9 +5,8 @@ from __future__ import annotations
 
 from typing import Any, Iterable, Mapping, Sequence
 
-from ftc_core.parameters.safe_yaml import load_bounded
-
 from ftc_core.graph.qos import DURATIONS, FOXY_INFINITE, INFINITE, POLICIES, QosProfile
+from ftc_core.parameters.safe_yaml import load_bounded
 
 
 def _duration_yaml(ns: int, indent: str) -> str:

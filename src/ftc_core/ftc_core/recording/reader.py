@@ -11,7 +11,6 @@ from pathlib import Path
 from typing import Any, Iterable, Iterator, Mapping
 
 import numpy as np
-from ftc_core.parameters.safe_yaml import load_bounded
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Footer, Message, MessageIndex, Metadata, Schema
@@ -20,6 +19,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from ftc_core.graph.cdr import deserialize_joint_state
 from ftc_core.graph.qos import QosProfile
 from ftc_core.graph.topics import CLOCK, PLANT_STATE
+from ftc_core.parameters.safe_yaml import load_bounded
 from ftc_core.recording.chunks import chunk_counts, chunk_problems, chunked_messages, ordered_messages
 from ftc_core.recording.completion import MARK_RECORD, Completeness, DamagedChunk, IncompleteRunError
 from ftc_core.recording.offered_qos import parse_offered_qos
