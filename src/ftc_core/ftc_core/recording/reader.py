@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any, Iterable, Iterator, Mapping
 
 import numpy as np
+import yaml
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Footer, Message, MessageIndex, Metadata, Schema
@@ -19,7 +20,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from ftc_core.graph.cdr import deserialize_joint_state
 from ftc_core.graph.qos import QosProfile
 from ftc_core.graph.topics import CLOCK, PLANT_STATE
-from ftc_core.parameters.safe_yaml import load_bounded
+from ftc_core.parameters.safe_yaml import describe_yaml_error, load_bounded
 from ftc_core.recording.chunks import chunk_counts, chunk_problems, chunked_messages, ordered_messages
 from ftc_core.recording.completion import MARK_RECORD, Completeness, DamagedChunk, IncompleteRunError
 from ftc_core.recording.offered_qos import parse_offered_qos
@@ -110,8 +111,13 @@ class BagReader:
         meta = path / "metadata.yaml"
         files: list[Path] = []
         if meta.exists():
-            info = load_bounded(meta.read_text(encoding="utf-8"))["rosbag2_bagfile_information"]
-            files = [path / Path(p).name for p in info.get("relative_file_paths", [])]
+            try:
+                info = load_bounded(meta.read_text(encoding="utf-8"))["rosbag2_bagfile_information"]
+            except (yaml.YAMLError, UnicodeDecodeError, TypeError, KeyError) as exc:
+                why = describe_yaml_error(exc) if isinstance(exc, yaml.YAMLError) else "no rosbag2_bagfile_information"
+                raise ValueError(f"{path}: its metadata.yaml is not YAML that can be read: {why}") from None
+            named = info.get("relative_file_paths", []) if isinstance(info, dict) else []
+            files = [path / Path(p).name for p in named if isinstance(p, str)] if isinstance(named, list) else []
         if not files:
             files = sorted(path.glob("*.mcap"))
         if len(files) != 1:
