@@ -82,7 +82,8 @@ GRAPH = (
     Topic(EVALUATION, JOINT_STATE, "loop", "diagnoser", "P, P_th, decision, comparison detector",
           ("observer", "controller")),
     Topic(FAULT_DETECTED, BOOL, "latched", "diagnoser", "the latched fault flag, published on change"),
-    Topic(COMMAND, JOINT_STATE, "loop", "controller", "control input u (effort)", ("plant_sim", "observer")),
+    Topic(COMMAND, JOINT_STATE, "loop", "controller", "control input u (effort)",
+          ("plant_sim", "observer", "robot_adapter")),
     Topic(CONTROLLER_LAW, STRING, "latched", "controller", "active law: (30) or (51)"),
     Topic(DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray", "diagnostics", "every node", "node health"),
     Topic(RECORDER_PROGRESS, "std_msgs/msg/UInt64", "clock", "recorder",
@@ -105,10 +106,15 @@ def topic(name: str) -> Topic:
 
 #: The node that writes the recorded inputs in a replay (ftc_bag's player).
 PLAYER = "player"
+#: The node that writes the measurement from a ros2_control robot's /joint_states (src/ftc_robot).
+ROBOT_ADAPTER = "robot_adapter"
 
 
 def expected_writer(name: str, live_nodes) -> str:
     """The one node that may write loop topic `name`: its publisher in GRAPH when that node is live,
     else the player (a replay plays the recorded messages of the nodes that are not running)."""
     publisher = topic(name).publisher
+    if publisher == "plant_sim" and ROBOT_ADAPTER in live_nodes:
+        # the adapter to a ros2_control robot stands in the plant's place; the rest is a simulated robot's
+        return ROBOT_ADAPTER if name == MEASUREMENT else publisher
     return publisher if publisher in live_nodes else PLAYER
