@@ -7,6 +7,7 @@ runs it in the launch system's own Python, without numpy or numba."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import NamedTuple
 
@@ -70,6 +71,12 @@ def node_arguments(params_file: str | Path, snapshots: bool = False) -> list[str
             + (["-p", "wait_for_snapshot:=true"] if snapshots else []))
 
 
+def text_parameter(name: str, value) -> list[str]:
+    """`-p name:="value"`: rcl reads a -p value as YAML, so a path with ': ', ' #', brackets or a word like
+    'yes' would become a mapping, a comment, a list or a bool; a double-quoted YAML scalar is the text."""
+    return ["-p", f"{name}:={json.dumps(str(value), ensure_ascii=False)}"]
+
+
 def recorder_end_args(end_topics, end_time: float) -> list[str]:
     """Recorder arguments: finish once every one of `end_topics` has a message stamped >= end_time."""
     return ["-p", f"end_time:={end_time!r}", "-p", f"end_topics:=[{','.join(end_topics)}]"]
@@ -81,7 +88,7 @@ def recorder_arguments(params_file: str | Path, *, dt: float, duration: float, l
     steps = int(round(duration / dt))
     return (["--params-file", str(params_file)]
             + recorder_end_args(topics.LOOP_TOPICS + (topics.CLOCK,), (steps - 1) * dt)
-            + ["-p", f"graph_mode:={'lockstep' if lockstep else 'realtime'}", "-p", f"metadata_file:={params_file}"])
+            + ["-p", f"graph_mode:={'lockstep' if lockstep else 'realtime'}", *text_parameter("metadata_file", params_file)])
 
 
 def run_timing(params_file: str | Path) -> dict:

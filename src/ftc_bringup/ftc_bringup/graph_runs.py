@@ -12,6 +12,7 @@ import threading
 import time
 from pathlib import Path
 
+from ftc_bringup.graph_plan import text_parameter
 from ftc_bringup.processes import (
     DISCOVERY_RANGES,
     Child,
@@ -148,7 +149,7 @@ def run_processes(*, label: str, out: Path, env: dict, recorder_args: list[str],
     returncode, reason = 0, ""
     try:
         recorder = _start_child(children, "recorder",
-                                node_command("recorder", [*recorder_args, "-p", f"output:={bag}"], env), env, logs,
+                                node_command("recorder", [*recorder_args, *text_parameter("output", bag)], env), env, logs,
                                 pipe=True)
         progress = Progress(recorder, duration, label, show_progress)
         if not progress.wait_ready(RECORDER_START_S):

@@ -18,7 +18,14 @@ from datetime import datetime
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from ftc_bringup.graph_plan import PROCESS_LAYOUTS, group_name, layout_groups, node_arguments, recorder_arguments
+from ftc_bringup.graph_plan import (
+    PROCESS_LAYOUTS,
+    group_name,
+    layout_groups,
+    node_arguments,
+    recorder_arguments,
+    text_parameter,
+)
 from ftc_bringup.graph_runs import (
     Interrupted,
     add_graph_options,
@@ -28,12 +35,14 @@ from ftc_bringup.graph_runs import (
 )
 from ftc_core.cli.common import (
     ArgumentParser,
-    disk_full_is_one_line,
+    add_force_option,
+    limits_are_one_line,
     load_or_exit,
     make_run_directory,
     new_run_directory,
     output_file,
     positive_float,
+    refuse_existing_outputs,
     refuse_runs_shorter_than_a_step,
     write_json,
     write_text_aside,
@@ -61,7 +70,7 @@ def run_graph(params, *, label: str, out: Path, env: dict, show_progress: bool =
     node_args = node_arguments(params_path, snapshots)
     mode = "lockstep" if p["lockstep"] else "realtime"
     recorder_args = recorder_arguments(params_path, dt=p["dt"], duration=p["duration"], lockstep=p["lockstep"])
-    snapshot = [("snapshot", ["--params-file", str(params_path), "-p", f"output_dir:={out / f'snapshots_{label}'}",
+    snapshot = [("snapshot", ["--params-file", str(params_path), *text_parameter("output_dir", out / f"snapshots_{label}"),
                               "-p", f"graph_mode:={mode}"])] if snapshots else []
     return run_processes(label=label, out=out, env=env, recorder_args=recorder_args,
                          nodes=snapshot + [(group_name(group), node_args)
@@ -89,7 +98,10 @@ def parse_arguments(argv):
     ap.add_argument("--processes", choices=tuple(PROCESS_LAYOUTS), default="separate",
                     help="where the four loop nodes run: a process each (default), the plant apart from the other "
                          "three composed in one, or all four in one (the recorder always runs apart)")
-    return ap.parse_args(argv)
+    add_force_option(ap)
+    args = ap.parse_args(argv)
+    refuse_existing_outputs("ftc-launch", args.summary_json, force=args.force)
+    return args
 
 
 def summarize_runs(args, results: dict, out: Path) -> None:
@@ -128,10 +140,10 @@ def summarize_runs(args, results: dict, out: Path) -> None:
         if "no_ftc" in docs:
             main_doc["no_ftc"] = docs["no_ftc"]
         write_text_aside(out / "summary.json", json.dumps(main_doc, indent=2, allow_nan=False) + "\n")
-        write_json(args.summary_json, main_doc)
+        write_json(args.summary_json, main_doc, force=args.force)
 
 
-@disk_full_is_one_line("ftc-launch")
+@limits_are_one_line("ftc-launch")
 def main(argv=None) -> int:
     args = parse_arguments(argv)
 

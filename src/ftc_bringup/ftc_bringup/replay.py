@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ftc_bringup.graph_plan import recorder_end_args
+from ftc_bringup.graph_plan import recorder_end_args, text_parameter
 from ftc_bringup.graph_runs import (
     Interrupted,
     add_graph_options,
@@ -34,9 +34,12 @@ from ftc_bringup.graph_runs import (
 )
 from ftc_core.cli.common import (
     ArgumentParser,
+    add_allow_model_option,
+    add_force_option,
+    allow_models,
     apply_settings,
-    disk_full_is_one_line,
     existing_path,
+    limits_are_one_line,
     load_or_exit,
     make_run_directory,
     new_run_directory,
@@ -49,6 +52,7 @@ from ftc_core.cli.common import (
 )
 from ftc_core.graph import topics
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_RUN_FAILED
+from ftc_core.parameters.safe_yaml import describe_yaml_error
 from ftc_core.parameters.schema import ParameterError
 
 # The recording modules (numba) are imported by the functions that use them, which run once the arguments
@@ -134,6 +138,8 @@ def parse_arguments(argv):
     ap.add_argument("--timeout", type=positive_float, default=DEFAULT_TIMEOUT,
                     help=f"give up (stop every node, exit 4) after this many wall seconds (default {DEFAULT_TIMEOUT:g})")
     add_graph_options(ap)
+    add_allow_model_option(ap)
+    add_force_option(ap)
     ap.add_argument("--quiet", action="store_true", help="no live progress line")
     return ap.parse_args(argv)
 
@@ -149,18 +155,31 @@ def read_recording(args):
     try:
         reader = BagReader(args.bag)
         schedule = Playback.from_bag(args.bag, played, until_gap=args.rate is None)   # as the player reads it
-        recorded = recorded_parameters(reader)
+        allow_models(args.allow_model)
+        recorded = recorded_parameters(reader)      # refuses a plug-in model the user did not name
         base = load_or_exit(args.params, "ftc-replay") if args.params else recorded
         if base is None:
             raise ParameterError(f"{args.bag} holds no parameter file: give one with --params")
         changed = apply_settings(base, args.set)
         check_replay_parameters(str(args.bag), recorded, changed, args.params or "--set")
+        check_stamps_on_grid(args.bag, schedule.times, changed["diagnoser"]["dt"])
         return reader, schedule, changed
-    except yaml.YAMLError:
-        print(f"ftc-replay: error: {args.bag}: its metadata.yaml is not YAML", file=sys.stderr)
+    except yaml.YAMLError as exc:
+        print(f"ftc-replay: error: {args.bag}: its metadata.yaml is not YAML that can be read: "
+              f"{describe_yaml_error(exc)}", file=sys.stderr)
     except (PlaybackError, TopicNotFoundError, ParameterError, OSError, ValueError) as exc:
         print(f"ftc-replay: error: {' '.join(str(exc).split())}", file=sys.stderr)
     return EXIT_BAD_INPUT
+
+
+def check_stamps_on_grid(bag, times_ns, dt: float) -> None:
+    """ValueError when the steps to play are not on the live nodes' dt grid: they would wait for steps that
+    never come (parameters of another run, or a forged dt)."""
+    dt_ns = round(dt * 1e9)
+    off = next((int(t) for t in times_ns if int(t) % dt_ns), None)
+    if off is not None:
+        raise ValueError(f"{bag}: its step stamped {off / 1e9:g} s is not on the grid of dt = {dt:g} s the live nodes "
+                         f"would run at: the parameters do not belong to this recording")
 
 
 def process_arguments(args, live: list[str], lockstep: bool, params_path: Path, last: float):
@@ -169,11 +188,11 @@ def process_arguments(args, live: list[str], lockstep: bool, params_path: Path, 
     common = ["--params-file", str(params_path)]
     node_args = common + ["-p", "wait_for_recorder:=true"]
     outputs = recorded_topics + (topics.CLOCK,)
-    recorder_args = common + ["-p", f"topics:=[{','.join(outputs)}]", "-p", f"metadata_file:={params_path}",
+    recorder_args = common + ["-p", f"topics:=[{','.join(outputs)}]", *text_parameter("metadata_file", params_path),
                               "-p", f"graph_mode:={'lockstep' if lockstep else 'realtime'}"]
     # the live nodes' own QoS, whatever mode the recording was made in; a subscriber that cannot match it
     # would wait for ever: the player ends the replay at once, naming it
-    player_args = ["-p", f"bag:={Path(args.bag).resolve()}", "-p", f"topics:=[{','.join(played)}]",
+    player_args = [*text_parameter("bag", Path(args.bag).resolve()), "-p", f"topics:=[{','.join(played)}]",
                    "-p", "wait_for_recorder:=true", "-p", f"offer:={'lockstep' if lockstep else 'realtime'}",
                    "-p", "fail_on_incompatible_qos:=true"]
     if lockstep:
@@ -185,7 +204,7 @@ def process_arguments(args, live: list[str], lockstep: bool, params_path: Path, 
     return recorder_args, [*((role, node_args) for role in live), ("player", player_args)]
 
 
-@disk_full_is_one_line("ftc-replay")
+@limits_are_one_line("ftc-replay")
 def main(argv=None) -> int:
     args = parse_arguments(argv)
     from ftc_core.analysis.runs import parameters_text
@@ -194,8 +213,7 @@ def main(argv=None) -> int:
     if isinstance(recording, int):
         return recording
     reader, schedule, changed = recording
-    if args.summary_json:
-        refuse_existing_outputs("ftc-replay", args.summary_json)
+    refuse_existing_outputs("ftc-replay", args.summary_json, force=args.force)
     live = ["observer", "diagnoser"] if args.live == "observer" else ["diagnoser"]
     lockstep = args.rate is None
     dt = changed["diagnoser"]["dt"]
@@ -261,7 +279,7 @@ def report(args, reader, live: list[str], lockstep: bool, out: Path, outcome: di
     print("\n".join(describe(doc)))
     print(f"  replayed in {outcome['wall_s']:.1f} s; bag {outcome['bag']}")
     write_text_aside(out / "summary.json", json.dumps(doc, indent=2, allow_nan=False) + "\n")
-    write_json(args.summary_json, doc)
+    write_json(args.summary_json, doc, force=args.force)
     if outcome["returncode"]:
         print(f"ftc-replay: replay failed: {outcome['reason']}", file=sys.stderr)
     return outcome["returncode"]

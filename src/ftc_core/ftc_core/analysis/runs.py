@@ -20,14 +20,16 @@ import yaml
 
 from ftc_core.graph import topics as T
 from ftc_core.graph.cdr import JointStateLayout, clock_rows
+from ftc_core.parameters.safe_yaml import describe_yaml_error
 from ftc_core.parameters.schema import NODES, SCHEMA, SHARED, SHARED_USE, ParameterError, parse_yaml
-from ftc_core.scheme.parameter_set import ParameterSet, own_params, parse_parameters
 from ftc_core.recording.alignment import align_steps
-from ftc_core.recording.codec import serialize
-from ftc_core.recording.reader import BagReader
 from ftc_core.recording.bag_writer import BagWriter, ctrl_c_between_steps
+from ftc_core.recording.codec import serialize
 from ftc_core.recording.foreign_writers import describe as describe_foreign_writers
 from ftc_core.recording.foreign_writers import foreign_writers
+from ftc_core.recording.reader import BagReader
+from ftc_core.scheme.models import RecordedModelRefused
+from ftc_core.scheme.parameter_set import ParameterSet, own_params, parse_parameters
 from ftc_core.scheme.simulation import SimResult, summarize
 
 __all__ = ["RunData", "load_run", "write_run_bag", "summary", "compare", "parameters_text",
@@ -186,15 +188,27 @@ def parameters_text(params: ParameterSet) -> str:
             + yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=100))
 
 
-def recorded_parameters(reader: BagReader) -> ParameterSet | None:
+def recorded_parameters(reader: BagReader, strict: bool = False) -> ParameterSet | None:
+    """The parameter file a bag records, validated (None when it has none). One it holds that is not valid
+    is ignored with a warning or, `strict` (a tool that must know the run's set-up), a ParameterError naming
+    the bag; a plug-in model the user did not name is always refused (RecordedModelRefused)."""
     record = reader.metadata.get(METADATA_RECORD, {})
     text = next((record[k] for k in (METADATA_KEY, *_LEGACY_KEYS) if record.get(k)), None)
     if text is None:
         return None
     try:
-        return parse_parameters(parse_yaml(text), text, f"{reader.path}#{METADATA_RECORD}.{METADATA_KEY}")
+        return parse_parameters(parse_yaml(text), text, f"{reader.path}#{METADATA_RECORD}.{METADATA_KEY}",
+                                recorded=True)
+    except RecordedModelRefused:
+        raise                        # refused, not ignored: the run is of a model nobody here named
     except (ParameterError, yaml.YAMLError) as exc:
-        warnings.warn(f"{reader.path}: ignoring the parameters in its metadata: {exc}", stacklevel=3)
+        reason = describe_yaml_error(exc) if isinstance(exc, yaml.YAMLError) else str(exc)
+        if len(reason) > 300:                  # a forged record may hold megabytes: never echo them
+            reason = f"{reason[:300]}... ({len(reason):,} characters)"
+        if strict:
+            raise ParameterError(f"{reader.path}: the parameters it records are not valid ({reason}): its set-up "
+                                 f"is unknown") from None
+        warnings.warn(f"{reader.path}: ignoring the parameters in its metadata: {reason}", stacklevel=3)
         return None
 
 

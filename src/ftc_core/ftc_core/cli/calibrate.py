@@ -7,8 +7,9 @@ import sys
 
 from ftc_core.cli.common import (
     ArgumentParser,
-    disk_full_is_one_line,
+    add_force_option,
     false_alarm_rate_type,
+    limits_are_one_line,
     load_or_exit,
     non_negative_float,
     non_negative_int,
@@ -23,7 +24,7 @@ from ftc_core.cli.progress import ProgressBar
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_DIVERGED
 
 
-@disk_full_is_one_line("ftc-calibrate")
+@limits_are_one_line("ftc-calibrate")
 def main(argv=None) -> int:
     ap = ArgumentParser(prog="ftc-calibrate", description=__doc__)
     ap.add_argument("--params", required=True, type=yaml_file, help="ROS 2 parameter file")
@@ -36,6 +37,7 @@ def main(argv=None) -> int:
     ap.add_argument("--false-alarm-rate", type=false_alarm_rate_type, metavar="R",
                     help="P_th for this false-alarm rate: the (a+1)-th largest sup, a = floor(R N) (default: the sup)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_force_option(ap)
     return run(ap.parse_args(argv), argv)
 
 
@@ -48,8 +50,7 @@ def run(args, argv) -> int:
     from ftc_core.scheme.simulation import calibrate_threshold
 
     params = load_or_exit(args.params, "ftc-calibrate")
-    if args.json:
-        refuse_existing_outputs("ftc-calibrate", args.json)
+    refuse_existing_outputs("ftc-calibrate", args.json, force=args.force)
     duration = args.duration or params["plant_sim"]["duration"]
     if duration <= params["diagnoser"]["arm_time"]:
         print(f"ftc-calibrate: error: the runs ({duration:g} s) end before the detector is armed "
@@ -84,7 +85,7 @@ def run(args, argv) -> int:
     print("  diagnoser parameters:")
     print(f"    threshold: {cal['threshold']:.6g}          # {command}")
     print(f"    raw_threshold: {cal['raw_threshold']:.6g}")
-    write_json(args.json, cal)
+    write_json(args.json, cal, force=args.force)
     return 0
 
 

@@ -12,6 +12,7 @@ import functools
 import itertools
 import json
 import math
+import os
 import sys
 import warnings
 from pathlib import Path
@@ -20,6 +21,7 @@ from typing import TYPE_CHECKING, Sequence
 import yaml
 
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_RUN_FAILED
+from ftc_core.parameters.safe_yaml import describe_yaml_error, load_bounded
 from ftc_core.parameters.schema import ParameterError, parse_yaml
 from ftc_core.recording.aside import refuse_existing, write_text_aside
 
@@ -37,10 +39,11 @@ def load_or_exit(path: str, prog: str, **overrides) -> ParameterSet:
         raise SystemExit(EXIT_BAD_INPUT) from None
 
 
-def write_json(path: str | None, document: dict) -> None:
+def write_json(path: str | None, document: dict, force: bool = False) -> None:
+    """`document` as JSON at `path` (written aside, renamed); an existing file only with `force`."""
     if path:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
-        write_text_aside(Path(path), json.dumps(document, indent=2, allow_nan=False) + "\n")
+        write_text_aside(Path(path), json.dumps(document, indent=2, allow_nan=False) + "\n", replace=force)
 
 
 def apply_settings(params: ParameterSet, assignments: Sequence[str]) -> ParameterSet:
@@ -122,8 +125,8 @@ def parse_range(text: str) -> tuple[float, float]:
         lo, hi = (float(v) for v in text.split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected LO,HI in seconds, got {text!r}") from None
-    if not (0 <= lo <= hi):
-        raise argparse.ArgumentTypeError(f"expected 0 <= LO <= HI, got {text!r}")
+    if not (0 <= lo <= hi < math.inf):
+        raise argparse.ArgumentTypeError(f"expected finite 0 <= LO <= HI, got {text!r}")
     return lo, hi
 
 
@@ -140,13 +143,11 @@ def yaml_file(text: str) -> str:
     """An existing file that parses as YAML."""
     existing_file(text)
     try:
-        yaml.safe_load(Path(text).read_text())
+        load_bounded(Path(text).read_text(), ros=True)
     except (OSError, UnicodeDecodeError) as exc:
         raise argparse.ArgumentTypeError(f"{text}: cannot read it ({exc.__class__.__name__})") from None
     except yaml.YAMLError as exc:
-        where = getattr(exc, "problem_mark", None)
-        line = f" at line {where.line + 1}" if where is not None else ""
-        raise argparse.ArgumentTypeError(f"{text} is not YAML{line}") from None
+        raise argparse.ArgumentTypeError(f"{text} is not YAML that can be read: {describe_yaml_error(exc)}") from None
     return text
 
 
@@ -165,9 +166,37 @@ def existing_directory(text: str) -> str:
     return text
 
 
+NAME_MAX, PATH_MAX = 255, 4096          # Linux: bytes of one name, of a whole path
+
+
+def writable_path(text: str) -> Path:
+    """A path this process can create or write, checked before any work: any name Linux allows (spaces,
+    quotes, '#', ':', non-ASCII letters...), but not one too long, below a file, a dangling symbolic link,
+    or in a directory it may not write. ArgumentTypeError (one line) otherwise."""
+    if not text or "\0" in text:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a path")
+    encoded = os.fsencode(text)
+    if len(encoded) >= PATH_MAX:
+        raise argparse.ArgumentTypeError(f"the path is {len(encoded):,} bytes long, more than Linux allows ({PATH_MAX - 1})")
+    long = next((part for part in encoded.split(b"/") if len(part) > NAME_MAX), None)
+    if long is not None:
+        raise argparse.ArgumentTypeError(f"a name in {text[:60]!r}... is {len(long)} bytes long, more than Linux "
+                                         f"allows ({NAME_MAX})")
+    path = Path(text)
+    if path.is_symlink() and not path.exists():
+        raise argparse.ArgumentTypeError(f"{text} is a symbolic link to nothing ({os.readlink(path)})")
+    existing = path if path.exists() else next((p for p in path.absolute().parents if p.exists()), Path("/"))
+    if not existing.is_dir() and existing != path:
+        raise argparse.ArgumentTypeError(f"{text}: {existing} is a file, not a directory")
+    target = existing if existing.is_dir() else existing.parent
+    if not os.access(target, os.W_OK | os.X_OK):
+        raise argparse.ArgumentTypeError(f"{text}: {target} is not writable by this user")
+    return path
+
+
 def output_directory(text: str) -> str:
     """A directory to write into: not an existing file (it may exist, or be made)."""
-    path = Path(text)
+    path = writable_path(text)
     if path.exists() and not path.is_dir():
         raise argparse.ArgumentTypeError(f"{text} is a file, expected a directory")
     return text
@@ -185,7 +214,7 @@ def new_run_directory(text: str) -> str:
 
 def output_file(text: str) -> str:
     """A file to write: not an existing directory."""
-    if Path(text).is_dir():
+    if writable_path(text).is_dir():
         raise argparse.ArgumentTypeError(f"{text} is a directory, expected a file")
     return text
 
@@ -217,9 +246,17 @@ def make_run_directory(out: str | None, stem: str, prog: str) -> Path:
     raise AssertionError("unreachable")
 
 
-def refuse_existing_outputs(prog: str, *paths: Path) -> None:
-    """One line and exit 2 when one of a tool's outputs is already there, before anything is written."""
-    for path in paths:
+def add_force_option(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--force", action="store_true",
+                    help="replace outputs that already exist (default: refuse them before doing anything)")
+
+
+def refuse_existing_outputs(prog: str, *paths: Path | str | None, force: bool = False) -> None:
+    """One line and exit 2 when one of a tool's outputs is already there (unless `force`), before anything
+    is written; None (an option not given) is skipped."""
+    if force:
+        return
+    for path in filter(None, paths):
         try:
             refuse_existing(Path(path))
         except FileExistsError as exc:
@@ -231,6 +268,20 @@ def add_incomplete_option(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--allow-incomplete", action="store_true",
                     help="go on with a recording that does not hold its whole run (interrupted, cut short, damaged "
                          "chunks), with a warning naming it and the steps it has (default: refuse it)")
+
+
+def add_allow_model_option(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--allow-model", action="append", default=[], metavar="MODULE",
+                    help="a plug-in model (module, module:Class or entry point name) the recordings may name; "
+                         "it is imported, so name only code you trust (default: built-in models only)")
+
+
+def allow_models(names: Sequence[str]) -> None:
+    """The --allow-model names, vouched for by the user (after parsing: the scheme is not light)."""
+    if names:
+        from ftc_core.scheme.models import allow_model
+        for name in names:
+            allow_model(name)
 
 
 def one_line_warnings(prog: str) -> None:
@@ -277,3 +328,21 @@ def refuse_runs_shorter_than_a_step(prog: str, duration: float, dt: float) -> No
         print(f"{prog}: error: duration {duration:g} s is shorter than one step (dt = {dt:g} s): "
               f"there would be nothing to run", file=sys.stderr)
         raise SystemExit(EXIT_BAD_INPUT)
+
+
+def limits_are_one_line(prog: str):
+    """A decorator of a tool's main(argv): disk_full_is_one_line, and a MemoryError one line too: exit 2 when
+    it was raised before the work (a run refused up front with the memory it would need), else exit 4."""
+    def wrap(main):
+        guarded_disk = disk_full_is_one_line(prog)(main)
+
+        @functools.wraps(main)
+        def guarded(argv=None) -> int:
+            try:
+                return guarded_disk(argv)
+            except MemoryError as exc:
+                up_front = bool(getattr(exc, "up_front", False))
+                print(f"{prog}: error: {exc or 'out of memory'}", file=sys.stderr)
+                return EXIT_BAD_INPUT if up_front else EXIT_RUN_FAILED
+        return guarded
+    return wrap

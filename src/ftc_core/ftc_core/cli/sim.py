@@ -6,11 +6,13 @@ import sys
 
 from ftc_core.cli.common import (
     ArgumentParser,
-    disk_full_is_one_line,
+    add_force_option,
+    limits_are_one_line,
     load_or_exit,
     non_negative_int,
     output_file,
     positive_float,
+    refuse_existing_outputs,
     refuse_runs_shorter_than_a_step,
     write_json,
     yaml_file,
@@ -19,7 +21,7 @@ from ftc_core.cli.run_summary import describe
 from ftc_core.graph.exit_codes import EXIT_DIVERGED
 
 
-@disk_full_is_one_line("ftc-sim")
+@limits_are_one_line("ftc-sim")
 def main(argv=None) -> int:
     ap = ArgumentParser(prog="ftc-sim", description=__doc__)
     ap.add_argument("--params", required=True, type=yaml_file, help="ROS 2 parameter file (config/practical.yaml, config/paper.yaml)")
@@ -33,7 +35,10 @@ def main(argv=None) -> int:
                     help="apply each command STEPS steps late (the loop latency a realtime run may have)")
     ap.add_argument("--summary-json", type=output_file, help="write the run's summary as JSON here")
     ap.add_argument("--quiet", action="store_true", help="no design report")
-    return run(ap.parse_args(argv))
+    add_force_option(ap)
+    args = ap.parse_args(argv)
+    refuse_existing_outputs("ftc-sim", args.summary_json, force=args.force)
+    return run(args)
 
 
 def run(args) -> int:
@@ -79,7 +84,7 @@ def run(args) -> int:
         print("  (the design check above says why; no result figures are reported)")
     else:
         print("\n".join(describe(summary)))
-    write_json(args.summary_json, summary)
+    write_json(args.summary_json, summary, force=args.force)
     return EXIT_DIVERGED if result.diverged else 0
 
 

@@ -18,10 +18,13 @@ from typing import TYPE_CHECKING, Sequence
 from ftc_core.cli.common import (
     DEFAULT_WINDOWS,
     ArgumentParser,
+    add_allow_model_option,
     add_incomplete_option,
+    allow_models,
     apply_settings,
     existing_path,
     false_alarm_rate_type,
+    limits_are_one_line,
     load_or_exit,
     non_negative_float,
     one_line_warnings,
@@ -104,6 +107,7 @@ def tune(runs: Sequence[TuningRun], *, windows: Sequence[float], arm_time: float
     return doc
 
 
+@limits_are_one_line("ftc-tune")
 def main(argv=None) -> int:
     ap = ArgumentParser(prog="ftc-tune", description=__doc__.split("\n\n")[0])
     ap.add_argument("bags", nargs="+", type=existing_path, help="bags (.mcap, bag directories, or directories holding bags)")
@@ -125,6 +129,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=output_file, help="JSON path (default OUT/tuning.json)")
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_allow_model_option(ap)
     add_incomplete_option(ap)
     args = ap.parse_args(argv)
     if (args.params or args.set) and not args.reobserve:
@@ -142,6 +147,7 @@ def run(args) -> int:
     from ftc_core.analysis.run_sets import check_one_set, distinct_recordings
 
     one_line_warnings("ftc-tune")
+    allow_models(args.allow_model)
     refuse_existing_outputs("ftc-tune", Path(args.json) if args.json else Path(args.out) / "tuning.json",
                             Path(args.out) / "diagnoser.yaml")
     try:

@@ -17,12 +17,11 @@ File layout (ROS 2 form)::
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-import yaml
+from ftc_core.parameters.safe_yaml import load_bounded
 
 SHARED = "/**"
 NODES = ("plant_sim", "observer", "diagnoser", "controller")
@@ -201,6 +200,12 @@ def _expected_length(param: Param, order: int) -> int | None:
     return {N: order, N1: order + 1}.get(param.length)
 
 
+def shown(value: Any, limit: int = 80) -> str:
+    """A value in an error line, cut to `limit` characters (a file may hold a value of megabytes)."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text):,} characters)"
+
+
 def check_value(param: Param, value: Any, order: int, where: str = "", integer_doubles: bool = False) -> Any:
     """Check one value against its schema entry; return it normalised (floats, lists); raise ParameterError.
 
@@ -214,46 +219,46 @@ def check_value(param: Param, value: Any, order: int, where: str = "", integer_d
 
     def number(v, label=""):
         if isinstance(v, bool) or not isinstance(v, (int, float)):
-            fail(f"{label}expected a number, got {v!r}")
+            fail(f"{label}expected a number, got {shown(v)}")
         if param.type in ("double", "double_array") and isinstance(v, int) and not integer_doubles:
-            fail(f"{label}expected a double, got the integer {v!r} (write {v}.0)")
+            fail(f"{label}expected a double, got the integer {shown(v)} (write {v}.0)")
         v = float(v) if param.type != "integer" else int(v)
         if not math.isfinite(v):
-            fail(f"{label}must be finite, got {v!r}")
+            fail(f"{label}must be finite, got {shown(v)}")
         if param.positive and v <= 0:
-            fail(f"{label}must be > 0, got {v!r}")
+            fail(f"{label}must be > 0, got {shown(v)}")
         if param.min is not None and v < param.min:
-            fail(f"{label}must be >= {param.min}, got {v!r}")
+            fail(f"{label}must be >= {param.min}, got {shown(v)}")
         if param.max is not None and v > param.max:
-            fail(f"{label}must be <= {param.max}, got {v!r}")
+            fail(f"{label}must be <= {param.max}, got {shown(v)}")
         return v
 
     if param.type == "bool":
         if not isinstance(value, bool):
-            fail(f"expected true or false, got {value!r}")
+            fail(f"expected true or false, got {shown(value)}")
         return value
     if param.type == "string":
         if not isinstance(value, str):
-            fail(f"expected a string, got {value!r}")
+            fail(f"expected a string, got {shown(value)}")
         if param.choices and value not in param.choices:
-            fail(f"must be one of {', '.join(param.choices)}, got {value!r}")
+            fail(f"must be one of {', '.join(param.choices)}, got {shown(value)}")
         return value
     if param.type == "integer":
         if isinstance(value, bool) or not isinstance(value, int):
-            fail(f"expected an integer, got {value!r}")
+            fail(f"expected an integer, got {shown(value)}")
         return number(value)
     if param.type == "double":
         return number(value)
     if param.type == "string_array":
         if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
-            fail(f"expected a list of strings, got {value!r}")
+            fail(f"expected a list of strings, got {shown(value)}")
         bad = [v for v in value if param.choices and v not in param.choices]
         if bad:
-            fail(f"entries must be among {', '.join(param.choices)}, got {bad[0]!r}")
+            fail(f"entries must be among {', '.join(param.choices)}, got {shown(bad[0])}")
         return list(value)
     if param.type == "double_array":
         if not isinstance(value, (list, tuple)):
-            fail(f"expected a list of doubles, got {value!r}")
+            fail(f"expected a list of doubles, got {shown(value)}")
         values = [number(v, f"entry {i}: ") for i, v in enumerate(value)]
         want = _expected_length(param, order)
         if want is not None and len(values) != want:
@@ -295,17 +300,6 @@ def check_relations(node: str, values: Mapping[str, Any]) -> None:
         raise ParameterError(f"parameter 'dt': must be a whole number of nanoseconds, got {values['dt']}")
 
 
-class _RosYamlLoader(yaml.SafeLoader):
-    """YAML as rcl reads parameter files: '1e-3' is a double (PyYAML alone would make it a string)."""
-
-
-_RosYamlLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:[0-9][0-9_]*\.[0-9_]*|\.[0-9_]+|[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)?$"
-               r"|^[-+]?\.(?:inf|Inf|INF)$|^\.(?:nan|NaN|NAN)$"),
-    list("-+0123456789."),
-)
-
-
 def parse_yaml(text: str) -> Any:
-    return yaml.load(text, Loader=_RosYamlLoader)
+    """A parameter file's or a typed value's YAML, read as rcl reads it, within safe_yaml's bounds."""
+    return load_bounded(text, ros=True)

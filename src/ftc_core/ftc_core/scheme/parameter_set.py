@@ -25,11 +25,13 @@ from ftc_core.parameters.schema import (
     TOOL_SECTIONS,
     Param,
     ParameterError,
+    shown,
     check_relations,
     check_value,
     model_name,
     parse_yaml,
 )
+from ftc_core.parameters.safe_yaml import MAX_CHARACTERS, describe_yaml_error
 
 
 def node_params(node: str, model: str | None = None) -> list[Param]:
@@ -48,6 +50,15 @@ def model_class(name: str):
     """The Model subclass `name` names (scheme/models.py); ParameterError when there is none."""
     from ftc_core.scheme.models import resolve_model  # its compiled kernels: built when a model is first named
     return resolve_model(name)
+
+
+def _vouch_for_model(name: str, recorded: bool, source: str) -> None:
+    """A recording's model: refused unless built in or named by the user; a user's file: named by them."""
+    from ftc_core.scheme.models import allow_model, check_recorded_model
+    if recorded:
+        check_recorded_model(name, source or "a recording")
+    else:
+        allow_model(name)
 
 
 def check_model_order(model: str, order: int) -> None:
@@ -96,8 +107,17 @@ class ParameterSet:
         return ParameterSet(sections, self.source, self.path, self.extra)
 
 
-def parse_parameters(document: Any, source: str = "", path: str = "") -> ParameterSet:
-    """Validate a parsed ROS 2 parameter document; fill defaults; raise ParameterError naming the key."""
+def _check_use_sim_time(value: Any, section: str) -> None:
+    """rclpy declares use_sim_time as a bool and a node given anything else fails at start: refuse it here too."""
+    if not isinstance(value, bool):
+        raise ParameterError(f"parameter '{section}.use_sim_time': expected true or false, got {shown(value)}")
+
+
+def parse_parameters(document: Any, source: str = "", path: str = "", recorded: bool = False) -> ParameterSet:
+    """Validate a parsed ROS 2 parameter document; fill defaults; raise ParameterError naming the key.
+
+    `recorded`: the document comes from a recording, whose plug-in model is not imported unless the user
+    named it (RecordedModelRefused); otherwise the document is the user's and the model it names is theirs."""
     if not isinstance(document, dict):
         raise ParameterError("parameter file: expected a mapping of node names to 'ros__parameters'")
     raw: dict[str, dict[str, Any]] = {}
@@ -110,7 +130,7 @@ def parse_parameters(document: Any, source: str = "", path: str = "") -> Paramet
             raise ParameterError(f"section '{section}': expected exactly one key 'ros__parameters' holding a mapping")
         raw[name] = body["ros__parameters"]
     shared_raw = dict(raw.get(SHARED, {}))
-    shared_raw.pop("use_sim_time", None)   # a ROS parameter every node has; not part of the scheme
+    _check_use_sim_time(shared_raw.pop("use_sim_time", False), SHARED)   # every ROS node has it; not the scheme's
     shared_known = {p.name: p for p in SCHEMA[SHARED]}
     for key in shared_raw:
         if key not in shared_known:
@@ -120,9 +140,10 @@ def parse_parameters(document: Any, source: str = "", path: str = "") -> Paramet
     nodes: dict[str, dict[str, Any]] = {}
     for node in NODES:
         own = dict(raw.get(node, {}))
-        own.pop("use_sim_time", None)
+        _check_use_sim_time(own.pop("use_sim_time", False), node)
         model = model_name(own) if node == "plant_sim" else None
         if model is not None:
+            _vouch_for_model(model, recorded, path)   # before anything imports it
             check_model_order(model, order)          # before the arrays it sizes
         specs = node_params(node, model)
         known = {p.name: p for p in specs}
@@ -159,13 +180,18 @@ def load_parameter_file(path: str | Path) -> ParameterSet:
     """Read and validate a ROS 2 parameter YAML file (the one format of nodes and tools)."""
     path = Path(path)
     try:
+        if path.stat().st_size > MAX_CHARACTERS * 4:      # the characters are checked once it is read
+            raise ParameterError(f"parameter file '{path}': refused: {path.stat().st_size:,} bytes, more than "
+                                 f"a parameter file holds")
         text = path.read_text()
     except OSError as exc:
         raise ParameterError(f"parameter file '{path}': {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ParameterError(f"parameter file '{path}': not text ({exc.reason} at byte {exc.start})") from None
     try:
         document = parse_yaml(text)
     except yaml.YAMLError as exc:
-        raise ParameterError(f"parameter file '{path}': not valid YAML ({exc})") from None
+        raise ParameterError(f"parameter file '{path}': not valid YAML ({describe_yaml_error(exc)})") from None
     try:
         return parse_parameters(document, text, str(path))
     except ParameterError as exc:
