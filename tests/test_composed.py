@@ -7,6 +7,9 @@ from __future__ import annotations
 import signal
 import subprocess
 import time
+from pathlib import Path
+
+import pytest
 
 import rclpy
 from rclpy.context import Context
@@ -44,22 +47,40 @@ def health_stamps(bag) -> dict[str, list[int]]:
     return stamps
 
 
+def health_values(bag) -> dict[str, dict[str, str]]:
+    """Per node, the key/values of its last /diagnostics."""
+    last: dict[str, dict[str, str]] = {}
+    for _, _, data in BagReader(bag).messages([topics.DIAGNOSTICS]):
+        for status in deserialize("diagnostic_msgs/msg/DiagnosticArray", data).status:
+            last[status.name] = {kv.key: kv.value for kv in status.values}
+    return last
+
+
 def test_separate_two_process_and_one_process_runs_record_the_same_bytes(tmp_path):
-    """Three lockstep runs, each its own processes and DDS participants: the same bytes on every topic,
-    hence also a lockstep run repeats bit for bit."""
+    """Lockstep runs, each its own processes and DDS participants: the same bytes on every topic, whether
+    the composed nodes hand their messages over in the process or go through DDS; hence also a lockstep
+    run repeats bit for bit."""
     path, params = short_params(tmp_path, duration=1.5)
     recordings = {}
-    for layout in ("separate", "plant-apart", "one"):
-        proc, out, _ = launch(tmp_path, path, "--processes", layout, name=layout)
+    runs = {"separate": ("separate", "on"), "plant-apart": ("plant-apart", "on"), "one": ("one", "on"),
+            "one-through-dds": ("one", "off")}
+    for name, (layout, handover) in runs.items():
+        proc, out, _ = launch(tmp_path, path, "--processes", layout, "--handover", handover, name=name)
         assert proc.returncode == 0, proc.stdout + proc.stderr
-        recordings[layout] = recorded(out / "ftc")
+        recordings[name] = recorded(out / "ftc")
         # every loop node's clock follows /clock, however many nodes share the process's one subscription
         stamps = health_stamps(out / "ftc")
         for node in ("plant_sim", "observer", "diagnoser", "controller"):
-            assert max(stamps[node]) > 0 and all(0 <= t <= 1.5e9 for t in stamps[node]), (layout, node, stamps[node])
+            assert max(stamps[node]) > 0 and all(0 <= t <= 1.5e9 for t in stamps[node]), (name, node, stamps[node])
+        # no node got a message twice (once handed over, once more through DDS): it would reject the copy
+        rejected = {node: [k for k in values if k.startswith("rejected")] for node, values in health_values(out / "ftc").items()}
+        assert not any(rejected.values()), (name, rejected)
+        logs = "".join(log.read_text() for log in (out / "logs" / "ftc").glob("*.log"))
+        if layout != "separate":
+            assert f"intra-process hand-over {'on' if handover == 'on' else 'off (FTC_HANDOVER)'}" in logs, name
     reference = recordings["separate"]
     assert len(reference[topics.COMMAND]) == 1500
-    for layout in ("plant-apart", "one"):
+    for layout in ("plant-apart", "one", "one-through-dds"):
         assert recordings[layout].keys() == reference.keys(), layout
         for topic in reference:
             assert recordings[layout][topic] == reference[topic], (layout, topic)
@@ -131,3 +152,112 @@ def test_a_diverging_node_ends_its_container_with_code_3(tmp_path):
     finally:
         stop(proc)
     assert wait_for_line(log, "diverged at t = 0 s", 1.0), log.read_text()
+
+
+def graph_endpoints(topic: str, timeout: float = 20.0) -> tuple[set[str], set[str]]:
+    """(the nodes writing `topic`, the nodes reading it) as `ros2 topic info -v` lists them."""
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        node = Node("composed_test_probe", context=context)
+        deadline = time.monotonic() + timeout
+        while True:
+            writers = {info.node_name for info in node.get_publishers_info_by_topic(topic)}
+            readers = {info.node_name for info in node.get_subscriptions_info_by_topic(topic)}
+            if (writers and len(readers) >= 2) or time.monotonic() > deadline:
+                node.destroy_node()
+                return writers, readers
+            time.sleep(0.2)
+    finally:
+        rclpy.shutdown(context=context)
+
+
+def test_a_reader_in_another_process_gets_what_the_hand_over_keeps_in_the_process(tmp_path):
+    """All four nodes composed, handing over in the process: the graph still lists every endpoint, and an
+    echo from another process gets the loop's messages (the writer then writes to DDS too) and a latched
+    value it joined late for."""
+    import sys
+
+    domain = domain_id(40, 69)
+    env = ros_env(domain)
+    path, _ = short_params(tmp_path, duration=600.0)
+    log = tmp_path / "container.log"
+    proc = start([executable(*CONTAINER), "observer", "diagnoser", "controller", "plant_sim", "--ros-args",
+                  "--params-file", str(path), "-p", "wait_for_recorder:=false"], {**env, "FTC_HANDOVER": "on"}, log=log)
+    echo = Path(__file__).parent / "topic_echo.py"
+    try:
+        assert wait_for_line(log, "intra-process hand-over on", 60), log.read_text()
+        writers, readers = graph_endpoints(topics.COMMAND)
+        assert writers == {"controller"} and {"observer", "plant_sim"} <= readers, (writers, readers)
+        command = subprocess.run([sys.executable, str(echo), topics.COMMAND, "--timeout", "30"], env=env,
+                                 capture_output=True, text=True, timeout=60)
+        assert command.returncode == 0 and "effort:" in command.stdout, command.stdout + command.stderr
+        law = subprocess.run([sys.executable, str(echo), topics.CONTROLLER_LAW, "--timeout", "30"], env=env,
+                             capture_output=True, text=True, timeout=60)
+        assert law.returncode == 0 and law.stdout.strip() in ("data: (30)\n---", "data: (51)\n---"), law.stdout + law.stderr
+        assert proc.poll() is None, log.read_text()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=15) == 0, log.read_text()
+    finally:
+        stop(proc)
+    assert "Traceback" not in log.read_text()
+
+
+def realtime_too_fast(tmp_path, dt: float, duration: float) -> Path:
+    from ftc_core.recording.runs import parameters_text
+    _, params = short_params(tmp_path, duration=duration)
+    params = params.with_overrides(dt=dt, lockstep=False)
+    path = tmp_path / "too_fast.yaml"
+    path.write_text(parameters_text(params))
+    return path
+
+
+def run_too_fast(tmp_path, groups: list[list[str]], dt: float, duration: float) -> dict[str, dict[str, str]]:
+    """Realtime at a rate no 2-core machine keeps in Python: the processes of `groups` (the plant's last),
+    to the end of the scenario; the last /diagnostics values of each node."""
+    from probe import Probe
+    domain = domain_id(40, 69)
+    env = ros_env(domain)
+    path = realtime_too_fast(tmp_path, dt, duration)
+    probe = Probe(domain, lockstep=False)
+    probe.watch_diagnostics()
+    procs = []
+    try:
+        for i, roles in enumerate(groups):
+            command = [executable(*CONTAINER), *roles] if len(roles) > 1 else [executable(*ROLE_EXECUTABLES[roles[0]])]
+            procs.append(start([*command, "--ros-args", "--params-file", str(path), "-p", "wait_for_recorder:=false"],
+                               env, log=tmp_path / f"group{i}.log"))
+        logs = "\n".join((tmp_path / f"group{i}.log").read_text() for i in range(len(groups)))
+        assert procs[-1].wait(timeout=180) == 0, logs
+        time.sleep(0.5)                      # the last diagnostics on their way
+        return {name: probe.status(name)[-1][2] for name in ("plant_sim", "observer", "diagnoser", "controller")}
+    finally:
+        stop(*procs)
+        probe.close()
+
+
+ROLE_EXECUTABLES = {"plant_sim": ("ftc_plant_sim", "plant_sim_node"), "observer": ("ftc_observer", "observer_node")}
+
+
+def test_realtime_too_fast_for_the_machine_degrades_instead_of_diverging_when_composed(tmp_path):
+    """dt = 0.1 ms: no Python loop of four nodes keeps 10 kHz. Composed with the hand-over, each tick
+    runs the whole loop in the ticker's thread, so the plant falls behind the wall clock (skipped periods,
+    real-time factor below 1) while the command it applies stays at most a step old: the run ends
+    normally instead of diverging on an ever older command."""
+    last = run_too_fast(tmp_path, [["observer", "diagnoser", "controller", "plant_sim"]], dt=1e-4, duration=0.4)
+    plant = last["plant_sim"]
+    assert int(plant["skipped_periods"]) > 0 and float(plant["real_time_factor"]) < 0.9, plant
+    assert int(plant["command_lag_p99_steps"]) <= 2, plant
+    assert int(plant["stale_steps"]) == 0, plant
+    assert all(float(values["loop_rate_hz"]) >= 0 for values in last.values()), last
+
+
+@pytest.mark.realtime
+def test_realtime_too_fast_for_the_machine_skips_to_the_newest_sample_across_processes(tmp_path):
+    """dt = 0.25 ms with the plant in a process of its own: the composed nodes cannot follow its rate, so
+    they pass over the measurements a newer one has overtaken and bridge the steps; the command's age
+    stays bounded (a backlog worked through in order grew it without bound and diverged)."""
+    last = run_too_fast(tmp_path, [["observer", "diagnoser", "controller"], ["plant_sim"]], dt=2.5e-4, duration=1.0)
+    plant, observer = last["plant_sim"], last["observer"]
+    assert int(observer["superseded_samples"]) > 0 and int(observer["skipped_steps"]) > 0, observer
+    assert int(plant["command_lag_p99_steps"]) <= 40, plant       # 10 ms: the preset tolerates about 5 ms

@@ -26,7 +26,10 @@ Stdout, for launchers: ``recorder: t=<sim s> messages=<n> topics=<k>`` every ~2 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import queue
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -38,7 +41,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import UInt64
 
-from ftc_common import process
+from ftc_common import handover, process
 from ftc_common.process import Hosted
 from ftc_common.qos import from_rclpy, graph_qos
 from ftc_core.graph import topics as graph
@@ -92,6 +95,36 @@ def _offer_with_depth(topic: str, offered):
     return offered
 
 
+class WritingThread:
+    """The recorder's writes in a thread of their own, for a recorder hosted in a composed process: there
+    its messages are handed over in the publishing thread (ftc_common.handover), which is the loop's, and
+    the loop should not wait for the disk. Every write and flush runs here, in order."""
+
+    def __init__(self, logger):
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._logger = logger
+        self._thread = threading.Thread(target=self._run, name="recorder writer", daemon=True)
+        self._thread.start()
+
+    def submit(self, function, data=None) -> None:
+        self._queue.put((function, data))
+
+    def _run(self) -> None:
+        while True:
+            function, data = self._queue.get()
+            if function is None:
+                return
+            try:
+                function(data)
+            except Exception as exc:        # one bad message must not stop the recording
+                self._logger.error(f"recording a message failed: {exc!r}")
+
+    def stop(self) -> None:
+        """Write what is queued, then end the thread."""
+        self._queue.put((None, None))
+        self._thread.join()
+
+
 class Recorder(Hosted, Node):
     error_prefix = "recorder: bad parameter "
 
@@ -119,6 +152,8 @@ class Recorder(Hosted, Node):
         self._write_failed = ""           # why a write failed (then the recording stops)
 
         self._writer = self._open_writer(p, argv if argv is not None else sys.argv)
+        # hosted with the loop nodes in a process that hands messages over: write in a thread of its own
+        self._writing = WritingThread(self.get_logger()) if handover.BUS is not None else None
 
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._diag_pub = self.create_publisher(DiagnosticArray, graph.DIAGNOSTICS,
@@ -225,6 +260,8 @@ class Recorder(Hosted, Node):
             return
         first_field = next(iter(msg_class.get_fields_and_field_types().values()), "")
         callback = self._make_callback(topic, first_field in _STAMP_FIELDS)
+        if self._writing is not None:
+            callback = functools.partial(self._writing.submit, callback)
         self._lost.setdefault(topic, 0)
 
         def on_lost(info, topic=topic):   # a lower bound: reader-queue overflows are not reported
@@ -289,7 +326,13 @@ class Recorder(Hosted, Node):
             self._announced, self._announced_at = recorded, now
             self._progress_pub.publish(UInt64(data=recorded))
 
-    def _flush(self) -> None:
+    def _flush(self, _=None) -> None:
+        if self._writing is not None:
+            self._writing.submit(self._flush_now)
+        else:
+            self._flush_now()
+
+    def _flush_now(self, _=None) -> None:
         if not self._writer.closed and not self._write_failed:
             try:
                 self._writer.flush()
@@ -336,6 +379,8 @@ class Recorder(Hosted, Node):
         return 0 if self.done else None
 
     def finish(self, signal_name: str | None) -> None:
+        if self._writing is not None:
+            self._writing.stop()                 # what was handed over is written first
         self.finalize("end_time" if self.done else "write failed" if self._write_failed else signal_name or "error")
 
     def finalize(self, reason: str) -> None:

@@ -20,6 +20,7 @@ from ftc_core.graph.cdr import JointStateLayout, deserialize_joint_state
 from ftc_core.graph.lockstep import LOOKAHEAD
 from ftc_core.parameters.schema import load_parameter_file
 
+from . import handover
 from .parameters import (
     changed_values,
     declare_node_parameters,
@@ -36,6 +37,8 @@ LEVEL_NAMES = {OK: "OK", WARN: "WARN", ERROR: "ERROR", STALE: "STALE"}
 # rmw names a writer so until its node's announcement arrives; one that stays so is a plain DDS writer
 UNDISCOVERED_NODE = "_NODE_NAME_UNKNOWN_"
 UNDISCOVERED_GRACE_S = 3.0
+#: what the plant publishes at every step together with /clock (see LoopNode.superseded)
+PLANT_STEP_TOPICS = (topics.MEASUREMENT, topics.PLANT_STATE)
 
 
 class NodeStopped(Exception):
@@ -90,6 +93,10 @@ class LoopNode(Hosted, Node):
         self.wall = Clock(clock_type=ClockType.STEADY_TIME)
         self._watched: dict[str, WatchedInput] = {}   # realtime: the inputs reported STALE when silent
         self._layouts: dict = {}                  # vector publisher -> its topic's JointStateLayout
+        self._primary = None                      # the first vector publisher: its messages are counted
+        self.outputs = 0
+        self._rate_mark = (time.monotonic(), 0)   # (when, outputs) at the last diagnostics
+        self.superseded_samples = 0               # realtime: samples passed over for a newer one waiting
         self.stale_inputs: dict[str, float] = {}  # realtime: silent inputs -> since when (monotonic)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
                                                      graph_qos("diagnostics", self.lockstep))
@@ -116,10 +123,14 @@ class LoopNode(Hosted, Node):
         publish_vector sends on it."""
         publisher = self.create_publisher(JointState, topic, self.loop_qos)
         self._layouts[publisher] = JointStateLayout(names, field)
+        if self._primary is None:
+            self._primary = publisher           # one message per step: the loop rate is counted on it
         return publisher
 
     def publish_vector(self, publisher, k: int, values) -> None:
         """Publish one value per name (see vector_publisher) stamped t_k, encoded into the topic's template."""
+        if publisher is self._primary:
+            self.outputs += 1
         publisher.publish(self._layouts[publisher].encode(k * self.dt_ns, values))
 
     def subscribe_vector(self, topic: str, names, on_vector, field: str = "position"):
@@ -130,6 +141,8 @@ class LoopNode(Hosted, Node):
         layout = JointStateLayout(names, field)
         self.foreign_writers.setdefault(topic, [])
         dt_ns, watched = self.dt_ns, self._watched
+        subscription = []                           # set below: the callback needs its own subscription
+        every_step = topic in PLANT_STEP_TOPICS
 
         def callback(data: bytes) -> None:
             try:
@@ -143,13 +156,33 @@ class LoopNode(Hosted, Node):
                     raise Rejected("stamp", f"stamp {stamp_ns} ns is not a non-negative multiple of dt = {dt_ns} ns")
                 if not self.lockstep:
                     self.check_not_future(k)
+                    if self.superseded(subscription[0], every_step, k):
+                        self.superseded_samples += 1
+                        return
                 on_vector(k, values)
                 if topic in watched:
                     self._arrived(topic, k)
             except Rejected as exc:
                 self.reject(topic, exc)
 
-        return self.create_subscription(JointState, topic, callback, self.input_qos, raw=True)
+        subscription.append(self.create_subscription(JointState, topic, callback, self.input_qos, raw=True))
+        return subscription[0]
+
+    def superseded(self, subscription, every_step: bool, k: int) -> bool:
+        """Realtime: a newer sample of the same input is already waiting, so this one is passed over and
+        the node bridges to the newer one (a loop that fell behind catches up at once, and the command's
+        age stays bounded instead of growing with a backlog worked through in order). Known for a sample
+        handed over in the process (the bus holds the newer one) and for the plant's per-step outputs:
+        the plant publishes them with /clock, so one stamped behind the clock has a newer one behind it.
+        Only for steps just behind the clock: an older one goes on to be refused (old) or taken for a
+        restarted plant."""
+        bus = handover.BUS
+        if bus is not None and bus.pending(subscription):
+            return True
+        if not every_step:
+            return False
+        now = self.current_step()
+        return now is not None and now - LOOKAHEAD < k < now
 
     @staticmethod
     def _decode_vector(data: bytes, names: list[str], field: str) -> tuple[int, np.ndarray]:
@@ -338,9 +371,14 @@ class LoopNode(Hosted, Node):
         if self.stale_inputs and level in (OK, WARN):
             level, message = STALE, f"{message}; stale input: {', '.join(sorted(self.stale_inputs))}"
         values = {"mode": "lockstep" if self.lockstep else "realtime", **self.diagnostic_values()}
+        now = time.monotonic()
+        then, outputs = self._rate_mark
+        self._rate_mark = (now, self.outputs)
+        values["loop_rate_hz"] = f"{(self.outputs - outputs) / max(now - then, 1e-9):.1f}"
+        if not self.lockstep:
+            values["superseded_samples"] = self.superseded_samples
         values.update({f"rejected {key}": count for key, count in sorted(self.rejections.items())})
         values.update({f"foreign writers {topic}": " ".join(writers) for topic, writers in sorted(foreign.items())})
-        now = time.monotonic()
         values.update({f"stale {topic}": f"{now - since:.3f}" for topic, since in sorted(self.stale_inputs.items())})
         status = DiagnosticStatus(level=level, name=self.get_fully_qualified_name().lstrip("/"),
                                   message=message, hardware_id="ftc_ros")

@@ -25,7 +25,7 @@ from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_OK
 from ftc_core.parameters.schema import ParameterError, parse_parameters
 from ftc_core.scheme.warm_up import warm_up
 
-from . import realtime
+from . import handover, realtime
 
 #: After a node finished by itself, how long its last messages and diagnostics get to leave the process.
 LINGER_S = 0.2
@@ -54,6 +54,23 @@ class Hosted:
 
     def finish(self, signal_name: str | None) -> None:
         """Clean-up before the node is destroyed; `signal_name` when a signal ended the process."""
+
+    # the node's endpoints join the process's hand-over while it is on (ftc_common.handover)
+    def create_publisher(self, msg_type, topic, qos_profile, **kwargs):
+        publisher = super().create_publisher(msg_type, topic, qos_profile, **kwargs)
+        bus = handover.BUS
+        return publisher if bus is None else bus.publisher(self, publisher, msg_type, publisher.qos_profile)
+
+    def create_subscription(self, msg_type, topic, callback, qos_profile, *, raw: bool = False, **kwargs):
+        subscription = super().create_subscription(msg_type, topic, callback, qos_profile, raw=raw, **kwargs)
+        if handover.BUS is not None:
+            handover.BUS.subscribe(self, subscription, msg_type, callback, subscription.qos_profile, raw)
+        return subscription
+
+    def destroy_subscription(self, subscription) -> bool:
+        if handover.BUS is not None:
+            handover.BUS.unsubscribe(subscription)
+        return super().destroy_subscription(subscription)
 
 
 def make_executor():
@@ -138,9 +155,12 @@ def run(node_classes: Sequence[type], argv: list[str] | None = None) -> int:
     argv = sys.argv if argv is None else argv
     try:
         priority = realtime.requested_priority()
+        handing_over, handover_state = handover.requested() if len(node_classes) > 1 else (False, "")
     except ValueError as exc:
         _one_line(node_classes[0], exc)
         return EXIT_BAD_INPUT
+    if handing_over:
+        handover.enable()
     failed = _start_rclpy(node_classes, argv)
     if failed is not None:
         return failed
@@ -163,6 +183,9 @@ def run(node_classes: Sequence[type], argv: list[str] | None = None) -> int:
             except ParameterError as exc:
                 _one_line(node_class, exc)
                 return EXIT_BAD_INPUT
+        handover.profile_loaded()
+        if handover_state:
+            nodes[0].get_logger().info(f"intra-process hand-over {handover_state}")
         for node in nodes if ended_by else ():
             node.closing = True
         share_clock(nodes)

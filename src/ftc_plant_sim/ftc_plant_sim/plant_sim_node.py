@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import Counter
 
 import numpy as np
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -28,6 +29,7 @@ from ftc_core.graph.lockstep import RECORDER_LAG
 from ftc_core.scheme.guard import check_bound
 from ftc_core.scheme.plant import Plant, Scenario
 
+MAX_COUNTED_LAG = 1000   # realtime: command lags above this are counted as this (the p99 needs no more)
 LATE_FRACTION = 0.2      # realtime: a step later than 0.2 dt counts as late
 RECORDER_WAIT_S = 30.0    # after the last step: how long a lockstep plant waits for the recorder to have it all
 
@@ -60,6 +62,7 @@ class PlantSimNode(LoopNode):
         self.max_lateness = 0.0
         self.stale_steps = 0
         self.command_lag = self.max_command_lag = 0   # realtime: steps between a command's stamp and its use
+        self.lag_counts: Counter[int] = Counter()      # realtime: steps of each command lag (its distribution)
         self.level, self.message = OK, "running"
         # start once the loop is connected (both modes), so that even the volatile /clock of step 0 is
         # recorded and a realtime run does not tick through its first seconds alone
@@ -206,6 +209,7 @@ class PlantSimNode(LoopNode):
         if latest is not None:
             self.command_lag = self.k - latest[2]
             self.max_command_lag = max(self.max_command_lag, self.command_lag)
+            self.lag_counts[min(self.command_lag, MAX_COUNTED_LAG)] += 1
         timeout = self.p["command_timeout"]
         if latest is not None and time.monotonic() - latest[1] <= timeout and self.command_lag * self.dt <= timeout:
             if self.level == STALE:
@@ -231,7 +235,18 @@ class PlantSimNode(LoopNode):
                 "max_lateness_s": f"{self.max_lateness:.6f}", "skipped_periods": self.skipped_periods,
                 "real_time_factor": f"{real_time_factor:.4f}", "stale_steps": self.stale_steps,
                 "command_lag_steps": self.command_lag, "max_command_lag_steps": self.max_command_lag,
+                "command_lag_p99_steps": self.lag_quantile(0.99),
                 "scheduling": self.scheduling}
+
+
+    def lag_quantile(self, q: float) -> int:
+        """The q-quantile of the command lag over the steps so far (0 before any command)."""
+        total, seen = sum(self.lag_counts.values()), 0
+        for lag in sorted(self.lag_counts):
+            seen += self.lag_counts[lag]
+            if seen >= q * total:
+                return lag
+        return 0
 
 
 def main(argv=None):

@@ -92,6 +92,10 @@ def parse_arguments(argv):
     ap.add_argument("--processes", choices=tuple(PROCESS_LAYOUTS), default="separate",
                     help="where the four loop nodes run: a process each (default), the plant apart from the other "
                          "three composed in one, or all four in one (the recorder always runs apart)")
+    ap.add_argument("--handover", choices=("on", "off"), default="on",
+                    help="composed layouts: hand messages between the nodes of a process directly, DDS only for "
+                         "readers in other processes (on, the default), or through DDS as between processes "
+                         "(off, for comparisons); sets FTC_HANDOVER for the node processes")
     return ap.parse_args(argv)
 
 
@@ -133,6 +137,7 @@ def main(argv=None) -> int:
     base = load_or_exit(args.params, "ftc-launch")
     duration = args.duration if args.duration is not None else base["plant_sim"]["duration"]
     env, _domain_lock = graph_domain(args, "ftc-launch")
+    env["FTC_HANDOVER"] = args.handover
     out = make_run_directory(args.out, datetime.now().strftime("%Y%m%d-%H%M%S"), "ftc-launch")
 
     plan = [("ftc", not args.no_ftc)] + ([("no_ftc", False)] if args.compare_no_ftc and not args.no_ftc else [])

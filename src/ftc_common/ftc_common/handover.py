@@ -1,0 +1,255 @@
+"""Intra-process hand-over for composed processes: a message published on a topic with subscribers in the
+same process reaches them directly, without DDS, and goes to DDS only while a reader in another process
+is matched.
+
+rclpy (Jazzy) has no intra-process communication: between two nodes of one process every message is
+serialized, written to DDS, read back by Fast DDS's threads and queued for the executor, about 21 us a
+delivery here against about 1 us handed over. This module gives a composed process one:
+
+- Fast DDS's participant property `fastdds.ignore_local_endpoints` (set through an XML profile before
+  rclpy starts) stops the process's own readers and writers from matching each other. The graph still
+  lists every endpoint (`ros2 node list`, `ros2 topic info -v` are unchanged), and readers and writers in
+  other processes still match as before.
+- Every publisher and subscription a hosted node creates is registered with the process's `Bus`. A
+  publish hands the serialized bytes (raw subscriptions) or a deserialized copy (the others) to each
+  subscription of that topic in the process, in the publishing thread, in publishing order; each
+  subscription keeps its depth (keep_last drops its oldest undelivered sample, as DDS does), and one
+  created after a latched (transient_local) sample was published gets the publisher's kept samples.
+- The publisher writes to DDS only while it is matched with a reader outside the process (readers in the
+  process no longer match), and always on latched topics, so that a late outside reader gets their
+  samples from DDS as before.
+
+Delivery is synchronous and re-entrant calls only queue: a subscription callback that publishes (the
+loop: plant -> observer -> diagnoser -> controller -> plant) appends to the queue that the outermost
+publish is draining, so the stack does not grow with the loop. A drain that runs longer than
+DRAIN_BUDGET_S (a lockstep loop never runs dry by itself) leaves the rest to the executor, through a
+one-shot timer (the events executor refuses guard conditions), so that timers, services and DDS
+callbacks keep being served. Only one thread drains at a time; another thread's publish waits for it
+(in realtime, the ticker and the executor thread).
+
+FTC_HANDOVER=off (or 0) turns the hand-over off, for comparisons: the process then talks to itself over
+DDS as before. It is off as well when another RMW than Fast DDS is chosen or FASTRTPS_DEFAULT_PROFILES_FILE
+names a profile of the user's (the property could not be added to it); the process's log says which.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import threading
+import time
+from collections import deque
+
+from rclpy.clock import Clock, ClockType
+from rclpy.qos import DurabilityPolicy, HistoryPolicy
+from rclpy.serialization import deserialize_message, serialize_message
+
+from ftc_core.graph import topics
+
+#: how long one drain runs in the publishing thread before it leaves the rest to the executor
+DRAIN_BUDGET_S = 0.02
+#: the resume timer's period: it runs once per drain left over
+RESUME_PERIOD_S = 1e-4
+
+_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <participant profile_name="ftc_handover" is_default_profile="true">
+    <rtps>
+      <propertiesPolicy>
+        <properties>
+          <property><name>fastdds.ignore_local_endpoints</name><value>true</value></property>
+        </properties>
+      </propertiesPolicy>
+    </rtps>
+  </participant>
+</profiles>
+"""
+
+#: the process's bus while the hand-over is on (set by `enable`, before any node is made)
+BUS: Bus | None = None
+
+
+def requested() -> tuple[bool, str]:
+    """Whether this process may hand over (FTC_HANDOVER, the RMW, the user's profile), and why not."""
+    setting = os.environ.get("FTC_HANDOVER", "on").strip().lower()
+    if setting in ("off", "0", "false", "no"):
+        return False, "off (FTC_HANDOVER)"
+    if setting not in ("on", "1", "true", "yes", ""):
+        raise ValueError(f"FTC_HANDOVER={setting!r}: expected on or off")
+    rmw = os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    if rmw not in ("", "rmw_fastrtps_cpp"):
+        return False, f"off (RMW_IMPLEMENTATION={rmw}: it needs Fast DDS)"
+    if os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE"):
+        return False, "off (FASTRTPS_DEFAULT_PROFILES_FILE names a profile of its own)"
+    return True, "on"
+
+
+def enable() -> None:
+    """Before rclpy.init: the profile that keeps the process's endpoints apart, and the bus. The profile
+    file is removed by `profile_loaded` once the first node exists (Fast DDS has read it then)."""
+    global BUS
+    with tempfile.NamedTemporaryFile("w", prefix="ftc_handover_", suffix=".xml", delete=False) as f:
+        f.write(_PROFILE)
+    os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = f.name
+    BUS = Bus(f.name)
+
+
+def profile_loaded() -> None:
+    if BUS is not None and BUS.profile_path:
+        try:
+            os.unlink(BUS.profile_path)
+        except OSError:
+            pass
+        os.environ.pop("FASTRTPS_DEFAULT_PROFILES_FILE", None)
+        BUS.profile_path = ""
+
+
+def _keeps(qos) -> int | None:
+    """How many undelivered samples a subscription (or a latched writer) keeps: None for keep_all."""
+    return None if qos.history == HistoryPolicy.KEEP_ALL else max(qos.depth, 1)
+
+
+class LocalSubscription:
+    __slots__ = ("node", "callback", "raw", "msg_type", "pending", "latched", "subscription")
+
+    def __init__(self, node, subscription, msg_type, callback, qos, raw: bool):
+        self.node, self.subscription, self.msg_type = node, subscription, msg_type
+        self.callback, self.raw = callback, raw
+        self.pending: deque = deque(maxlen=_keeps(qos))
+        self.latched = qos.durability == DurabilityPolicy.TRANSIENT_LOCAL
+
+
+class LocalPublisher:
+    """A hosted node's publisher: hands each message to the process's subscriptions of its topic, and
+    writes it to DDS only while a reader in another process is matched (always when latched)."""
+
+    def __init__(self, bus: Bus, publisher, msg_type, qos):
+        self._bus, self._publisher, self.msg_type = bus, publisher, msg_type
+        self.topic_name = publisher.topic_name
+        durable = qos.durability == DurabilityPolicy.TRANSIENT_LOCAL
+        # kept for a late local joiner: what DDS keeps for a late reader
+        self.kept: deque = deque(maxlen=_keeps(qos) if durable else 0)
+        # always written to DDS: a latched topic (its late outside readers get its samples from DDS). The
+        # lockstep loop topics are transient_local too, but only so that no sample is lost while a reader
+        # is being matched: the readers a run needs are matched before it starts.
+        kind = next((t.qos for t in topics.GRAPH if t.name == self.topic_name), None)
+        self.latched = kind == "latched" if kind is not None else durable
+        self.dds_writes = 0
+        self.handed_over = 0
+
+    def publish(self, msg) -> None:
+        data = msg if isinstance(msg, (bytes, bytearray, memoryview)) else serialize_message(msg)
+        data = bytes(data)
+        if self.latched or self._publisher.get_subscription_count():
+            self._publisher.publish(data)
+            self.dds_writes += 1
+        self.kept.append(data)
+        self._bus.hand_over(self, data)
+
+    def get_subscription_count(self) -> int:
+        """Readers matched: those in this process and those DDS matched (in other processes)."""
+        return len(self._bus.local_subscriptions(self.topic_name)) + self._publisher.get_subscription_count()
+
+    def __getattr__(self, name):
+        return getattr(self._publisher, name)
+
+
+class Bus:
+    """The process's local subscriptions by topic, and the queue of deliveries the draining thread runs."""
+
+    def __init__(self, profile_path: str = ""):
+        self.profile_path = profile_path
+        self._subscriptions: dict[str, list[LocalSubscription]] = {}
+        self._by_subscription: dict[int, LocalSubscription] = {}
+        self._publishers: dict[str, list[LocalPublisher]] = {}
+        self._queue: deque[LocalSubscription] = deque()
+        self._lock = threading.Lock()
+        self._draining: int | None = None        # the thread id draining, if any
+        self._resume = None                       # a timer, cancelled until the executor is to drain the rest
+        self.deliveries = 0
+
+    # --- registration (hosted nodes' create_* and destroy_*) ------------------------------------------
+    def publisher(self, node, publisher, msg_type, qos) -> LocalPublisher:
+        local = LocalPublisher(self, publisher, msg_type, qos)
+        self._publishers.setdefault(local.topic_name, []).append(local)
+        if self._resume is None:
+            self._resume = node.create_timer(RESUME_PERIOD_S, self._resumed, clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self._resume.cancel()
+        return local
+
+    def subscribe(self, node, subscription, msg_type, callback, qos, raw: bool) -> None:
+        local = LocalSubscription(node, subscription, msg_type, callback, qos, raw)
+        topic = subscription.topic_name
+        self._subscriptions[topic] = [*self._subscriptions.get(topic, ()), local]
+        self._by_subscription[id(subscription)] = local
+        if local.latched:             # a late joiner: the latched samples kept, delivered by the executor
+            kept = [data for publisher in self._publishers.get(topic, ()) for data in publisher.kept]
+            if kept:
+                with self._lock:
+                    for data in kept:
+                        local.pending.append(data)
+                        self._queue.append(local)
+                self._resume.reset()
+
+    def pending(self, subscription) -> int:
+        """How many samples wait for `subscription` (a hosted node's) behind the one being delivered."""
+        local = self._by_subscription.get(id(subscription))
+        return len(local.pending) if local is not None else 0
+
+    def unsubscribe(self, subscription) -> None:
+        self._by_subscription.pop(id(subscription), None)
+        topic = subscription.topic_name
+        self._subscriptions[topic] = [s for s in self._subscriptions.get(topic, ()) if s.subscription is not subscription]
+
+    def local_subscriptions(self, topic: str) -> list[LocalSubscription]:
+        return self._subscriptions.get(topic, [])
+
+    def publishers(self) -> list[LocalPublisher]:
+        return [p for publishers in self._publishers.values() for p in publishers]
+
+    # --- delivery -----------------------------------------------------------------------------------------
+    def hand_over(self, publisher: LocalPublisher, data: bytes) -> None:
+        subscriptions = self._subscriptions.get(publisher.topic_name)
+        if not subscriptions:
+            return
+        publisher.handed_over += 1
+        if self._draining == threading.get_ident():     # from a callback of this drain: queue it
+            self._enqueue(subscriptions, data)
+            return
+        with self._lock:
+            self._enqueue(subscriptions, data)
+            self._drain_locked()
+
+    def _enqueue(self, subscriptions, data) -> None:
+        for local in subscriptions:
+            local.pending.append(data)
+            self._queue.append(local)
+
+    def _resumed(self) -> None:
+        """The executor's turn (the resume timer): deliver what a drain left over."""
+        self._resume.cancel()
+        if self._draining == threading.get_ident():
+            return
+        with self._lock:
+            self._drain_locked()
+
+    def _drain_locked(self) -> None:
+        self._draining = threading.get_ident()
+        deadline = time.monotonic() + DRAIN_BUDGET_S
+        queue = self._queue
+        try:
+            while queue:
+                local = queue.popleft()
+                if not local.pending:         # dropped (depth) while queued
+                    continue
+                data = local.pending.popleft()
+                self.deliveries += 1
+                try:
+                    local.callback(data if local.raw else deserialize_message(data, local.msg_type))
+                except Exception as exc:       # the subscriber's failure, not the publisher's
+                    local.node.get_logger().error(f"callback of {local.subscription.topic_name} failed: {exc!r}")
+                if queue and time.monotonic() > deadline:
+                    self._resume.reset()
+                    return
+        finally:
+            self._draining = None
