@@ -44,7 +44,10 @@ from rclpy.clock import Clock, ClockType
 from rclpy.qos import DurabilityPolicy, HistoryPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 
+from std_msgs.msg import Bool, String, UInt64
+
 from ftc_core.graph import topics
+from ftc_core.graph.cdr import serialize_bool, serialize_string, serialize_uint64
 
 #: how long one drain runs in the publishing thread before it leaves the rest to the executor
 DRAIN_BUDGET_S = 0.02
@@ -138,11 +141,11 @@ class LocalPublisher:
         self.handed_over = 0
 
     def publish(self, msg) -> None:
-        data = msg if isinstance(msg, (bytes, bytearray, memoryview)) else serialize_message(msg)
-        data = bytes(data)
+        raw = isinstance(msg, bytes)
         if self.latched or self._publisher.get_subscription_count():
-            self._publisher.publish(data)
+            self._publisher.publish(msg)          # a message object as before: the bytes DDS always wrote
             self.dds_writes += 1
+        data = msg if raw else _serialized(msg)
         self.kept.append(data)
         self._bus.hand_over(self, data)
 
@@ -152,6 +155,22 @@ class LocalPublisher:
 
     def __getattr__(self, name):
         return getattr(self._publisher, name)
+
+
+_ENCODERS = {Bool: lambda msg: serialize_bool(msg.data), String: lambda msg: serialize_string(msg.data),
+             UInt64: lambda msg: serialize_uint64(msg.data)}
+
+
+def _serialized(msg) -> bytes:
+    """A message object's CDR bytes as a reader in another process gets them: Fast DDS pads a sample to a
+    multiple of 4 bytes with zeros, while rclpy's serialize_message leaves that padding out or
+    uninitialized. The small latched and progress types are encoded by hand (the bytes a recorder in
+    the process records are then those one outside records); any other type is padded with zeros."""
+    encode = _ENCODERS.get(type(msg))
+    if encode is not None:
+        return encode(msg)
+    data = serialize_message(msg)
+    return data + b"\x00" * (-len(data) % 4)
 
 
 class Bus:

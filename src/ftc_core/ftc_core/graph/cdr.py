@@ -74,6 +74,23 @@ def serialize_clock(stamp_ns: int) -> bytes:
     return _CDR_LE + _STAMP.pack(*divmod(int(stamp_ns), 1_000_000_000))
 
 
+def serialize_bool(value: bool) -> bytes:
+    """std_msgs/msg/Bool as Fast DDS writes it (the body padded to 4 bytes with zeros; rclpy's
+    serialize_message leaves that padding uninitialized)."""
+    return _CDR_LE + (b"\x01" if value else b"\x00") + b"\x00\x00\x00"
+
+
+def serialize_string(text: str) -> bytes:
+    """std_msgs/msg/String as Fast DDS writes it (zero padding to 4 bytes)."""
+    body, end = _cdr_string(text, 0)
+    return _CDR_LE + body + b"\x00" * (-end % 4)
+
+
+def serialize_uint64(value: int) -> bytes:
+    """std_msgs/msg/UInt64."""
+    return _CDR_LE + struct.pack("<Q", value)
+
+
 def deserialize_joint_state(data: bytes) -> tuple[int, str, list[str], np.ndarray, np.ndarray,
                                                   np.ndarray]:
     """Fast decoder of a sensor_msgs/msg/JointState (CDR little endian):
