@@ -172,7 +172,7 @@ def graph_endpoints(topic: str, timeout: float = 20.0) -> tuple[set[str], set[st
         rclpy.shutdown(context=context)
 
 
-def test_a_reader_in_another_process_gets_what_the_hand_over_keeps_in_the_process(tmp_path):
+def test_a_reader_in_another_process_gets_what_the_hand_over_keeps_in_the_process(tmp_path, monkeypatch):
     """All four nodes composed, handing over in the process: the graph still lists every endpoint, and an
     echo from another process gets the loop's messages (the writer then writes to DDS too) and a latched
     value it joined late for."""
@@ -180,6 +180,8 @@ def test_a_reader_in_another_process_gets_what_the_hand_over_keeps_in_the_proces
 
     domain = domain_id(40, 69)
     env = ros_env(domain)
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     path, _ = short_params(tmp_path, duration=600.0)
     log = tmp_path / "container.log"
     proc = start([executable(*CONTAINER), "observer", "diagnoser", "controller", "plant_sim", "--ros-args",

@@ -22,10 +22,11 @@ delivery here against about 1 us handed over. This module gives a composed proce
 Delivery is synchronous and re-entrant calls only queue: a subscription callback that publishes (the
 loop: plant -> observer -> diagnoser -> controller -> plant) appends to the queue that the outermost
 publish is draining, so the stack does not grow with the loop. A drain that runs longer than
-DRAIN_BUDGET_S (a lockstep loop never runs dry by itself) leaves the rest to the executor, through a
-one-shot timer (the events executor refuses guard conditions), so that timers, services and DDS
-callbacks keep being served. Only one thread drains at a time; another thread's publish waits for it
-(in realtime, the ticker and the executor thread).
+DRAIN_BUDGET_S (a lockstep loop never runs dry by itself) leaves the rest queued, and the process's spin
+loop (ftc_common.process) lets the executor serve what is ready (timers, services, DDS callbacks) before
+it drains on. (Not a timer or a guard condition: the events executor refuses guard conditions, and a
+timer re-armed at every slice keeps it from ever returning from its spin.) Only one thread drains at a
+time; another thread's publish waits for it (in realtime, the ticker and the executor thread).
 
 FTC_HANDOVER=off (or 0) turns the hand-over off, for comparisons: the process then talks to itself over
 DDS as before. It is off as well when another RMW than Fast DDS is chosen or FASTRTPS_DEFAULT_PROFILES_FILE
@@ -40,7 +41,6 @@ import threading
 import time
 from collections import deque
 
-from rclpy.clock import Clock, ClockType
 from rclpy.qos import DurabilityPolicy, HistoryPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 
@@ -51,8 +51,6 @@ from ftc_core.graph.cdr import serialize_bool, serialize_string, serialize_uint6
 
 #: how long one drain runs in the publishing thread before it leaves the rest to the executor
 DRAIN_BUDGET_S = 0.02
-#: the resume timer's period: it runs once per drain left over
-RESUME_PERIOD_S = 1e-4
 
 _PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
@@ -184,16 +182,12 @@ class Bus:
         self._queue: deque[LocalSubscription] = deque()
         self._lock = threading.Lock()
         self._draining: int | None = None        # the thread id draining, if any
-        self._resume = None                       # a timer, cancelled until the executor is to drain the rest
         self.deliveries = 0
 
     # --- registration (hosted nodes' create_* and destroy_*) ------------------------------------------
     def publisher(self, node, publisher, msg_type, qos) -> LocalPublisher:
         local = LocalPublisher(self, publisher, msg_type, qos)
         self._publishers.setdefault(local.topic_name, []).append(local)
-        if self._resume is None:
-            self._resume = node.create_timer(RESUME_PERIOD_S, self._resumed, clock=Clock(clock_type=ClockType.STEADY_TIME))
-            self._resume.cancel()
         return local
 
     def subscribe(self, node, subscription, msg_type, callback, qos, raw: bool) -> None:
@@ -201,14 +195,10 @@ class Bus:
         topic = subscription.topic_name
         self._subscriptions[topic] = [*self._subscriptions.get(topic, ()), local]
         self._by_subscription[id(subscription)] = local
-        if local.latched:             # a late joiner: the latched samples kept, delivered by the executor
+        if local.latched:             # a late joiner: the samples kept, delivered by the spin loop's drain
             kept = [data for publisher in self._publishers.get(topic, ()) for data in publisher.kept]
-            if kept:
-                with self._lock:
-                    for data in kept:
-                        local.pending.append(data)
-                        self._queue.append(local)
-                self._resume.reset()
+            with self._lock:
+                self._enqueue([local], *kept)
 
     def pending(self, subscription) -> int:
         """How many samples wait for `subscription` (a hosted node's) behind the one being delivered."""
@@ -239,14 +229,18 @@ class Bus:
             self._enqueue(subscriptions, data)
             self._drain_locked()
 
-    def _enqueue(self, subscriptions, data) -> None:
-        for local in subscriptions:
-            local.pending.append(data)
-            self._queue.append(local)
+    def _enqueue(self, subscriptions, *samples) -> None:
+        for data in samples:
+            for local in subscriptions:
+                local.pending.append(data)
+                self._queue.append(local)
 
-    def _resumed(self) -> None:
-        """The executor's turn (the resume timer): deliver what a drain left over."""
-        self._resume.cancel()
+    def has_work(self) -> bool:
+        """Deliveries are queued that no drain is running for (one ran out of its budget)."""
+        return bool(self._queue) and self._draining is None
+
+    def drain(self) -> None:
+        """Deliver what is queued (the spin loop's turn), for at most DRAIN_BUDGET_S."""
         if self._draining == threading.get_ident():
             return
         with self._lock:
@@ -268,7 +262,6 @@ class Bus:
                 except Exception as exc:       # the subscriber's failure, not the publisher's
                     local.node.get_logger().error(f"callback of {local.subscription.topic_name} failed: {exc!r}")
                 if queue and time.monotonic() > deadline:
-                    self._resume.reset()
-                    return
+                    return            # the rest after the executor's turn (or at the next publish)
         finally:
             self._draining = None

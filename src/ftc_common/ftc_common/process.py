@@ -116,8 +116,15 @@ def _spin(nodes: list, ended_by: list[int]) -> int:
     # Jazzy wheels never dispatches (seen here), and a Python loop of spin_once costs 3-4 us more
     # CPU per callback (bench/executor_ring.py).
     never = Future()
+    bus = handover.BUS
     while not ended_by:
-        executor.spin_until_future_complete(never, timeout_sec=CHECK_PERIOD_S)
+        if bus is not None and bus.has_work():
+            # a hand-over drain ran out of its budget (a lockstep loop runs on by itself): what is ready in
+            # the executor first (timers, services, DDS callbacks), then the next slice of the drain
+            executor.spin_until_future_complete(never, timeout_sec=0.0)
+            bus.drain()
+        else:
+            executor.spin_until_future_complete(never, timeout_sec=CHECK_PERIOD_S)
         if not rclpy.ok():
             break
         for node in nodes:
