@@ -56,6 +56,31 @@ def health_values(bag) -> dict[str, dict[str, str]]:
     return last
 
 
+def record_in_the_container(tmp_path, path, params) -> Path:
+    """A lockstep run of the four loop nodes and the recorder in one container, the recorder reading what
+    is handed over in the process (and writing in a thread of its own); its bag."""
+    from ftc_core.cli.graph_runs import recorder_end_args
+    bag = tmp_path / "hosted" / "ftc"
+    bag.parent.mkdir()
+    p = params["plant_sim"]
+    end = recorder_end_args((*topics.LOOP_TOPICS, topics.CLOCK), (round(p["duration"] / p["dt"]) - 1) * p["dt"])
+    recorder = dict(output=str(bag), graph_mode="lockstep", metadata_file=str(path),
+                    end_time=end[1].split(":=")[1], end_topics=end[3].split(":=")[1])
+    with_recorder = tmp_path / "with_recorder.yaml"
+    with_recorder.write_text(path.read_text() + "recorder:\n  ros__parameters:\n"
+                             + "".join(f"    {key}: {value}\n" for key, value in recorder.items()))
+    log = tmp_path / "hosted.log"
+    proc = start([executable(*CONTAINER), "recorder", "observer", "diagnoser", "controller", "plant_sim", "--ros-args",
+                  "--params-file", str(with_recorder), "-p", "wait_for_recorder:=true"],
+                 {**ros_env(domain_id(40, 69)), "FTC_HANDOVER": "on"}, log=log)
+    try:
+        assert proc.wait(timeout=180) == 0, log.read_text()
+    finally:
+        stop(proc)
+    assert "intra-process hand-over on" in log.read_text() and "Traceback" not in log.read_text()
+    return bag
+
+
 def test_separate_two_process_and_one_process_runs_record_the_same_bytes(tmp_path):
     """Lockstep runs, each its own processes and DDS participants: the same bytes on every topic, whether
     the composed nodes hand their messages over in the process or go through DDS; hence also a lockstep
@@ -78,9 +103,10 @@ def test_separate_two_process_and_one_process_runs_record_the_same_bytes(tmp_pat
         logs = "".join(log.read_text() for log in (out / "logs" / "ftc").glob("*.log"))
         if layout != "separate":
             assert f"intra-process hand-over {'on' if handover == 'on' else 'off (FTC_HANDOVER)'}" in logs, name
+    recordings["one-with-recorder"] = recorded(record_in_the_container(tmp_path, path, params))
     reference = recordings["separate"]
     assert len(reference[topics.COMMAND]) == 1500
-    for layout in ("plant-apart", "one", "one-through-dds"):
+    for layout in ("plant-apart", "one", "one-through-dds", "one-with-recorder"):
         assert recordings[layout].keys() == reference.keys(), layout
         for topic in reference:
             assert recordings[layout][topic] == reference[topic], (layout, topic)
@@ -256,10 +282,10 @@ def test_realtime_too_fast_for_the_machine_degrades_instead_of_diverging_when_co
 
 @pytest.mark.realtime
 def test_realtime_too_fast_for_the_machine_skips_to_the_newest_sample_across_processes(tmp_path):
-    """dt = 0.25 ms with the plant in a process of its own: the composed nodes cannot follow its rate, so
+    """dt = 0.5 ms with the plant in a process of its own: the composed nodes cannot follow its rate, so
     they pass over the measurements a newer one has overtaken and bridge the steps; the command's age
     stays bounded (a backlog worked through in order grew it without bound and diverged)."""
-    last = run_too_fast(tmp_path, [["observer", "diagnoser", "controller"], ["plant_sim"]], dt=2.5e-4, duration=1.0)
+    last = run_too_fast(tmp_path, [["observer", "diagnoser", "controller"], ["plant_sim"]], dt=5e-4, duration=2.0)
     plant, observer = last["plant_sim"], last["observer"]
-    assert int(observer["superseded_samples"]) > 0 and int(observer["skipped_steps"]) > 0, observer
-    assert int(plant["command_lag_p99_steps"]) <= 40, plant       # 10 ms: the preset tolerates about 5 ms
+    assert int(observer["superseded_samples"]) > 0 and int(observer["skipped_steps"]) > 0, last
+    assert int(plant["command_lag_p99_steps"]) <= 10, last        # 5 ms: what the preset tolerates

@@ -193,6 +193,9 @@ class Bus:
     def subscribe(self, node, subscription, msg_type, callback, qos, raw: bool) -> None:
         local = LocalSubscription(node, subscription, msg_type, callback, qos, raw)
         topic = subscription.topic_name
+        # writers matched: those in this process (DDS no longer matches them) and those DDS matched
+        dds_count = subscription.get_publisher_count
+        subscription.get_publisher_count = lambda: len(self._publishers.get(topic, ())) + dds_count()
         self._subscriptions[topic] = [*self._subscriptions.get(topic, ()), local]
         self._by_subscription[id(subscription)] = local
         if local.latched:             # a late joiner: the samples kept, delivered by the spin loop's drain
