@@ -14,8 +14,12 @@
    the fraction of late plant steps (later than 0.2 dt; target: within 1 point of the floor), beside the
    same figure for a bare Python loop sleeping to the same deadlines with no ROS at all (what this
    machine's scheduler allows), the real-time factor (target >= 0.99), whether the run diverged and when,
-   the periods the plant skipped after stalls, the largest command lag (steps between a command's stamp
-   and the step it was applied at) and the steps the observer skipped (it reads the newest measurement).
+   the periods the plant skipped after stalls, the command lag (steps between a command's stamp and the
+   step it was applied at: p99 and max) and the steps the observer skipped (it reads the newest measurement);
+   at 1 kHz also the four nodes with the recorder hosted in their process.
+
+The composed layouts run with the intra-process hand-over (ftc_common.handover) and again without it
+(FTC_HANDOVER=off, `ftc-launch --handover off`), in the same run, so that each figure has its comparison.
 
     python bench/bench_graph.py [--steps 5000] [--realtime-seconds 40 (0: lockstep only)] [--realtime-only]
                                 [--layouts one ...]
@@ -159,11 +163,11 @@ def plant_rate(logs: Path) -> float:
     return float(match.group(1)) if match else float("nan")
 
 
-def loop_figures(out: Path, until: float | None) -> dict:
+def loop_figures(out: Path, until: float | None, bag: Path | None = None) -> dict:
     """The plant's last /diagnostics report up to simulated time `until` (the divergence: later reports
     are of a plant running on without commands), with the steps the observer skipped by then."""
     last, skipped = {}, "0"
-    for _, log_time, data in BagReader(out / "ftc").messages(["/diagnostics"]):
+    for _, log_time, data in BagReader(bag or out / "ftc").messages(["/diagnostics"]):
         if until is not None and log_time > until * 1e9:
             break
         for status in deserialize("diagnostic_msgs/msg/DiagnosticArray", data).status:
@@ -180,7 +184,8 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=5000)
     ap.add_argument("--realtime-seconds", type=float, default=40.0, help="length of each 1 kHz realtime run")
     ap.add_argument("--realtime-only", action="store_true", help="only part 3 (the realtime runs)")
-    ap.add_argument("--layouts", nargs="+", choices=LAYOUTS, default=list(LAYOUTS), help="realtime layouts")
+    ap.add_argument("--layouts", nargs="+", choices=(*LAYOUTS, "one+recorder"), default=[*LAYOUTS, "one+recorder"],
+                    help="realtime layouts (one+recorder: the four and the recorder in one container)")
     args = ap.parse_args()
     print(f"machine: {os.cpu_count()} cores, load average {' '.join(f'{v:.1f}' for v in os.getloadavg())}")
     with tempfile.TemporaryDirectory() as tmp:
@@ -190,7 +195,10 @@ def main() -> None:
         if args.realtime_seconds > 0:
             for dt, label, seconds in ((0.001, "1 kHz", args.realtime_seconds), (0.005, "200 Hz", 5.0)):
                 for layout in args.layouts:
-                    realtime_run(dt, label, seconds, layout, tmp)
+                    for handover in ("on", "off") if layout != "separate" else ("on",):
+                        if layout == "one+recorder" and dt != 0.001:
+                            continue
+                        realtime_run(dt, label, seconds, layout, tmp, handover)
         print(f"load average at the end: {' '.join(f'{v:.1f}' for v in os.getloadavg())}")
 
 
@@ -205,33 +213,42 @@ def lockstep_part(steps: int, tmp: Path) -> None:
         print(f"    ratio to the {hops}-hop {style} ring: {bare / rate:.2f}")
     print("    CPU per step (observer, diagnoser, controller): "
           + ", ".join(f"{exe.split('_')[0]} {seconds * 1e3:.2f} ms" for exe, seconds in cpu.items()))
-    for layout in LAYOUTS:
-        out, _, cpu = launched(steps * 1e-3, tmp, f"rec-{layout}", "--processes", layout)
+    for layout, handover in (("separate", "on"), ("plant-apart", "on"), ("plant-apart", "off"), ("one", "on"),
+                             ("one", "off")):
+        out, _, cpu = launched(steps * 1e-3, tmp, f"rec-{layout}-{handover}", "--processes", layout,
+                               "--handover", handover)
         rate = plant_rate(out / "logs" / "ftc")
-        print(f"lockstep graph with the recorder (ftc-launch --processes {layout}): {rate:.0f} steps/s "
-              f"(ratio {rate / rings[(4, 'fast')]:.2f} to the fast 4-hop ring); CPU per step, start-up "
-              "included: " + ", ".join(f"{name} {seconds / steps * 1e3:.2f} ms" for name, seconds in cpu.items()))
-    rate, cpu = recorder_hosted(steps, tmp)
-    print(f"lockstep graph with the recorder hosted in the process of the four (container recorder observer "
-          f"diagnoser controller plant_sim): {rate:.0f} steps/s (ratio {rate / rings[(4, 'fast')]:.2f}); CPU per "
-          f"step, start-up included: {cpu / steps * 1e3:.2f} ms")
+        print(f"lockstep graph with the recorder (ftc-launch --processes {layout} --handover {handover}): "
+              f"{rate:.0f} steps/s (ratio {rate / rings[(4, 'fast')]:.2f} to the fast 4-hop ring); CPU per step, "
+              "start-up included: " + ", ".join(f"{name} {seconds / steps * 1e3:.2f} ms" for name, seconds in cpu.items()))
+    for handover in ("on", "off"):
+        rate, cpu, _ = recorder_hosted(steps * 1e-3, tmp, handover=handover)
+        print(f"lockstep graph with the recorder hosted in the process of the four (container recorder observer "
+              f"diagnoser controller plant_sim, hand-over {handover}): {rate:.0f} steps/s (ratio "
+              f"{rate / rings[(4, 'fast')]:.2f}; target >= 3000); CPU per step, start-up included: "
+              f"{cpu / steps * 1e3:.2f} ms")
 
 
-def recorder_hosted(steps: int, tmp: Path) -> tuple[float, float]:
+def recorder_hosted(seconds: float, tmp: Path, handover: str = "on", dt: float = 0.001,
+                    lockstep: bool = True) -> tuple[float, float, Path]:
     """steps/s and CPU seconds of one container hosting the recorder and the four loop nodes, each node given
-    its own parameters on the command line (`-p node:name:=value`), as ftc-launch gives them to its processes."""
-    params = load_parameter_file(ROOT / "config" / "practical.yaml").with_overrides(duration=steps * 1e-3)
-    path = tmp / "hosted.yaml"
+    its own parameters on the command line (`-p node:name:=value`), as ftc-launch gives them to its processes;
+    and the bag."""
+    params = load_parameter_file(ROOT / "config" / "practical.yaml").with_overrides(
+        duration=seconds, dt=dt, lockstep=lockstep)
+    name = f"hosted-{handover}-{dt}-{'lockstep' if lockstep else 'realtime'}"
+    path = tmp / f"{name}.yaml"
     path.write_text(parameters_text(params))
     # an end past the last step: the plant's exit (once the recorder has every step) ends the process, not
     # the recorder's, which would come first and cut the plant's closing line with its steps/s
-    recorder = {"end_time": repr(steps * 1e-3 + 1.0), "end_topics": f"[{','.join(topics.LOOP_TOPICS + (topics.CLOCK,))}]",
-                "graph_mode": "lockstep", "metadata_file": str(path), "output": str(tmp / "hosted")}
+    recorder = {"end_time": repr(seconds + 1.0), "end_topics": f"[{','.join(topics.LOOP_TOPICS + (topics.CLOCK,))}]",
+                "graph_mode": "lockstep" if lockstep else "realtime", "metadata_file": str(path),
+                "output": str(tmp / name)}
     args = ["--params-file", str(path)] + [a for key, value in recorder.items() for a in ("-p", f"recorder:{key}:={value}")]
     args += [a for node in ("plant_sim", "observer", "diagnoser", "controller")
              for a in ("-p", f"{node}:wait_for_recorder:=true")]
-    env = ros_env(domain_id(62, 71))
-    log = tmp / "hosted.log"
+    env = {**ros_env(domain_id(62, 71)), "FTC_HANDOVER": handover}
+    log = tmp / f"{name}.log"
     container = start(node_command("recorder+observer+diagnoser+controller+plant_sim", args, env), env, log=log)
     cpu = 0.0
     try:
@@ -244,25 +261,32 @@ def recorder_hosted(steps: int, tmp: Path) -> tuple[float, float]:
     finally:
         stop(container)
     match = re.search(r"\(([0-9.]+) steps/s\)", log.read_text())
-    return (float(match.group(1)) if match else float("nan")), cpu
+    return (float(match.group(1)) if match else float("nan")), cpu, tmp / name
 
 
-def realtime_run(dt: float, label: str, seconds: float, layout: str, tmp: Path) -> None:
-    params = load_parameter_file(ROOT / "config" / "practical.yaml").with_overrides(dt=dt)
-    path = tmp / f"rt_{label.replace(' ', '')}.yaml"
-    path.write_text(parameters_text(params))
-    out, code, _ = launched(seconds, tmp, f"rt{dt}-{layout}", "--mode", "realtime", "--processes", layout, params=path)
-    diverged = divergence(out / "logs" / "ftc")
-    figures = loop_figures(out, float(diverged) if diverged else None)
+def realtime_run(dt: float, label: str, seconds: float, layout: str, tmp: Path, handover: str = "on") -> None:
+    if layout == "one+recorder":
+        _, _, bag = recorder_hosted(seconds, tmp, handover=handover, dt=dt, lockstep=False)
+        code, diverged, out = 0, None, bag
+        figures = loop_figures(bag, None, bag)
+    else:
+        params = load_parameter_file(ROOT / "config" / "practical.yaml").with_overrides(dt=dt)
+        path = tmp / f"rt_{label.replace(' ', '')}.yaml"
+        path.write_text(parameters_text(params))
+        out, code, _ = launched(seconds, tmp, f"rt{dt}-{layout}-{handover}", "--mode", "realtime", "--processes",
+                                layout, "--handover", handover, params=path)
+        diverged = divergence(out / "logs" / "ftc")
+        figures = loop_figures(out, float(diverged) if diverged else None)
     steps = int(figures.get("step", 0)) or 1
     late = int(figures.get("late_steps", 0))
     floor = bare_timer_loop(dt, min(seconds, 10.0))
     result = f"diverged at t = {diverged} s" if diverged else ("completed" if code == 0 else "failed")
-    print(f"realtime {label}, --processes {layout}, {seconds:g} s: {late}/{steps} late steps ({100 * late / steps:.1f} %; "
+    print(f"realtime {label}, --processes {layout} --handover {handover}, {seconds:g} s: {late}/{steps} late steps ({100 * late / steps:.1f} %; "
           f"a bare Python timer loop here: {100 * floor:.1f} %), real-time factor {figures.get('real_time_factor')}, "
           f"{result} (ftc-launch exit {code}); skipped periods {figures.get('skipped_periods')}, stale "
           f"{figures.get('stale_steps')}, max lateness {float(figures.get('max_lateness_s', 'nan')) * 1e3:.1f} ms, "
-          f"ticker {figures.get('scheduling')}; command lag max {figures.get('max_command_lag_steps')} steps, "
+          f"ticker {figures.get('scheduling')}; command lag p99 {figures.get('command_lag_p99_steps')} max "
+          f"{figures.get('max_command_lag_steps')} steps, "
           f"observer skipped {figures.get('observer_skipped')} steps (figures up to the divergence, if any)")
 
 

@@ -36,6 +36,7 @@ names a profile of the user's (the property could not be added to it); the proce
 from __future__ import annotations
 
 import os
+import struct
 import tempfile
 import threading
 import time
@@ -44,6 +45,8 @@ from collections import deque
 from rclpy.qos import DurabilityPolicy, HistoryPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 
+from builtin_interfaces.msg import Time
+from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Bool, String, UInt64
 
 from ftc_core.graph import topics
@@ -111,11 +114,11 @@ def _keeps(qos) -> int | None:
 
 
 class LocalSubscription:
-    __slots__ = ("node", "callback", "raw", "msg_type", "pending", "latched", "subscription")
+    __slots__ = ("node", "callback", "decode", "pending", "latched", "subscription")
 
     def __init__(self, node, subscription, msg_type, callback, qos, raw: bool):
-        self.node, self.subscription, self.msg_type = node, subscription, msg_type
-        self.callback, self.raw = callback, raw
+        self.node, self.subscription, self.callback = node, subscription, callback
+        self.decode = None if raw else _decoder(msg_type)
         self.pending: deque = deque(maxlen=_keeps(qos))
         self.latched = qos.durability == DurabilityPolicy.TRANSIENT_LOCAL
 
@@ -157,6 +160,22 @@ class LocalPublisher:
 
 _ENCODERS = {Bool: lambda msg: serialize_bool(msg.data), String: lambda msg: serialize_string(msg.data),
              UInt64: lambda msg: serialize_uint64(msg.data)}
+
+
+def _clock_message(data: bytes) -> ClockMsg:
+    """The /clock a time source reads at every step, built from its 8 bytes (deserialize_message costs
+    several times as much)."""
+    sec, nanosec = struct.unpack_from("<iI", data, 4)
+    return ClockMsg(clock=Time(sec=sec, nanosec=nanosec))
+
+
+#: message types delivered as objects that are decoded by hand (one a step)
+_DECODERS = {ClockMsg: _clock_message}
+
+
+def _decoder(msg_type):
+    decode = _DECODERS.get(msg_type)
+    return decode if decode is not None else lambda data: deserialize_message(data, msg_type)
 
 
 def _serialized(msg) -> bytes:
@@ -261,7 +280,7 @@ class Bus:
                 data = local.pending.popleft()
                 self.deliveries += 1
                 try:
-                    local.callback(data if local.raw else deserialize_message(data, local.msg_type))
+                    local.callback(data if local.decode is None else local.decode(data))
                 except Exception as exc:       # the subscriber's failure, not the publisher's
                     local.node.get_logger().error(f"callback of {local.subscription.topic_name} failed: {exc!r}")
                 if queue and time.monotonic() > deadline:

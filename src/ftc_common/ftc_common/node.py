@@ -79,6 +79,8 @@ class LoopNode(Hosted, Node):
         self.dt_ns = int(round(self.dt * 1e9))
         self.steps = int(round(self.p["duration"] / self.dt)) if "duration" in self.p else None
         self.lockstep = self.p["lockstep"]
+        # read at every realtime input (a parameter look-up costs more than the rest of current_step)
+        self.sim_time = self.get_parameter("use_sim_time").value
         self.loop_qos = graph_qos("loop", self.lockstep)
         self.input_qos = graph_qos("input", self.lockstep)      # what the subscriptions keep
         self.latched_qos = graph_qos("latched", self.lockstep)
@@ -109,6 +111,7 @@ class LoopNode(Hosted, Node):
 
     # --- parameters -------------------------------------------------------------------------------
     def _apply_parameters(self, changes) -> None:
+        self.sim_time = self.get_parameter("use_sim_time").value
         self.p = changed_values(self.schema, self.p, changes)
         applied = {c.name for c in changes} & set(self.runtime_parameters)
         if applied:
@@ -155,8 +158,9 @@ class LoopNode(Hosted, Node):
                 if rest or stamp_ns < 0:
                     raise Rejected("stamp", f"stamp {stamp_ns} ns is not a non-negative multiple of dt = {dt_ns} ns")
                 if not self.lockstep:
-                    self.check_not_future(k)
-                    if self.superseded(subscription[0], every_step, k):
+                    now = self.current_step()
+                    self.check_not_future(k, now)
+                    if self.superseded(subscription[0], every_step, k, now):
                         self.superseded_samples += 1
                         return
                 on_vector(k, values)
@@ -168,7 +172,7 @@ class LoopNode(Hosted, Node):
         subscription.append(self.create_subscription(JointState, topic, callback, self.input_qos, raw=True))
         return subscription[0]
 
-    def superseded(self, subscription, every_step: bool, k: int) -> bool:
+    def superseded(self, subscription, every_step: bool, k: int, now: int | None) -> bool:
         """Realtime: a newer sample of the same input is already waiting, so this one is passed over and
         the node bridges to the newer one (a loop that fell behind catches up at once, and the command's
         age stays bounded instead of growing with a backlog worked through in order). Known for a sample
@@ -179,10 +183,7 @@ class LoopNode(Hosted, Node):
         bus = handover.BUS
         if bus is not None and bus.pending(subscription):
             return True
-        if not every_step:
-            return False
-        now = self.current_step()
-        return now is not None and now - LOOKAHEAD < k < now
+        return every_step and now is not None and now - LOOKAHEAD < k < now
 
     @staticmethod
     def _decode_vector(data: bytes, names: list[str], field: str) -> tuple[int, np.ndarray]:
@@ -242,15 +243,14 @@ class LoopNode(Hosted, Node):
     # --- realtime: stamps from the future, inputs that stop ---------------------------------------------
     def current_step(self) -> int | None:
         """The step the loop is at, from /clock (use_sim_time); None when unknown (no /clock yet)."""
-        if not self.get_parameter("use_sim_time").value:
+        if not self.sim_time:
             return None
         now = self.get_clock().now().nanoseconds
         return now // self.dt_ns if now > 0 else None
 
-    def check_not_future(self, k: int) -> None:
-        """Realtime: a stamp more than LOOKAHEAD steps past the loop's clock is refused (once accepted it
-        would make every genuine message after it look old)."""
-        now = self.current_step()
+    def check_not_future(self, k: int, now: int | None) -> None:
+        """Realtime: a stamp more than LOOKAHEAD steps past the loop's clock (step `now`) is refused (once
+        accepted it would make every genuine message after it look old)."""
         if now is not None and k > now + LOOKAHEAD:
             raise Rejected("future", f"step {k} while the clock is at step {now}")
 
