@@ -1,4 +1,5 @@
-"""Shared fixtures: the repository paths, the presets, a ROS domain of a test's own and the diagnoser rig."""
+"""Shared fixtures of both wings (tests/core: ftc_core without a ROS graph; tests/graph: nodes, processes,
+DDS): the repository paths, the presets, a ROS domain of a test's own and the diagnoser rig."""
 
 from __future__ import annotations
 
@@ -12,6 +13,10 @@ REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
 BIN = Path(sys.executable).parent          # the venv's bin (console scripts live there)
 
+# the graph wing's helpers (hardening, rosgraph, probe, test_graph's launch), which the fixtures below
+# import, are importable from a test of any wing
+sys.path.insert(0, str(Path(__file__).resolve().parent / "graph"))
+
 try:
     import ftc_core  # noqa: F401
 except ImportError:                         # running from a checkout without the editable install
@@ -22,7 +27,7 @@ except ImportError:                         # running from a checkout without th
 def compiled_kernels():
     """The scheme's kernels compiled (or loaded from numba's cache) once, before any test starts nodes:
     after a source edit, every node process would otherwise compile them itself at its first step."""
-    from ftc_core.parameters.schema import parse_parameters
+    from ftc_core.scheme.parameter_set import parse_parameters
     from ftc_core.scheme.warm_up import warm_up
     warm_up(parse_parameters({}))
 
@@ -43,13 +48,13 @@ def snapshot_run(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def practical():
-    from ftc_core.parameters.schema import load_parameter_file
+    from ftc_core.scheme.parameter_set import load_parameter_file
     return load_parameter_file(CONFIG / "practical.yaml")
 
 
 @pytest.fixture(scope="session")
 def paper():
-    from ftc_core.parameters.schema import load_parameter_file
+    from ftc_core.scheme.parameter_set import load_parameter_file
     return load_parameter_file(CONFIG / "paper.yaml")
 
 
@@ -65,7 +70,7 @@ def domain(monkeypatch):
 
 @pytest.fixture
 def rig(tmp_path, domain):
-    """The diagnoser alone in lockstep, fed by a probe (tests/hardening.py)."""
+    """The diagnoser alone in lockstep, fed by a probe (tests/graph/hardening.py)."""
     from hardening import DiagnoserRig
     rig = DiagnoserRig(tmp_path, domain)
     try:
@@ -85,5 +90,5 @@ os.environ.setdefault("PYTHONHASHSEED", "0")
 
 def pytest_sessionfinish(session, exitstatus):
     """The tests SIGKILL nodes on purpose; remove the shared-memory segments those left behind."""
-    from ftc_core.cli.processes import remove_stale_shared_memory
+    from ftc_bringup.processes import remove_stale_shared_memory
     remove_stale_shared_memory()
