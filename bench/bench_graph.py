@@ -37,7 +37,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "tests" / "graph"))   # rosgraph: the graph tests' helpers
 from rosgraph import domain_id, executable, ros_env, start, stop  # noqa: E402
 
 from ftc_bringup.processes import node_command  # noqa: E402
