@@ -42,10 +42,9 @@ import threading
 import time
 from collections import deque
 
+from builtin_interfaces.msg import Time
 from rclpy.qos import DurabilityPolicy, HistoryPolicy
 from rclpy.serialization import deserialize_message, serialize_message
-
-from builtin_interfaces.msg import Time
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Bool, String, UInt64
 
@@ -127,8 +126,8 @@ class LocalPublisher:
     """A hosted node's publisher: hands each message to the process's subscriptions of its topic, and
     writes it to DDS only while a reader in another process is matched (always when latched)."""
 
-    def __init__(self, bus: Bus, publisher, msg_type, qos):
-        self._bus, self._publisher, self.msg_type = bus, publisher, msg_type
+    def __init__(self, bus: Bus, publisher, qos):
+        self._bus, self._publisher = bus, publisher
         self.topic_name = publisher.topic_name
         durable = qos.durability == DurabilityPolicy.TRANSIENT_LOCAL
         # kept for a late local joiner: what DDS keeps for a late reader
@@ -138,15 +137,13 @@ class LocalPublisher:
         # is being matched: the readers a run needs are matched before it starts.
         kind = next((t.qos for t in topics.GRAPH if t.name == self.topic_name), None)
         self.latched = kind == "latched" if kind is not None else durable
-        self.dds_writes = 0
-        self.handed_over = 0
 
     def publish(self, msg) -> None:
-        raw = isinstance(msg, bytes)
         if self.latched or self._publisher.get_subscription_count():
             self._publisher.publish(msg)          # a message object as before: the bytes DDS always wrote
-            self.dds_writes += 1
-        data = msg if raw else _serialized(msg)
+        if not (self.kept.maxlen or self._bus.local_subscriptions(self.topic_name)):
+            return                                # nobody in the process, now or later
+        data = msg if isinstance(msg, bytes) else _serialized(msg)
         self.kept.append(data)
         self._bus.hand_over(self, data)
 
@@ -201,11 +198,10 @@ class Bus:
         self._queue: deque[LocalSubscription] = deque()
         self._lock = threading.Lock()
         self._draining: int | None = None        # the thread id draining, if any
-        self.deliveries = 0
 
     # --- registration (hosted nodes' create_* and destroy_*) ------------------------------------------
-    def publisher(self, node, publisher, msg_type, qos) -> LocalPublisher:
-        local = LocalPublisher(self, publisher, msg_type, qos)
+    def publisher(self, publisher, qos) -> LocalPublisher:
+        local = LocalPublisher(self, publisher, qos)
         self._publishers.setdefault(local.topic_name, []).append(local)
         return local
 
@@ -235,15 +231,11 @@ class Bus:
     def local_subscriptions(self, topic: str) -> list[LocalSubscription]:
         return self._subscriptions.get(topic, [])
 
-    def publishers(self) -> list[LocalPublisher]:
-        return [p for publishers in self._publishers.values() for p in publishers]
-
     # --- delivery -----------------------------------------------------------------------------------------
     def hand_over(self, publisher: LocalPublisher, data: bytes) -> None:
         subscriptions = self._subscriptions.get(publisher.topic_name)
         if not subscriptions:
             return
-        publisher.handed_over += 1
         if self._draining == threading.get_ident():     # from a callback of this drain: queue it
             self._enqueue(subscriptions, data)
             return
@@ -278,7 +270,6 @@ class Bus:
                 if not local.pending:         # dropped (depth) while queued
                     continue
                 data = local.pending.popleft()
-                self.deliveries += 1
                 try:
                     local.callback(data if local.decode is None else local.decode(data))
                 except Exception as exc:       # the subscriber's failure, not the publisher's

@@ -60,7 +60,7 @@ class Hosted:
     def create_publisher(self, msg_type, topic, qos_profile, **kwargs):
         publisher = super().create_publisher(msg_type, topic, qos_profile, **kwargs)
         bus = handover.BUS
-        return publisher if bus is None else bus.publisher(self, publisher, msg_type, publisher.qos_profile)
+        return publisher if bus is None else bus.publisher(publisher, publisher.qos_profile)
 
     def create_subscription(self, msg_type, topic, callback, qos_profile, *, raw: bool = False, **kwargs):
         subscription = super().create_subscription(msg_type, topic, callback, qos_profile, raw=raw, **kwargs)
