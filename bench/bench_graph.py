@@ -222,7 +222,7 @@ def lockstep_part(steps: int, tmp: Path) -> None:
               f"{rate:.0f} steps/s (ratio {rate / rings[(4, 'fast')]:.2f} to the fast 4-hop ring); CPU per step, "
               "start-up included: " + ", ".join(f"{name} {seconds / steps * 1e3:.2f} ms" for name, seconds in cpu.items()))
     for handover in ("on", "off"):
-        rate, cpu, _ = recorder_hosted(steps * 1e-3, tmp, handover=handover)
+        rate, cpu, _, _ = recorder_hosted(steps * 1e-3, tmp, handover=handover)
         print(f"lockstep graph with the recorder hosted in the process of the four (container recorder observer "
               f"diagnoser controller plant_sim, hand-over {handover}): {rate:.0f} steps/s (ratio "
               f"{rate / rings[(4, 'fast')]:.2f}; target >= 3000); CPU per step, start-up included: "
@@ -230,10 +230,10 @@ def lockstep_part(steps: int, tmp: Path) -> None:
 
 
 def recorder_hosted(seconds: float, tmp: Path, handover: str = "on", dt: float = 0.001,
-                    lockstep: bool = True) -> tuple[float, float, Path]:
+                    lockstep: bool = True) -> tuple[float, float, Path, int | None]:
     """steps/s and CPU seconds of one container hosting the recorder and the four loop nodes, each node given
     its own parameters on the command line (`-p node:name:=value`), as ftc-launch gives them to its processes;
-    and the bag."""
+    the bag and the container's exit code."""
     params = load_parameter_file(ROOT / "config" / "practical.yaml").with_overrides(
         duration=seconds, dt=dt, lockstep=lockstep)
     name = f"hosted-{handover}-{dt}-{'lockstep' if lockstep else 'realtime'}"
@@ -259,16 +259,17 @@ def recorder_hosted(seconds: float, tmp: Path, handover: str = "on", dt: float =
     except (OSError, ValueError, IndexError):
         pass                                              # the process ended between the checks
     finally:
+        code = container.returncode
         stop(container)
     match = re.search(r"\(([0-9.]+) steps/s\)", log.read_text())
-    return (float(match.group(1)) if match else float("nan")), cpu, tmp / name
+    return (float(match.group(1)) if match else float("nan")), cpu, tmp / name, code
 
 
 def realtime_run(dt: float, label: str, seconds: float, layout: str, tmp: Path, handover: str = "on") -> None:
     if layout == "one+recorder":
-        _, _, bag = recorder_hosted(seconds, tmp, handover=handover, dt=dt, lockstep=False)
-        code, diverged, out = 0, None, bag
-        figures = loop_figures(bag, None, bag)
+        _, _, bag, code = recorder_hosted(seconds, tmp, handover=handover, dt=dt, lockstep=False)
+        diverged = divergence(tmp, f"{bag.name}.log")
+        figures = loop_figures(bag, float(diverged) if diverged else None, bag)
     else:
         params = load_parameter_file(ROOT / "config" / "practical.yaml").with_overrides(dt=dt)
         path = tmp / f"rt_{label.replace(' ', '')}.yaml"
@@ -283,16 +284,16 @@ def realtime_run(dt: float, label: str, seconds: float, layout: str, tmp: Path, 
     result = f"diverged at t = {diverged} s" if diverged else ("completed" if code == 0 else "failed")
     print(f"realtime {label}, --processes {layout} --handover {handover}, {seconds:g} s: {late}/{steps} late steps ({100 * late / steps:.1f} %; "
           f"a bare Python timer loop here: {100 * floor:.1f} %), real-time factor {figures.get('real_time_factor')}, "
-          f"{result} (ftc-launch exit {code}); skipped periods {figures.get('skipped_periods')}, stale "
+          f"{result} (exit {code}); skipped periods {figures.get('skipped_periods')}, stale "
           f"{figures.get('stale_steps')}, max lateness {float(figures.get('max_lateness_s', 'nan')) * 1e3:.1f} ms, "
           f"ticker {figures.get('scheduling')}; command lag p99 {figures.get('command_lag_p99_steps')} max "
           f"{figures.get('max_command_lag_steps')} steps, "
           f"observer skipped {figures.get('observer_skipped')} steps (figures up to the divergence, if any)")
 
 
-def divergence(logs: Path) -> str | None:
+def divergence(logs: Path, pattern: str = "*.log") -> str | None:
     """The simulated time of the first divergence a node logged, if any."""
-    for log in sorted(logs.glob("*.log")):
+    for log in sorted(logs.glob(pattern)):
         match = re.search(r"diverged at t = ([0-9.]+) s", log.read_text())
         if match:
             return match.group(1)
