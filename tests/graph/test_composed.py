@@ -59,7 +59,7 @@ def health_values(bag) -> dict[str, dict[str, str]]:
 def record_in_the_container(tmp_path, path, params) -> Path:
     """A lockstep run of the four loop nodes and the recorder in one container, the recorder reading what
     is handed over in the process (and writing in a thread of its own); its bag."""
-    from ftc_bringup.graph_runs import recorder_end_args
+    from ftc_bringup.graph_plan import recorder_end_args
     bag = tmp_path / "hosted" / "ftc"
     bag.parent.mkdir()
     p = params["plant_sim"]
