@@ -232,7 +232,7 @@ def test_a_reader_in_another_process_gets_what_the_hand_over_keeps_in_the_proces
 
 
 def realtime_too_fast(tmp_path, dt: float, duration: float) -> Path:
-    from ftc_core.recording.runs import parameters_text
+    from ftc_core.analysis.runs import parameters_text
     _, params = short_params(tmp_path, duration=duration)
     params = params.with_overrides(dt=dt, lockstep=False)
     path = tmp_path / "too_fast.yaml"
