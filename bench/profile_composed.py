@@ -30,7 +30,7 @@ sys.path.insert(0, str(ROOT / "tests" / "graph"))   # rosgraph: the graph tests'
 from rosgraph import domain_id, ros_env  # noqa: E402
 
 from ftc_core.parameters.schema import load_parameter_file  # noqa: E402
-from ftc_core.recording.runs import parameters_text  # noqa: E402
+from ftc_core.analysis.runs import parameters_text  # noqa: E402
 
 
 def run_container(params: Path) -> int:
