@@ -39,6 +39,10 @@ UNDISCOVERED_NODE = "_NODE_NAME_UNKNOWN_"
 UNDISCOVERED_GRACE_S = 3.0
 #: what the plant publishes at every step together with /clock (see LoopNode.superseded)
 PLANT_STEP_TOPICS = (topics.MEASUREMENT, topics.PLANT_STATE)
+#: How often a loop node asks the graph whether the plant has ended (end_with_plant).
+PLANT_CHECK_S = 0.1
+#: Realtime: how long a node whose output fell short of the scenario's last step waits once the plant is gone.
+END_GRACE_S = 2.0
 
 
 class NodeStopped(Exception):
@@ -135,6 +139,7 @@ class LoopNode(Hosted, Node):
         if publisher is self._primary:
             self.outputs += 1
         publisher.publish(self._layouts[publisher].encode(k * self.dt_ns, values))
+        self.output_step = k
 
     def subscribe_vector(self, topic: str, names, on_vector, field: str = "position"):
         """Subscribe to a named vector; `on_vector(k, values)` gets only checked input (names, length,
@@ -412,6 +417,35 @@ class LoopNode(Hosted, Node):
 
     def exit_code(self) -> int | None:
         return None if self.stopped is None else self.stopped.code
+
+    # --- the end of the scenario (issue 23 item 9) ------------------------------------------------------
+    _plant_checked = 0.0
+    _clock_gone_since: float | None = None
+    output_step = -1                              # the step of the node's latest output (publish_vector)
+
+    def on_spin(self) -> None:
+        """End cleanly once the plant has ended, unless `end_with_plant` is false (a robot has no end)."""
+        now = time.monotonic()
+        if self.stopped is not None or not self.p.get("end_with_plant") or now - self._plant_checked < PLANT_CHECK_S:
+            return
+        self._plant_checked = now
+        if self.plant_has_ended():
+            self.stop(0, f"the plant has ended (its scenario's last step, t = {(self.steps - 1) * self.dt:g} s, "
+                         f"and no /clock publisher left): done", level=OK)
+
+    def plant_has_ended(self) -> bool:
+        """The scenario's last step has come on /clock and /clock has no publisher left (the plant, or the
+        player, finished its scenario and its process is gone), and the node has given its own output of
+        that step: inputs still queued are worked off first. Realtime, where an input may be lost, an
+        output short of it is waited for END_GRACE_S."""
+        k = self.current_step()
+        if k is None or not self.scenario_over(k) or self.count_publishers(topics.CLOCK):
+            self._clock_gone_since = None
+            return False
+        now = time.monotonic()
+        if self._clock_gone_since is None:
+            self._clock_gone_since = now
+        return self.scenario_over(self.output_step) or (not self.lockstep and now - self._clock_gone_since > END_GRACE_S)
 
     def finish(self, signal_name: str | None) -> None:
         self.close()
