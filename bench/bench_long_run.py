@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "tests" / "graph"))   # rosgraph: the graph tests' helpers
 import numpy as np  # noqa: E402
 from rosgraph import domain_id, executable, ros_env, signal_group, start, stop  # noqa: E402
 
