@@ -162,7 +162,9 @@ class DiagnoserRig:
 
 # --- the whole graph in lockstep, started by hand as ftc-launch does --------------------------------
 
-LOOP_READERS = {t.name: t.subscribers for t in topics.GRAPH if t.qos == "loop" and t.subscribers}
+# the readers in the default graph (the robot adapter reads the command only where it stands in for plant_sim)
+LOOP_READERS = {t.name: tuple(r for r in t.subscribers if r != topics.ROBOT_ADAPTER)
+                for t in topics.GRAPH if t.qos == "loop" and t.subscribers}
 
 
 class Graph:
