@@ -33,19 +33,7 @@ from ftc_core.scheme.parameter_set import load_parameter_file  # noqa: E402
 from ftc_core.recording.reader import BagReader  # noqa: E402
 from ftc_core.analysis.runs import parameters_text  # noqa: E402
 
-ROLES = {"recorder": ("ftc_bag", "recorder_node"), "observer": ("ftc_observer", "observer_node"),
-         "diagnoser": ("ftc_diagnoser", "diagnoser_node"), "controller": ("ftc_controller", "controller_node"),
-         "plant_sim": ("ftc_plant_sim", "plant_sim_node")}
-
-
-def rss_mb(pid: int) -> float:
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return float("nan")
+from bench_long_run import ROLES, rss_mb  # noqa: E402  (the long lockstep run's process table and RSS probe)
 
 
 def load() -> str:
