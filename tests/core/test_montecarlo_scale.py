@@ -8,12 +8,12 @@ import pytest
 from conftest import CONFIG
 
 from ftc_core.analysis import tuning
-from ftc_core.analysis.montecarlo import TUNING_SERIES, draws, tuning_run
+from ftc_core.analysis.montecarlo import TUNING_SERIES, draws, refuse_a_set_memory_cannot_hold, set_memory, tuning_run
 from ftc_core.scheme.parameter_set import load_parameter_file
 from ftc_core.analysis.runs import RunData
 from ftc_core.scheme.lanes import exp_into
 from ftc_core.scheme.plant import Scenario
-from ftc_core.scheme.simulation import SERIES, simulate
+from ftc_core.scheme.simulation import SERIES, RunTooLarge, available_memory, simulate
 
 
 @pytest.fixture(scope="module")
@@ -97,3 +97,20 @@ def test_the_lanes_exp_is_within_2_ulp_of_numpys():
     below = np.array([-708.0, -708.5, -750.0, -1e5])           # clamped: exp(-708) instead of underflowing
     exp_into(below, out[:4], np.empty(4), np.empty(4, np.int64))
     assert (out[:4] == out[0]).all() and abs(out[0] - np.exp(-708.0)) <= 2 * np.spacing(np.exp(-708.0))
+
+
+def test_the_memory_of_a_set_counts_what_it_holds_and_a_set_too_large_is_refused(batch):
+    params, full, lean = batch
+    kept = [tuning_run(lean, i, params) for i in range(4)]
+    held = sum(a.nbytes for r in kept for a in (r.e0, r.raw_residual, r.y, r.u, r.flag))
+    lean_batch = sum(a.nbytes for name, a in lean.series.items() if name != "t")
+    # a set of 2 x 2 such runs in batches of 4 (no bags), and the same written as bags
+    assert set_memory(params, runs=2, batch_size=4, bags=False, fresh_runs=0) >= held + lean_batch // 2
+    with_bags = [tuning.TuningRun.from_run(RunData.from_sim(full, i, params)) for i in range(4)]
+    held_bags = sum(a.nbytes for r in with_bags for a in (r.t, r.e0, r.raw_residual, r.y, r.u, r.flag))
+    full_batch = sum(a.nbytes for name, a in full.series.items() if name != "t")
+    assert set_memory(params, runs=2, batch_size=4, bags=True, fresh_runs=0) >= held_bags + full_batch // 2
+    refuse_a_set_memory_cannot_hold(params, runs=2, batch_size=4, bags=True, fresh_runs=2)
+    runs = available_memory() // (held // 4) + 1        # their tuning series alone: twice the memory available
+    with pytest.raises(RunTooLarge, match=r"needs [\d,.]+ GiB of memory, [\d,.]+ GiB are available"):
+        refuse_a_set_memory_cannot_hold(params, runs=runs, batch_size=32, bags=False, fresh_runs=runs)

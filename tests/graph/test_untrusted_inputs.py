@@ -252,6 +252,42 @@ def test_a_path_that_cannot_work_is_one_line_before_any_work(case, tool, option,
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "dangling"]
 
 
+# --- runs too large for memory; a failed run leaves nothing it made ------------------------------------
+
+TOO_LARGE = {
+    "a set of many runs": ("ftc-montecarlo", ["--runs", "1000000000", "--out", "{new}/set"]),
+    "a huge batch, no bags": ("ftc-montecarlo", ["--runs", "1000000", "--batch-size", "1000000", "--no-bags"]),
+    "a long simulated run": ("ftc-report", ["{new}/run", "--simulate", "--duration", "1e9"]),
+}
+
+
+@pytest.mark.parametrize("case", sorted(TOO_LARGE))
+def test_a_run_too_large_for_memory_is_refused_before_anything_is_made(case, tmp_path):
+    tool, args = TOO_LARGE[case]
+    proc = run_cli(tool, *[a.format(new=tmp_path / "new") for a in args], "--params", CONFIG / "practical.yaml",
+                   *(["--quiet"] if tool == "ftc-montecarlo" else []), timeout=120)
+    line = one_line_refusal(proc, tool)
+    assert re.search(r"needs [\d,.]+ GiB of memory, [\d,.]+ GiB are available", line), line
+    assert proc.stdout == "" and not (tmp_path / "new").exists(), proc.stdout   # no header: refused before the work
+
+
+@pytest.mark.parametrize("tool", ["ftc-montecarlo", "ftc-report --simulate"])
+@pytest.mark.parametrize("out_exists", [False, True], ids=["new out", "empty out"])
+def test_a_run_that_fails_leaves_nothing_it_made(tool, out_exists, tmp_path):
+    """The paper preset diverges at its first step: the tool fails (exit 3) after it began writing."""
+    out = tmp_path / "new" / "out"
+    if out_exists:
+        out.mkdir(parents=True)
+    args = ["--runs", "1", "--out", out, "--quiet"] if tool == "ftc-montecarlo" else [out, "--simulate"]
+    proc = run_cli(tool.split()[0], *args, "--params", CONFIG / "paper.yaml", "--duration", "0.1")
+    assert proc.returncode == 3 and "diverged at t = 0 s" in proc.stderr, proc.stdout + proc.stderr
+    assert "Traceback" not in proc.stderr
+    if out_exists:
+        assert out.is_dir() and not any(out.iterdir())
+    else:
+        assert not (tmp_path / "new").exists()
+
+
 # --- sweep and search values ---------------------------------------------------------------------------
 
 def spec(mode="random", **constants) -> str:

@@ -20,7 +20,7 @@ from ftc_core.analysis.runs import RunData, parameters_text, write_run_bag
 from ftc_core.analysis.tuning import TuningRun
 from ftc_core.scheme.guard import Divergence
 from ftc_core.scheme.plant import Scenario
-from ftc_core.scheme.simulation import simulate
+from ftc_core.scheme.simulation import recording_bytes, refuse_what_memory_cannot_hold, simulate
 
 #: progress(done, total) of a set, in runs (fractions of a run within a batch)
 Progress = Callable[[float, int], None] | None
@@ -48,6 +48,28 @@ def tuning_run(result, i: int, params) -> TuningRun:
         recorded_threshold=float(result.threshold[i]) if steps else math.nan,
         recorded_detection=float(result.detection_time[i]), ftc=bool(params["observer"]["ftc_enabled"]),
         params=params)
+
+
+def set_memory(params, *, runs: int, batch_size: int, bags: bool, fresh_runs: int) -> int:
+    """Bytes a set holds at its largest: the tuning series of its 2 x `runs` runs, kept to the end (each with
+    its own t when it is written as a bag), one batch's recording (with `bags` every series, and up to two
+    more batches on their way to disk) and the sup P of the fresh draws."""
+    steps = int(round(params["plant_sim"]["duration"] / params["observer"]["dt"]))
+    per_run = steps * (8 * (len(TUNING_SERIES) - 1 + (1 if bags else 0)) + 1)   # e0, y, u, y - xhat1 (, t), flag
+    batch = min(batch_size, runs)
+    recording = (3 if bags else 1) * recording_bytes(steps, batch, params["plant_sim"]["order"],
+                                                     True if bags else TUNING_SERIES)
+    return 2 * runs * per_run + recording + 2 * fresh_runs * 32          # fresh: two lists of Python floats
+
+
+def refuse_a_set_memory_cannot_hold(params, *, runs: int, batch_size: int, bags: bool, fresh_runs: int) -> None:
+    """RunTooLarge (a MemoryError: one line, exit 2) before anything runs or is made, when the set would need
+    more memory than the machine has available (MemAvailable of /proc/meminfo)."""
+    steps = int(round(params["plant_sim"]["duration"] / params["observer"]["dt"]))
+    refuse_what_memory_cannot_hold(
+        set_memory(params, runs=runs, batch_size=batch_size, bags=bags, fresh_runs=fresh_runs),
+        f"{runs:,} fault-free + {runs:,} faulty runs of {steps:,} steps (batches of {min(batch_size, runs):,}"
+        f"{', written as bags' if bags else ''})")
 
 
 def simulate_set(params, *, runs: int, fault: bool, rng, fault_time_range, batch_size: int, out: Path | None,

@@ -13,10 +13,11 @@ import itertools
 import json
 import math
 import os
+import shutil
 import sys
 import warnings
 from pathlib import Path
-from typing import TYPE_CHECKING, Sequence
+from typing import TYPE_CHECKING, Callable, Sequence
 
 import yaml
 
@@ -244,6 +245,34 @@ def make_run_directory(out: str | None, stem: str, prog: str) -> Path:
         except FileExistsError:
             continue
     raise AssertionError("unreachable")
+
+
+def undone_on_failure(work: Callable[[], int], directories: Sequence[Path] = (), outputs: Sequence[Path] = ()) -> int:
+    """work()'s exit code; when it fails (a code other than 0, or an exception: SystemExit and Ctrl-C too), the
+    `outputs` it wrote are removed (files or bag directories: paths refused up front when they existed), and so
+    is each of `directories` (and its parents) that did not exist before and is empty now: a failed run leaves
+    nothing it made behind, but what it kept on purpose (a directory holding bags) stays."""
+    made = []
+    for directory in map(Path, directories):
+        made.extend(p for p in (directory, *directory.parents) if not p.exists() and p not in made)
+    failed = True
+    try:
+        code = work()
+        failed = code != 0
+        return code
+    except SystemExit as exc:
+        failed = exc.code not in (0, None)
+        raise
+    finally:
+        if failed:
+            for path in map(Path, outputs):
+                if path.is_dir() and not path.is_symlink():
+                    shutil.rmtree(path, ignore_errors=True)
+                elif path.exists() or path.is_symlink():
+                    path.unlink(missing_ok=True)
+            for directory in sorted(made, key=lambda p: len(p.parts), reverse=True):
+                with contextlib.suppress(OSError):       # not empty, or not ours to remove after all
+                    directory.rmdir()
 
 
 def add_force_option(ap: argparse.ArgumentParser) -> None:

@@ -30,6 +30,7 @@ from ftc_core.cli.common import (
     positive_float,
     positive_int,
     refuse_existing_outputs,
+    undone_on_failure,
     write_text_aside,
     yaml_file,
 )
@@ -90,27 +91,41 @@ def print_comparison(rows: list[dict], window: float, fresh_runs: int, fresh_see
 @limits_are_one_line("ftc-montecarlo")
 def main(argv=None) -> int:
     ap, args = parse_arguments(argv)
-    from ftc_core.analysis.montecarlo import draws, simulate_set, threshold_comparison
-    from ftc_core.scheme.guard import Divergence
-    from ftc_core.scheme.plant import Scenario
-    from ftc_core.scheme.simulation import calibrate_threshold, simulate
+    from ftc_core.analysis.montecarlo import refuse_a_set_memory_cannot_hold
 
     one_line_warnings("ftc-montecarlo")
     overrides = {"ftc_enabled": args.ftc}
     if args.duration is not None:
         overrides["duration"] = args.duration
     params = load_or_exit(args.params, "ftc-montecarlo", **overrides)
+    duration = params["plant_sim"]["duration"]
+    out = Path(args.out) if args.out else None
+    if args.fault_time_range and args.fault_time_range[1] >= duration:
+        ap.error(f"--fault-time-range must end before the run does ({duration:g} s)")
+    made = [out / "fault_free", out / "faulty"] if out is not None and not args.no_bags else []
+    if out is not None:
+        refuse_existing_outputs("ftc-montecarlo", out / "montecarlo.json", *made,
+                                *([out / "tuning"] if args.tune else []))
+        made += [out, out / "tuning"]
+    refuse_a_set_memory_cannot_hold(params, runs=args.runs, batch_size=args.batch_size, bags=not args.no_bags,
+                                    fresh_runs=args.fresh_runs or args.runs)
+    # a failed set leaves behind no directory it made that is still empty (the bags it wrote stay, as on Ctrl-C)
+    return undone_on_failure(lambda: run(args, params), directories=made)
+
+
+def run(args, params) -> int:
+    """The set, the comparison and (--tune) the tuning, once the arguments are checked."""
+    from ftc_core.analysis.montecarlo import draws, simulate_set, threshold_comparison
+    from ftc_core.scheme.guard import Divergence
+    from ftc_core.scheme.plant import Scenario
+    from ftc_core.scheme.simulation import calibrate_threshold, simulate
+
     plant_p, diag_p = params["plant_sim"], params["diagnoser"]
     duration, window, margin = plant_p["duration"], diag_p["window"], args.margin
     fresh_runs = args.fresh_runs or args.runs
     fresh_seed = args.fresh_seed if args.fresh_seed is not None else args.seed + 1000
     out = Path(args.out) if args.out else None
     bags = None if args.no_bags else out
-    if args.fault_time_range and args.fault_time_range[1] >= duration:
-        ap.error(f"--fault-time-range must end before the run does ({duration:g} s)")
-    if out is not None:
-        refuse_existing_outputs("ftc-montecarlo", out / "montecarlo.json", *(
-            [out / "fault_free", out / "faulty"] if bags else []), *([out / "tuning"] if args.tune else []))
     print(f"ftc-montecarlo: {args.runs} fault-free + {args.runs} faulty runs of {args.params}, {duration:g} s, "
           f"seed {args.seed}, FTC {'on' if args.ftc else 'off'}"
           + (f", fault at U[{args.fault_time_range[0]:g}, {args.fault_time_range[1]:g}] s" if args.fault_time_range

@@ -23,6 +23,7 @@ from ftc_core.cli.common import (
     output_directory,
     positive_float,
     refuse_existing_outputs,
+    undone_on_failure,
     warnings_if_it_succeeds,
     write_text_aside,
     yaml_file,
@@ -31,13 +32,31 @@ from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_DIVERGED
 from ftc_core.parameters.schema import ParameterError
 
 
-def simulate_run_dir(run_dir: Path, params_path: str, duration: float | None) -> None:
-    """The ftc-launch layout from the offline simulator: ftc/ and no_ftc/ bags and summary.json."""
+#: What --simulate writes into the run directory (as ftc-launch lays it out).
+SIMULATED = ("ftc", "no_ftc", "summary.json")
+
+
+def simulate_run_dir(run_dir: Path, params_path: str, duration: float | None) -> int:
+    """The ftc-launch layout from the offline simulator: ftc/ and no_ftc/ bags and summary.json. Refused before
+    anything is made when the two runs cannot be held in memory; on a failure nothing of it is left."""
     # the scheme (numba) only now: a bad option is answered without loading it
+    from ftc_core.scheme.simulation import recording_bytes, refuse_what_memory_cannot_hold
+
+    params = load_or_exit(params_path, "ftc-report", **({"duration": duration} if duration is not None else {}))
+    plant_p = params["plant_sim"]
+    steps = int(round(plant_p["duration"] / params["observer"]["dt"]))
+    # one run recorded and its copy for the bag at a time
+    refuse_what_memory_cannot_hold(2 * recording_bytes(steps, 1, plant_p["order"]),
+                                   f"recording {steps:,} steps ({plant_p['duration']:g} s) twice (FTC and no FTC)")
+    print(f"ftc-report: simulating {params_path} into {run_dir}", flush=True)
+    return undone_on_failure(lambda: _simulate_into(run_dir, params, params_path), directories=[run_dir],
+                             outputs=[run_dir / name for name in SIMULATED])
+
+
+def _simulate_into(run_dir: Path, params, params_path: str) -> int:
     from ftc_core.analysis.runs import RunData, write_run_bag
     from ftc_core.scheme.simulation import simulate
 
-    params = load_or_exit(params_path, "ftc-report", **({"duration": duration} if duration is not None else {}))
     run_dir.mkdir(parents=True, exist_ok=True)
     docs = {}
     for label, ftc in (("ftc", True), ("no_ftc", False)):
@@ -46,13 +65,14 @@ def simulate_run_dir(run_dir: Path, params_path: str, duration: float | None) ->
         result = simulate(p, ftc=ftc)
         if result.diverged:
             print(f"ftc-report: the '{label}' run diverged: {result.divergence}", file=sys.stderr)
-            raise SystemExit(EXIT_DIVERGED)
+            return EXIT_DIVERGED
         run = RunData.from_sim(result, 0, p)
         write_run_bag(run_dir / label, run)
         docs[label] = dict(result.summary(), params=params_path, mode="offline simulator", ftc=ftc,
                            bag=str(run_dir / label))
     main_doc = dict(docs["ftc"], no_ftc=docs["no_ftc"])
     write_text_aside(run_dir / "summary.json", json.dumps(main_doc, indent=2, allow_nan=False) + "\n", replace=False)
+    return 0
 
 
 def _design_numbers(path: Path | None) -> dict | None:
@@ -98,10 +118,11 @@ def run(args) -> int:
     run_dir = Path(args.run_dir)
     out = Path(args.out) if args.out else run_dir / "report"
     refuse_existing_outputs("ftc-report", out / "report.md", out / "report.json",
-                            *((run_dir / n for n in ("ftc", "no_ftc", "summary.json")) if args.simulate else ()))
+                            *((run_dir / n for n in SIMULATED) if args.simulate else ()))
     if args.simulate:
-        print(f"ftc-report: simulating {args.params} into {run_dir}", flush=True)
-        simulate_run_dir(run_dir, args.params, args.duration)
+        code = simulate_run_dir(run_dir, args.params, args.duration)
+        if code:
+            return code
     try:
         with warnings_if_it_succeeds():
             ftc = load_run(run_dir / "ftc", args.allow_incomplete)

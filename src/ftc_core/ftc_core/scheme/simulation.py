@@ -55,6 +55,19 @@ def refuse_what_memory_cannot_hold(nbytes: int, what: str) -> None:
                           f"available: shorten the run, record less or use fewer runs at once")
 
 
+def recording_bytes(steps: int, batch: int, order: int, record: bool | tuple = True) -> int:
+    """Bytes the series of `record` (all of SERIES when True) take for `steps` steps of `batch` runs."""
+    if not record:
+        return 0
+    names = SERIES[1:] if record is True else record
+    return steps * batch * sum(math.prod(_width(order).get(name, ())) * 8 for name in names)
+
+
+def _width(n: int) -> dict[str, tuple[int, ...]]:
+    """The shape of one step of one run of each series (a scalar where not named)."""
+    return {"x": (n,), "xhat": (n + 1,), "dhat": (n + 1,), "nn": (n,), "weight_norms": (n + 1,)}
+
+
 @dataclass
 class SimResult:
     dt: float
@@ -320,9 +333,9 @@ def simulate(params: ParameterSet, *, duration: float | None = None, scenario: S
 
     series: dict[str, np.ndarray] = {}
     if record:
-        width = {"x": (n,), "xhat": (n + 1,), "dhat": (n + 1,), "nn": (n,), "weight_norms": (n + 1,)}
+        width = _width(n)
         names = SERIES[1:] if record is True else record
-        refuse_what_memory_cannot_hold(steps * B * sum(math.prod(width.get(k, ())) * 8 for k in names),
+        refuse_what_memory_cannot_hold(recording_bytes(steps, B, n, record),
                                        f"recording {steps:,} steps of {B:,} run(s) ({duration:g} s at dt = {dt:g} s)")
         for name in names:
             series[name] = np.zeros((steps, B) + width.get(name, ()), _dtype(name))
