@@ -44,6 +44,17 @@ def replay_observer(runs: Sequence[TuningRun], params: ParameterSet, progress: P
     return [(e0[:r.steps, i].copy(), residual[:r.steps, i].copy()) for i, r in enumerate(runs)]
 
 
+def replay_constants(runs: Sequence[TuningRun], params: ParameterSet | None = None) -> ParameterSet:
+    """The constants to rerun the observer of `runs` with: `params` (the user's file) when given, else the
+    ones the runs recorded, which must then be the same in every run (ValueError otherwise)."""
+    if params is not None:
+        return params
+    recorded = [r.params for r in runs]
+    if any(p is None for p in recorded) or any(p["observer"] != recorded[0]["observer"] for p in recorded):
+        raise ValueError("--reobserve without --params needs every bag to record the same observer constants")
+    return recorded[0]
+
+
 def reobserve(run: TuningRun, params: ParameterSet) -> np.ndarray:
     """e0 of one run replayed with the observer constants of ``params``."""
     return replay_observer([run], params)[0][0]

@@ -142,7 +142,7 @@ def main(argv=None) -> int:
 def run(args) -> int:
     # the recording and analysis modules (numba) only now: a bad option is answered without loading them
     from ftc_core.analysis import tuning
-    from ftc_core.analysis.observer_replay import reobserved
+    from ftc_core.analysis.observer_replay import reobserved, replay_constants
     from ftc_core.recording.reader import TopicNotFoundError, bag_file
     from ftc_core.analysis.run_sets import check_one_set, distinct_recordings
 
@@ -162,14 +162,7 @@ def run(args) -> int:
         check_one_set([(r.path, r.params) for r in runs], constants=not args.reobserve)
         source = f"{len(paths)} bags"
         if args.reobserve:
-            if args.params:
-                params = load_or_exit(args.params, "ftc-tune")
-            else:
-                recorded = [r.params for r in runs]
-                if any(p is None for p in recorded) or any(p["observer"] != recorded[0]["observer"] for p in recorded):
-                    raise ValueError("--reobserve without --params needs every bag to record the same observer "
-                                     "constants")
-                params = recorded[0]
+            params = replay_constants(runs, load_or_exit(args.params, "ftc-tune") if args.params else None)
             params = apply_settings(params, args.set)
             bar = ProgressBar("observer replay", not args.quiet)
             runs = reobserved(runs, params, bar)
