@@ -12,7 +12,15 @@ from conftest import CONFIG, REPO
 from hardening import launcher, write_params
 from rosgraph import stop
 
-from ftc_bringup.graph_plan import PROCESS_LAYOUTS, executable, group_name, recorder_arguments, run_timing
+from ftc_bringup.graph_plan import (
+    PROCESS_LAYOUTS,
+    executable,
+    file_layout_groups,
+    group_name,
+    layout_groups,
+    recorder_arguments,
+    run_timing,
+)
 from ftc_bringup.processes import repository_root
 from ftc_core.graph import topics
 from ftc_core.recording.reader import BagReader
@@ -61,6 +69,23 @@ def test_the_plan_of_each_layout():
     args = recorder_arguments("p.yaml", dt=0.001, duration=2.0, lockstep=True)
     assert args[args.index("-p") + 1] == "end_time:=1.999"
     assert f"end_topics:=[{','.join(topics.LOOP_TOPICS + (topics.CLOCK,))}]" in args and "graph_mode:=lockstep" in args
+
+
+@pytest.mark.parametrize("layout", sorted(PROCESS_LAYOUTS))
+@pytest.mark.parametrize("preset", ["practical.yaml", "mujoco_robot.yaml"])
+def test_the_launch_file_starts_the_processes_ftc_launch_starts_for_a_file(preset, layout):
+    """The launch file reads the file's loop_nodes without the loader: the same processes as ftc-launch's
+    (layout_groups of the loaded plant_sim's loop_nodes); for the robot, its plant and the adapter."""
+    loop_nodes = load_parameter_file(CONFIG / preset)["plant_sim"]["loop_nodes"]
+    groups = file_layout_groups(CONFIG / preset, layout)
+    assert groups == layout_groups(layout, loop_nodes)
+    roles = [role for group in groups for role in group]
+    if preset == "mujoco_robot.yaml":
+        assert "plant_sim" not in roles and groups[-1][-1] == "mujoco_plant" and "robot_adapter" in roles
+        assert executable("mujoco_plant") == ("ftc_robot", "mujoco_plant_node", ())
+    else:
+        assert groups == PROCESS_LAYOUTS[layout]
+    assert sorted(roles) == sorted({*loop_nodes, "mujoco_plant" if "robot_adapter" in loop_nodes else "plant_sim"})
 
 
 def test_a_bad_file_is_one_line_for_the_launch_file(tmp_path):

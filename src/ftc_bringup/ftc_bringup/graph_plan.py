@@ -95,6 +95,18 @@ def run_timing(params_file: str | Path) -> dict:
     """dt, duration and lockstep of plant_sim as the file gives them (else the schema's defaults), for
     a launch file that has not loaded it. Not a check of the file: the nodes check it when they start
     (and exit 2 with one line on a bad one). ValueError names the file when it is not a mapping."""
+    return _plant_values(params_file, ("dt", "duration", "lockstep"))
+
+
+def file_layout_groups(params_file: str | Path, layout: str) -> tuple[tuple[str, ...], ...]:
+    """layout_groups of `layout` for the loop nodes the file names (the robot's when robot_adapter is among
+    them), read as run_timing reads the file: the processes ftc-launch starts for it."""
+    return layout_groups(layout, _plant_values(params_file, ("loop_nodes",))["loop_nodes"])
+
+
+def _plant_values(params_file: str | Path, keys) -> dict:
+    """The shared parameters `keys` of plant_sim: its own section, else the file's /** section, else the
+    schema's default."""
     text = Path(params_file).read_text()
     try:
         document = parse_yaml(text)
@@ -109,4 +121,4 @@ def run_timing(params_file: str | Path) -> dict:
 
     shared, plant = section(SHARED), section("plant_sim")
     defaults = {p.name: p.default for p in SCHEMA[SHARED]}
-    return {key: plant.get(key, shared.get(key, defaults[key])) for key in ("dt", "duration", "lockstep")}
+    return {key: plant.get(key, shared.get(key, defaults[key])) for key in keys}

@@ -5,6 +5,8 @@
 
 The loop nodes wait for the recorder before their first step, the recorder ends itself once it has
 the run's last step, and the launch ends when it and the plant have ended (or when a process fails).
+A file whose loop_nodes name robot_adapter (config/mujoco_robot.yaml) starts the MuJoCo robot and the
+adapter in the plant's place, in the processes ftc-launch gives them (graph_plan.layout_groups).
 Unlike ftc-launch this picks no ROS domain of its own (set ROS_DOMAIN_ID) and draws no figures
 (ftc-report reads the bag).
 Needs launch and launch_ros (a ROS 2 installation; they are not on PyPI) and, in the launch's Python,
@@ -25,6 +27,7 @@ from launch_ros.actions import Node
 from ftc_bringup.graph_plan import (
     PROCESS_LAYOUTS,
     executable,
+    file_layout_groups,
     group_name,
     node_arguments,
     recorder_arguments,
@@ -57,7 +60,7 @@ def graph(context):
                     ros_arguments=recorder_arguments(params_file, **run_timing(params_file))
                     + ['-p', f'output:={os.path.abspath(output)}'])
     loop = []
-    for group in PROCESS_LAYOUTS[layout]:
+    for group in file_layout_groups(params_file, layout):     # a robot's file: its plant and the adapter
         package, name, roles = executable(group_name(group))
         loop.append(Node(package=package, executable=name, arguments=list(roles), output='screen',
                          ros_arguments=node_arguments(params_file), sigterm_timeout=STOP_TIMEOUT_S))
