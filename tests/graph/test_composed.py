@@ -234,7 +234,10 @@ def test_a_reader_in_another_process_gets_what_the_hand_over_keeps_in_the_proces
 def realtime_too_fast(tmp_path, dt: float, duration: float) -> Path:
     from ftc_core.analysis.runs import parameters_text
     _, params = short_params(tmp_path, duration=duration)
-    params = params.with_overrides(dt=dt, lockstep=False)
+    # a command is STALE after command_timeout of wall time too: on a loaded machine the whole process
+    # can be descheduled for more than the default 50 ms, which is the safety net at work, not a backlog.
+    # The backlog this test is about shows in the command's age in steps (command_lag_p99_steps).
+    params = params.with_overrides(dt=dt, lockstep=False, command_timeout=1.0)
     path = tmp_path / "too_fast.yaml"
     path.write_text(parameters_text(params))
     return path
