@@ -6,9 +6,9 @@
 2. the lockstep graph (four node processes), without and with the recorder, in steps/s, its ratios to
    the rings (target >= 0.6), and the CPU time each node process spends per step; with the recorder also
    with the loop nodes composed (the plant apart from the other three, and all four in one process), and
-   the CPU per step of each process there (what holds on a shared machine, where steps/s do not); and the
-   four with the recorder hosted in their process too (a container started by hand; ftc-launch keeps the
-   recorder apart);
+   the CPU per step of each process there (what holds on a shared machine, where steps/s do not), each with
+   the recorder hosted in the composed process of the observer (ftc-launch's default there) and apart
+   (`--recorder apart`; bench/bench_recorder.py compares the two alone, start-up left out);
 3. realtime at 1 kHz (--realtime-seconds, 40 s by default; 0 skips the realtime runs) and 200 Hz (5 s), for
    each of those layouts:
    the fraction of late plant steps (later than 0.2 dt; target: within 1 point of the floor), beside the
@@ -16,7 +16,7 @@
    machine's scheduler allows), the real-time factor (target >= 0.99), whether the run diverged and when,
    the periods the plant skipped after stalls, the command lag (steps between a command's stamp and the
    step it was applied at: p99 and max) and the steps the observer skipped (it reads the newest measurement);
-   at 1 kHz also the four nodes with the recorder hosted in their process.
+   at 1 kHz also the four in one process with the recorder apart (one-recorder-apart).
 
 The composed layouts run with the intra-process hand-over (ftc_common.handover) and again without it
 (FTC_HANDOVER=off, `ftc-launch --handover off`), in the same run, so that each figure has its comparison.
@@ -40,8 +40,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "graph"))   # rosgraph: the graph tests' helpers
 from rosgraph import domain_id, executable, ros_env, start, stop  # noqa: E402
 
-from ftc_bringup.processes import node_command  # noqa: E402
-from ftc_core.graph import topics  # noqa: E402
 from ftc_core.scheme.parameter_set import load_parameter_file  # noqa: E402
 from ftc_core.recording.codec import deserialize  # noqa: E402
 from ftc_core.recording.reader import BagReader  # noqa: E402
@@ -163,11 +161,11 @@ def plant_rate(logs: Path) -> float:
     return float(match.group(1)) if match else float("nan")
 
 
-def loop_figures(out: Path, until: float | None, bag: Path | None = None) -> dict:
+def loop_figures(out: Path, until: float | None) -> dict:
     """The plant's last /diagnostics report up to simulated time `until` (the divergence: later reports
     are of a plant running on without commands), with the steps the observer skipped by then."""
     last, skipped = {}, "0"
-    for _, log_time, data in BagReader(bag or out / "ftc").messages(["/diagnostics"]):
+    for _, log_time, data in BagReader(out / "ftc").messages(["/diagnostics"]):
         if until is not None and log_time > until * 1e9:
             break
         for status in deserialize("diagnostic_msgs/msg/DiagnosticArray", data).status:
@@ -184,8 +182,10 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=5000)
     ap.add_argument("--realtime-seconds", type=float, default=40.0, help="length of each 1 kHz realtime run")
     ap.add_argument("--realtime-only", action="store_true", help="only part 3 (the realtime runs)")
-    ap.add_argument("--layouts", nargs="+", choices=(*LAYOUTS, "one+recorder"), default=[*LAYOUTS, "one+recorder"],
-                    help="realtime layouts (one+recorder: the four and the recorder in one container)")
+    ap.add_argument("--layouts", nargs="+", choices=(*LAYOUTS, "one-recorder-apart"),
+                    default=[*LAYOUTS, "one-recorder-apart"],
+                    help="realtime layouts (the composed ones with the recorder hosted; one-recorder-apart: the "
+                         "four in one process, the recorder in its own)")
     args = ap.parse_args()
     print(f"machine: {os.cpu_count()} cores, load average {' '.join(f'{v:.1f}' for v in os.getloadavg())}")
     with tempfile.TemporaryDirectory() as tmp:
@@ -196,7 +196,7 @@ def main() -> None:
             for dt, label, seconds in ((0.001, "1 kHz", args.realtime_seconds), (0.005, "200 Hz", 5.0)):
                 for layout in args.layouts:
                     for handover in ("on", "off") if layout != "separate" else ("on",):
-                        if layout == "one+recorder" and dt != 0.001:
+                        if layout == "one-recorder-apart" and dt != 0.001:
                             continue
                         realtime_run(dt, label, seconds, layout, tmp, handover)
         print(f"load average at the end: {' '.join(f'{v:.1f}' for v in os.getloadavg())}")
@@ -213,71 +213,27 @@ def lockstep_part(steps: int, tmp: Path) -> None:
         print(f"    ratio to the {hops}-hop {style} ring: {bare / rate:.2f}")
     print("    CPU per step (observer, diagnoser, controller): "
           + ", ".join(f"{exe.split('_')[0]} {seconds * 1e3:.2f} ms" for exe, seconds in cpu.items()))
-    for layout, handover in (("separate", "on"), ("plant-apart", "on"), ("plant-apart", "off"), ("one", "on"),
-                             ("one", "off")):
-        out, _, cpu = launched(steps * 1e-3, tmp, f"rec-{layout}-{handover}", "--processes", layout,
-                               "--handover", handover)
+    for layout, handover, recorder in (("separate", "on", "apart"), ("plant-apart", "on", "hosted"),
+                                       ("plant-apart", "on", "apart"), ("plant-apart", "off", "hosted"),
+                                       ("one", "on", "hosted"), ("one", "on", "apart"), ("one", "off", "hosted")):
+        out, _, cpu = launched(steps * 1e-3, tmp, f"rec-{layout}-{handover}-{recorder}", "--processes", layout,
+                               "--handover", handover, "--recorder", recorder)
         rate = plant_rate(out / "logs" / "ftc")
-        print(f"lockstep graph with the recorder (ftc-launch --processes {layout} --handover {handover}): "
-              f"{rate:.0f} steps/s (ratio {rate / rings[(4, 'fast')]:.2f} to the fast 4-hop ring); CPU per step, "
-              "start-up included: " + ", ".join(f"{name} {seconds / steps * 1e3:.2f} ms" for name, seconds in cpu.items()))
-    for handover in ("on", "off"):
-        rate, cpu, _, _ = recorder_hosted(steps * 1e-3, tmp, handover=handover)
-        print(f"lockstep graph with the recorder hosted in the process of the four (container recorder observer "
-              f"diagnoser controller plant_sim, hand-over {handover}): {rate:.0f} steps/s (ratio "
-              f"{rate / rings[(4, 'fast')]:.2f}; target >= 3000); CPU per step, start-up included: "
-              f"{cpu / steps * 1e3:.2f} ms")
-
-
-def recorder_hosted(seconds: float, tmp: Path, handover: str = "on", dt: float = 0.001,
-                    lockstep: bool = True) -> tuple[float, float, Path, int | None]:
-    """steps/s and CPU seconds of one container hosting the recorder and the four loop nodes, each node given
-    its own parameters on the command line (`-p node:name:=value`), as ftc-launch gives them to its processes;
-    the bag and the container's exit code."""
-    params = load_parameter_file(ROOT / "config" / "practical.yaml").with_overrides(
-        duration=seconds, dt=dt, lockstep=lockstep)
-    name = f"hosted-{handover}-{dt}-{'lockstep' if lockstep else 'realtime'}"
-    path = tmp / f"{name}.yaml"
-    path.write_text(parameters_text(params))
-    # an end past the last step: the plant's exit (once the recorder has every step) ends the process, not
-    # the recorder's, which would come first and cut the plant's closing line with its steps/s
-    recorder = {"end_time": repr(seconds + 1.0), "end_topics": f"[{','.join(topics.LOOP_TOPICS + (topics.CLOCK,))}]",
-                "graph_mode": "lockstep" if lockstep else "realtime", "metadata_file": str(path),
-                "output": str(tmp / name)}
-    args = ["--params-file", str(path)] + [a for key, value in recorder.items() for a in ("-p", f"recorder:{key}:={value}")]
-    args += [a for node in ("plant_sim", "observer", "diagnoser", "controller")
-             for a in ("-p", f"{node}:wait_for_recorder:=true")]
-    env = {**ros_env(domain_id(62, 71)), "FTC_HANDOVER": handover}
-    log = tmp / f"{name}.log"
-    container = start(node_command("recorder+observer+diagnoser+controller+plant_sim", args, env), env, log=log)
-    cpu = 0.0
-    try:
-        while container.poll() is None:
-            cpu = max(cpu, sum(cpu_seconds(pid) for pid in [container.pid, *descendants(container.pid)]
-                               if Path(f"/proc/{pid}").exists()))
-            time.sleep(0.1)
-    except (OSError, ValueError, IndexError):
-        pass                                              # the process ended between the checks
-    finally:
-        code = container.returncode
-        stop(container)
-    match = re.search(r"\(([0-9.]+) steps/s\)", log.read_text())
-    return (float(match.group(1)) if match else float("nan")), cpu, tmp / name, code
+        print(f"lockstep graph with the recorder (ftc-launch --processes {layout} --handover {handover} --recorder "
+              f"{recorder}): {rate:.0f} steps/s (ratio {rate / rings[(4, 'fast')]:.2f} to the fast 4-hop ring"
+              f"{'; target >= 3000' if layout == 'one' else ''}); CPU per step, start-up included: "
+              + ", ".join(f"{name} {seconds / steps * 1e3:.2f} ms" for name, seconds in cpu.items()))
 
 
 def realtime_run(dt: float, label: str, seconds: float, layout: str, tmp: Path, handover: str = "on") -> None:
-    if layout == "one+recorder":
-        _, _, bag, code = recorder_hosted(seconds, tmp, handover=handover, dt=dt, lockstep=False)
-        diverged = divergence(tmp, f"{bag.name}.log")
-        figures = loop_figures(bag, float(diverged) if diverged else None, bag)
-    else:
-        params = load_parameter_file(ROOT / "config" / "practical.yaml").with_overrides(dt=dt)
-        path = tmp / f"rt_{label.replace(' ', '')}.yaml"
-        path.write_text(parameters_text(params))
-        out, code, _ = launched(seconds, tmp, f"rt{dt}-{layout}-{handover}", "--mode", "realtime", "--processes",
-                                layout, "--handover", handover, params=path)
-        diverged = divergence(out / "logs" / "ftc")
-        figures = loop_figures(out, float(diverged) if diverged else None)
+    params = load_parameter_file(ROOT / "config" / "practical.yaml").with_overrides(dt=dt)
+    path = tmp / f"rt_{label.replace(' ', '')}.yaml"
+    path.write_text(parameters_text(params))
+    placement = ["--processes", "one", "--recorder", "apart"] if layout == "one-recorder-apart" else ["--processes", layout]
+    out, code, _ = launched(seconds, tmp, f"rt{dt}-{layout}-{handover}", "--mode", "realtime", *placement,
+                            "--handover", handover, params=path)
+    diverged = divergence(out / "logs" / "ftc")
+    figures = loop_figures(out, float(diverged) if diverged else None)
     steps = int(figures.get("step", 0)) or 1
     late = int(figures.get("late_steps", 0))
     floor = bare_timer_loop(dt, min(seconds, 10.0))
@@ -291,9 +247,9 @@ def realtime_run(dt: float, label: str, seconds: float, layout: str, tmp: Path, 
           f"observer skipped {figures.get('observer_skipped')} steps (figures up to the divergence, if any)")
 
 
-def divergence(logs: Path, pattern: str = "*.log") -> str | None:
+def divergence(logs: Path) -> str | None:
     """The simulated time of the first divergence a node logged, if any."""
-    for log in sorted(logs.glob(pattern)):
+    for log in sorted(logs.glob("*.log")):
         match = re.search(r"diverged at t = ([0-9.]+) s", log.read_text())
         if match:
             return match.group(1)

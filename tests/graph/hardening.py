@@ -325,10 +325,12 @@ def launcher(tmp_path: Path, params: Path, out: Path, domain: int, env=None, *ex
 
 
 def recorded_time(out: Path) -> float:
-    """The recorder's last progress line ('recorder: t=...') in the run's log, or -1."""
+    """The recorder's last progress line ('recorder: t=...') in the run's log (its own, or that of the process
+    hosting it), or -1."""
     try:
-        lines = (out / "logs" / "ftc" / "recorder.log").read_text().splitlines()
-    except OSError:
+        log = next((out / "logs" / "ftc").glob("*recorder*.log"))
+        lines = log.read_text().splitlines()
+    except (OSError, StopIteration):
         return -1.0
     times = [float(line.split("t=", 1)[1].split()[0]) for line in lines if line.startswith("recorder: t=")]
     return times[-1] if times else -1.0

@@ -12,7 +12,15 @@ from conftest import CONFIG, REPO
 from hardening import launcher, write_params
 from rosgraph import stop
 
-from ftc_bringup.graph_plan import PROCESS_LAYOUTS, executable, group_name, recorder_arguments, run_timing
+from ftc_bringup.graph_plan import (
+    PROCESS_LAYOUTS,
+    executable,
+    group_name,
+    hosted_recorder_arguments,
+    hosting_the_recorder,
+    recorder_arguments,
+    run_timing,
+)
 from ftc_bringup.processes import repository_root
 from ftc_core.graph import topics
 from ftc_core.recording.reader import BagReader
@@ -61,6 +69,16 @@ def test_the_plan_of_each_layout():
     args = recorder_arguments("p.yaml", dt=0.001, duration=2.0, lockstep=True)
     assert args[args.index("-p") + 1] == "end_time:=1.999"
     assert f"end_topics:=[{','.join(topics.LOOP_TOPICS + (topics.CLOCK,))}]" in args and "graph_mode:=lockstep" in args
+    # hosted: first in the composed process of the observer, its -p arguments addressed to it
+    assert hosting_the_recorder(PROCESS_LAYOUTS["one"]) == (("recorder", "observer", "diagnoser", "controller", "plant_sim"),)
+    assert hosting_the_recorder(PROCESS_LAYOUTS["plant-apart"]) == (("recorder", "observer", "diagnoser", "controller"),
+                                                                      ("plant_sim",))
+    assert hosting_the_recorder(PROCESS_LAYOUTS["plant-apart"], "plant_sim")[1] == ("recorder", "plant_sim")
+    with pytest.raises(ValueError, match="no composed process hosts observer"):
+        hosting_the_recorder(PROCESS_LAYOUTS["separate"])
+    hosted = hosted_recorder_arguments(args)
+    assert hosted[:2] == ["--params-file", "p.yaml"] and "recorder:end_time:=1.999" in hosted
+    assert [a for a in hosted if a != "-p" and not a.startswith("recorder:")] == ["--params-file", "p.yaml"]
 
 
 def test_a_bad_file_is_one_line_for_the_launch_file(tmp_path):

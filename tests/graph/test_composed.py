@@ -56,43 +56,22 @@ def health_values(bag) -> dict[str, dict[str, str]]:
     return last
 
 
-def record_in_the_container(tmp_path, path, params) -> Path:
-    """A lockstep run of the four loop nodes and the recorder in one container, the recorder reading what
-    is handed over in the process (and writing in a thread of its own); its bag."""
-    from ftc_bringup.graph_plan import recorder_end_args
-    bag = tmp_path / "hosted" / "ftc"
-    bag.parent.mkdir()
-    p = params["plant_sim"]
-    end = recorder_end_args((*topics.LOOP_TOPICS, topics.CLOCK), (round(p["duration"] / p["dt"]) - 1) * p["dt"])
-    recorder = dict(output=str(bag), graph_mode="lockstep", metadata_file=str(path),
-                    end_time=end[1].split(":=")[1], end_topics=end[3].split(":=")[1])
-    with_recorder = tmp_path / "with_recorder.yaml"
-    with_recorder.write_text(path.read_text() + "recorder:\n  ros__parameters:\n"
-                             + "".join(f"    {key}: {value}\n" for key, value in recorder.items()))
-    log = tmp_path / "hosted.log"
-    proc = start([executable(*CONTAINER), "recorder", "observer", "diagnoser", "controller", "plant_sim", "--ros-args",
-                  "--params-file", str(with_recorder), "-p", "wait_for_recorder:=true"],
-                 {**ros_env(domain_id(40, 69)), "FTC_HANDOVER": "on"}, log=log)
-    try:
-        assert proc.wait(timeout=180) == 0, log.read_text()
-    finally:
-        stop(proc)
-    assert "intra-process hand-over on" in log.read_text() and "Traceback" not in log.read_text()
-    return bag
-
-
 def test_separate_two_process_and_one_process_runs_record_the_same_bytes(tmp_path):
     """Lockstep runs, each its own processes and DDS participants: the same bytes on every topic, whether
-    the composed nodes hand their messages over in the process or go through DDS; hence also a lockstep
-    run repeats bit for bit."""
+    the composed nodes hand their messages over in the process or go through DDS, and whether the recorder
+    is hosted in their process (the default of the composed layouts: it reads the hand-over, and writes in
+    a thread of its own) or runs apart; hence also a lockstep run repeats bit for bit."""
     path, params = short_params(tmp_path, duration=1.5)
     recordings = {}
-    runs = {"separate": ("separate", "on"), "plant-apart": ("plant-apart", "on"), "one": ("one", "on"),
-            "one-through-dds": ("one", "off")}
-    for name, (layout, handover) in runs.items():
+    runs = {"separate": ("separate", "on", "apart"), "plant-apart": ("plant-apart", "on", "hosted"),
+            "one": ("one", "on", "hosted"), "one-recorder-apart": ("one", "on", "apart"),
+            "one-through-dds": ("one", "off", "hosted")}
+    for name, (layout, handover, recorder) in runs.items():
         proc, out, _ = launch(tmp_path, path, "--processes", layout, "--handover", handover, name=name)
-        assert proc.returncode == 0, proc.stdout + proc.stderr
+        assert proc.returncode == 0 and "did not see the last step" not in proc.stdout, proc.stdout + proc.stderr
+        assert f"the recorder {'hosted' if recorder == 'hosted' else 'in a process of its own'}" in proc.stdout
         recordings[name] = recorded(out / "ftc")
+        assert BagReader(out / "ftc").completeness.complete, name
         # every loop node's clock follows /clock, however many nodes share the process's one subscription
         stamps = health_stamps(out / "ftc")
         for node in ("plant_sim", "observer", "diagnoser", "controller"):
@@ -100,13 +79,17 @@ def test_separate_two_process_and_one_process_runs_record_the_same_bytes(tmp_pat
         # no node got a message twice (once handed over, once more through DDS): it would reject the copy
         rejected = {node: [k for k in values if k.startswith("rejected")] for node, values in health_values(out / "ftc").items()}
         assert not any(rejected.values()), (name, rejected)
-        logs = "".join(log.read_text() for log in (out / "logs" / "ftc").glob("*.log"))
+        logs = {log.name: log.read_text() for log in (out / "logs" / "ftc").glob("*.log")}
+        assert ("recorder.log" in logs) == (recorder == "apart"), (name, sorted(logs))
+        if recorder == "hosted":         # first in the process of the observer, which has the plant's closing line
+            (host,) = [log for log in logs if log.startswith("recorder+")]
+            assert "observer" in host and ("plant_sim" in host) == (layout == "one"), host
+            assert "scenario complete: 1500 steps" in "".join(logs.values()), name
         if layout != "separate":
-            assert f"intra-process hand-over {'on' if handover == 'on' else 'off (FTC_HANDOVER)'}" in logs, name
-    recordings["one-with-recorder"] = recorded(record_in_the_container(tmp_path, path, params))
+            assert f"intra-process hand-over {'on' if handover == 'on' else 'off (FTC_HANDOVER)'}" in "".join(logs.values()), name
     reference = recordings["separate"]
     assert len(reference[topics.COMMAND]) == 1500
-    for layout in ("plant-apart", "one", "one-through-dds", "one-with-recorder"):
+    for layout in runs:
         assert recordings[layout].keys() == reference.keys(), layout
         for topic in reference:
             assert recordings[layout][topic] == reference[topic], (layout, topic)

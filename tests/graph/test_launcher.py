@@ -23,16 +23,17 @@ from ftc_core.recording.codec import deserialize
 from ftc_core.recording.reader import BagReader
 
 
-@pytest.mark.parametrize("signals, when", [
-    ((signal.SIGINT,), "running"),
-    ((signal.SIGTERM,), "running"),
-    ((signal.SIGTERM, signal.SIGINT), "running"),      # a second signal while it cleans up
-    ((signal.SIGINT,), "starting"),                     # while the processes are being started
-], ids=["SIGINT", "SIGTERM", "SIGTERM+SIGINT", "SIGINT-at-start"])
-def test_launcher_signal_stops_everything_and_finalizes_the_bag(signals, when, tmp_path, domain):
+@pytest.mark.parametrize("signals, when, layout", [
+    ((signal.SIGINT,), "running", "separate"),
+    ((signal.SIGTERM,), "running", "separate"),
+    ((signal.SIGTERM, signal.SIGINT), "running", "separate"),      # a second signal while it cleans up
+    ((signal.SIGINT,), "starting", "separate"),                     # while the processes are being started
+    ((signal.SIGTERM,), "running", "one"),                          # the recorder hosted with the four
+], ids=["SIGINT", "SIGTERM", "SIGTERM+SIGINT", "SIGINT-at-start", "SIGTERM-recorder-hosted"])
+def test_launcher_signal_stops_everything_and_finalizes_the_bag(signals, when, layout, tmp_path, domain):
     params = write_params(tmp_path / "long.yaml", duration=30.0)
     out = tmp_path / f"run_{os.getpid()}_{signals[0]}"
-    proc = launcher(tmp_path, params, out, domain)
+    proc = launcher(tmp_path, params, out, domain, None, "--processes", layout)
     try:
         if when == "running":
             deadline = time.monotonic() + 60
@@ -193,6 +194,28 @@ def shared_memory_locked_by(pid: int) -> list[Path]:
         except FileNotFoundError:
             continue
     return found
+
+
+@pytest.mark.parametrize("recorder", ["apart", "hosted"])
+def test_a_recorder_that_cannot_open_its_bag_fails_the_run_in_one_line(recorder, tmp_path, domain):
+    """The bag's path is taken (a file where its directory goes): the recorder refuses it before the loop
+    starts, apart or hosted in the process of the four, and the run ends with one line saying so."""
+    from ftc_bringup.launcher import run_graph
+    from ftc_bringup.processes import graph_environment
+    from ftc_core.scheme.parameter_set import load_parameter_file
+
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "ftc").write_text("in the way")
+    params = load_parameter_file(CONFIG / "practical.yaml").with_overrides(duration=1.0)
+    outcome = run_graph(params, label="ftc", out=out, env=graph_environment(domain), show_progress=False,
+                        layout="one", recorder=recorder)
+    where = " (hosted in recorder+observer+diagnoser+controller+plant_sim)" if recorder == "hosted" else ""
+    assert outcome["returncode"] == 4, outcome
+    assert outcome["reason"].startswith(f"recorder{where} exited with code 2: recorder: bad parameter output: "), outcome
+    assert "\n" not in outcome["reason"] and "exists" in outcome["reason"], outcome
+    assert processes_mentioning(str(out)) == []
+    assert (out / "ftc").read_text() == "in the way"
 
 
 def test_stale_shared_memory_segments_are_removed_and_live_ones_kept(tmp_path):

@@ -413,14 +413,15 @@ def test_sigkill_of_the_launcher_leaves_a_marked_bag_with_every_step_written_bef
     assert f"{c.recorded:,} of 60,000 steps" in report.stderr
 
 
-def test_a_full_disk_under_the_recorder_is_one_line_and_the_bag_reads_as_incomplete(tmp_path, domain):
+@pytest.mark.parametrize("layout", ["separate", "one"])     # one: the recorder hosted with the four
+def test_a_full_disk_under_the_recorder_is_one_line_and_the_bag_reads_as_incomplete(layout, tmp_path, domain):
     params = params_file(tmp_path, 60.0)
     with small_disk(tmp_path, "1m") as (disk, mounted):
         if not mounted:
             pytest.skip("needs root to mount a small tmpfs (the recorder is a ROS node: no RLIMIT through the launcher)")
         out = disk / "run"
         proc = run_cli("ftc-launch", "--params", params, "--out", out, "--quiet", "--no-figures",
-                       "--domain-id", domain, timeout=240, env=graph_env())
+                       "--domain-id", domain, "--processes", layout, timeout=240, env=graph_env())
         assert proc.returncode == 4, proc.stdout + proc.stderr
         lines = proc.stderr.splitlines()
         assert any(line.startswith("  [ftc] recorder failed (code 4): recorder: error: cannot write") and

@@ -20,7 +20,8 @@ the end criterion or SIGINT/SIGTERM (the bag is finalized either way), 2 on a ba
 naming the key).
 
 Stdout, for launchers: ``recorder: t=<sim s> messages=<n> topics=<k>`` every ~2 s of wall time and
-``recorder: wrote <path> (<n> messages, <k> topics)`` once finalized.
+``recorder: wrote <path> (<n> messages, <k> topics), ended by <reason>`` once finalized (the reason as in the
+``ftc_ros_recorder`` record: ``end_time`` when the end criterion was met).
 """
 
 from __future__ import annotations
@@ -379,10 +380,14 @@ class Recorder(Hosted, Node):
             return EXIT_RUN_FAILED
         return 0 if self.done else None
 
+    def ends_by_itself(self) -> bool:
+        return self._end_ns is not None          # hosted with the plant: the process ends once both have
+
     def finish(self, signal_name: str | None) -> None:
         if self._writing is not None:
             self._writing.stop()                 # what was handed over is written first
-        self.finalize("end_time" if self.done else "write failed" if self._write_failed else signal_name or "error")
+        # "process ended": hosted, another node ended the process (a failure) before the last step
+        self.finalize("end_time" if self.done else "write failed" if self._write_failed else signal_name or "process ended")
 
     def finalize(self, reason: str) -> None:
         """Close the bag (idempotent) and say where it went. ``reason``: why the recording ended,
@@ -407,7 +412,7 @@ class Recorder(Hosted, Node):
         path = self._writer.bag_dir if self._writer.bag_dir is not None else self._writer.mcap_path
         if lost:
             print(f"recorder: DDS reported {lost} lost messages {self._lost}", flush=True)
-        print(f"recorder: wrote {path} ({s.messages} messages, {len(s.per_topic)} topics)", flush=True)
+        print(f"recorder: wrote {path} ({s.messages} messages, {len(s.per_topic)} topics), ended by {reason}", flush=True)
 
 
 def main(args: list[str] | None = None) -> int:

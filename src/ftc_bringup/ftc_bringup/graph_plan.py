@@ -51,6 +51,15 @@ def layout_groups(layout: str, loop_nodes) -> tuple[tuple[str, ...], ...]:
     return tuple(groups)
 
 
+def hosting_the_recorder(groups: tuple[tuple[str, ...], ...], beside: str = "observer") -> tuple[tuple[str, ...], ...]:
+    """`groups` with the recorder in the composed process of `beside` (`--recorder hosted`): there it reads
+    the loop from the process's hand-over instead of DDS. It comes first, so that its bag is open before
+    the process makes its loop nodes. ValueError when that process hosts `beside` alone (`separate`)."""
+    if not any(beside in group and len(group) > 1 for group in groups):
+        raise ValueError(f"no composed process hosts {beside} (a recorder hosted needs --processes one or plant-apart)")
+    return tuple(("recorder", *group) if beside in group else group for group in groups)
+
+
 def group_name(roles: tuple[str, ...]) -> str:
     """A process's name in logs and messages: its role, or its roles joined by '+' when composed."""
     return "+".join(roles)
@@ -89,6 +98,15 @@ def recorder_arguments(params_file: str | Path, *, dt: float, duration: float, l
     return (["--params-file", str(params_file)]
             + recorder_end_args(topics.LOOP_TOPICS + (topics.CLOCK,), (steps - 1) * dt)
             + ["-p", f"graph_mode:={'lockstep' if lockstep else 'realtime'}", *text_parameter("metadata_file", params_file)])
+
+
+def hosted_recorder_arguments(recorder_args: list[str]) -> list[str]:
+    """The recorder's arguments for a process it shares with loop nodes: each `-p` addressed to the
+    recorder node (a plain one would set the parameter of every node there)."""
+    args, rest = [], iter(recorder_args)
+    for arg in rest:
+        args += [arg, f"recorder:{next(rest)}" if arg == "-p" else next(rest)]
+    return args
 
 
 def run_timing(params_file: str | Path) -> dict:

@@ -1,6 +1,7 @@
 """Running a graph of node processes, for ftc-launch and ftc-replay: the recorder first (its bag open
-before any node starts), then the nodes, the last one driving the run; its end, a node's death, Ctrl-C
-or SIGTERM stops them all. No numba here: both tools build their parsers with this module loaded."""
+before any node starts; or in the first of the nodes' processes it is hosted in, before the later ones
+start), then the nodes, the last one driving the run; its end, a node's death, Ctrl-C or SIGTERM stops
+them all. No numba here: both tools build their parsers with this module loaded."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import threading
 import time
 from pathlib import Path
 
-from ftc_bringup.graph_plan import text_parameter
+from ftc_bringup.graph_plan import hosted_recorder_arguments, text_parameter
 from ftc_bringup.processes import (
     DISCOVERY_RANGES,
     Child,
@@ -78,11 +79,13 @@ def _start_child(children: list[Child], *args, **kwargs) -> Child:
 
 
 class Progress:
-    """Reads the recorder's progress lines ('recorder: t=... messages=...') and shows one live line."""
+    """Reads the recorder's progress lines ('recorder: t=... messages=...') from the output of its process
+    (its own, or the one it is hosted in) and shows one live line; keeps what ended its recording."""
 
     def __init__(self, child: Child, duration: float, label: str, show: bool):
         self.child, self.duration, self.label, self.show = child, duration, label, show
         self.t = 0.0
+        self.ended_by = None                  # from 'recorder: wrote ..., ended by <reason>'
         self.started = time.monotonic()
         self.ready = threading.Event()
         self.thread = threading.Thread(target=self._read, daemon=True)
@@ -95,6 +98,8 @@ class Progress:
                 log.flush()
                 if line.startswith(f"recorder: {RECORDER_READY} "):
                     self.ready.set()
+                if line.startswith("recorder: wrote ") and ", ended by " in line:
+                    self.ended_by = line.rsplit(", ended by ", 1)[1].strip()
                 if line.startswith("recorder: t="):
                     try:
                         self.t = float(line.split("t=", 1)[1].split()[0])
@@ -129,50 +134,72 @@ def exit_text(code: int) -> str:
     return f"code {code}"
 
 
-def failure_reason(child: Child) -> str:
-    lines = last_lines(child.log_path, 3, "ERROR") or last_lines(child.log_path, 3, "error")
+def failure_reason(child: Child, recorder_first: bool = False) -> str:
+    """The last error line of `child`'s log (`recorder_first`: the recorder's own, if it wrote one, for
+    a process that hosts it)."""
+    lines = (last_lines(child.log_path, 3, "recorder: error") or last_lines(child.log_path, 3, "recorder: bad parameter")
+             if recorder_first else [])
+    lines = lines or last_lines(child.log_path, 3, "ERROR") or last_lines(child.log_path, 3, "error")
     lines = lines or last_lines(child.log_path, 3)
     return lines[-1].split("]: ", 1)[-1] if lines else "no output"
 
 
 def run_processes(*, label: str, out: Path, env: dict, recorder_args: list[str], nodes: list[tuple[str, list[str]]],
-                  duration: float, show_progress: bool = True, recorder_ends_itself: bool = True) -> dict:
+                  duration: float, show_progress: bool = True, recorder_ends_itself: bool = True,
+                  recorder_host: str | None = None) -> dict:
     """Start the recorder (its bag: out/label), then `nodes` in order, each `(role, ros args)`; the last
     one drives the run, and its exit 0 ends it. Any other exit ends it too, as a failure. Then the
     recorder finishes (by its end criterion, or by SIGINT when `recorder_ends_itself` is False) and
-    everything is stopped. Returns {'returncode', 'reason', 'bag', 'wall_s'}."""
+    everything is stopped. `recorder_host`: the role of the node process that hosts the recorder
+    (graph_plan.hosting_the_recorder; it gets `recorder_args`), else the recorder runs in a process of its
+    own. Returns {'returncode', 'reason', 'bag', 'wall_s'}."""
+    if recorder_host is not None and recorder_host not in (role for role, _ in nodes):
+        raise ValueError(f"no node process {recorder_host!r} to host the recorder")
     bag = out / label
     logs = out / "logs" / label
+    recorder_args = [*recorder_args, *text_parameter("output", bag)]
     children: list[Child] = []
-    progress = None
+    recorder = progress = None             # the recorder's process (its own or its host's), its output
     started = time.monotonic()
     returncode, reason = 0, ""
+
+    def failed_to_start(recorder: Child) -> dict:
+        why = (f"exited with {exit_text(recorder.returncode)}: {failure_reason(recorder, recorder_first=True)}"
+               if recorder.returncode is not None else f"did not open its bag within {RECORDER_START_S:g} s")
+        where = f" (hosted in {recorder.role})" if recorder_host else ""
+        return {"returncode": EXIT_RUN_FAILED, "reason": f"recorder{where} {why}", "bag": bag,
+                "wall_s": time.monotonic() - started}
+
     try:
-        recorder = _start_child(children, "recorder",
-                                node_command("recorder", [*recorder_args, *text_parameter("output", bag)], env), env, logs,
-                                pipe=True)
-        progress = Progress(recorder, duration, label, show_progress)
-        if not progress.wait_ready(RECORDER_START_S):
-            why = (f"exited with {exit_text(recorder.returncode)}: {failure_reason(recorder)}"
-                   if recorder.returncode is not None else f"did not open its bag within {RECORDER_START_S:g} s")
-            return {"returncode": EXIT_RUN_FAILED, "reason": f"recorder {why}", "bag": bag,
-                    "wall_s": time.monotonic() - started}
+        if recorder_host is None:
+            recorder = _start_child(children, "recorder", node_command("recorder", recorder_args, env), env, logs,
+                                    pipe=True)
+            progress = Progress(recorder, duration, label, show_progress)
+            if not progress.wait_ready(RECORDER_START_S):
+                return failed_to_start(recorder)
         for role, args in nodes:
-            _start_child(children, role, node_command(role, args, env), env, logs)
+            hosting = role == recorder_host
+            child = _start_child(children, role, node_command(role, [*args, *hosted_recorder_arguments(recorder_args)]
+                                                                    if hosting else args, env), env, logs, pipe=hosting)
+            if hosting:
+                recorder, progress = child, Progress(child, duration, label, show_progress)
+                if not progress.wait_ready(RECORDER_START_S):
+                    return failed_to_start(recorder)
+        loop = children if recorder_host else children[1:]      # the recorder's host is a loop process
         driver = children[-1]
         recorded_at = None                 # when the recorder finished the bag by itself
         progress_seen = (progress.t, time.monotonic())
         while True:
             time.sleep(0.05)
             now = time.monotonic()
-            dead = [c for c in children[1:] if c.returncode is not None]
+            dead = [c for c in loop if c.returncode is not None]
             if driver in dead and driver.returncode == 0:
                 break
             dead = [c for c in dead if c.returncode != 0]   # a loop node ends by itself (0) when the plant has ended
             if recorder_ends_itself and recorder.returncode == 0 and not dead:
                 recorded_at = recorded_at or now
                 if now - recorded_at > TEARDOWN_S:
-                    reason = _kill_the_stuck(children[1:])
+                    reason = _kill_the_stuck(loop)
                     break
                 continue
             if progress.t != progress_seen[0]:
@@ -184,7 +211,10 @@ def run_processes(*, label: str, out: Path, env: dict, recorder_args: list[str],
             if dead:
                 failed = dead[0]
                 returncode = EXIT_DIVERGED if failed.returncode == EXIT_DIVERGED else EXIT_RUN_FAILED
-                reason = f"{failed.role} exited with {exit_text(failed.returncode)}: {failure_reason(failed)}"
+                if failed is recorder and last_lines(failed.log_path, 1, "recorder: error"):   # its host, by it
+                    reason = f"recorder failed ({exit_text(failed.returncode)}): {failure_reason(failed, True)}"
+                else:
+                    reason = f"{failed.role} exited with {exit_text(failed.returncode)}: {failure_reason(failed)}"
                 break
             if recorder.returncode not in (None, 0):
                 returncode, reason = EXIT_RUN_FAILED, (f"recorder failed ({exit_text(recorder.returncode)}): "
@@ -195,6 +225,10 @@ def run_processes(*, label: str, out: Path, env: dict, recorder_args: list[str],
                 recorder.process.wait(timeout=30.0)
             except subprocess.TimeoutExpired:
                 reason = "recorder did not see the last step within 30 s; stopped it"
+            else:
+                progress.thread.join(timeout=2.0)      # its last line read
+                if progress.ended_by not in (None, "end_time"):
+                    reason = f"the recorder did not see the last step (its recording ended by {progress.ended_by})"
     finally:
         stop_all(children)
         if progress is not None:

@@ -1,6 +1,10 @@
 """ftc-launch: run the scenario through the node graph (four node processes and the recorder), then
 summarise the recording and draw the figures.
 
+With --processes plant-apart or one, the recorder is hosted in the composed process of the loop nodes
+by default (--recorder apart keeps it in a process of its own): it then reads the loop from the
+process's hand-over, and the loop's writers need no DDS write for it.
+
 Each node is its own process (`ros2 run` when the ROS 2 CLI is installed, the same installed
 executables otherwise), in its own process group; everything is stopped on the end of the scenario,
 on Ctrl-C or SIGTERM, and when any node dies; a launcher killed any other way (SIGKILL) takes them with
@@ -21,6 +25,7 @@ from typing import TYPE_CHECKING
 from ftc_bringup.graph_plan import (
     PROCESS_LAYOUTS,
     group_name,
+    hosting_the_recorder,
     layout_groups,
     node_arguments,
     recorder_arguments,
@@ -59,9 +64,11 @@ if TYPE_CHECKING:
 
 
 def run_graph(params, *, label: str, out: Path, env: dict, show_progress: bool = True,
-              layout: str = "separate", snapshots: bool = False) -> dict:
+              layout: str = "separate", snapshots: bool = False, recorder: str = "apart",
+              recorder_beside: str = "observer") -> dict:
     """One run of the graph; returns {'returncode', 'reason', 'bag', 'wall_s'}. `snapshots`: with a
-    snapshot node writing fault snapshots to out/snapshots_<label>/."""
+    snapshot node writing fault snapshots to out/snapshots_<label>/. `recorder`: 'apart' (a process of its
+    own) or 'hosted' (in the composed process of `recorder_beside`)."""
     from ftc_core.analysis.runs import parameters_text
 
     p = params["plant_sim"]
@@ -72,11 +79,13 @@ def run_graph(params, *, label: str, out: Path, env: dict, show_progress: bool =
     recorder_args = recorder_arguments(params_path, dt=p["dt"], duration=p["duration"], lockstep=p["lockstep"])
     snapshot = [("snapshot", ["--params-file", str(params_path), *text_parameter("output_dir", out / f"snapshots_{label}"),
                               "-p", f"graph_mode:={mode}"])] if snapshots else []
+    groups = layout_groups(layout, p["loop_nodes"])
+    if recorder == "hosted":
+        groups = hosting_the_recorder(groups, recorder_beside)
     return run_processes(label=label, out=out, env=env, recorder_args=recorder_args,
-                         nodes=snapshot + [(group_name(group), node_args)
-                                          for group in layout_groups(layout, p["loop_nodes"])],
-                         duration=p["duration"],
-                         show_progress=show_progress)
+                         nodes=snapshot + [(group_name(group), node_args) for group in groups],
+                         duration=p["duration"], show_progress=show_progress,
+                         recorder_host=next((group_name(g) for g in groups if "recorder" in g), None))
 
 
 def parse_arguments(argv):
@@ -97,13 +106,21 @@ def parse_arguments(argv):
                          "(window and memory bound: the parameter file's snapshot: section)")
     ap.add_argument("--processes", choices=tuple(PROCESS_LAYOUTS), default="separate",
                     help="where the four loop nodes run: a process each (default), the plant apart from the other "
-                         "three composed in one, or all four in one (the recorder always runs apart)")
+                         "three composed in one, or all four in one")
+    ap.add_argument("--recorder", choices=("hosted", "apart"),
+                    help="where the recorder runs: in the composed process of the observer, reading the loop from "
+                         "the hand-over (hosted, the default of plant-apart and one), or in a process of its own "
+                         "(apart, the only choice with separate; for comparisons)")
     ap.add_argument("--handover", choices=("on", "off"), default="on",
                     help="composed layouts: hand messages between the nodes of a process directly, DDS only for "
                          "readers in other processes (on, the default), or through DDS as between processes "
                          "(off, for comparisons); sets FTC_HANDOVER for the node processes")
     add_force_option(ap)
     args = ap.parse_args(argv)
+    if args.recorder is None:
+        args.recorder = "apart" if args.processes == "separate" else "hosted"
+    elif args.recorder == "hosted" and args.processes == "separate":
+        ap.error("--recorder hosted needs a composed layout (--processes plant-apart or one)")
     refuse_existing_outputs("ftc-launch", args.summary_json, force=args.force)
     return args
 
@@ -165,10 +182,11 @@ def main(argv=None) -> int:
     try:
         for label, ftc in plan:
             params = base.with_overrides(lockstep=args.mode == "lockstep", duration=duration, ftc_enabled=ftc)
-            print(f"  run '{label}': 4 nodes in {len(PROCESS_LAYOUTS[args.processes])} process(es) + recorder"
-                  f"{'' if ftc else ', FTC off'}", flush=True)
+            where = "hosted" if args.recorder == "hosted" else "in a process of its own"
+            print(f"  run '{label}': 4 nodes in {len(PROCESS_LAYOUTS[args.processes])} process(es), the recorder "
+                  f"{where}{'' if ftc else ', FTC off'}", flush=True)
             outcome = run_graph(params, label=label, out=out, env=env, show_progress=not args.quiet,
-                                layout=args.processes, snapshots=args.snapshots)
+                                layout=args.processes, snapshots=args.snapshots, recorder=args.recorder)
             results[label] = outcome
             if outcome["reason"]:
                 print(f"  [{label}] {outcome['reason']}", file=sys.stderr if outcome["returncode"] else sys.stdout)

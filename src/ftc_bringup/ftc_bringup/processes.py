@@ -187,7 +187,10 @@ def start(role: str, command: list[str], env: dict[str, str], log_dir: Path, *, 
     Call from the main thread: the child is signalled when the thread that started it ends."""
     log_dir.mkdir(parents=True, exist_ok=True)
     log_path = log_dir / f"{role}.log"
-    log = open(log_path, "w")
+    # appending: the progress reader (graph_runs.Progress) adds the piped stdout to the same file, and a
+    # write at the child's own offset would overwrite its lines
+    log = open(log_path, "a")
+    log.truncate(0)
     process = subprocess.Popen(command, env=env, stdin=subprocess.DEVNULL,
                                stdout=subprocess.PIPE if pipe else log, stderr=subprocess.STDOUT if not pipe else log,
                                start_new_session=True, text=True, bufsize=1,

@@ -32,6 +32,10 @@ from . import handover, realtime
 LINGER_S = 0.2
 #: How often the spin loop asks its nodes whether they finished (and lets the player check for a stall).
 CHECK_PERIOD_S = 0.01
+#: In a process of several nodes that end by themselves (the plant and a hosted recorder), how long the
+#: first to finish waits for the others: the recorder for the loop's last messages, the plant for the
+#: recorder's last progress (its closing line). The launcher's wait for a recorder apart is as long.
+END_TOGETHER_S = 30.0
 
 
 class Hosted:
@@ -49,6 +53,11 @@ class Hosted:
     def exit_code(self) -> int | None:
         """None while running, else the code the node finished with (ends the process)."""
         return None
+
+    def ends_by_itself(self) -> bool:
+        """Whether the node finishes by itself at the end of a run (then a process's other nodes that end
+        by themselves wait for it, for END_TOGETHER_S, before an exit 0 ends the process)."""
+        return False
 
     def on_spin(self) -> None:
         """Called every CHECK_PERIOD_S while the process spins."""
@@ -118,6 +127,7 @@ def _spin(nodes: list, ended_by: list[int]) -> int:
     # CPU per callback (bench/executor_ring.py).
     never = Future()
     bus = handover.BUS
+    ending_at = None                       # a node has finished: when the others that end by themselves must have
     while not ended_by:
         if bus is not None and bus.has_work():
             # a hand-over drain ran out of its budget (a lockstep loop runs on by itself): what is ready in
@@ -130,11 +140,27 @@ def _spin(nodes: list, ended_by: list[int]) -> int:
             break
         for node in nodes:
             node.on_spin()
-        codes = [code for code in (node.exit_code() for node in nodes) if code is not None]
-        if codes:
-            time.sleep(LINGER_S)
-            return next((code for code in codes if code != EXIT_OK), EXIT_OK)
+        codes = [node.exit_code() for node in nodes]
+        if any(code not in (None, EXIT_OK) for code in codes):
+            return _end(bus, next(code for code in codes if code not in (None, EXIT_OK)))
+        if EXIT_OK in codes:
+            ending_at = ending_at or time.monotonic() + END_TOGETHER_S
+            # every node that ends by itself has (or the wait is over): a recorder hosted here has then
+            # every message of the run's last step, and the plant has its closing line out
+            if all(code is not None for node, code in zip(nodes, codes) if node.ends_by_itself()) \
+                    or time.monotonic() > ending_at:
+                return _end(bus, EXIT_OK)
     return EXIT_OK
+
+
+def _end(bus, code: int) -> int:
+    """The process's exit code, once what was handed over is delivered (to a recorder hosted here) and the
+    last messages and diagnostics had LINGER_S to leave the process."""
+    deadline = time.monotonic() + LINGER_S
+    while bus is not None and bus.has_work() and time.monotonic() < deadline:
+        bus.drain()
+    time.sleep(LINGER_S)
+    return code
 
 
 def share_clock(nodes: list) -> None:

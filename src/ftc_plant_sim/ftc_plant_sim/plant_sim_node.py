@@ -181,6 +181,9 @@ class PlantSimNode(LoopNode):
         self.stop(0, f"scenario complete: {self.steps} steps, t = {self.k * self.dt:g} s, "
                      f"{self.loop_wall:.2f} s wall ({self.steps / self.loop_wall:.0f} steps/s)", level=OK)
 
+    def ends_by_itself(self) -> bool:
+        return True                          # at the scenario's end (a recorder hosted beside it waits for that)
+
     def on_recorder_progress(self, msg: UInt64) -> None:
         self.recorded, self.recorder_ready = msg.data, True
         if self.finish_timer is not None and self.recorded >= self.steps:
