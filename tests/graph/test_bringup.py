@@ -18,6 +18,7 @@ from ftc_bringup.graph_plan import (
     group_name,
     hosted_recorder_arguments,
     hosting_the_recorder,
+    layout_groups,
     recorder_arguments,
     run_timing,
 )
@@ -74,8 +75,8 @@ def test_the_plan_of_each_layout():
     assert hosting_the_recorder(PROCESS_LAYOUTS["plant-apart"]) == (("recorder", "observer", "diagnoser", "controller"),
                                                                       ("plant_sim",))
     assert hosting_the_recorder(PROCESS_LAYOUTS["plant-apart"], "plant_sim")[1] == ("recorder", "plant_sim")
-    with pytest.raises(ValueError, match="no composed process hosts observer"):
-        hosting_the_recorder(PROCESS_LAYOUTS["separate"])
+    with pytest.raises(ValueError, match="no process hosts plant_sim"):
+        hosting_the_recorder(layout_groups("one", ("mujoco_plant", "robot_adapter", "observer")), "plant_sim")
     hosted = hosted_recorder_arguments(args)
     assert hosted[:2] == ["--params-file", "p.yaml"] and "recorder:end_time:=1.999" in hosted
     assert [a for a in hosted if a != "-p" and not a.startswith("recorder:")] == ["--params-file", "p.yaml"]

@@ -67,7 +67,8 @@ def test_separate_two_process_and_one_process_runs_record_the_same_bytes(tmp_pat
             "one": ("one", "on", "hosted"), "one-recorder-apart": ("one", "on", "apart"),
             "one-through-dds": ("one", "off", "hosted")}
     for name, (layout, handover, recorder) in runs.items():
-        proc, out, _ = launch(tmp_path, path, "--processes", layout, "--handover", handover, name=name)
+        proc, out, _ = launch(tmp_path, path, "--processes", layout, "--handover", handover, "--recorder", recorder,
+                              name=name)
         assert proc.returncode == 0 and "did not see the last step" not in proc.stdout, proc.stdout + proc.stderr
         assert f"the recorder {'hosted' if recorder == 'hosted' else 'in a process of its own'}" in proc.stdout
         recordings[name] = recorded(out / "ftc")

@@ -287,6 +287,11 @@ class Recorder(Hosted, Node):
         def on_message(data: bytes) -> None:
             if self._write_failed:
                 return
+            if len(data) % 4:
+                # a sample as a reader in another process gets it: Fast DDS pads it there to a multiple of 4
+                # bytes with zeros, but hands a reader in the writer's own process the bytes unpadded (a
+                # recorder hosted with the loop nodes while the hand-over is off)
+                data += b"\x00" * (-len(data) % 4)
             stamp = header_stamp_ns(data) if stamped else None   # a malformed (short) one: None
             if stamp is not None:
                 t = stamp

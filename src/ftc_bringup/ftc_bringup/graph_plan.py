@@ -52,11 +52,11 @@ def layout_groups(layout: str, loop_nodes) -> tuple[tuple[str, ...], ...]:
 
 
 def hosting_the_recorder(groups: tuple[tuple[str, ...], ...], beside: str = "observer") -> tuple[tuple[str, ...], ...]:
-    """`groups` with the recorder in the composed process of `beside` (`--recorder hosted`): there it reads
-    the loop from the process's hand-over instead of DDS. It comes first, so that its bag is open before
-    the process makes its loop nodes. ValueError when that process hosts `beside` alone (`separate`)."""
-    if not any(beside in group and len(group) > 1 for group in groups):
-        raise ValueError(f"no composed process hosts {beside} (a recorder hosted needs --processes one or plant-apart)")
+    """`groups` with the recorder in the process of `beside` (`--recorder hosted`): composed with the loop
+    nodes there, it reads the loop from the process's hand-over instead of DDS. It comes first, so that its
+    bag is open before the process makes its loop nodes."""
+    if not any(beside in group for group in groups):
+        raise ValueError(f"no process hosts {beside}")
     return tuple(("recorder", *group) if beside in group else group for group in groups)
 
 

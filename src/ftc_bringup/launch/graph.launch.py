@@ -5,8 +5,8 @@
 
 The loop nodes wait for the recorder before their first step, the recorder ends itself once it has
 the run's last step, and the launch ends when it and the plant have ended (or when a process fails).
-Unlike ftc-launch this picks no ROS domain of its own (set ROS_DOMAIN_ID) and draws no figures
-(ftc-report reads the bag).
+Unlike ftc-launch this picks no ROS domain of its own (set ROS_DOMAIN_ID), runs the recorder in a process
+of its own in every layout (ftc-launch's `--recorder apart`) and draws no figures (ftc-report reads the bag).
 Needs launch and launch_ros (a ROS 2 installation; they are not on PyPI) and, in the launch's Python,
 ftc_core's graph tables (the standard library and PyYAML only).
 """
