@@ -127,7 +127,7 @@ def _spin(nodes: list, ended_by: list[int]) -> int:
     # CPU per callback (bench/executor_ring.py).
     never = Future()
     bus = handover.BUS
-    ending_at = None                       # a node has finished: when the others that end by themselves must have
+    ending_at = None                       # once a node has finished (0): how long the others ending by themselves get
     while not ended_by:
         if bus is not None and bus.has_work():
             # a hand-over drain ran out of its budget (a lockstep loop runs on by itself): what is ready in
