@@ -15,6 +15,7 @@ from rosgraph import stop
 from ftc_bringup.graph_plan import (
     PROCESS_LAYOUTS,
     executable,
+    file_layout_groups,
     group_name,
     hosted_recorder_arguments,
     hosting_the_recorder,
@@ -80,6 +81,23 @@ def test_the_plan_of_each_layout():
     hosted = hosted_recorder_arguments(args)
     assert hosted[:2] == ["--params-file", "p.yaml"] and "recorder:end_time:=1.999" in hosted
     assert [a for a in hosted if a != "-p" and not a.startswith("recorder:")] == ["--params-file", "p.yaml"]
+
+
+@pytest.mark.parametrize("layout", sorted(PROCESS_LAYOUTS))
+@pytest.mark.parametrize("preset", ["practical.yaml", "mujoco_robot.yaml"])
+def test_the_launch_file_starts_the_processes_ftc_launch_starts_for_a_file(preset, layout):
+    """The launch file reads the file's loop_nodes without the loader: the same processes as ftc-launch's
+    (layout_groups of the loaded plant_sim's loop_nodes); for the robot, its plant and the adapter."""
+    loop_nodes = load_parameter_file(CONFIG / preset)["plant_sim"]["loop_nodes"]
+    groups = file_layout_groups(CONFIG / preset, layout)
+    assert groups == layout_groups(layout, loop_nodes)
+    roles = [role for group in groups for role in group]
+    if preset == "mujoco_robot.yaml":
+        assert "plant_sim" not in roles and groups[-1][-1] == "mujoco_plant" and "robot_adapter" in roles
+        assert executable("mujoco_plant") == ("ftc_robot", "mujoco_plant_node", ())
+    else:
+        assert groups == PROCESS_LAYOUTS[layout]
+    assert sorted(roles) == sorted({*loop_nodes, "mujoco_plant" if "robot_adapter" in loop_nodes else "plant_sim"})
 
 
 def test_a_bad_file_is_one_line_for_the_launch_file(tmp_path):
