@@ -61,10 +61,8 @@ class DiagnoserNode(LoopNode):
             self.diagnoser.set_window(self.p["window"])
         if "arm_time" in names:
             self.diagnoser.set_arm_time(self.p["arm_time"])
-        if "threshold" in names:
-            self.diagnoser.detector.threshold[:] = self.p["threshold"]
-        if "raw_threshold" in names:
-            self.diagnoser.raw_detector.threshold[:] = self.p["raw_threshold"]
+        self.diagnoser.set_threshold(self.p["threshold"] if "threshold" in names else None,
+                                     self.p["raw_threshold"] if "raw_threshold" in names else None)
         self.get_logger().info("applied " + ", ".join(f"{n} = {self.p[n]}" for n in sorted(names)))
 
     def on_reset(self, request, response):
@@ -88,8 +86,7 @@ class DiagnoserNode(LoopNode):
 
     def apply_reset(self, t: float) -> None:
         self.reset_pending, self.flag = False, False
-        self.diagnoser.detector.flag[:] = False
-        self.diagnoser.detector.detection_time[:] = np.nan
+        self.diagnoser.clear_fault()
         self.diagnoser.set_arm_time(t + self.p["arm_time"])
         self.flag_pub.publish(Bool(data=False))
         self.history.append(f"reset at t = {t:.6f} s")

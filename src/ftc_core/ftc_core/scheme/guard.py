@@ -3,12 +3,21 @@ stops the run with one line saying what, where and when (the nodes, the simulato
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
 
 
 class Divergence(RuntimeError):
     """A state left its bound or went non-finite; the message says what, where and when."""
+
+
+class Bounds(NamedTuple):
+    """The guard's bounds in the compiled loops: per plant state (the model's), on the observer's state, on |u|."""
+    plant_state: np.ndarray
+    observer_state: float
+    command: float
 
 
 def guard_message(block: str, name: str, value: float, bound: float, t: float, step: int) -> str:
@@ -38,9 +47,14 @@ def check_bound(block: str, names, values: np.ndarray, bound, t: float, step: in
     """The guard: a message for the first entry that is non-finite or beyond `bound` (one number, or one
     per entry), else None."""
     values = np.atleast_1d(np.asarray(values, float))
-    bounds = np.broadcast_to(np.asarray(bound, float), values.shape)
-    if within_bounds(values, np.ascontiguousarray(bounds)):
-        return None
+    if np.ndim(bound) == 0:                  # the nodes' case, once a step: no array of bounds to build
+        if within_bound(values, float(bound)):
+            return None
+        bounds = np.full(values.shape, float(bound))
+    else:
+        bounds = np.ascontiguousarray(np.broadcast_to(np.asarray(bound, float), values.shape))
+        if within_bounds(values, bounds):
+            return None
     bad = ~np.isfinite(values) | (np.abs(values) > bounds)
     if not bad.any():
         return None

@@ -2,32 +2,50 @@
 
 Runs go in groups of LANES; within a group the observer's and the controller's states are held as
 (entry, lane) arrays, so that every inner loop runs over the lanes with the same operations and
-LLVM emits vector instructions for it. The arithmetic per lane is that of the one-run kernels
-(observer.py, backstepping.py), term for term, except the Gaussian basis: every entry of it is an
+LLVM emits vector instructions for it. The loops here only lay the lanes out: each term is the
+equation the one-run kernels call (observer.py, backstepping.py, integrate.py), compiled again with
+fused multiply-adds (compiled.fused). The exception is the Gaussian basis: every entry of it is an
 exp here (by a polynomial that vectorises, within 2 ulp of numpy's), where the one-run kernel uses
 a recurrence of 4 exp per row. The plant, its model's kernels and the diagnoser stay per lane,
 through the one-run kernels themselves. A run's result does not depend on the other runs of its
-group (a short group is padded with copies that are never stored).
+group (a short group is padded with copies that are never stored). The record and diagnose steps
+here are those of the one-run loop too (simulation.py).
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit, prange
 
-from ftc_core.scheme.evaluation import latch, trailing_rms_update
+from ftc_core.scheme import backstepping, integrate, observer
+from ftc_core.scheme.compiled import FMA, fused
+from ftc_core.scheme.evaluation import diagnose
+from ftc_core.scheme.filter import output_filter_rate
 from ftc_core.scheme.guard import within_bounds
 from ftc_core.scheme.integrate import RK4_NODES
-from ftc_core.scheme.plant import plant_measure, plant_step
+from ftc_core.scheme.observer import injection_gains, output_error
+from ftc_core.scheme.plant import PlantRuns, plant_measure, plant_step
 
 LANES = 8                        # doubles of one run each, in two AVX2 registers
+
+# the equations of the one-run kernels, with fused multiply-adds
+leading_rate = fused(observer.leading_rate)
+xhat_rate = fused(observer.xhat_rate)
+dhat_rate = fused(observer.dhat_rate)
+weight_rate = fused(observer.weight_rate)
+first_virtual_control = fused(backstepping.first_virtual_control)
+dsc_filter_rate = fused(backstepping.dsc_filter_rate)
+virtual_control = fused(backstepping.virtual_control)
+fault_tolerant_command = fused(backstepping.fault_tolerant_command)
+rk4_stage = fused(integrate.rk4_stage)
+rk4_combine = fused(integrate.rk4_combine)
 
 _LOG2E = 1.4426950408889634
 _LN2_HI = 6.93147180369123816490e-01     # fdlibm's split of ln 2: k * _LN2_HI is exact for |k| < 2^11
 _LN2_LO = 1.90821492927058770002e-10
 _SHIFTER = 6755399441055744.0 + 1023.0   # 1.5 * 2^52 + the exponent bias: round(x) lands in the low bits
-# a * b + c as one fused multiply-add where LLVM finds it: one rounding instead of two
-FMA = {"contract"}
 
 
 @njit(cache=True, error_model="numpy", fastmath=FMA)
@@ -67,7 +85,7 @@ def exp_into(x, out, rounded, scale_bits):
 @njit(cache=True, error_model="numpy", fastmath=FMA)
 def networks(s, constants, basis, nn, argument, rounded, scale_bits):
     """nn (n+1, L) as network_outputs, lane by lane, at xhat_1..xhat_n of s (S, L); basis (n+1, r, L)."""
-    centers, widths = constants[0], constants[1]
+    centers, widths = constants.centers, constants.widths
     n, r = widths.size - 1, centers.size
     L = LANES
     d2 = basis[n]                                   # sum over j <= i of (x_j - c_m)^2, psi's row until exp
@@ -111,62 +129,45 @@ def weight_norms(s, n, r, norms):
 def observer_rate(s, y, u, mode, gains, constants, basis, nn, e0, ds):
     """observer_rate (observer.py) per lane: (6), (10)/(44), (12), (18), (48); gains (n+1, L) the injection
     gains of (10) or (44) at the rate's time, mode 1.0 where the lane is faulty, else 0.0."""
-    lambda_3, lambda_4, weight_rate, weight_gain, gamma0 = (constants[7], constants[8], constants[9],
-                                                            constants[10], constants[11])
-    n, r = gains.shape[0] - 1, constants[0].size
+    c = constants
+    n, r = gains.shape[0] - 1, c.centers.size
     L = LANES
-    inv_gamma0 = 1.0 / gamma0
+    inv_gamma0 = 1.0 / c.gamma0
     for l in range(L):
-        e0[l] = s[0, l] - s[1, l]                                          # (11)
-        ds[0, l] = (y[l] - s[0, l]) / gamma0                               # (6)
-        ds[1, l] = s[1, l] * -inv_gamma0 + s[2, l] * inv_gamma0 + s[n + 2, l] + gains[0, l] * e0[l]     # (10)
+        e0[l] = output_error(s[0, l], s[1, l])
+        ds[0, l] = output_filter_rate(s[0, l], y[l], c.gamma0)
+        ds[1, l] = xhat_rate(leading_rate(s[1, l], s[2, l], inv_gamma0), s[n + 2, l], gains[0, l], e0[l])
     for i in range(1, n + 1):
         for l in range(L):
             linear = s[i + 2, l] if i < n else 0.0
-            ds[1 + i, l] = linear + s[n + 2 + i, l] + gains[i, l] * e0[l] + nn[i - 1, l]
+            ds[1 + i, l] = xhat_rate(linear, s[n + 2 + i, l], gains[i, l], e0[l]) + nn[i - 1, l]
     for l in range(L):
         ds[n + 1, l] += u[l] + mode[l] * nn[n, l]                          # varpi^T psi only in (44)
-    for i in range(n + 1):                                                 # (12)
+    for i in range(n + 1):
         for l in range(L):
-            ds[n + 2 + i, l] = lambda_3[i] * (e0[l] - lambda_4[i] * s[n + 2 + i, l])
+            ds[n + 2 + i, l] = dhat_rate(c.lambda_3[i], c.lambda_4[i], e0[l], s[n + 2 + i, l])
     w0 = 2 * n + 3
-    for i in range(n + 1):                                                 # (18), (48)
+    for i in range(n + 1):
         for m in range(r):
             j = w0 + i * r + m
             for l in range(L):
-                ds[j, l] = weight_rate[i] * (weight_gain[i] * e0[l] * basis[i, m, l] - s[j, l])
+                ds[j, l] = weight_rate(c.weight_rate[i], c.weight_gain[i], e0[l], basis[i, m, l], s[j, l])
     for m in range(r):                                                     # varpi is adapted only after detection
         for l in range(L):
             ds[w0 + n * r + m, l] *= mode[l]
 
 
-@njit(cache=True, error_model="numpy", fastmath=FMA)
-def rk4_stage(state, rate, a, h, out):
-    """out = state + (a h) rate, over every entry of (entry, lane) arrays."""
-    ah = a * h
-    flat_state, flat_rate, flat_out = state.reshape(state.size), rate.reshape(rate.size), out.reshape(out.size)
-    for i in range(flat_out.size):
-        flat_out[i] = flat_state[i] + ah * flat_rate[i]
-
-
-@njit(cache=True, error_model="numpy", fastmath=FMA)
-def rk4_combine(state, rates, h):
-    """state += h/6 (k1 + 2 k2 + 2 k3 + k4) in place, as integrate.rk4_combine."""
-    w = h / 6.0
-    flat = state.reshape(state.size)
-    k = rates.reshape((4, flat.size))
-    for i in range(flat.size):
-        flat[i] = flat[i] + w * (k[0, i] + 2.0 * k[1, i] + 2.0 * k[2, i] + k[3, i])
+@njit(cache=True, error_model="numpy")
+def rk4_stage_lanes(state, rate, a, h, out):
+    """rk4_stage over every entry of (entry, lane) arrays."""
+    rk4_stage(state.reshape(state.size), rate.reshape(rate.size), a, h, out.reshape(out.size))
 
 
 @njit(cache=True, error_model="numpy")
-def injection_gains(t, constants, gains, faulty_gains):
-    """observer.injection_gains at t for both modes, with the theta_i(t) of (10) evaluated once."""
-    theta_amplitude, theta_frequency, theta_phase = constants[2], constants[3], constants[4]
-    gains[0], faulty_gains[0] = constants[5][0] * 1.0, constants[6][0] * 1.0
-    for i in range(1, gains.size):
-        theta = 1.0 + theta_amplitude[i - 1] * np.sin(theta_frequency[i - 1] * t + theta_phase[i - 1])
-        gains[i], faulty_gains[i] = constants[5][i] * theta, constants[6][i] * theta
+def rk4_combine_lanes(state, rates, h):
+    """rk4_combine in place over every entry of (entry, lane) arrays; rates (4, entries, L)."""
+    flat = state.reshape(state.size)
+    rk4_combine(flat, rates.reshape((4, flat.size)), h, flat)
 
 
 @njit(cache=True, error_model="numpy")
@@ -178,39 +179,40 @@ def observer_step(t, h, s, y, u, faulty, constants, w):
     for l in range(L):
         mode[l] = 1.0 if faulty[l] else 0.0
     for j in range(3):
-        injection_gains(t + 0.5 * j * h, constants, gains[j], faulty_gains[j])
+        injection_gains(t + 0.5 * j * h, False, constants, gains[j])
+        injection_gains(t + 0.5 * j * h, True, constants, faulty_gains[j])
         for i in range(gains.shape[1]):
             for l in range(L):
                 lane_gains[j, i, l] = faulty_gains[j, i] if faulty[l] else gains[j, i]
     for j in range(4):
         if j > 0:
-            rk4_stage(s, rates[j - 1], RK4_NODES[j], h, stage)
+            rk4_stage_lanes(s, rates[j - 1], RK4_NODES[j], h, stage)
             networks(stage, constants, basis, nn, w[6], w[7], w[8])
         observer_rate(s if j == 0 else stage, y, u, mode, lane_gains[(j + 1) // 2], constants, basis, nn, w[9],
                       rates[j])
-    rk4_combine(s, rates, h)
+    rk4_combine_lanes(s, rates, h)
 
 
 @njit(cache=True, error_model="numpy", fastmath=FMA)
 def control_command(s, nn, faulty, initialize, laws, filtered, inputs, u):
     """control_command (backstepping.py) per lane: u of (30) or (51); filtered (n, L), inputs (n, L)."""
-    alpha0_gains, z_gains, inv_lambdas, gamma0 = laws
     n, L = filtered.shape[0], LANES
     alpha = np.empty(L)
-    for l in range(L):                                                     # (15), alpha_0 of (21)/(49)
-        alpha[l] = -(alpha0_gains[1] if faulty[l] else alpha0_gains[0]) * s[0, l] - gamma0 * s[n + 2, l]
+    for l in range(L):
+        alpha0_gain = laws.alpha0_gains[1] if faulty[l] else laws.alpha0_gains[0]
+        alpha[l] = first_virtual_control(alpha0_gain, s[0, l], laws.gamma0, s[n + 2, l])
     for i in range(1, n + 1):
         for l in range(L):
             if initialize:
                 filtered[i - 1, l] = alpha[l]        # alpha_i^c(0) = alpha_{i-1}(0) of (16)
             inputs[i - 1, l] = alpha[l]
-            inv_lambda = inv_lambdas[1, i - 1] if faulty[l] else inv_lambdas[0, i - 1]
-            filtered_rate = (alpha[l] - filtered[i - 1, l]) * inv_lambda
-            z = s[1 + i, l] - filtered[i - 1, l]                                        # (15)
-            z_gain = z_gains[1, i - 1] if faulty[l] else z_gains[0, i - 1]
-            alpha[l] = -z_gain * z - nn[i - 1, l] - s[n + 2 + i, l] + filtered_rate     # (25)/(50), (30)
+            inv_lambda = laws.inv_lambdas[1, i - 1] if faulty[l] else laws.inv_lambdas[0, i - 1]
+            z_gain = laws.z_gains[1, i - 1] if faulty[l] else laws.z_gains[0, i - 1]
+            filtered_rate = dsc_filter_rate(alpha[l], filtered[i - 1, l], inv_lambda)
+            alpha[l] = virtual_control(z_gain, s[1 + i, l], filtered[i - 1, l], nn[i - 1, l], s[n + 2 + i, l],
+                                       filtered_rate)
     for l in range(L):
-        u[l] = alpha[l] - (nn[n, l] if faulty[l] else 0.0)                            # (51)
+        u[l] = fault_tolerant_command(alpha[l], nn[n, l], faulty[l])
 
 
 @njit(cache=True, error_model="numpy", fastmath=FMA)
@@ -221,49 +223,78 @@ def filters_advance(h, filtered, inputs, inv_lambdas, faulty, rates, stage):
         if j == 0:
             stage[:] = filtered
         else:
-            rk4_stage(filtered, rates[j - 1], RK4_NODES[j], h, stage)
+            rk4_stage_lanes(filtered, rates[j - 1], RK4_NODES[j], h, stage)
         for i in range(n):
             for l in range(L):
                 inv_lambda = inv_lambdas[1, i] if faulty[l] else inv_lambdas[0, i]
-                rates[j, i, l] = (inputs[i, l] - stage[i, l]) * inv_lambda
-    rk4_combine(filtered, rates, h)
+                rates[j, i, l] = dsc_filter_rate(inputs[i, l], stage[i, l], inv_lambda)
+    rk4_combine_lanes(filtered, rates, h)
+
+
+class Series(NamedTuple):
+    """The recorded series of simulation.SERIES but t, (steps, B, ...) each; one not recorded has no rows."""
+    x: np.ndarray
+    y: np.ndarray
+    x0: np.ndarray
+    xhat: np.ndarray
+    dhat: np.ndarray
+    nn: np.ndarray
+    fault_nn: np.ndarray
+    weight_norms: np.ndarray
+    e0: np.ndarray
+    P: np.ndarray
+    P_raw: np.ndarray
+    flag: np.ndarray
+    raw_flag: np.ndarray
+    u: np.ndarray
 
 
 @njit(cache=True, error_model="numpy")
-def record_lane(series, k, b, l, x, y, s, nn, norms, e0, P, P_raw, fault_flag, raw_fault_flag, u):
-    """simulation._record for lane l of the (entry, lane) arrays s, nn and norms, without copying the lane out."""
+def record_step(series, k, b, l, x, y, s, nn, norms, e0, P, P_raw, fault_flag, raw_fault_flag, u):
+    """Row k of run b of the Series arrays that are recorded (the others have no rows), from lane l of the
+    (entry, lane) arrays s, nn and norms (the one-run loop passes them as (entry, 1) views)."""
     n = x.size
-    (rec_x, rec_y, rec_x0, rec_xhat, rec_dhat, rec_nn, rec_fault_nn, rec_norms, rec_e0, rec_P, rec_P_raw,
-     rec_flag, rec_raw_flag, rec_u) = series
-    if rec_x.shape[0]:
-        rec_x[k, b] = x
-    if rec_y.shape[0]:
-        rec_y[k, b] = y
-    if rec_x0.shape[0]:
-        rec_x0[k, b] = s[0, l]
+    if series.x.shape[0]:
+        series.x[k, b] = x
+    if series.y.shape[0]:
+        series.y[k, b] = y
+    if series.x0.shape[0]:
+        series.x0[k, b] = s[0, l]
     for i in range(n + 1):
-        if rec_xhat.shape[0]:
-            rec_xhat[k, b, i] = s[1 + i, l]
-        if rec_dhat.shape[0]:
-            rec_dhat[k, b, i] = s[n + 2 + i, l]
-        if rec_norms.shape[0]:
-            rec_norms[k, b, i] = norms[i, l]
-        if rec_nn.shape[0] and i < n:
-            rec_nn[k, b, i] = nn[i, l]
-    if rec_fault_nn.shape[0]:
-        rec_fault_nn[k, b] = nn[n, l]
-    if rec_e0.shape[0]:
-        rec_e0[k, b] = e0
-    if rec_P.shape[0]:
-        rec_P[k, b] = P
-    if rec_P_raw.shape[0]:
-        rec_P_raw[k, b] = P_raw
-    if rec_flag.shape[0]:
-        rec_flag[k, b] = fault_flag
-    if rec_raw_flag.shape[0]:
-        rec_raw_flag[k, b] = raw_fault_flag
-    if rec_u.shape[0]:
-        rec_u[k, b] = u
+        if series.xhat.shape[0]:
+            series.xhat[k, b, i] = s[1 + i, l]
+        if series.dhat.shape[0]:
+            series.dhat[k, b, i] = s[n + 2 + i, l]
+        if series.weight_norms.shape[0]:
+            series.weight_norms[k, b, i] = norms[i, l]
+        if series.nn.shape[0] and i < n:
+            series.nn[k, b, i] = nn[i, l]
+    if series.fault_nn.shape[0]:
+        series.fault_nn[k, b] = nn[n, l]
+    if series.e0.shape[0]:
+        series.e0[k, b] = e0
+    if series.P.shape[0]:
+        series.P[k, b] = P
+    if series.P_raw.shape[0]:
+        series.P_raw[k, b] = P_raw
+    if series.flag.shape[0]:
+        series.flag[k, b] = fault_flag
+    if series.raw_flag.shape[0]:
+        series.raw_flag[k, b] = raw_fault_flag
+    if series.u.shape[0]:
+        series.u[k, b] = u
+
+
+@njit(cache=True, error_model="numpy")
+def diagnose_step(b, k, dt, e0, raw_residual, window, detector, raw_window, raw_detector, sups):
+    """Run b's diagnoser at step k (evaluation.diagnose) and the sups of P and P_raw over t >= arm_time."""
+    t = k * dt
+    P, P_raw, fault_flag, raw_fault_flag = diagnose(b, k, t, dt, e0, raw_residual, window, detector, raw_window,
+                                                    raw_detector)
+    if t >= detector.arm_time:
+        sups[0, b] = P if np.isnan(P) or P > sups[0, b] else sups[0, b]
+        sups[1, b] = P_raw if np.isnan(P_raw) or P_raw > sups[1, b] else sups[1, b]
+    return P, P_raw, fault_flag, raw_fault_flag
 
 
 @njit(cache=True, error_model="numpy")
@@ -285,31 +316,13 @@ def _guard(s, bound, ok):
 
 
 @njit(cache=True, error_model="numpy")
-def _diagnose(b, k, dt, e0, raw_residual, diagnosis, raw_diagnosis, sups):
-    """Run b's diagnoser at step k, as simulation._run_steps has it: (P, P_raw, flag, raw flag)."""
-    arm_time, segments, ring, sums, previous, threshold, flag, detection_time = diagnosis
-    _, raw_segments, raw_ring, raw_sums, raw_previous, raw_threshold, raw_flag, raw_detection_time = raw_diagnosis
-    t = k * dt
-    P = trailing_rms_update(b, e0, k, dt, segments, ring, sums, previous)                               # (40)
-    P_raw = trailing_rms_update(b, raw_residual, k, dt, raw_segments, raw_ring, raw_sums, raw_previous)
-    fault_flag = latch(b, t, P, arm_time, threshold, flag, detection_time)
-    raw_fault_flag = latch(b, t, P_raw, arm_time, raw_threshold, raw_flag, raw_detection_time)
-    if t >= arm_time:
-        sups[0, b] = P if np.isnan(P) or P > sups[0, b] else sups[0, b]
-        sups[1, b] = P_raw if np.isnan(P_raw) or P_raw > sups[1, b] else sups[1, b]
-    return P, P_raw, fault_flag, raw_fault_flag
-
-
-@njit(cache=True, error_model="numpy")
-def run_group(first, k_begin, k_end, last, dt, ftc, bounds, plant, observer, controller, diagnosis, raw_diagnosis,
-              pending, u_last, diverged_step, sups, record, series):
+def run_group(first, k_begin, k_end, last, dt, ftc, bounds, plant, observer_constants, states, laws, filtered_states,
+              window, detector, raw_window, raw_detector, pending, u_last, diverged_step, sups, record, series):
     """Steps k_begin..k_end-1 of the runs first..first+LANES-1 not yet stopped, as simulation._run_steps
     does run by run."""
-    kernels, plant_constants, amplitude, frequency, phase, fault_time, x = plant
-    constants, states = observer
-    laws, filtered_states = controller
+    constants, x = observer_constants, plant.x
     B, n = x.shape
-    L, size, r = LANES, states.shape[1], constants[0].size
+    L, size, r = LANES, states.shape[1], constants.centers.size
     run = np.empty(L, np.int64)
     live = np.zeros(L, np.bool_)
     for l in range(L):
@@ -338,17 +351,19 @@ def run_group(first, k_begin, k_end, last, dt, ftc, bounds, plant, observer, con
         for l in range(L):
             if live[l]:
                 b = run[l]
-                y[l] = plant_measure(t, x[b], kernels, plant_constants, amplitude[b], frequency, phase[b])
+                y[l] = plant_measure(t, x[b], plant.kernels, plant.constants, plant.amplitude[b], plant.frequency,
+                                     plant.phase[b])
         networks(s, constants, basis, nn, w[6], w[7], w[8])                                # the estimate at t_k
         for l in range(L):
             if live[l]:
-                e0[l] = s[0, l] - s[1, l]
-                P[l], P_raw[l], fault_flag[l], raw_fault_flag[l] = _diagnose(run[l], k, dt, e0[l], y[l] - s[2, l],
-                                                                             diagnosis, raw_diagnosis, sups)
+                e0[l] = output_error(s[0, l], s[1, l])
+                P[l], P_raw[l], fault_flag[l], raw_fault_flag[l] = diagnose_step(run[l], k, dt, e0[l], y[l] - s[2, l],
+                                                                                 window, detector, raw_window,
+                                                                                 raw_detector, sups)
                 faulty[l] = fault_flag[l] and ftc
         control_command(s, nn, faulty, k == 0, laws, filtered, inputs, u)
-        _guard(s, bounds[1], state_ok)
-        if series[7].shape[0]:
+        _guard(s, bounds.observer_state, state_ok)
+        if series.weight_norms.shape[0]:
             weight_norms(s, n, r, norms)
         for l in range(L):
             if not live[l]:
@@ -356,9 +371,9 @@ def run_group(first, k_begin, k_end, last, dt, ftc, bounds, plant, observer, con
             b = run[l]
             u_last[b] = u[l]
             if record:
-                record_lane(series, k, b, l, x[b], y[l], s, nn, norms, e0[l], P[l], P_raw[l], fault_flag[l],
+                record_step(series, k, b, l, x[b], y[l], s, nn, norms, e0[l], P[l], P_raw[l], fault_flag[l],
                             raw_fault_flag[l], u[l])
-            if not (within_bounds(x[b], bounds[0]) and state_ok[l] and abs(u[l]) <= bounds[2]):
+            if not (within_bounds(x[b], bounds.plant_state) and state_ok[l] and abs(u[l]) <= bounds.command):
                 diverged_step[b] = k
             if diverged_step[b] >= 0 or k == last:
                 _store(l, b, s, filtered, states, filtered_states)
@@ -368,29 +383,25 @@ def run_group(first, k_begin, k_end, last, dt, ftc, bounds, plant, observer, con
             if delay:
                 applied[l] = pending[b, k % delay]      # u_{k-d}, 0 for k < d
                 pending[b, k % delay] = u[l]
-            plant_step(t, dt, x[b], applied[l], kernels, plant_constants, amplitude[b], frequency, phase[b],
-                       fault_time[b], plant_rates, plant_stage, disturbance)
+            plant_step(t, dt, x[b], applied[l], plant.kernels, plant.constants, plant.amplitude[b], plant.frequency,
+                       plant.phase[b], plant.fault_time[b], plant_rates, plant_stage, disturbance)
         if not live.any():
             return
         observer_step(t, dt, s, y, applied, faulty, constants, w)
-        filters_advance(dt, filtered, inputs, laws[2], faulty, filter_rates, filter_stage)
+        filters_advance(dt, filtered, inputs, laws.inv_lambdas, faulty, filter_rates, filter_stage)
     for l in range(L):
         if live[l]:
             _store(l, run[l], s, filtered, states, filtered_states)
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def run_lanes(k_begin, k_end, last, dt, ftc, bounds, plant, observer, controller, diagnosis, raw_diagnosis,
-              pending, u_last, diverged_step, sups, record, series):
+def run_lanes(k_begin, k_end, last, dt, ftc, bounds, plant, observer_constants, states, laws, filtered, window,
+              detector, raw_window, raw_detector, pending, u_last, diverged_step, sups, record, series):
     """simulation._run_steps with the runs in groups of LANES, the groups in parallel."""
     kernels, plant_constants, amplitude, frequency, phase, fault_time, x = plant
-    observer_constants, states = observer
-    alpha0_gains, z_gains, inv_lambdas, gamma0 = controller[0]
-    filtered = controller[1]
     for g in prange((x.shape[0] + LANES - 1) // LANES):
-        # the tuples are rebuilt inside the parallel loop: numba's parallel lowering takes arrays, not
-        # tuples mixing arrays and numbers
+        # the plant is rebuilt inside the parallel loop: numba's parallel lowering takes no nested tuples
         run_group(g * LANES, k_begin, k_end, last, dt, ftc, bounds,
-                  (kernels, plant_constants, amplitude, frequency, phase, fault_time, x),
-                  (observer_constants, states), ((alpha0_gains, z_gains, inv_lambdas, gamma0), filtered),
-                  diagnosis, raw_diagnosis, pending, u_last, diverged_step, sups, record, series)
+                  PlantRuns(kernels, plant_constants, amplitude, frequency, phase, fault_time, x), observer_constants,
+                  states, laws, filtered, window, detector, raw_window, raw_detector, pending, u_last, diverged_step,
+                  sups, record, series)

@@ -4,17 +4,21 @@
 The observer block also integrates the output filter (6), since x_0 exists only inside it.
 One state vector of size S holds, per run:
     x_0 | xhat_0..xhat_n | dhat_0..dhat_n | weights (n+1, r) row by row: omega_1..omega_n, varpi
-The compiled kernels work on one run; `constants` is the tuple observer_constants() builds.
+The compiled kernels work on one run; `constants` is the ObserverConstants observer_constants() builds.
+Each equation is a function on numbers (xhat_rate, dhat_rate, weight_rate, perturbation) that these kernels
+and the SIMD lanes (lanes.py) both call.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
 from ftc_core.graph.topics import estimate_names
+from ftc_core.scheme.compiled import entry_point, equation
 from ftc_core.scheme.filter import output_filter_rate
 from ftc_core.scheme.integrate import RK4_NODES, rk4_combine, rk4_stage
 from ftc_core.scheme.rbf import gaussian_basis
@@ -33,10 +37,26 @@ def faulty_constants(params: dict) -> tuple[float, list]:
     return l_c, kappa_c
 
 
-def observer_constants(params: dict) -> tuple:
-    """The constants tuple of the kernels from an observer parameter set."""
+class ObserverConstants(NamedTuple):
+    """What the observer's kernels read besides the state."""
+    centers: np.ndarray          # (r,) c_m of the RBF networks
+    widths: np.ndarray           # (n+1,) w_1..w_n, w_psi
+    theta_amplitude: np.ndarray  # (n,) theta_i(t) = 1 + a_i sin(w_i t + phi_i) of (10)
+    theta_frequency: np.ndarray
+    theta_phase: np.ndarray
+    gains: np.ndarray            # (n+1,) l^{i+1} kappa_i of (10)
+    faulty_gains: np.ndarray     # (n+1,) the same of (44)
+    lambda_3: np.ndarray         # (n+1,) of (12)
+    lambda_4: np.ndarray
+    weight_rate: np.ndarray      # (n+1,) lambda_1i, chi_1 of (18), (48)
+    weight_gain: np.ndarray      # (n+1,) lambda_2i, chi_2
+    gamma0: float
+
+
+def observer_constants(params: dict) -> ObserverConstants:
+    """The kernels' constants from an observer parameter set."""
     p = params
-    return (np.asarray(p["rbf_centers"], float),
+    return ObserverConstants(np.asarray(p["rbf_centers"], float),
             np.append(np.asarray(p["rbf_width"], float), p["fault_rbf_width"]),
             np.asarray(p["theta_amplitude"], float), np.asarray(p["theta_frequency"], float),
             np.asarray(p["theta_phase"], float),
@@ -48,10 +68,46 @@ def observer_constants(params: dict) -> tuple:
             float(p["gamma0"]))
 
 
+@equation
+def output_error(x0, xhat0):
+    """e_0 = x_0 - xhat_0  (11)."""
+    return x0 - xhat0
+
+
+@equation
+def leading_rate(xhat0, xhat1, inv_gamma0):
+    """The linear part of xhat_0' in (10), (xhat_1 - xhat_0) / gamma_0 (the (1-gamma_0)/gamma_0 term folded in)."""
+    return xhat0 * -inv_gamma0 + xhat1 * inv_gamma0
+
+
+@equation
+def xhat_rate(linear, dhat, gain, e0):
+    """xhat_i' of (10)/(44) before its network terms: xhat_{i+1} (or the leading part) + dhat_i + gain_i e_0."""
+    return linear + dhat + gain * e0
+
+
+@equation
+def dhat_rate(lambda_3, lambda_4, e0, dhat):
+    """dhat_i' = lambda_3i (e_0 - lambda_4i dhat_i)  (12)."""
+    return lambda_3 * (e0 - lambda_4 * dhat)
+
+
+@equation
+def weight_rate(rate, gain, e0, basis, weight):
+    """omega_im' = lambda_1i (lambda_2i e_0 phi_im - omega_im)  (18), and varpi's of (48) with chi_1, chi_2."""
+    return rate * (gain * e0 * basis - weight)
+
+
+@equation
+def perturbation(amplitude, frequency, phase, t):
+    """theta_i(t) = 1 + a_i sin(w_i t + phi_i), the gain perturbation of (10)."""
+    return 1.0 + amplitude * np.sin(frequency * t + phase)
+
+
 @njit(cache=True, error_model="numpy")
 def network_outputs(s, constants, basis, nn):
     """nn (n+1,) = (omega_1^T phi_1, ..., omega_n^T phi_n, varpi^T psi) at xhat_1..xhat_n; fills basis."""
-    centers, widths = constants[0], constants[1]
+    centers, widths = constants.centers, constants.widths
     n, r = widths.size - 1, centers.size
     gaussian_basis(s[2:n + 2], centers, widths, basis)
     w0 = 2 * n + 3
@@ -65,40 +121,33 @@ def network_outputs(s, constants, basis, nn):
 @njit(cache=True, error_model="numpy")
 def injection_gains(t, faulty, constants, out):
     """The gains of (10) (or (44) if faulty) at time t: (l kappa_0, l^2 kappa_1 theta_1(t), ...)."""
-    theta_amplitude, theta_frequency, theta_phase = constants[2], constants[3], constants[4]
-    gains = constants[6] if faulty else constants[5]
+    c = constants
+    gains = c.faulty_gains if faulty else c.gains
     out[0] = gains[0] * 1.0
     for i in range(1, gains.size):
-        out[i] = gains[i] * (1.0 + theta_amplitude[i - 1] * np.sin(theta_frequency[i - 1] * t + theta_phase[i - 1]))
+        out[i] = gains[i] * perturbation(c.theta_amplitude[i - 1], c.theta_frequency[i - 1], c.theta_phase[i - 1], t)
 
 
 @njit(cache=True, error_model="numpy")
 def observer_rate(s, y, u, faulty, gains_now, constants, basis, nn, ds):
     """d(state)/dt of (6), (10)/(44), (12), (18), (48) with y, u and the mode held, the injection gains
     at the time of the rate, and basis, nn holding the networks at s (network_outputs)."""
-    centers, lambda_3, lambda_4, weight_rate, weight_gain, gamma0 = (constants[0], constants[7], constants[8],
-                                                                     constants[9], constants[10], constants[11])
-    n, r = gains_now.size - 1, centers.size
+    c = constants
+    n, r = gains_now.size - 1, c.centers.size
     faulty_f = 1.0 if faulty else 0.0
-    x0 = s[0]
-    e0 = x0 - s[1]                                               # (11)
-    ds[0] = output_filter_rate(x0, y, gamma0)                    # (6)
-    inv_gamma0 = 1.0 / gamma0
-    # (10): xhat_0' = (xhat_1 - xhat_0) / gamma_0 (the (1-gamma_0)/gamma_0 term folded in), xhat_i' = xhat_{i+1}
-    for i in range(n + 1):
-        linear = s[1] * -inv_gamma0 + s[2] * inv_gamma0 if i == 0 else (s[i + 2] if i < n else 0.0)
-        ds[1 + i] = linear + s[n + 2 + i] + gains_now[i] * e0
-        if i >= 1:
-            ds[1 + i] += nn[i - 1]
+    e0 = output_error(s[0], s[1])
+    ds[0] = output_filter_rate(s[0], y, c.gamma0)                # (6)
+    ds[1] = xhat_rate(leading_rate(s[1], s[2], 1.0 / c.gamma0), s[n + 2], gains_now[0], e0)
+    for i in range(1, n + 1):
+        ds[1 + i] = xhat_rate(s[i + 2] if i < n else 0.0, s[n + 2 + i], gains_now[i], e0) + nn[i - 1]
     ds[n + 1] += u + faulty_f * nn[n]                            # varpi^T psi only in (44)
-    for i in range(n + 1):                                       # (12)
-        ds[n + 2 + i] = lambda_3[i] * (e0 - lambda_4[i] * s[n + 2 + i])
+    for i in range(n + 1):
+        ds[n + 2 + i] = dhat_rate(c.lambda_3[i], c.lambda_4[i], e0, s[n + 2 + i])
     w0 = 2 * n + 3
-    for i in range(n + 1):                                       # (18), (48)
-        scale = weight_gain[i] * e0
+    for i in range(n + 1):
         for m in range(r):
             j = w0 + i * r + m
-            ds[j] = weight_rate[i] * (scale * basis[i, m] - s[j])
+            ds[j] = weight_rate(c.weight_rate[i], c.weight_gain[i], e0, basis[i, m], s[j])
             if i == n:
                 ds[j] *= faulty_f                                # varpi is adapted only after detection
 
@@ -132,11 +181,7 @@ def observer_estimate(s, constants, basis, nn, weight_norms):
 
 
 @njit(cache=True, error_model="numpy")
-def _step_batch(t, h, states, y, u, faulty, constants):
-    n, r = constants[1].size - 1, constants[0].size
-    size = states.shape[1]
-    rates, stage, basis, nn = np.empty((4, size)), np.empty(size), np.empty((n + 1, r)), np.empty(n + 1)
-    gains = np.empty((3, n + 1))
+def _step_batch(t, h, states, y, u, faulty, constants, rates, stage, basis, nn, gains):
     for b in range(states.shape[0]):
         network_outputs(states[b], constants, basis, nn)
         observer_step(t, h, states[b], y[b], u[b], faulty[b], constants, rates, stage, basis, nn, gains)
@@ -144,7 +189,7 @@ def _step_batch(t, h, states, y, u, faulty, constants):
 
 @njit(cache=True, error_model="numpy")
 def _rate_batch(t, states, y, u, faulty, constants):
-    n, r = constants[1].size - 1, constants[0].size
+    n, r = constants.widths.size - 1, constants.centers.size
     out = np.empty_like(states)
     basis, nn, gains = np.empty((n + 1, r)), np.empty(n + 1), np.empty(n + 1)
     for b in range(states.shape[0]):
@@ -155,13 +200,9 @@ def _rate_batch(t, states, y, u, faulty, constants):
 
 
 @njit(cache=True, error_model="numpy")
-def _estimate_batch(states, constants):
-    n, r = constants[1].size - 1, constants[0].size
-    nn, norms = np.empty((states.shape[0], n + 1)), np.empty((states.shape[0], n + 1))
-    basis = np.empty((n + 1, r))
+def _estimate_batch(states, constants, basis, nn, norms):
     for b in range(states.shape[0]):
         observer_estimate(states[b], constants, basis, nn[b], norms[b])
-    return nn, norms
 
 
 @dataclass
@@ -206,24 +247,29 @@ class Observer:
         n = self.n = p["order"]
         self.dt = p["dt"]
         self.constants = observer_constants(p)
-        r = self.r = self.constants[0].size
+        r = self.r = self.constants.centers.size
         self.xh = slice(1, n + 2)
         self.dh = slice(n + 2, 2 * n + 3)
-        self.state = np.zeros((batch, 2 * n + 3 + (n + 1) * r))
+        size = 2 * n + 3 + (n + 1) * r
+        self.state = np.zeros((batch, size))
         self.state[:, 0] = p["initial_filter"]
         self.state[:, self.xh] = p["initial_estimate"]
         self.batch = batch
+        # the inputs and the kernels' work space, reused at every step
+        self._y, self._u, self._faulty = np.empty(batch), np.empty(batch), np.empty(batch, bool)
+        self._work = (np.empty((4, size)), np.empty(size), np.empty((n + 1, r)), np.empty(n + 1), np.empty((3, n + 1)))
+        self._step, self._estimate = entry_point(_step_batch), entry_point(_estimate_batch)
 
     def estimate(self) -> Estimate:
         s = self.state
-        nn, norms = _estimate_batch(s, self.constants)
+        nn, norms = np.empty((self.batch, self.n + 1)), np.empty((self.batch, self.n + 1))
+        self._estimate(s, self.constants, self._work[2], nn, norms)
         return Estimate(s[:, 0].copy(), s[:, self.xh].copy(), s[:, self.dh].copy(), nn[:, :self.n],
                         nn[:, self.n].copy(), norms)
 
     def _inputs(self, y, u, faulty):
-        B = self.batch
-        return (np.broadcast_to(np.asarray(y, float), (B,)).copy(), np.broadcast_to(np.asarray(u, float), (B,)).copy(),
-                np.broadcast_to(np.asarray(faulty, bool), (B,)).copy())
+        self._y[:], self._u[:], self._faulty[:] = y, u, faulty
+        return self._y, self._u, self._faulty
 
     def rate(self, t: float, y, u, faulty) -> np.ndarray:
         """d(state)/dt at the current state and time t, for inputs y, u and the mode."""
@@ -231,4 +277,4 @@ class Observer:
 
     def step(self, t: float, y, u, faulty) -> None:
         """One RK4 step over [t, t + dt] with y, u and the mode held (the sampled-data loop of docs/scheme.md)."""
-        _step_batch(t, self.dt, self.state, *self._inputs(y, u, faulty), self.constants)
+        self._step(float(t), float(self.dt), self.state, *self._inputs(y, u, faulty), self.constants, *self._work)

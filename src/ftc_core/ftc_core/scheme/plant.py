@@ -10,10 +10,12 @@ array with a leading batch axis.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
-from numba import njit, typeof
+from numba import njit
 
+from ftc_core.scheme.compiled import entry_point
 from ftc_core.scheme.integrate import RK4_NODES, rk4_combine, rk4_stage
 from ftc_core.scheme.models import Model, drift_function, resolve_model
 
@@ -76,11 +78,9 @@ def plant_step_batch(t, h, x, u, kernels, constants, amplitude, frequency, phase
 
 
 @njit(cache=True, error_model="numpy")
-def plant_measure_batch(t, x, kernels, constants, amplitude, frequency, phase):
-    y = np.empty(x.shape[0])
+def plant_measure_batch(t, x, kernels, constants, amplitude, frequency, phase, y):
     for b in range(x.shape[0]):
         y[b] = plant_measure(t, x[b], kernels, constants, amplitude[b], frequency, phase[b])
-    return y
 
 
 class OneLinkRobot(Model):
@@ -97,6 +97,17 @@ class OneLinkRobot(Model):
 
 class IntegratorChain(Model):
     """f_i = 0 for any order n: a chain of integrators (general-order tests and demos)."""
+
+
+class PlantRuns(NamedTuple):
+    """A batch of plants for the compiled loops: the model's kernels and constants, the runs' draws, the states."""
+    kernels: tuple               # the model's (drift, fault, onset, noise, disturbance)
+    constants: np.ndarray
+    amplitude: np.ndarray        # (B, n+1)
+    frequency: np.ndarray        # (n+1,)
+    phase: np.ndarray            # (B, n+1)
+    fault_time: np.ndarray       # (B,)
+    x: np.ndarray                # (B, n)
 
 
 @dataclass
@@ -161,7 +172,10 @@ class Plant:
         self.scenario = scenario
         self.x = scenario.initial_state.astype(float).copy()
         self.n = self.x.shape[1]
-        self._step = None               # plant_step_batch compiled for this plant's argument types
+        # numba would type the model's kernels (first-class functions) at every call, about 0.1 ms: a
+        # tenth of a step at 1 kHz; the argument types never change, so they are typed once
+        self._step, self._measure = entry_point(plant_step_batch), entry_point(plant_measure_batch)
+        self._u = np.empty(self.x.shape[0])
 
     def fault_active(self, t: float) -> np.ndarray:
         """beta(t - t_x) of (3), shape (B,)."""
@@ -170,8 +184,9 @@ class Plant:
     def measure(self, t: float) -> np.ndarray:
         """y = x_1 + d_0(t) at the current state (which is the state at t)."""
         s = self.scenario
-        return plant_measure_batch(t, self.x, self.model.kernels, self.model.constants, s.amplitude, s.frequency,
-                                   s.phase)
+        y = np.empty(self.x.shape[0])
+        self._measure(float(t), self.x, self.model.kernels, self.model.constants, s.amplitude, s.frequency, s.phase, y)
+        return y
 
     def rate(self, t: float, u) -> np.ndarray:
         """xdot at the current state and time t with input u, shape (B, n)."""
@@ -185,13 +200,9 @@ class Plant:
     def step(self, t: float, u: np.ndarray) -> None:
         """One RK4 step over [t, t + dt] with u held (zero-order hold)."""
         s = self.scenario
-        args = (float(t), float(self.dt), self.x, np.ascontiguousarray(u, float), self.model.kernels,
-                self.model.constants, s.amplitude, s.frequency, s.phase, s.fault_time)
-        if self._step is None:
-            # the dispatcher types the model's kernels (first-class functions) at every call, about
-            # 0.15 ms: a tenth of a step at 1 kHz; the argument types never change, so type them once
-            self._step = plant_step_batch.compile(tuple(typeof(a) for a in args))
-        self._step(*args)
+        self._u[:] = u
+        self._step(float(t), float(self.dt), self.x, self._u, self.model.kernels, self.model.constants, s.amplitude,
+                   s.frequency, s.phase, s.fault_time)
 
 
 def make_plant(plant_params: dict, dt: float, scenario: Scenario):

@@ -5,7 +5,8 @@ e0_k and decides; the controller computes u_k with the law chosen at t_k; then p
 controller's filters each take one RK4 step over [t_k, t_{k+1}] with their inputs held. The ROS nodes
 run exactly these kernels (through the block classes), so a lockstep graph reproduces this loop to
 round-off. The loop itself is compiled: one run goes through these kernels, a batch through their SIMD
-lane form (lanes.py), its groups of runs in parallel.
+lane form (lanes.py, the same equations), its groups of runs in parallel; both record and diagnose
+through the same steps (lanes.record_step, lanes.diagnose_step).
 """
 
 from __future__ import annotations
@@ -20,12 +21,12 @@ from numba import njit, prange
 
 from ftc_core.scheme.parameter_set import ParameterSet
 from ftc_core.scheme.backstepping import BacksteppingController, control_command, filters_advance
-from ftc_core.scheme.evaluation import Diagnoser, latch, trailing_rms_update
-from ftc_core.scheme.guard import Divergence, check_bound, within_bound, within_bounds
-from ftc_core.scheme.lanes import run_lanes
+from ftc_core.scheme.evaluation import Diagnoser
+from ftc_core.scheme.guard import Bounds, Divergence, check_bound, within_bound, within_bounds
+from ftc_core.scheme.lanes import Series, diagnose_step, record_step, run_lanes
 from ftc_core.scheme.models import resolve_model
-from ftc_core.scheme.observer import Observer, observer_estimate, observer_step
-from ftc_core.scheme.plant import Scenario, plant_measure, plant_step
+from ftc_core.scheme.observer import Observer, observer_estimate, observer_step, output_error
+from ftc_core.scheme.plant import PlantRuns, Scenario, plant_measure, plant_step
 
 # The series a full recording keeps (name -> width); calibration keeps none.
 SERIES = ("t", "x", "y", "x0", "xhat", "dhat", "nn", "fault_nn", "weight_norms", "e0", "P", "P_raw", "flag",
@@ -149,17 +150,13 @@ def _finite_or_none(v) -> float | None:
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def _run_steps(k_begin, k_end, last, dt, ftc, bounds, plant, observer, controller, diagnosis, raw_diagnosis,
-               pending, u_last, diverged_step, sups, record, series):
+def _run_steps(k_begin, k_end, last, dt, ftc, bounds, plant, observer_constants, states, laws, filtered, window,
+               detector, raw_window, raw_detector, pending, u_last, diverged_step, sups, record, series):
     """Steps k_begin..k_end-1 of every run not yet stopped, in place; a run stops at the step where the
     guard fails (diverged_step[b] = k) or at step `last`, in both cases before its blocks advance."""
-    kernels, plant_constants, amplitude, frequency, phase, fault_time, x = plant
-    observer_c, states = observer
-    laws, filtered = controller
-    arm_time, segments, ring, sums, previous, threshold, flag, detection_time = diagnosis
-    _, raw_segments, raw_ring, raw_sums, raw_previous, raw_threshold, raw_flag, raw_detection_time = raw_diagnosis
+    kernels, plant_constants, amplitude, frequency, phase, fault_time, x = plant   # prange takes no nested tuples
     B, n = x.shape
-    r = observer_c[0].size
+    r = observer_constants.centers.size
     size = states.shape[1]
     delay = pending.shape[1]
     for b in prange(B):
@@ -174,22 +171,19 @@ def _run_steps(k_begin, k_end, last, dt, ftc, bounds, plant, observer, controlle
         for k in range(k_begin, k_end):
             t = k * dt
             y = plant_measure(t, x[b], kernels, plant_constants, amplitude[b], frequency, phase[b])
-            observer_estimate(s, observer_c, basis, nn, norms)
-            e0 = s[0] - s[1]
-            P = trailing_rms_update(b, e0, k, dt, segments, ring, sums, previous)                        # (40)
-            P_raw = trailing_rms_update(b, y - s[2], k, dt, raw_segments, raw_ring, raw_sums, raw_previous)
-            fault_flag = latch(b, t, P, arm_time, threshold, flag, detection_time)
-            raw_fault_flag = latch(b, t, P_raw, arm_time, raw_threshold, raw_flag, raw_detection_time)
-            if t >= arm_time:
-                sups[0, b] = P if np.isnan(P) or P > sups[0, b] else sups[0, b]
-                sups[1, b] = P_raw if np.isnan(P_raw) or P_raw > sups[1, b] else sups[1, b]
+            observer_estimate(s, observer_constants, basis, nn, norms)
+            e0 = output_error(s[0], s[1])
+            P, P_raw, fault_flag, raw_fault_flag = diagnose_step(b, k, dt, e0, y - s[2], window, detector,
+                                                                   raw_window, raw_detector, sups)
             faulty = fault_flag and ftc
             u = control_command(s[0], s[1:n + 2], s[n + 2:2 * n + 3], nn[:n], nn[n], faulty, k == 0, laws,
                                 filtered[b], inputs)
             u_last[b] = u
-            if record:
-                _record(series, k, b, x[b], y, s, nn, norms, e0, P, P_raw, fault_flag, raw_fault_flag, u)
-            if not (within_bounds(x[b], bounds[0]) and within_bound(s, bounds[1]) and abs(u) <= bounds[2]):
+            if record:       # one lane of (entry, lane) arrays
+                record_step(series, k, b, 0, x[b], y, s.reshape((size, 1)), nn.reshape((n + 1, 1)),
+                            norms.reshape((n + 1, 1)), e0, P, P_raw, fault_flag, raw_fault_flag, u)
+            if not (within_bounds(x[b], bounds.plant_state) and within_bound(s, bounds.observer_state)
+                    and abs(u) <= bounds.command):
                 diverged_step[b] = k
                 break
             if k == last:
@@ -198,46 +192,10 @@ def _run_steps(k_begin, k_end, last, dt, ftc, bounds, plant, observer, controlle
             if delay:
                 applied = pending[b, k % delay]      # u_{k-d}, 0 for k < d
                 pending[b, k % delay] = u
-            plant_step(t, dt, x[b], applied, kernels, plant_constants, amplitude[b], frequency, phase[b],
-                       fault_time[b], plant_rates, plant_stage, disturbance)
-            observer_step(t, dt, s, y, applied, faulty, observer_c, rates, stage, basis, nn, gains)
-            filters_advance(dt, filtered[b], inputs, laws[2][1 if faulty else 0], filter_rates, filter_stage)
-
-
-@njit(cache=True, error_model="numpy")
-def _record(series, k, b, x, y, s, nn, norms, e0, P, P_raw, fault_flag, raw_fault_flag, u):
-    """Row k of run b of the SERIES arrays (t excepted) that are recorded (the others have no rows)."""
-    n = x.size
-    (rec_x, rec_y, rec_x0, rec_xhat, rec_dhat, rec_nn, rec_fault_nn, rec_norms, rec_e0, rec_P, rec_P_raw,
-     rec_flag, rec_raw_flag, rec_u) = series
-    if rec_x.shape[0]:
-        rec_x[k, b] = x
-    if rec_y.shape[0]:
-        rec_y[k, b] = y
-    if rec_x0.shape[0]:
-        rec_x0[k, b] = s[0]
-    if rec_xhat.shape[0]:
-        rec_xhat[k, b] = s[1:n + 2]
-    if rec_dhat.shape[0]:
-        rec_dhat[k, b] = s[n + 2:2 * n + 3]
-    if rec_nn.shape[0]:
-        rec_nn[k, b] = nn[:n]
-    if rec_fault_nn.shape[0]:
-        rec_fault_nn[k, b] = nn[n]
-    if rec_norms.shape[0]:
-        rec_norms[k, b] = norms
-    if rec_e0.shape[0]:
-        rec_e0[k, b] = e0
-    if rec_P.shape[0]:
-        rec_P[k, b] = P
-    if rec_P_raw.shape[0]:
-        rec_P_raw[k, b] = P_raw
-    if rec_flag.shape[0]:
-        rec_flag[k, b] = fault_flag
-    if rec_raw_flag.shape[0]:
-        rec_raw_flag[k, b] = raw_fault_flag
-    if rec_u.shape[0]:
-        rec_u[k, b] = u
+            plant_step(t, dt, x[b], applied, kernels, plant_constants, amplitude[b], frequency, phase[b], fault_time[b],
+                       plant_rates, plant_stage, disturbance)
+            observer_step(t, dt, s, y, applied, faulty, observer_constants, rates, stage, basis, nn, gains)
+            filters_advance(dt, filtered[b], inputs, laws.inv_lambdas[1 if faulty else 0], filter_rates, filter_stage)
 
 
 class _Loop:
@@ -250,15 +208,15 @@ class _Loop:
         B = scenario.batch
         model = resolve_model(plant_p["model"])(plant_p)
         self.x = np.array(scenario.initial_state, float)
-        self.plant = (model.kernels, model.constants) + tuple(
+        self.plant = PlantRuns(model.kernels, model.constants, *(
             np.ascontiguousarray(a, float)
-            for a in (scenario.amplitude, scenario.frequency, scenario.phase, scenario.fault_time)) + (self.x,)
+            for a in (scenario.amplitude, scenario.frequency, scenario.phase, scenario.fault_time)), self.x)
         self.observer = Observer(obs_p, B)
         self.controller = BacksteppingController(ctrl_p, B)
         self.diagnoser = Diagnoser(diag_p, B, threshold, raw_threshold)
         self.dt, self.ftc = obs_p["dt"], bool(ftc)
         # the guard: the model's bound per plant state, state_bound on the observer, command_bound on u
-        self.bounds = (model.state_bound, float(plant_p["state_bound"]), float(ctrl_p["command_bound"]))
+        self.bounds = Bounds(model.state_bound, float(plant_p["state_bound"]), float(ctrl_p["command_bound"]))
         self.pending = np.zeros((B, command_delay))      # commands not yet applied
         self.u = np.zeros(B)
         self.diverged_step = np.full(B, -1, np.int64)
@@ -266,22 +224,17 @@ class _Loop:
         n = self.x.shape[1]
         empty = {"x": (0, B, n), "xhat": (0, B, n + 1), "dhat": (0, B, n + 1), "nn": (0, B, n),
                  "weight_norms": (0, B, n + 1)}
-        self.series = tuple(series[name] if name in series else np.zeros(empty.get(name, (0, B)), _dtype(name))
-                            for name in SERIES[1:])
+        self.series = Series(*(series[name] if name in series else np.zeros(empty.get(name, (0, B)), _dtype(name))
+                               for name in SERIES[1:]))
         self.record = bool(series)
         self.steps = run_lanes if lanes else _run_steps
 
-    def _diagnosis(self, evaluation, detector) -> tuple:
-        return (float(detector.arm_time), evaluation.segments, evaluation.ring, evaluation.sum, evaluation.previous,
-                detector.threshold, detector.flag, detector.detection_time)
-
     def run(self, k_begin: int, k_end: int, last: int = -1) -> None:
         d = self.diagnoser
-        self.steps(k_begin, k_end, last, self.dt, self.ftc, self.bounds, self.plant,
-                   (self.observer.constants, self.observer.state),
-                   (self.controller.laws, self.controller.filter_state),
-                   self._diagnosis(d.evaluation, d.detector), self._diagnosis(d.raw_evaluation, d.raw_detector),
-                   self.pending, self.u, self.diverged_step, self.sups, self.record, self.series)
+        self.steps(k_begin, k_end, last, self.dt, self.ftc, self.bounds, self.plant, self.observer.constants,
+                   self.observer.state, self.controller.laws, self.controller.filter_state, d.evaluation.state,
+                   d.detector.state, d.raw_evaluation.state, d.raw_detector.state, self.pending, self.u,
+                   self.diverged_step, self.sups, self.record, self.series)
 
     def first_divergence(self) -> int | None:
         stopped = self.diverged_step[self.diverged_step >= 0]
@@ -292,7 +245,7 @@ class _Loop:
         t = k * self.dt
         B, n = self.x.shape
         return (check_bound("plant state", [f"x{i}" for i in range(1, n + 1)], self.x.ravel(),
-                            np.tile(self.bounds[0], B), t, k)
+                            np.tile(self.bounds.plant_state, B), t, k)
                 or check_bound("observer state", ["observer"], self.observer.state.ravel(), state_bound, t, k)
                 or check_bound("command", ["u"], self.u, command_bound, t, k))
 
