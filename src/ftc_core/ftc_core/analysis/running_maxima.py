@@ -10,7 +10,7 @@ from typing import Callable, Sequence
 import numpy as np
 from numba import njit, prange
 
-from ftc_core.scheme.evaluation import TrailingRMS, trailing_rms_update
+from ftc_core.scheme.evaluation import TrailingRMS, WindowState, trailing_rms_update
 
 #: ``progress(done, total)``, or None.
 Progress = Callable[[int, int], None] | None
@@ -72,12 +72,12 @@ def _records(flat, starts, lengths, signal, segments, arm, capacity, dt, offsets
     write = offsets.size > 0
     for c in prange(C):
         seg = np.array([segments[c]])
-        ring, sums, previous = np.zeros((1, capacity)), np.zeros(1), np.zeros(1)
+        window = WindowState(seg, np.zeros((1, capacity)), np.zeros(1), np.zeros(1))
         first = starts[signal[c]]
         best = -np.inf
         n = 0
         for k in range(lengths[signal[c]]):
-            P = trailing_rms_update(0, flat[first + k], k, dt, seg, ring, sums, previous)
+            P = trailing_rms_update(0, flat[first + k], k, dt, window)
             if k >= arm[c] and P > best:
                 best = P
                 if write:
