@@ -28,10 +28,10 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import queue
 import sys
 import threading
 import time
+from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -99,22 +99,34 @@ def _offer_with_depth(topic: str, offered):
 class WritingThread:
     """The recorder's writes in a thread of their own, for a recorder hosted in a composed process: there
     its messages are handed over in the publishing thread (ftc_common.handover), which is the loop's, and
-    the loop should not wait for the disk. Every write and flush runs here, in order."""
+    the loop should not wait for the disk. Every write and flush runs here, in order. The loop only appends
+    to a queue; the thread wakes every WRITE_PERIOD_S and writes what has come: waking it for each message
+    cost the loop a thread switch (and a wait for the GIL) per message, a quarter of its time."""
+
+    WRITE_PERIOD_S = 0.002
 
     def __init__(self, logger):
-        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._pending: deque = deque()
+        self._stopping = threading.Event()
         self._logger = logger
         self._thread = threading.Thread(target=self._run, name="recorder writer", daemon=True)
         self._thread.start()
 
     def submit(self, function, data=None) -> None:
-        self._queue.put((function, data))
+        self._pending.append((function, data))
 
     def _run(self) -> None:
         while True:
-            function, data = self._queue.get()
-            if function is None:
+            stopping = self._stopping.is_set()   # read first: what was submitted before stop() is written
+            self._write_pending()
+            if stopping:
                 return
+            self._stopping.wait(self.WRITE_PERIOD_S)
+
+    def _write_pending(self) -> None:
+        pending = self._pending
+        while pending:
+            function, data = pending.popleft()
             try:
                 function(data)
             except Exception as exc:        # one bad message must not stop the recording
@@ -122,7 +134,7 @@ class WritingThread:
 
     def stop(self) -> None:
         """Write what is queued, then end the thread."""
-        self._queue.put((None, None))
+        self._stopping.set()
         self._thread.join()
 
 
