@@ -211,10 +211,10 @@ def test_observer_converges_on_noise_free_exact_model(practical):
     for k in range(int(60 / dt)):
         t = k * dt
         u = np.array([-0.5 * plant.x[0, 0] - 1.5 * plant.x[0, 1] - 1.5 * plant.x[0, 2]])   # keep x bounded
-        est = obs.estimate()
+        y = plant.x[:, 0].copy()        # noise-free: y = x1 (plant.measure, typed at every call, took most of the loop)
         if k % 1000 == 0:
-            errors.append(np.abs(plant.x[0] - est.xhat[0, 1:]).max())
-        y = plant.measure(t)
+            errors.append(np.abs(plant.x[0] - obs.estimate().xhat[0, 1:]).max())
+            np.testing.assert_array_equal(plant.measure(t), y)
         obs.step(t, y, u, [False])
         plant.step(t, u)
     # the slowest mode of l*A (practical gains) is about -0.058 1/s: expect exponential decay at that rate
