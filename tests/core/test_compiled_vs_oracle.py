@@ -40,19 +40,22 @@ def assert_same_run(compiled, oracle):
 
 
 def test_practical_run_through_detection_and_ftc(practical):
-    # the fault at 20 s is detected at 20.609 s; 25 s covers both laws
-    compiled, oracle = simulate(practical, duration=25.0), oracle_simulate(practical, duration=25.0)
+    # the fault moved from 20 s to 6 s (past arm_time, 5 s) to compare a third of the steps: it is
+    # detected at 6.604 s (raw detector 7.332 s); 8 s covers both laws and both detections
+    params = practical.with_overrides(node="plant_sim", fault_time=6.0)
+    compiled, oracle = simulate(params, duration=8.0), oracle_simulate(params, duration=8.0)
     assert_same_run(compiled, oracle)
-    assert np.isfinite(oracle.detection_time[0]) and oracle.detection_time[0] > 20.0
+    assert np.isfinite(oracle.detection_time[0]) and oracle.detection_time[0] > 6.0
+    assert np.isfinite(oracle.raw_detection_time[0])
 
 
 def test_randomized_batch_with_fault_times_and_command_delay(practical):
     params = practical.with_overrides(node="diagnoser", arm_time=1.0)
     scenario = Scenario.randomized(params["plant_sim"], np.random.default_rng(11), 5, fault=True,
                                    fault_time_range=(1.5, 3.0))
-    for delay in (0, 3):
-        compiled = simulate(params, duration=5.0, scenario=scenario, command_delay=delay, threshold=0.02)
-        oracle = oracle_simulate(params, duration=5.0, scenario=scenario, command_delay=delay, threshold=0.02)
+    for delay in (0, 3):                # 3 s: past the last fault time (2.38 s) and the detections
+        compiled = simulate(params, duration=3.0, scenario=scenario, command_delay=delay, threshold=0.02)
+        oracle = oracle_simulate(params, duration=3.0, scenario=scenario, command_delay=delay, threshold=0.02)
         assert_same_run(compiled, oracle)
         assert np.isfinite(oracle.detection_time).sum() >= 2       # the comparison includes detections
 
