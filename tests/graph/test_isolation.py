@@ -268,25 +268,22 @@ def test_a_foreign_writer_on_a_loop_topic_is_a_warn_before_it_sends(tmp_path, do
     from ftc_core.recording.codec import deserialize
     from ftc_core.recording.reader import BagReader
     from ftc_core.analysis.runs import load_run, parameters_text
-    params = tmp_path / "long.yaml"
-    params.write_text(parameters_text(load_parameter_file(PRACTICAL).with_overrides(duration=10.0)))
-    proc = launch(tmp_path, params, "run", "--domain-id", str(domain))
-    probe = None
+    params = tmp_path / "short.yaml"
+    params.write_text(parameters_text(load_parameter_file(PRACTICAL).with_overrides(duration=2.0)))
+    # the intruder is on the domain before the graph (which shares it): every node meets it while it
+    # matches the others, so a short run is no race between its discovery and the end of the run
+    probe = Probe(domain, name="intruder")
+    proc = None
     try:
-        deadline = time.monotonic() + 60
-        while "graph on ROS_DOMAIN_ID" not in (tmp_path / "run.log").read_text():
-            assert time.monotonic() < deadline and proc.poll() is None, (tmp_path / "run.log").read_text()
-            time.sleep(0.05)
-        probe = Probe(domain, name="intruder")
         for topic in (topics.EVALUATION, topics.COMMAND):
             probe.publisher(topic)                     # it never sends anything
         from rosgraph_msgs.msg import Clock
         probe.node.create_publisher(Clock, topics.CLOCK, 10)
+        proc = launch(tmp_path, params, "run", "--domain-id", str(domain), "--share-domain")
         assert proc.wait(300) == 0, (tmp_path / "run.log").read_text()
     finally:
-        if probe is not None:
-            probe.close()
-        if proc.poll() is None:
+        probe.close()
+        if proc is not None and proc.poll() is None:
             os.killpg(proc.pid, signal.SIGINT)
             proc.wait(30)
     warned = {}
