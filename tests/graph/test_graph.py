@@ -148,11 +148,20 @@ def test_latched_topics_reach_a_late_topic_echo(tmp_path):
         assert wait_for_line(tmp_path / "diagnoser_node.log", "fault detected", 5)
         # what `ros2 topic echo TOPIC --once` prints, by a stand-in that picks its QoS the same way
         echo = Path(__file__).parent / "topic_echo.py"
-        for topic, printed in ((topics.FAULT_DETECTED, "data: true\n---"), (topics.CONTROLLER_LAW, "data: (51)\n---"),
-                               (topics.OBSERVER_MODE, "data: (44)\n---")):
-            late = subprocess.run([sys.executable, str(echo), topic], env=env, capture_output=True, text=True,
-                                  timeout=30)
-            assert late.returncode == 0 and late.stdout.strip() == printed, (topic, late.stdout + late.stderr)
+        printed = {topics.FAULT_DETECTED: "data: true\n---", topics.CONTROLLER_LAW: "data: (51)\n---",
+                   topics.OBSERVER_MODE: "data: (44)\n---"}
+        # the three late subscribers at once: each is mostly its interpreter's and rclpy's start-up
+        echoes = {topic: subprocess.Popen([sys.executable, str(echo), topic], env=env, stdout=subprocess.PIPE,
+                                          stderr=subprocess.PIPE, text=True) for topic in printed}
+        try:
+            for topic, late in echoes.items():
+                stdout, stderr = late.communicate(timeout=30)
+                assert late.returncode == 0 and stdout.strip() == printed[topic], (topic, stdout + stderr)
+        finally:
+            for late in echoes.values():
+                if late.poll() is None:
+                    late.kill()
+                    late.wait()
     finally:
         stop(plant, *nodes)
 
