@@ -8,6 +8,7 @@ import re
 import subprocess
 import tomllib
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -393,11 +394,13 @@ def test_every_console_tool_answers_its_error_paths_in_one_line_without_a_traceb
     forged = recorded_bag(tmp_path / "forged.mcap", 1.0, lambda text: text.replace("dt: 0.001", "dt: 0.002"))
     cases = error_paths(tmp_path, run, forged)
     assert set(cases) == set(TOOLS)
-    for tool, argvs in cases.items():
-        for argv in argvs:
-            proc = run_cli(tool, *argv, env=env)
-            output = proc.stdout + proc.stderr
-            assert "Traceback" not in output and proc.returncode in (2, 4), (tool, argv, output[-2000:])
-            last = proc.stderr.strip().splitlines()[-1]
-            assert last.startswith(f"{tool}: error: ") and len(last) < 600, (tool, argv, last[:700])
+    flat = [(tool, argv) for tool, argvs in cases.items() for argv in argvs]
+    # independent one-shot processes, most of their time start-up: three at once
+    with ThreadPoolExecutor(max_workers=3) as pool:
+        procs = list(pool.map(lambda case: run_cli(case[0], *case[1], env=env), flat))
+    for (tool, argv), proc in zip(flat, procs):
+        output = proc.stdout + proc.stderr
+        assert "Traceback" not in output and proc.returncode in (2, 4), (tool, argv, output[-2000:])
+        last = proc.stderr.strip().splitlines()[-1]
+        assert last.startswith(f"{tool}: error: ") and len(last) < 600, (tool, argv, last[:700])
     assert not mark.exists()
