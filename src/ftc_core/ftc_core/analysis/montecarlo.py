@@ -50,11 +50,16 @@ def tuning_run(result, i: int, params) -> TuningRun:
         params=params)
 
 
+def run_steps(params) -> int:
+    """The steps of one run of the set."""
+    return int(round(params["plant_sim"]["duration"] / params["observer"]["dt"]))
+
+
 def set_memory(params, *, runs: int, batch_size: int, bags: bool, fresh_runs: int) -> int:
     """Bytes a set holds at its largest: the tuning series of its 2 x `runs` runs, kept to the end (each with
     its own t when it is written as a bag), one batch's recording (with `bags` every series, and up to two
     more batches on their way to disk) and the sup P of the fresh draws."""
-    steps = int(round(params["plant_sim"]["duration"] / params["observer"]["dt"]))
+    steps = run_steps(params)
     per_run = steps * (8 * (len(TUNING_SERIES) - 1 + (1 if bags else 0)) + 1)   # e0, y, u, y - xhat1 (, t), flag
     batch = min(batch_size, runs)
     recording = (3 if bags else 1) * recording_bytes(steps, batch, params["plant_sim"]["order"],
@@ -65,7 +70,7 @@ def set_memory(params, *, runs: int, batch_size: int, bags: bool, fresh_runs: in
 def refuse_a_set_memory_cannot_hold(params, *, runs: int, batch_size: int, bags: bool, fresh_runs: int) -> None:
     """RunTooLarge (a MemoryError: one line, exit 2) before anything runs or is made, when the set would need
     more memory than the machine has available (MemAvailable of /proc/meminfo)."""
-    steps = int(round(params["plant_sim"]["duration"] / params["observer"]["dt"]))
+    steps = run_steps(params)
     refuse_what_memory_cannot_hold(
         set_memory(params, runs=runs, batch_size=batch_size, bags=bags, fresh_runs=fresh_runs),
         f"{runs:,} fault-free + {runs:,} faulty runs of {steps:,} steps (batches of {min(batch_size, runs):,}"
