@@ -21,6 +21,7 @@ from ftc_common.inbox import StepInbox
 from ftc_common.node import OK, STALE, LoopNode
 from ftc_core.graph import topics
 from ftc_core.graph.exit_codes import EXIT_DIVERGED
+from ftc_core.graph.node_steps import ControllerStep
 from ftc_core.scheme.backstepping import BacksteppingController
 from ftc_core.scheme.guard import check_bound
 from ftc_core.scheme.observer import Estimate
@@ -35,6 +36,7 @@ class ControllerNode(LoopNode):
     def __init__(self, argv):
         super().__init__("controller", argv)
         self.controller = BacksteppingController(self.p)
+        self.stepper = ControllerStep(self.controller, self.p["command_bound"])
         self.estimate_names = Estimate.names(self.n)
         self.inbox = StepInbox(("estimate", "fault"))
         self.faulty = False
@@ -61,15 +63,14 @@ class ControllerNode(LoopNode):
             self.message = f"law {LAWS[faulty]}"
             self.get_logger().info(f"fault flag {'up' if faulty else 'reset'} at t = {k * self.dt:.6f} s: switching "
                                    f"control law {LAWS[not faulty]} -> {LAWS[faulty]}")
-        u = self.controller.command(Estimate.from_vector(self.n, estimate), np.array([faulty]))
-        message = check_bound("command", ["u"], u, self.p["command_bound"], k * self.dt, k)
-        if message:
-            self.stop(EXIT_DIVERGED, message)
+        self.stepper.estimate[:] = estimate
+        u = self.stepper.command(faulty)              # and the filters (16) advanced, unless u is out of bound
+        if not abs(u) <= self.p["command_bound"]:
+            self.stop(EXIT_DIVERGED, check_bound("command", ["u"], [u], self.p["command_bound"], k * self.dt, k))
             return
-        self.u = float(u[0])
+        self.u = u
         self.last_step = k
-        self.publish_vector(self.command_pub, k, u)
-        self.controller.advance()
+        self.publish_vector(self.command_pub, k, (u,))
 
     def on_estimate(self, k: int, estimate) -> None:
         if self.lockstep:
@@ -90,7 +91,7 @@ class ControllerNode(LoopNode):
         elif self.controller.initialized and k > self.last_step + 1:
             self.skipped_steps += k - self.last_step - 1
             for _ in range(k - self.last_step - 1):         # (16) over the steps not seen, inputs held
-                self.controller.advance()
+                self.stepper.hold()
         self.step(k, estimate, self.latest_fault)
 
     def on_start(self) -> None:
@@ -98,6 +99,7 @@ class ControllerNode(LoopNode):
 
     def restart(self, k: int) -> None:
         self.controller, self.faulty, self.latest_fault = BacksteppingController(self.p), False, False
+        self.stepper = ControllerStep(self.controller, self.p["command_bound"])
         self.on_start()
 
     def on_evaluation(self, k: int, values) -> None:

@@ -19,8 +19,11 @@ from ftc_common import process
 from ftc_common.inbox import StepInbox
 from ftc_common.node import OK, LoopNode, Rejected
 from ftc_core.graph import topics
+from ftc_core.graph.node_steps import DiagnoserStep
 from ftc_core.scheme.evaluation import Diagnoser
 from ftc_core.scheme.observer import Estimate
+
+FAULT, EVALUATION_E0 = topics.EVALUATION_NAMES.index("fault"), topics.EVALUATION_NAMES.index("e0")
 
 
 class DiagnoserNode(LoopNode):
@@ -31,6 +34,7 @@ class DiagnoserNode(LoopNode):
         super().__init__("diagnoser", argv)
         self.diagnoser = Diagnoser(self.p)
         self.estimate_names = Estimate.names(self.n)
+        self.stepper = DiagnoserStep(self.diagnoser, len(self.estimate_names))
         self.inbox = StepInbox(("estimate", "y"))
         self.latest_y = None
         self.pending_changes: set[str] = set()
@@ -63,6 +67,7 @@ class DiagnoserNode(LoopNode):
             self.diagnoser.set_arm_time(self.p["arm_time"])
         self.diagnoser.set_threshold(self.p["threshold"] if "threshold" in names else None,
                                      self.p["raw_threshold"] if "raw_threshold" in names else None)
+        self.stepper.prepare()
         self.get_logger().info("applied " + ", ".join(f"{n} = {self.p[n]}" for n in sorted(names)))
 
     def on_reset(self, request, response):
@@ -88,6 +93,7 @@ class DiagnoserNode(LoopNode):
         self.reset_pending, self.flag = False, False
         self.diagnoser.clear_fault()
         self.diagnoser.set_arm_time(t + self.p["arm_time"])
+        self.stepper.prepare()
         self.flag_pub.publish(Bool(data=False))
         self.history.append(f"reset at t = {t:.6f} s")
         self.message = f"no fault (reset at t = {t:.6f} s; armed from t = {t + self.p['arm_time']:.6f} s)"
@@ -102,23 +108,19 @@ class DiagnoserNode(LoopNode):
         if self.reset_pending:
             self.apply_reset(t)
         self.last_t = t
-        est = Estimate.from_vector(self.n, estimate)
-        errors = (est.e0, y - est.xhat[:, 1])
-        P, P_raw, flag, raw_flag = self.diagnoser.update(t, *errors)
-        self.held_errors = errors
-        armed = t >= self.diagnoser.detector.arm_time
-        values = (P[0], self.diagnoser.detector.threshold[0], float(flag[0]), P_raw[0],
-                  self.diagnoser.raw_detector.threshold[0], float(raw_flag[0]), est.e0[0],
-                  self.diagnoser.evaluation.window[0], float(armed))
-        self.publish_vector(self.evaluation_pub, k, values)
-        self.last = {"P": P[0], "P_raw": P_raw[0]}
-        if flag[0] and not self.flag:
+        self.stepper.estimate[:] = estimate
+        raw_residual = self.stepper.advance(t, y)
+        evaluation = self.stepper.evaluation              # topics.EVALUATION_NAMES
+        self.held_errors = (evaluation[EVALUATION_E0], raw_residual)
+        self.publish_vector(self.evaluation_pub, k, evaluation)
+        self.last = {"P": evaluation[0], "P_raw": evaluation[3]}
+        if evaluation[FAULT] and not self.flag:
             self.flag = True
             self.flag_pub.publish(Bool(data=True))
             self.message = f"fault detected at t = {t:.6f} s"
             self.history.append(f"detected at t = {t:.6f} s")
-            self.get_logger().info(f"fault detected at t = {t:.6f} s: P = {P[0]:.6g} > P_th = "
-                                   f"{self.diagnoser.detector.threshold[0]:.6g}")
+            self.get_logger().info(f"fault detected at t = {t:.6f} s: P = {evaluation[0]:.6g} > P_th = "
+                                   f"{evaluation[1]:.6g}")
             self.publish_diagnostics()
 
     def on_start(self) -> None:
@@ -126,6 +128,7 @@ class DiagnoserNode(LoopNode):
 
     def restart(self, k: int) -> None:
         self.diagnoser, self.flag, self.message = Diagnoser(self.p), False, "no fault"
+        self.stepper = DiagnoserStep(self.diagnoser, len(self.estimate_names))
         self.reset_pending = False
         self.held_errors = None
         self.on_start()

@@ -8,7 +8,6 @@ a node more than its queue behind) it integrates up to the new one with the last
 
 from __future__ import annotations
 
-import numpy as np
 from std_msgs.msg import String
 
 from ftc_common import process
@@ -16,6 +15,7 @@ from ftc_common.inbox import StepInbox
 from ftc_common.node import OK, LoopNode
 from ftc_core.graph import topics
 from ftc_core.graph.exit_codes import EXIT_DIVERGED
+from ftc_core.graph.node_steps import ObserverStep
 from ftc_core.scheme.guard import check_bound
 from ftc_core.scheme.observer import Estimate, Observer
 
@@ -29,6 +29,7 @@ class ObserverNode(LoopNode):
     def __init__(self, argv):
         super().__init__("observer", argv)
         self.observer = Observer(self.p)
+        self.stepper = ObserverStep(self.observer, self.p["state_bound"])
         self.names = Estimate.names(self.n)
         self.k = 0
         self.faulty = False
@@ -48,20 +49,18 @@ class ObserverNode(LoopNode):
     def on_start(self) -> None:
         """The first estimate goes out when the first measurement shows the loop is running."""
         self.mode_pub.publish(String(data=LAWS[False]))
-        self.publish_estimate()
+        self.step(0.0, 0.0, False, steps=0)
 
     def restart(self, k: int) -> None:
         self.observer, self.faulty, self.k = Observer(self.p), False, k
+        self.stepper = ObserverStep(self.observer, self.p["state_bound"])
         self.latest.update(u=0.0, fault=False)
         self.message = f"observer {LAWS[False]}"
         self.on_start()
 
-    def publish_estimate(self) -> None:
-        self.publish_vector(self.estimate_pub, self.k, self.observer.estimate().to_vector())
-
     def step(self, y: float, u: float, fault: bool, steps: int = 1) -> None:
-        """`steps` RK4 steps from t_k (one in lockstep) with y, u and the mode decided at t_k held; then
-        publish the estimate at the step reached."""
+        """`steps` RK4 steps from t_k (one in lockstep; none for the first estimate) with y, u and the mode
+        decided at t_k held; then publish the estimate at the step reached."""
         faulty = fault and self.p["ftc_enabled"]
         if faulty != self.faulty:              # the flag rose, or was reset after repair (the diagnoser's ~/reset)
             self.faulty = faulty
@@ -69,18 +68,15 @@ class ObserverNode(LoopNode):
             self.message = f"observer {LAWS[faulty]}"
             self.get_logger().info(f"fault flag {'up' if faulty else 'reset'} at t = {self.k * self.dt:.6f} s: "
                                    f"switching observer {LAWS[not faulty]} -> {LAWS[faulty]}")
-        y, u, faulty = np.array([y]), np.array([u]), np.array([faulty])
-        for _ in range(steps):
-            self.observer.step(self.k * self.dt, y, u, faulty)
-            self.k += 1
-        message = check_bound("observer state", ["observer"], self.observer.state.ravel(), self.p["state_bound"],
-                              self.k * self.dt, self.k)
-        if message:
-            self.stop(EXIT_DIVERGED, message)
+        within = self.stepper.advance(self.k, steps, float(y), float(u), faulty)
+        self.k += steps
+        if not within:
+            self.stop(EXIT_DIVERGED, check_bound("observer state", ["observer"], self.observer.state.ravel(),
+                                                 self.p["state_bound"], self.k * self.dt, self.k))
             return
         if self.steps is not None and self.k >= self.steps:
             return                        # the scenario's last step was k - 1: nothing more to publish
-        self.publish_estimate()
+        self.publish_vector(self.estimate_pub, self.k, self.stepper.estimate)
 
     def receive(self, name: str, k: int, value) -> None:
         if not self.lockstep:

@@ -26,8 +26,9 @@ from ftc_core.graph import topics
 from ftc_core.graph.cdr import serialize_clock
 from ftc_core.graph.exit_codes import EXIT_DIVERGED
 from ftc_core.graph.lockstep import RECORDER_LAG
+from ftc_core.graph.node_steps import PlantStep
 from ftc_core.scheme.guard import check_bound
-from ftc_core.scheme.plant import Scenario, make_plant
+from ftc_core.scheme.plant import Plant, Scenario, make_plant
 
 MAX_COUNTED_LAG = 1000   # realtime: command lags above this are counted as this (the p99 needs no more)
 LATE_FRACTION = 0.2      # realtime: a step later than 0.2 dt counts as late
@@ -40,6 +41,8 @@ class PlantSimNode(LoopNode):
     def __init__(self, argv):
         super().__init__("plant_sim", argv)
         self.plant = make_plant(self.p, self.dt, Scenario.nominal(self.p))
+        # the compiled plant's step and next measurement in one call (a model's Python plant: its own calls)
+        self.stepper = PlantStep(self.plant) if isinstance(self.plant, Plant) else None
         self.names = topics.state_names(self.n)
         self.k = 0
         self.fault_published = None
@@ -86,7 +89,8 @@ class PlantSimNode(LoopNode):
         return waiting
 
     def publish_measurement(self, t: float) -> None:
-        self.publish_vector(self.measurement_pub, self.k, self.plant.measure(t))
+        measured = self.stepper is not None and self.k > 0          # y_k came with the step to t_k
+        self.publish_vector(self.measurement_pub, self.k, self.stepper.y if measured else self.plant.measure(t))
 
     def start_when_matched(self) -> None:
         """Start once the controller's command reaches us and our measurement and state publishers are
@@ -138,10 +142,15 @@ class PlantSimNode(LoopNode):
 
     def advance(self, u: float) -> None:
         """Apply u_k over [t_k, t_{k+1}]; stop on divergence or at the end of the scenario."""
-        self.plant.step(self.k * self.dt, np.array([u]))
+        t = self.k * self.dt
         self.k += 1
-        message = check_bound("plant state", self.names, self.plant.x[0], self.plant.model.state_bound,
-                              self.k * self.dt, self.k)
+        if self.stepper is not None:
+            within = self.stepper.advance(t, self.k * self.dt, u)
+        else:
+            self.plant.step(t, np.array([u]))
+            within = False                    # checked below
+        message = None if within else check_bound("plant state", self.names, self.plant.x[0],
+                                                  self.plant.model.state_bound, self.k * self.dt, self.k)
         if message:
             self.stop(EXIT_DIVERGED, message)
         elif self.k >= self.steps:

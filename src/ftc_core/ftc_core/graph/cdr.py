@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import functools
 import struct
+import threading
 from typing import Any, Sequence
 
 import numpy as np
@@ -142,14 +143,22 @@ class JointStateLayout:
         self._middle = template[12:values_at]                     # after the stamp: names, counts, padding
         self._tail = template[self._values_end:]                  # the empty arrays after the values
         self._length = len(template)
+        # encode writes the stamp and the values into this copy of the template (a lock: realtime nodes
+        # publish from two threads) and returns its bytes
+        self._message = bytearray(template)
+        self._values = np.frombuffer(self._message, "<f8", len(self.names), values_at)
+        self._encoding = threading.Lock()
 
     def encode(self, stamp_ns: int, values) -> bytes:
         """The message stamped `stamp_ns` carrying `values` (equal to serialize_joint_state's bytes)."""
-        a = np.asarray(values, dtype="<f8").reshape(-1)
+        a = values if type(values) is np.ndarray else np.asarray(values, float)
         if a.size != len(self.names):
             raise ValueError(f"expected {len(self.names)} values, got {a.size}")
-        return b"".join((_CDR_LE, _STAMP.pack(*divmod(int(stamp_ns), 1_000_000_000)), self._middle,
-                         a.tobytes(), self._tail))
+        sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+        with self._encoding:
+            _STAMP.pack_into(self._message, 4, sec, nanosec)
+            self._values[:] = a if a.ndim == 1 else a.reshape(-1)
+            return bytes(self._message)
 
     def rows(self, stamps_ns, values) -> np.ndarray:
         """K messages at once, one row of bytes each (uint8, K x length): row k equals
