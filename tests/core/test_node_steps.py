@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ftc_core.graph import topics
+from ftc_core.graph.cdr import JointStateLayout
 from ftc_core.graph.node_steps import ControllerStep, DiagnoserStep, ObserverStep, PlantStep
 from ftc_core.scheme.backstepping import BacksteppingController
 from ftc_core.scheme.evaluation import Diagnoser
@@ -14,11 +16,20 @@ from ftc_core.scheme.plant import Plant, Scenario
 from ftc_core.scheme.simulation import simulate
 
 
+def estimate_message(n):
+    """Where the observer node's step writes: the values of its estimate message."""
+    return JointStateLayout(topics.estimate_names(n)).values
+
+
+def evaluation_message():
+    return JointStateLayout(topics.EVALUATION_NAMES).values
+
+
 def steppers(params):
     plant_p = params["plant_sim"]
     plant = Plant(plant_p, plant_p["dt"], Scenario.nominal(plant_p))
-    observer = ObserverStep(Observer(params["observer"]), params["observer"]["state_bound"])
-    diagnoser = DiagnoserStep(Diagnoser(params["diagnoser"]), 4 * plant.n + 6)
+    observer = ObserverStep(Observer(params["observer"]), params["observer"]["state_bound"], estimate_message(plant.n))
+    diagnoser = DiagnoserStep(Diagnoser(params["diagnoser"]), 4 * plant.n + 6, evaluation_message())
     controller = ControllerStep(BacksteppingController(params["controller"]), params["controller"]["command_bound"])
     return PlantStep(plant), observer, diagnoser, controller
 
@@ -81,7 +92,8 @@ def test_each_step_reports_its_bound_and_what_it_leaves_out(practical):
 def test_several_observer_steps_at_once_and_held_filters_are_the_single_steps(practical):
     """Realtime: an observer bridging lost measurements, a controller holding its filters over steps."""
     params = practical
-    at_once, one_by_one = (ObserverStep(Observer(params["observer"]), 1e6) for _ in range(2))
+    n = params["observer"]["order"]
+    at_once, one_by_one = (ObserverStep(Observer(params["observer"]), 1e6, estimate_message(n)) for _ in range(2))
     assert at_once.advance(10, 5, 0.3, -0.2, True)
     for k in range(10, 15):
         assert one_by_one.advance(k, 1, 0.3, -0.2, True)
@@ -90,7 +102,7 @@ def test_several_observer_steps_at_once_and_held_filters_are_the_single_steps(pr
     for c in (held, reference):
         c.estimate[:] = at_once.estimate
     held.command(True)
-    reference.controller.command(Estimate.from_vector(params["controller"]["order"], at_once.estimate), np.array([True]))
+    reference.controller.command(Estimate.from_vector(n, at_once.estimate), np.array([True]))
     reference.controller.advance()
     for _ in range(3):
         held.hold()
@@ -101,7 +113,7 @@ def test_several_observer_steps_at_once_and_held_filters_are_the_single_steps(pr
 def test_a_diagnoser_changed_at_run_time_is_read_once_prepared(practical):
     params = practical
     lean, reference = Diagnoser(params["diagnoser"]), Diagnoser(params["diagnoser"])
-    step = DiagnoserStep(lean, 4 * params["observer"]["order"] + 6)
+    step = DiagnoserStep(lean, 4 * params["observer"]["order"] + 6, evaluation_message())
     step.estimate[:] = np.linspace(0.1, 0.9, step.estimate.size)
     for k in range(40):
         if k == 20:

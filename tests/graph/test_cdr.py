@@ -182,6 +182,8 @@ def test_layout_encodes_the_serializer_bytes_and_reads_what_the_full_decoder_rea
                                      effort=values if field == "effort" else [], frame_id=frame_id)
     layout = cdr.JointStateLayout(names, field, frame_id)
     assert layout.encode(stamp, values) == data
+    layout.values[:] = values                         # the values written in place, then stamped
+    assert layout.stamped(stamp) == data
     got_stamp, got = layout.decode(data)
     full = cdr.deserialize_joint_state(data)
     assert got_stamp == full[0] == stamp

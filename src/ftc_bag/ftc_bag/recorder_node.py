@@ -163,6 +163,7 @@ class Recorder(Hosted, Node):
         self._lost: dict[str, int] = {}   # samples DDS reports lost, per topic
         # every node seen writing a loop topic or /clock
         self._writers: dict[str, set[str]] = {t: set() for t in (*graph.LOOP_TOPICS, graph.CLOCK)}
+        self._writer_counts: dict[str, int] = {}   # each topic's writers when last listed
         self._write_failed = ""           # why a write failed (then the recording stops)
 
         self._writer = self._open_writer(p, argv if argv is not None else sys.argv)
@@ -238,11 +239,19 @@ class Recorder(Hosted, Node):
 
     def _note_writers(self) -> None:
         """The nodes writing each loop topic, for the bag's ``ftc_ros_writers`` record: readers of the
-        bag tell a foreign writer by it (its messages cannot be told apart one by one)."""
+        bag tell a foreign writer by it (its messages cannot be told apart one by one). The writers are
+        listed again only when a topic's count of them has changed, or its last list had a writer whose
+        node was not discovered yet: a listing (get_publishers_info_by_topic) at every discovery was a
+        tenth of the CPU of a composed process at 1 kHz."""
         for topic, names in self._writers.items():
+            count = self.count_publishers(topic)
+            if self._writer_counts.get(topic) == count:
+                continue
+            infos = self.get_publishers_info_by_topic(topic)
             names.update(f"{info.node_namespace.rstrip('/')}/{info.node_name}"
-                         for info in self.get_publishers_info_by_topic(topic)
-                         if info.node_name != "_NODE_NAME_UNKNOWN_")
+                         for info in infos if info.node_name != "_NODE_NAME_UNKNOWN_")
+            if all(info.node_name != "_NODE_NAME_UNKNOWN_" for info in infos):
+                self._writer_counts[topic] = count
 
     def _subscribe_graph(self, mode: str) -> None:
         """Subscribe to every topic of the ftc_ros graph at once, with the QoS its publishers offer in

@@ -138,14 +138,32 @@ class LoopNode(Hosted, Node):
 
     def publish_vector(self, publisher, k: int, values) -> None:
         """Publish one value per name (see vector_publisher) stamped t_k, encoded into the topic's template."""
+        publisher.publish(self._layouts[publisher].encode(k * self.dt_ns, values))
+        self._published(publisher, k)
+
+    def vector_values(self, publisher):
+        """The values of `publisher`'s next message, to be written in place (by a compiled step) and sent
+        with publish_values: one thread at a time."""
+        return self._layouts[publisher].values
+
+    def publish_values(self, publisher, k: int) -> None:
+        """Publish what vector_values holds, stamped t_k."""
+        publisher.publish(self._layouts[publisher].stamped(k * self.dt_ns))
+        self._published(publisher, k)
+
+    def _published(self, publisher, k: int) -> None:
+        self.output_step = k
         if publisher is self._primary:
             self.outputs += 1
-        publisher.publish(self._layouts[publisher].encode(k * self.dt_ns, values))
-        self.output_step = k
+            if self.steps is not None and k == self.steps - 1:
+                # the node's figures at the scenario's last step, in the bag however short the run's wall
+                # time (the timer's reports come once a second)
+                self.publish_diagnostics()
 
     def subscribe_vector(self, topic: str, names, on_vector, field: str = "position"):
         """Subscribe to a named vector; `on_vector(k, values)` gets only checked input (names, length,
-        finite, stamp on the step grid); anything else is rejected and counted. `on_vector` may raise
+        finite, stamp on the step grid), the values a sequence of floats (a tuple, or an array for a message
+        not in the topic's usual layout); anything else is rejected and counted. `on_vector` may raise
         Rejected too (old, duplicate, future steps)."""
         names = list(names)
         layout = JointStateLayout(names, field)
@@ -154,12 +172,14 @@ class LoopNode(Hosted, Node):
         subscription = []                           # set below: the callback needs its own subscription
         every_step = topic in PLANT_STEP_TOPICS
 
+        decode = layout.decode
+
         def callback(data: bytes) -> None:
             try:
-                usual = layout.decode(data)        # the usual message: one comparison with the topic's template
+                usual = decode(data)               # the usual message: one comparison with the topic's template
                 stamp_ns, values = usual if usual is not None else self._decode_vector(data, names, field)
-                # a finite sum of squares: every value is finite (NaN and inf propagate; an overflow is checked in full)
-                if not math.isfinite(values.dot(values)) and not np.isfinite(values).all():
+                # a finite sum: every value is finite (NaN and inf propagate; an overflow is checked one by one)
+                if not math.isfinite(sum(values)) and not all(map(math.isfinite, values)):
                     raise Rejected("nonfinite", f"non-finite value in {field}")
                 k, rest = divmod(stamp_ns, dt_ns)
                 if rest or stamp_ns < 0:

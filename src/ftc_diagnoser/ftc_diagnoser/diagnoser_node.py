@@ -34,13 +34,13 @@ class DiagnoserNode(LoopNode):
         super().__init__("diagnoser", argv)
         self.diagnoser = Diagnoser(self.p)
         self.estimate_names = Estimate.names(self.n)
-        self.stepper = DiagnoserStep(self.diagnoser, len(self.estimate_names))
         self.inbox = StepInbox(("estimate", "y"))
         self.latest_y = None
         self.pending_changes: set[str] = set()
         self.flag = False
         self.last = {"P": float("nan"), "P_raw": float("nan")}
         self.evaluation_pub = self.vector_publisher(topics.EVALUATION, topics.EVALUATION_NAMES)
+        self.stepper = DiagnoserStep(self.diagnoser, len(self.estimate_names), self.vector_values(self.evaluation_pub))
         self.flag_pub = self.latched_bool(topics.FAULT_DETECTED)
         self.subscribe_vector(topics.ESTIMATE, self.estimate_names, self.on_estimate)
         self.subscribe_vector(topics.MEASUREMENT, topics.MEASUREMENT_NAMES, self.on_measurement)
@@ -112,7 +112,7 @@ class DiagnoserNode(LoopNode):
         raw_residual = self.stepper.advance(t, y)
         evaluation = self.stepper.evaluation              # topics.EVALUATION_NAMES
         self.held_errors = (evaluation[EVALUATION_E0], raw_residual)
-        self.publish_vector(self.evaluation_pub, k, evaluation)
+        self.publish_values(self.evaluation_pub, k)
         self.last = {"P": evaluation[0], "P_raw": evaluation[3]}
         if evaluation[FAULT] and not self.flag:
             self.flag = True
@@ -128,7 +128,7 @@ class DiagnoserNode(LoopNode):
 
     def restart(self, k: int) -> None:
         self.diagnoser, self.flag, self.message = Diagnoser(self.p), False, "no fault"
-        self.stepper = DiagnoserStep(self.diagnoser, len(self.estimate_names))
+        self.stepper = DiagnoserStep(self.diagnoser, len(self.estimate_names), self.vector_values(self.evaluation_pub))
         self.reset_pending = False
         self.held_errors = None
         self.on_start()

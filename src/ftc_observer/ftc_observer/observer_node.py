@@ -29,7 +29,6 @@ class ObserverNode(LoopNode):
     def __init__(self, argv):
         super().__init__("observer", argv)
         self.observer = Observer(self.p)
-        self.stepper = ObserverStep(self.observer, self.p["state_bound"])
         self.names = Estimate.names(self.n)
         self.k = 0
         self.faulty = False
@@ -37,6 +36,7 @@ class ObserverNode(LoopNode):
         self.inbox = StepInbox(("y", "u", "fault"))
         self.latest = {"y": None, "u": 0.0, "fault": False}          # realtime holds
         self.estimate_pub = self.vector_publisher(topics.ESTIMATE, self.names)
+        self.stepper = ObserverStep(self.observer, self.p["state_bound"], self.vector_values(self.estimate_pub))
         self.mode_pub = self.latched_string(topics.OBSERVER_MODE)
         self.subscribe_vector(topics.MEASUREMENT, topics.MEASUREMENT_NAMES, lambda k, v: self.receive("y", k, v[0]))
         self.subscribe_vector(topics.COMMAND, topics.COMMAND_NAMES, lambda k, v: self.receive("u", k, v[0]), "effort")
@@ -53,7 +53,7 @@ class ObserverNode(LoopNode):
 
     def restart(self, k: int) -> None:
         self.observer, self.faulty, self.k = Observer(self.p), False, k
-        self.stepper = ObserverStep(self.observer, self.p["state_bound"])
+        self.stepper = ObserverStep(self.observer, self.p["state_bound"], self.vector_values(self.estimate_pub))
         self.latest.update(u=0.0, fault=False)
         self.message = f"observer {LAWS[False]}"
         self.on_start()
@@ -76,7 +76,7 @@ class ObserverNode(LoopNode):
             return
         if self.steps is not None and self.k >= self.steps:
             return                        # the scenario's last step was k - 1: nothing more to publish
-        self.publish_vector(self.estimate_pub, self.k, self.stepper.estimate)
+        self.publish_values(self.estimate_pub, self.k)
 
     def receive(self, name: str, k: int, value) -> None:
         if not self.lockstep:

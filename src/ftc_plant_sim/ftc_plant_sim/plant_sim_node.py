@@ -131,7 +131,7 @@ class PlantSimNode(LoopNode):
             self.loop_started = time.monotonic()
         t = self.k * self.dt
         self.clock_pub.publish(serialize_clock(self.k * self.dt_ns))
-        active = bool(self.plant.fault_active(t)[0])
+        active = self.stepper.fault_active(t) if self.stepper is not None else bool(self.plant.fault_active(t)[0])
         if active != self.fault_published:
             self.fault_pub.publish(Bool(data=active))
             self.fault_published = active

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import functools
 import struct
-import threading
 from typing import Any, Sequence
 
 import numpy as np
@@ -143,22 +142,24 @@ class JointStateLayout:
         self._middle = template[12:values_at]                     # after the stamp: names, counts, padding
         self._tail = template[self._values_end:]                  # the empty arrays after the values
         self._length = len(template)
-        # encode writes the stamp and the values into this copy of the template (a lock: realtime nodes
-        # publish from two threads) and returns its bytes
+        self._floats = struct.Struct(f"<{len(self.names)}d")
+        # a message whose values are written in place (values) and sent with a stamp (stamped): a node's
+        # compiled step writes its output straight into it
         self._message = bytearray(template)
-        self._values = np.frombuffer(self._message, "<f8", len(self.names), values_at)
-        self._encoding = threading.Lock()
+        self.values = np.frombuffer(self._message, "<f8", len(self.names), values_at)
 
     def encode(self, stamp_ns: int, values) -> bytes:
         """The message stamped `stamp_ns` carrying `values` (equal to serialize_joint_state's bytes)."""
         a = values if type(values) is np.ndarray else np.asarray(values, float)
         if a.size != len(self.names):
             raise ValueError(f"expected {len(self.names)} values, got {a.size}")
-        sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
-        with self._encoding:
-            _STAMP.pack_into(self._message, 4, sec, nanosec)
-            self._values[:] = a if a.ndim == 1 else a.reshape(-1)
-            return bytes(self._message)
+        return b"".join((_CDR_LE, _STAMP.pack(*divmod(int(stamp_ns), 1_000_000_000)), self._middle,
+                         a.astype("<f8", copy=False).tobytes(), self._tail))
+
+    def stamped(self, stamp_ns: int) -> bytes:
+        """The message stamped `stamp_ns` carrying what `values` holds (written by one thread at a time)."""
+        _STAMP.pack_into(self._message, 4, *divmod(stamp_ns, 1_000_000_000))
+        return bytes(self._message)
 
     def rows(self, stamps_ns, values) -> np.ndarray:
         """K messages at once, one row of bytes each (uint8, K x length): row k equals
@@ -172,15 +173,15 @@ class JointStateLayout:
         rows[:, self._values_at:self._values_end] = a.view(np.uint8).reshape(stamps.size, -1)
         return rows
 
-    def decode(self, data: bytes) -> tuple[int, np.ndarray] | None:
-        """``(stamp_ns, values)`` of a little-endian message with exactly this layout; None for any other
+    def decode(self, data: bytes) -> tuple[int, tuple[float, ...]] | None:
+        """``(stamp_ns, values)`` of a little-endian message with exactly this layout, the values a tuple (for
+        a few values, several times cheaper than an array and its checks); None for any other message
         (decode it with :func:`deserialize_joint_state`)."""
         if (len(data) != self._length or not data.startswith(b"\x00\x01") or not data.startswith(self._middle, 12)
                 or not data.endswith(self._tail)):
             return None
         sec, nsec = _STAMP.unpack_from(data, 4)
-        values = np.frombuffer(data, "<f8", len(self.names), self._values_at).astype(np.float64)
-        return sec * 1_000_000_000 + nsec, values
+        return sec * 1_000_000_000 + nsec, self._floats.unpack_from(data, self._values_at)
 
 
 def _values_offset(head_end: int, field: str) -> int:

@@ -1,13 +1,14 @@
 """Each loop node's step as one compiled call on its block's arrays: the block's kernels (scheme/), the
-divergence guard, and the vector the node publishes written into a buffer reused at every step.
+divergence guard, and the vector the node publishes written straight into its message.
 
 The block classes (Plant, Observer, Diagnoser, BacksteppingController) make a call per kernel and build
-arrays and tuples around each, and numba converts every argument of every call (the plant's model
-kernels, first-class functions, alone cost about 25 us a call); at 1 kHz in a composed process that was
-most of a step. Here each node's step is a compiled generator, made once with every array it works on:
-a step writes its inputs into the generator's input arrays and takes the next value, so that nothing is
-converted or allocated per step. The maths is the blocks' own, in the same order, so what a node
-publishes is bit for bit what the block classes give (tests/core/test_node_steps.py).
+arrays and tuples around each, and numba converts every argument of every call: Plant.measure and
+Plant.step took about 60 us a call each, nearly all of it converting the model's kernels (first-class
+functions), where the step and the measurement themselves take about 1 us. Here each node's step is a
+compiled generator, made once with every array it works on: a step writes its inputs into the
+generator's input arrays and takes the next value, so that nothing is converted or allocated per step.
+The maths is the blocks' own, in the same order, so what a node publishes is bit for bit what the block
+classes give (tests/core/test_node_steps.py).
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ import time
 import numpy as np
 from numba import njit
 
+from ftc_core.graph import topics
+from ftc_core.graph.cdr import JointStateLayout
 from ftc_core.scheme.backstepping import BacksteppingController, control_command, filters_advance
 from ftc_core.scheme.evaluation import Diagnoser, diagnose
 from ftc_core.scheme.guard import within_bound, within_bounds
@@ -45,12 +48,17 @@ class PlantStep:
     def __init__(self, plant: Plant):
         s, n = plant.scenario, plant.n
         self.plant = plant
+        self.fault_time = float(s.fault_time[0])
         self.y = np.full(1, np.nan)
         self._inputs = np.zeros(3)
         self._steps = plant_node_steps(
             self._inputs, float(plant.dt), plant.model.kernels, plant.model.constants,
             *(np.ascontiguousarray(a, float) for a in (s.amplitude, s.frequency, s.phase, s.fault_time)),
             plant.x, plant.model.state_bound, np.empty((4, n)), np.empty(n), np.empty(n), self.y)
+
+    def fault_active(self, t: float) -> bool:
+        """Plant.fault_active of run 0."""
+        return t >= self.fault_time
 
     def advance(self, t: float, t_next: float, u: float) -> bool:
         """False when the state left its bounds (check_bound then says where)."""
@@ -86,12 +94,13 @@ def observer_node_steps(counts, inputs, dt, s, constants, bound, rates, stage, b
 
 class ObserverStep:
     """The observer node's step: `advance(k, steps, y, u, faulty)` steps the observer from t_k and leaves
-    the estimate it publishes in `estimate` (4 n + 6 entries)."""
+    the estimate it publishes in `estimate` (4 n + 6 entries: the values of the estimate's message,
+    JointStateLayout.values)."""
 
-    def __init__(self, observer: Observer, state_bound: float):
+    def __init__(self, observer: Observer, state_bound: float, estimate: np.ndarray):
         n, r, size = observer.n, observer.r, observer.state.shape[1]
         self.observer = observer
-        self.estimate = np.full(4 * n + 6, np.nan)
+        self.estimate = estimate
         self._counts, self._inputs = np.zeros(3, np.int64), np.zeros(2)
         self._steps = observer_node_steps(
             self._counts, self._inputs, float(observer.dt), observer.state, observer.constants, float(state_bound),
@@ -131,13 +140,14 @@ def diagnoser_node_steps(counts, inputs, dt, estimate, window, detector, raw_win
 
 class DiagnoserStep:
     """The diagnoser node's step: `advance(t_k, y_k)` diagnoses the estimate in `estimate` and leaves the
-    evaluation it publishes in `evaluation`. `prepare` after any change of the diagnoser's window or arm time
-    (its step reads them as they were when prepared)."""
+    evaluation it publishes in `evaluation` (the values of the evaluation's message, JointStateLayout.values).
+    `prepare` after any change of the diagnoser's window or arm time (its step reads them as they were when
+    prepared)."""
 
-    def __init__(self, diagnoser: Diagnoser, estimate_size: int):
+    def __init__(self, diagnoser: Diagnoser, estimate_size: int, evaluation: np.ndarray):
         self.diagnoser = diagnoser
         self.estimate = np.full(estimate_size, np.nan)      # the input, copied in by the caller
-        self.evaluation = np.full(9, np.nan)
+        self.evaluation = evaluation
         self._counts, self._inputs = np.zeros(1, np.int64), np.zeros(2)
         self.prepare()
 
@@ -207,10 +217,11 @@ class ControllerStep:
 def warm_up(params) -> None:
     """Each node's step compiled (or loaded from the cache) once, as scheme.warm_up does for the blocks:
     before many node processes start at once (scripts/setup.sh, the tests)."""
-    plant_p = params["plant_sim"]
+    plant_p, n = params["plant_sim"], params["observer"]["order"]
     PlantStep(Plant(plant_p, plant_p["dt"], Scenario.nominal(plant_p)))
-    ObserverStep(Observer(params["observer"]), params["observer"]["state_bound"])
-    DiagnoserStep(Diagnoser(params["diagnoser"]), 4 * params["observer"]["order"] + 6)
+    ObserverStep(Observer(params["observer"]), params["observer"]["state_bound"],
+                 JointStateLayout(topics.estimate_names(n)).values)
+    DiagnoserStep(Diagnoser(params["diagnoser"]), 4 * n + 6, JointStateLayout(topics.EVALUATION_NAMES).values)
     ControllerStep(BacksteppingController(params["controller"]), params["controller"]["command_bound"])
 
 
