@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "graph"))   # rosgraph: the graph tests' helpers
 from rosgraph import domain_id, ros_env  # noqa: E402
 
-from ftc_core.parameters.schema import load_parameter_file  # noqa: E402
+from ftc_core.scheme.parameter_set import load_parameter_file  # noqa: E402
 from ftc_core.analysis.runs import parameters_text  # noqa: E402
 
 
