@@ -130,5 +130,4 @@ fi
 # numba compiles the scheme's kernels on first use (tens of seconds) and caches them by source digest;
 # doing it here means the first test, or many nodes starting at once, load them from the cache instead
 log "$(cd / && "$PY" -m ftc_core.scheme.warm_up)"
-log "$(cd / && "$PY" -m ftc_core.graph.node_steps)"
 log "done"

@@ -27,11 +27,9 @@ except ImportError:                         # running from a checkout without th
 def compiled_kernels():
     """The scheme's kernels compiled (or loaded from numba's cache) once, before any test starts nodes:
     after a source edit, every node process would otherwise compile them itself at its first step."""
-    from ftc_core.graph import node_steps
     from ftc_core.scheme.parameter_set import parse_parameters
     from ftc_core.scheme.warm_up import warm_up
     warm_up(parse_parameters({}))
-    node_steps.warm_up(parse_parameters({}))
 
 
 @pytest.fixture(scope="session")

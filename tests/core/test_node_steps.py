@@ -1,4 +1,4 @@
-"""The nodes' one-call steps (ftc_core.graph.node_steps) against the compiled offline loop, bit for bit, and
+"""The nodes' one-call steps (ftc_core.scheme.node_steps) against the compiled offline loop, bit for bit, and
 their guards and the paths of a realtime node (several observer steps at once, filters held, a changed
 diagnoser)."""
 
@@ -8,7 +8,7 @@ import numpy as np
 
 from ftc_core.graph import topics
 from ftc_core.graph.cdr import JointStateLayout
-from ftc_core.graph.node_steps import ControllerStep, DiagnoserStep, ObserverStep, PlantStep
+from ftc_core.scheme.node_steps import ControllerStep, DiagnoserStep, ObserverStep, PlantStep
 from ftc_core.scheme.backstepping import BacksteppingController
 from ftc_core.scheme.evaluation import Diagnoser
 from ftc_core.scheme.observer import Estimate, Observer

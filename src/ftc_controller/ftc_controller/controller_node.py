@@ -21,7 +21,7 @@ from ftc_common.inbox import StepInbox
 from ftc_common.node import OK, STALE, LoopNode
 from ftc_core.graph import topics
 from ftc_core.graph.exit_codes import EXIT_DIVERGED
-from ftc_core.graph.node_steps import ControllerStep
+from ftc_core.scheme.node_steps import ControllerStep
 from ftc_core.scheme.backstepping import BacksteppingController
 from ftc_core.scheme.guard import check_bound
 from ftc_core.scheme.observer import Estimate

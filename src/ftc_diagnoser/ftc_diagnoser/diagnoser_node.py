@@ -19,7 +19,7 @@ from ftc_common import process
 from ftc_common.inbox import StepInbox
 from ftc_common.node import OK, LoopNode, Rejected
 from ftc_core.graph import topics
-from ftc_core.graph.node_steps import DiagnoserStep
+from ftc_core.scheme.node_steps import DiagnoserStep
 from ftc_core.scheme.evaluation import Diagnoser
 from ftc_core.scheme.observer import Estimate
 

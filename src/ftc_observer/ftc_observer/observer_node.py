@@ -15,7 +15,7 @@ from ftc_common.inbox import StepInbox
 from ftc_common.node import OK, LoopNode
 from ftc_core.graph import topics
 from ftc_core.graph.exit_codes import EXIT_DIVERGED
-from ftc_core.graph.node_steps import ObserverStep
+from ftc_core.scheme.node_steps import ObserverStep
 from ftc_core.scheme.guard import check_bound
 from ftc_core.scheme.observer import Estimate, Observer
 

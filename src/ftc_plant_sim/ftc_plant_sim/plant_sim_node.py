@@ -26,7 +26,7 @@ from ftc_core.graph import topics
 from ftc_core.graph.cdr import serialize_clock
 from ftc_core.graph.exit_codes import EXIT_DIVERGED
 from ftc_core.graph.lockstep import RECORDER_LAG
-from ftc_core.graph.node_steps import PlantStep
+from ftc_core.scheme.node_steps import PlantStep
 from ftc_core.scheme.guard import check_bound
 from ftc_core.scheme.plant import Plant, Scenario, make_plant
 

@@ -13,6 +13,7 @@ import numpy as np
 from ftc_core.scheme.parameter_set import ParameterSet, parse_parameters
 from ftc_core.scheme.backstepping import BacksteppingController
 from ftc_core.scheme.evaluation import Diagnoser
+from ftc_core.scheme import node_steps
 from ftc_core.scheme.guard import check_bound
 from ftc_core.scheme.observer import Observer
 from ftc_core.scheme.plant import Plant, Scenario
@@ -20,8 +21,8 @@ from ftc_core.scheme.simulation import simulate
 
 
 def warm_up(params: ParameterSet) -> None:
-    """One step of each block class (the nodes' calls) and two short simulations: one run (ftc-sim's
-    one-run kernels) and a batch (the tools' SIMD lanes)."""
+    """One step of each block class, each node's step (node_steps) and two short simulations: one run
+    (ftc-sim's one-run kernels) and a batch (the tools' SIMD lanes)."""
     plant_p = params["plant_sim"]
     plant = Plant(plant_p, plant_p["dt"], Scenario.nominal(plant_p))
     observer, controller = Observer(params["observer"]), BacksteppingController(params["controller"])
@@ -40,6 +41,7 @@ def warm_up(params: ParameterSet) -> None:
     plant.rate(0.0, np.zeros(1))
     plant.model.drift(plant.x)
     plant.model.fault(plant.x)
+    node_steps.warm_up(params)
     simulate(params, duration=10 * plant.dt)
     simulate(params, duration=10 * plant.dt, batch=2)
 

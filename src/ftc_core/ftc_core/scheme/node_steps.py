@@ -13,8 +13,6 @@ classes give (tests/core/test_node_steps.py).
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 from numba import njit
 
@@ -215,22 +213,10 @@ class ControllerStep:
 
 
 def warm_up(params) -> None:
-    """Each node's step compiled (or loaded from the cache) once, as scheme.warm_up does for the blocks:
-    before many node processes start at once (scripts/setup.sh, the tests)."""
+    """Each node's step compiled (or loaded from the cache) once (scheme.warm_up)."""
     plant_p, n = params["plant_sim"], params["observer"]["order"]
     PlantStep(Plant(plant_p, plant_p["dt"], Scenario.nominal(plant_p)))
     ObserverStep(Observer(params["observer"]), params["observer"]["state_bound"],
                  JointStateLayout(topics.estimate_names(n)).values)
     DiagnoserStep(Diagnoser(params["diagnoser"]), 4 * n + 6, JointStateLayout(topics.EVALUATION_NAMES).values)
     ControllerStep(BacksteppingController(params["controller"]), params["controller"]["command_bound"])
-
-
-def main() -> None:
-    from ftc_core.scheme.parameter_set import parse_parameters
-    start = time.perf_counter()
-    warm_up(parse_parameters({}))
-    print(f"ftc_core node steps compiled or loaded from the cache in {time.perf_counter() - start:.1f} s")
-
-
-if __name__ == "__main__":
-    main()
