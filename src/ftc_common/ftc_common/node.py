@@ -469,6 +469,11 @@ class LoopNode(Hosted, Node):
             self._clock_gone_since = now
         return self.scenario_over(self.output_step) or (not self.lockstep and now - self._clock_gone_since > END_GRACE_S)
 
+    def on_process_end(self) -> None:
+        """The node's figures once more when its process ends (a run shorter than the diagnostics timer's
+        period would otherwise end without any)."""
+        self.publish_diagnostics()
+
     def finish(self, signal_name: str | None) -> None:
         self.close()
 
