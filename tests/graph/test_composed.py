@@ -245,7 +245,9 @@ def run_too_fast(tmp_path, groups: list[list[str]], dt: float, duration: float) 
         logs = "\n".join((tmp_path / f"group{i}.log").read_text() for i in range(len(groups)))
         assert procs[-1].wait(timeout=180) == 0, logs
         time.sleep(0.5)                      # the last diagnostics on their way
-        return {name: probe.status(name)[-1][2] for name in ("plant_sim", "observer", "diagnoser", "controller")}
+        statuses = {name: probe.status(name) for name in ("plant_sim", "observer", "diagnoser", "controller")}
+        assert all(statuses.values()), f"no /diagnostics from {[name for name, got in statuses.items() if not got]}"
+        return {name: got[-1][2] for name, got in statuses.items()}
     finally:
         stop(*procs)
         probe.close()

@@ -117,13 +117,13 @@ def test_lockstep_robot_graph_equals_the_offline_loop(tmp_path):
     assert "rejected" not in logs and "foreign" not in logs
 
 
-def realtime_robot_run(tmp_path, duration: float):
-    """ftc-launch --mode realtime at dt = 5 ms on the robot graph (the robot apart), a stale command after 0.2 s
-    (as test_graph's realtime test); the plant's last status from the bag and the run."""
+def realtime_robot_run(tmp_path, duration: float, layout: str = "plant-apart"):
+    """ftc-launch --mode realtime at dt = 5 ms on the robot graph (by default the robot apart), a stale
+    command after 0.2 s (as test_graph's realtime test); the last status of each node from the bag, and the run."""
     path, params = robot_params(tmp_path, duration, dt=0.005)
     params = params.with_overrides(node="plant_sim", command_timeout=0.2)
     path.write_text(parameters_text(params))
-    proc, out, doc = launch(tmp_path, path, "--mode", "realtime", "--processes", "plant-apart", name="rt")
+    proc, out, doc = launch(tmp_path, path, "--mode", "realtime", "--processes", layout, name="rt")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     from ftc_core.graph import topics
     from ftc_core.recording.codec import deserialize
@@ -146,6 +146,20 @@ def test_realtime_robot_graph_keeps_up(tmp_path, duration):
     assert last["plant_sim"]["mode"] == "realtime" and int(last["robot_adapter"]["commands_sent"]) > 0
     assert int(last["plant_sim"]["stale_steps"]) == 0, last["plant_sim"]
     assert run.steps > 0.9 * duration / 0.005
+
+
+def test_realtime_robot_graph_composed_applies_fresh_commands(tmp_path):
+    """The same closed loop at dt = 5 ms on the wall clock, the robot, the adapter and the three nodes in one
+    process: each tick runs the loop through the hand-over in the ticker's thread, so the command the robot
+    applies is that of its own step (or one or two behind when a drain is cut short) however loaded the
+    machine: a stall delays the tick, it does not age the command. Hence in the default suite, unlike the
+    robot apart (above), where a loaded machine gives the loop the 3 steps of latency that diverge it."""
+    last, run = realtime_robot_run(tmp_path, 3.0, layout="one")
+    plant = last["plant_sim"]
+    assert plant["mode"] == "realtime" and int(last["robot_adapter"]["commands_sent"]) > 0, last
+    assert int(plant["stale_steps"]) == 0 and int(plant["command_lag_p99_steps"]) <= 2, plant
+    assert run.steps == 600, run.steps            # every step on every loop topic: nothing lost in a stall
+    assert np.isfinite(run.u).all() and np.abs(run.x[:, 0]).max() < 10.0
 
 
 def test_realtime_adapter_on_a_robot_of_its_own_time(tmp_path):

@@ -153,8 +153,10 @@ class LoopNode(Hosted, Node):
         dt_ns, watched = self.dt_ns, self._watched
         subscription = []                           # set below: the callback needs its own subscription
         every_step = topic in PLANT_STEP_TOPICS
+        newest = -1                                 # the last step handed to on_vector
 
         def callback(data: bytes) -> None:
+            nonlocal newest
             try:
                 usual = layout.decode(data)        # the usual message: one comparison with the topic's template
                 stamp_ns, values = usual if usual is not None else self._decode_vector(data, names, field)
@@ -167,10 +169,11 @@ class LoopNode(Hosted, Node):
                 if not self.lockstep:
                     now = self.current_step()
                     self.check_not_future(k, now)
-                    if self.superseded(subscription[0], every_step, k, now):
+                    if self.superseded(subscription[0], every_step, k, now, newest):
                         self.superseded_samples += 1
                         return
                 on_vector(k, values)
+                newest = k
                 if topic in watched:
                     self._arrived(topic, k)
             except Rejected as exc:
@@ -179,18 +182,18 @@ class LoopNode(Hosted, Node):
         subscription.append(self.create_subscription(JointState, topic, callback, self.input_qos, raw=True))
         return subscription[0]
 
-    def superseded(self, subscription, every_step: bool, k: int, now: int | None) -> bool:
+    def superseded(self, subscription, every_step: bool, k: int, now: int | None, newest: int) -> bool:
         """Realtime: a newer sample of the same input is already waiting, so this one is passed over and
         the node bridges to the newer one (a loop that fell behind catches up at once, and the command's
         age stays bounded instead of growing with a backlog worked through in order). Known for a sample
         handed over in the process (the bus holds the newer one) and for the plant's per-step outputs:
-        the plant publishes them with /clock, so one stamped behind the clock has a newer one behind it.
-        Only for steps just behind the clock: an older one goes on to be refused (old) or taken for a
-        restarted plant."""
+        the plant publishes /clock first, so one stamped behind the clock has a newer one behind it, however
+        far behind (a backlog as deep as the input's history). Only for steps past `newest`, the last one
+        used: an older one goes on to be refused (old) or taken for a restarted plant."""
         bus = handover.BUS
         if bus is not None and bus.pending(subscription):
             return True
-        return every_step and now is not None and now - LOOKAHEAD < k < now
+        return every_step and now is not None and newest < k < now
 
     @staticmethod
     def _decode_vector(data: bytes, names: list[str], field: str) -> tuple[int, np.ndarray]:
@@ -448,6 +451,9 @@ class LoopNode(Hosted, Node):
         if self._clock_gone_since is None:
             self._clock_gone_since = now
         return self.scenario_over(self.output_step) or (not self.lockstep and now - self._clock_gone_since > END_GRACE_S)
+
+    def on_process_end(self) -> None:
+        self.publish_diagnostics()
 
     def finish(self, signal_name: str | None) -> None:
         self.close()

@@ -62,6 +62,9 @@ class Hosted:
     def on_spin(self) -> None:
         """Called every CHECK_PERIOD_S while the process spins."""
 
+    def on_process_end(self) -> None:
+        """The process ends while this node still runs (a node beside it has finished): its last word."""
+
     def finish(self, signal_name: str | None) -> None:
         """Clean-up before the node is destroyed; `signal_name` when a signal ended the process."""
 
@@ -142,20 +145,24 @@ def _spin(nodes: list, ended_by: list[int]) -> int:
             node.on_spin()
         codes = [node.exit_code() for node in nodes]
         if any(code not in (None, EXIT_OK) for code in codes):
-            return _end(bus, next(code for code in codes if code not in (None, EXIT_OK)))
+            return _end(bus, next(code for code in codes if code not in (None, EXIT_OK)), nodes, codes)
         if EXIT_OK in codes:
             ending_at = ending_at or time.monotonic() + END_TOGETHER_S
             # every node that ends by itself has (or the wait is over): a recorder hosted here has then
             # every message of the run's last step, and the plant has its closing line out
             if all(code is not None for node, code in zip(nodes, codes) if node.ends_by_itself()) \
                     or time.monotonic() > ending_at:
-                return _end(bus, EXIT_OK)
+                return _end(bus, EXIT_OK, nodes, codes)
     return EXIT_OK
 
 
-def _end(bus, code: int) -> int:
-    """The process's exit code, once what was handed over is delivered (to a recorder hosted here) and the
-    last messages and diagnostics had LINGER_S to leave the process."""
+def _end(bus, code: int, nodes: list, codes: list) -> int:
+    """The process's exit code, once the nodes still running have had their last word (their final
+    diagnostics: a run may end before a reader's first periodic one), what was handed over is delivered
+    (to a recorder hosted here) and the last messages had LINGER_S to leave the process."""
+    for node, node_code in zip(nodes, codes):
+        if node_code is None:
+            node.on_process_end()
     deadline = time.monotonic() + LINGER_S
     while bus is not None and bus.has_work() and time.monotonic() < deadline:
         bus.drain()
