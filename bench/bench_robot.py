@@ -7,7 +7,7 @@
    --runs fresh fault-free runs (false alarms), --runs faulty runs with the fault time drawn in 15..25 s
    (detections, delays) with FTC and the same runs without FTC (rms x1 over the last 10 s).
 
-    python bench/bench_robot.py --runs 16          # about 10 min on 2 quiet cores
+    python bench/bench_robot.py --runs 16 [--margin 0.2]          # about 10 min on 2 quiet cores
 """
 
 from __future__ import annotations
@@ -51,6 +51,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", type=int, default=16)
     ap.add_argument("--duration", type=float, default=40.0)
+    ap.add_argument("--margin", type=float, default=0.0, help="P_th = sup * (1 + margin), as ftc-calibrate --margin")
     args = ap.parse_args()
     load = open("/proc/loadavg").read().split()[:3]
     print(f"load average at start: {' '.join(load)}")
@@ -59,10 +60,10 @@ def main() -> None:
 
     params = load_parameter_file(CONFIG).with_overrides(duration=args.duration)
     N = args.runs
-    calibration = calibrate_threshold(params, N, seed=1, batch_size=N)
+    calibration = calibrate_threshold(params, N, seed=1, batch_size=N, margin=args.margin)
     P_th, raw_th = calibration["threshold"], calibration["raw_threshold"]
-    print(f"P_th = sup P after arm_time over {N} fault-free MuJoCo runs (seed 1): {P_th:.6g} "
-          f"(comparison detector: {raw_th:.6g})")
+    print(f"P_th = sup P after arm_time over {N} fault-free MuJoCo runs (seed 1)"
+          f"{f' x (1 + {args.margin:g})' if args.margin else ''}: {P_th:.6g} (comparison detector: {raw_th:.6g})")
 
     rng = np.random.default_rng(2)
     plant_p = params["plant_sim"]
