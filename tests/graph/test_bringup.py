@@ -15,12 +15,15 @@ from rosgraph import stop
 from ftc_bringup.graph_plan import (
     PROCESS_LAYOUTS,
     executable,
-    file_layout_groups,
+    file_run_groups,
     group_name,
     hosted_recorder_arguments,
     hosting_the_recorder,
     layout_groups,
     recorder_arguments,
+    recorder_host,
+    recorder_place,
+    run_groups,
     run_timing,
 )
 from ftc_bringup.processes import repository_root
@@ -83,14 +86,35 @@ def test_the_plan_of_each_layout():
     assert [a for a in hosted if a != "-p" and not a.startswith("recorder:")] == ["--params-file", "p.yaml"]
 
 
+def test_the_recorder_is_hosted_in_a_composed_layout_unless_told():
+    """recorder_place and run_groups: ftc-launch's --recorder and the launch file's recorder:=."""
+    loop_nodes = ("observer", "diagnoser", "controller")
+    assert [recorder_place(layout) for layout in ("separate", "plant-apart", "one")] == ["apart", "hosted", "hosted"]
+    assert run_groups("separate", loop_nodes) == PROCESS_LAYOUTS["separate"]
+    assert recorder_host(run_groups("separate", loop_nodes)) is None
+    assert run_groups("plant-apart", loop_nodes) == (("recorder", "observer", "diagnoser", "controller"), ("plant_sim",))
+    assert recorder_host(run_groups("plant-apart", loop_nodes)) == "recorder+observer+diagnoser+controller"
+    assert recorder_host(run_groups("one", loop_nodes)) == "recorder+observer+diagnoser+controller+plant_sim"
+    assert run_groups("one", loop_nodes, "apart") == PROCESS_LAYOUTS["one"]
+    assert run_groups("plant-apart", loop_nodes, "hosted", "plant_sim")[-1] == ("recorder", "plant_sim")
+    with pytest.raises(ValueError, match="^hosted needs a composed layout"):
+        run_groups("separate", loop_nodes, "hosted")
+    with pytest.raises(ValueError, match="^aside is not a place of the recorder"):
+        recorder_place("one", "aside")
+
+
 @pytest.mark.parametrize("layout", sorted(PROCESS_LAYOUTS))
 @pytest.mark.parametrize("preset", ["practical.yaml", "mujoco_robot.yaml"])
 def test_the_launch_file_starts_the_processes_ftc_launch_starts_for_a_file(preset, layout):
     """The launch file reads the file's loop_nodes without the loader: the same processes as ftc-launch's
-    (layout_groups of the loaded plant_sim's loop_nodes); for the robot, its plant and the adapter."""
+    (run_groups of the loaded plant_sim's loop_nodes), the recorder where ftc-launch puts it; for the
+    robot, its plant and the adapter."""
     loop_nodes = load_parameter_file(CONFIG / preset)["plant_sim"]["loop_nodes"]
-    groups = file_layout_groups(CONFIG / preset, layout)
-    assert groups == layout_groups(layout, loop_nodes)
+    for recorder in (None, "apart") + (() if layout == "separate" else ("hosted",)):
+        groups = file_run_groups(CONFIG / preset, layout, recorder)
+        assert groups == run_groups(layout, loop_nodes, recorder)
+        assert (recorder_host(groups) is None) == (recorder_place(layout, recorder) == "apart")
+    groups = file_run_groups(CONFIG / preset, layout, "apart")
     roles = [role for group in groups for role in group]
     if preset == "mujoco_robot.yaml":
         assert "plant_sim" not in roles and groups[-1][-1] == "mujoco_plant" and "robot_adapter" in roles
@@ -106,8 +130,11 @@ def test_a_bad_file_is_one_line_for_the_launch_file(tmp_path):
         run_timing(tmp_path / "bad.yaml")
 
 
-def test_graph_launch_file_runs_the_graph(tmp_path, domain, monkeypatch):
-    """`ros2 launch ftc_bringup graph.launch.py`, through the launch API: a short run, its bag complete."""
+@pytest.mark.parametrize("layout", ["separate", "plant-apart", "one"])
+def test_graph_launch_file_runs_the_graph(layout, tmp_path, domain, monkeypatch):
+    """`ros2 launch ftc_bringup graph.launch.py processes:=LAYOUT`, through the launch API: a short run that
+    ends by itself, its bag complete, written by the recorder where ftc-launch puts it (hosted in the
+    composed process of the observer, apart in separate)."""
     pytest.importorskip("launch_ros", reason="launch_ros is not on PyPI: this needs a ROS 2 installation")
     from launch import LaunchDescription, LaunchService
     from launch.actions import IncludeLaunchDescription
@@ -119,7 +146,10 @@ def test_graph_launch_file_runs_the_graph(tmp_path, domain, monkeypatch):
     service = LaunchService(argv=sys.argv[:1])
     service.include_launch_description(LaunchDescription([IncludeLaunchDescription(
         PythonLaunchDescriptionSource(str(REPO / "src" / "ftc_bringup" / "launch" / "graph.launch.py")),
-        launch_arguments={"params_file": str(params), "processes": "plant-apart", "output": str(bag)}.items())]))
+        launch_arguments={"params_file": str(params), "processes": layout, "output": str(bag)}.items())]))
     assert service.run() == 0
-    marked = BagReader(bag).completeness
+    reader = BagReader(bag)
+    marked = reader.completeness
     assert marked.complete and marked.recorded == marked.expected == 200
+    recorders_process = Path(reader.metadata["ftc_ros"]["command"].split()[0]).name
+    assert recorders_process == ("recorder_node" if layout == "separate" else "container")

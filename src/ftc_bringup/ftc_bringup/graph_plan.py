@@ -60,6 +60,38 @@ def hosting_the_recorder(groups: tuple[tuple[str, ...], ...], beside: str = "obs
     return tuple(("recorder", *group) if beside in group else group for group in groups)
 
 
+#: Where the recorder runs: in the composed process of the observer (`hosted`, reading the loop from the
+#: process's hand-over), or in a process of its own (`apart`, the only place in `separate`).
+RECORDER_PLACES = ("hosted", "apart")
+
+
+def recorder_place(layout: str, recorder: str | None = None) -> str:
+    """`recorder` checked against `layout`, or the layout's default when None: hosted in a composed layout,
+    apart in `separate`. ValueError, its text starting with `recorder`, for a place that is not one, or
+    hosted in `separate`."""
+    if recorder is None:
+        return "apart" if layout == "separate" else "hosted"
+    if recorder not in RECORDER_PLACES:
+        raise ValueError(f"{recorder} is not a place of the recorder ({' or '.join(RECORDER_PLACES)})")
+    if recorder == "hosted" and layout == "separate":
+        raise ValueError("hosted needs a composed layout (plant-apart or one), not separate")
+    return recorder
+
+
+def run_groups(layout: str, loop_nodes, recorder: str | None = None, beside: str = "observer"
+               ) -> tuple[tuple[str, ...], ...]:
+    """The node processes of a run, as ftc-launch and the launch file start them: layout_groups, and with
+    the recorder hosted (recorder_place) the recorder first in the process of `beside`; apart, the recorder
+    is in none of them (it gets a process of its own)."""
+    groups = layout_groups(layout, loop_nodes)
+    return hosting_the_recorder(groups, beside) if recorder_place(layout, recorder) == "hosted" else groups
+
+
+def recorder_host(groups: tuple[tuple[str, ...], ...]) -> str | None:
+    """The group_name of the process of `groups` that hosts the recorder, None when it runs apart."""
+    return next((group_name(group) for group in groups if "recorder" in group), None)
+
+
 def group_name(roles: tuple[str, ...]) -> str:
     """A process's name in logs and messages: its role, or its roles joined by '+' when composed."""
     return "+".join(roles)
@@ -116,10 +148,11 @@ def run_timing(params_file: str | Path) -> dict:
     return _plant_values(params_file, ("dt", "duration", "lockstep"))
 
 
-def file_layout_groups(params_file: str | Path, layout: str) -> tuple[tuple[str, ...], ...]:
-    """layout_groups of `layout` for the loop nodes the file names (the robot's when robot_adapter is among
-    them), read as run_timing reads the file: the processes ftc-launch starts for it."""
-    return layout_groups(layout, _plant_values(params_file, ("loop_nodes",))["loop_nodes"])
+def file_run_groups(params_file: str | Path, layout: str, recorder: str | None = None
+                    ) -> tuple[tuple[str, ...], ...]:
+    """run_groups for the loop nodes the file names (the robot's when robot_adapter is among them), read as
+    run_timing reads the file: the processes ftc-launch starts for it."""
+    return run_groups(layout, _plant_values(params_file, ("loop_nodes",))["loop_nodes"], recorder)
 
 
 def _plant_values(params_file: str | Path, keys) -> dict:

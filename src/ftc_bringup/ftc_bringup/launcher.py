@@ -24,11 +24,13 @@ from typing import TYPE_CHECKING
 
 from ftc_bringup.graph_plan import (
     PROCESS_LAYOUTS,
+    RECORDER_PLACES,
     group_name,
-    hosting_the_recorder,
-    layout_groups,
     node_arguments,
     recorder_arguments,
+    recorder_host,
+    recorder_place,
+    run_groups,
     text_parameter,
 )
 from ftc_bringup.graph_runs import (
@@ -79,13 +81,10 @@ def run_graph(params, *, label: str, out: Path, env: dict, show_progress: bool =
     recorder_args = recorder_arguments(params_path, dt=p["dt"], duration=p["duration"], lockstep=p["lockstep"])
     snapshot = [("snapshot", ["--params-file", str(params_path), *text_parameter("output_dir", out / f"snapshots_{label}"),
                               "-p", f"graph_mode:={mode}"])] if snapshots else []
-    groups = layout_groups(layout, p["loop_nodes"])
-    if recorder == "hosted":
-        groups = hosting_the_recorder(groups, recorder_beside)
+    groups = run_groups(layout, p["loop_nodes"], recorder, recorder_beside)
     return run_processes(label=label, out=out, env=env, recorder_args=recorder_args,
                          nodes=snapshot + [(group_name(group), node_args) for group in groups],
-                         duration=p["duration"], show_progress=show_progress,
-                         recorder_host=next((group_name(g) for g in groups if "recorder" in g), None))
+                         duration=p["duration"], show_progress=show_progress, recorder_host=recorder_host(groups))
 
 
 def parse_arguments(argv):
@@ -107,7 +106,7 @@ def parse_arguments(argv):
     ap.add_argument("--processes", choices=tuple(PROCESS_LAYOUTS), default="separate",
                     help="where the four loop nodes run: a process each (default), the plant apart from the other "
                          "three composed in one, or all four in one")
-    ap.add_argument("--recorder", choices=("hosted", "apart"),
+    ap.add_argument("--recorder", choices=RECORDER_PLACES,
                     help="where the recorder runs: in the composed process of the observer, reading the loop from "
                          "the hand-over (hosted, the default of plant-apart and one), or in a process of its own "
                          "(apart, the only choice with separate; for comparisons)")
@@ -117,10 +116,10 @@ def parse_arguments(argv):
                          "(off, for comparisons); sets FTC_HANDOVER for the node processes")
     add_force_option(ap)
     args = ap.parse_args(argv)
-    if args.recorder is None:
-        args.recorder = "apart" if args.processes == "separate" else "hosted"
-    elif args.recorder == "hosted" and args.processes == "separate":
-        ap.error("--recorder hosted needs a composed layout (--processes plant-apart or one)")
+    try:
+        args.recorder = recorder_place(args.processes, args.recorder)
+    except ValueError as exc:
+        ap.error(f"--recorder {exc}")
     refuse_existing_outputs("ftc-launch", args.summary_json, force=args.force)
     return args
 
