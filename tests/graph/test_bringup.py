@@ -31,6 +31,7 @@ from ftc_core.graph import topics
 from ftc_core.recording.reader import BagReader
 from ftc_core.scheme.parameter_set import load_parameter_file
 
+
 def fresh_shell() -> dict[str, str]:
     """The environment of a new login shell (as `env -i` leaves it), with this test's discovery range:
     nothing of scripts/env.sh (venv, workspace, RMW) nor of the ROS wheels' start-up (LD_LIBRARY_PATH and
@@ -101,6 +102,20 @@ def test_the_recorder_is_hosted_in_a_composed_layout_unless_told():
         run_groups("separate", loop_nodes, "hosted")
     with pytest.raises(ValueError, match="^aside is not a place of the recorder"):
         recorder_place("one", "aside")
+
+
+def test_ftc_launch_takes_the_recorders_place_from_the_plan(capsys):
+    from ftc_bringup.launcher import parse_arguments
+
+    params = str(CONFIG / "practical.yaml")
+    places = [parse_arguments(["--params", params, "--processes", layout]).recorder
+              for layout in ("separate", "plant-apart", "one")]
+    assert places == ["apart", "hosted", "hosted"]
+    assert parse_arguments(["--params", params, "--processes", "one", "--recorder", "apart"]).recorder == "apart"
+    with pytest.raises(SystemExit) as exited:
+        parse_arguments(["--params", params, "--recorder", "hosted"])
+    assert exited.value.code == 2
+    assert "--recorder hosted needs a composed layout" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("layout", sorted(PROCESS_LAYOUTS))
