@@ -50,7 +50,7 @@ class LayoutsRecorderPlace(Substitution):
     """The recorder argument's default: graph_plan.recorder_place of the processes argument."""
 
     def describe(self):
-        return "hosted, or apart with processes:=separate"
+        return 'hosted, or apart with processes:=separate'
 
     def perform(self, context):
         return recorder_place(LaunchConfiguration('processes').perform(context))
