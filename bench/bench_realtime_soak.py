@@ -9,7 +9,7 @@ depth, numba's first calls) grows at the start and stops. So the run is cut in t
 rate of each process is printed for each third, in MB per minute: a leak shows the same rate in the
 last third as in the second, warm-up a rate near zero there.
 
-    python bench/bench_realtime_soak.py [--duration 300] [--dt 0.005] [--period 10] [--keep DIR]
+    python bench/bench_realtime_soak.py [--duration 300] [--dt 0.005] [--period 10] [--keep DIR] [--domain ID]
 
 Printed: RSS per process at every sample (one line each), then the table of growth per third.
 """
@@ -67,6 +67,7 @@ def main() -> int:
     ap.add_argument("--dt", type=float, default=0.005)
     ap.add_argument("--period", type=float, default=10.0, help="RSS sampling period [s of wall time]")
     ap.add_argument("--keep", help="keep the run (bag, logs) in this directory")
+    ap.add_argument("--domain", type=int, help="ROS_DOMAIN_ID (default: a free one of 62-71)")
     args = ap.parse_args()
 
     tmp = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="ftc_soak_"))
@@ -82,7 +83,7 @@ def main() -> int:
     path = tmp / "soak.yaml"
     path.write_text(parameters_text(params))
     bag = tmp / "bag"
-    env = ros_env(domain_id(62, 71))
+    env = ros_env(args.domain if args.domain is not None else domain_id(62, 71))
     steps = int(round(args.duration / args.dt))
     end_topics = "[" + ",".join(topics.LOOP_TOPICS + (topics.CLOCK,)) + "]"
     common = ["--ros-args", "--params-file", str(path)]

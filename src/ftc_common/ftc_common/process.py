@@ -19,7 +19,6 @@ from typing import Sequence
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
-from rclpy.task import Future
 
 from ftc_core.graph.exit_codes import EXIT_BAD_INPUT, EXIT_OK
 from ftc_core.parameters.schema import ParameterError
@@ -32,6 +31,9 @@ from . import handover, realtime
 LINGER_S = 0.2
 #: How often the spin loop asks its nodes whether they finished (and lets the player check for a stall).
 CHECK_PERIOD_S = 0.01
+#: While a hand-over drain is paused: how many ready callbacks the executor may serve before the next slice
+#: (spin_once serves one; a call with nothing ready returns at once).
+EXECUTOR_TURN = 8
 #: In a process of several nodes that end by themselves (the plant and a hosted recorder), how long the
 #: first to finish waits for the others: the recorder for the loop's last messages, the plant for the
 #: recorder's last progress (its closing line). The launcher's wait for a recorder apart is as long.
@@ -124,21 +126,28 @@ def _spin(nodes: list, ended_by: list[int]) -> int:
     executor = make_executor()
     for node in nodes:
         executor.add_node(node)
-    # The executor dispatches callbacks in its own loop for CHECK_PERIOD_S at a time (waiting on a future
-    # that never completes), then the nodes are asked how they are. EventsExecutor.spin() of the PyPI
-    # Jazzy wheels never dispatches (seen here), and a Python loop of spin_once costs 3-4 us more
-    # CPU per callback (bench/executor_ring.py).
-    never = Future()
+    # spin_once (one callback a call), the nodes asked how they are every CHECK_PERIOD_S. Not
+    # spin_until_future_complete on a future that never completes, CHECK_PERIOD_S at a time: every call of
+    # it keeps memory for good, 24 bytes in the Jazzy wheels' EventsExecutor whatever the future, a
+    # done-callback on the future in rclpy's Python executors (the resident set of every process grew by
+    # ~0.18 MB a minute). spin_once costs 3-4 us more CPU per callback than the executor's own loop; both
+    # in bench/executor_ring.py. EventsExecutor.spin() of these wheels never dispatches (seen here).
     bus = handover.BUS
     ending_at = None                       # once a node has finished (0): how long the others ending by themselves get
+    next_check = time.monotonic()
     while not ended_by:
         if bus is not None and bus.has_work():
             # a hand-over drain ran out of its budget (a lockstep loop runs on by itself): what is ready in
             # the executor first (timers, services, DDS callbacks), then the next slice of the drain
-            executor.spin_until_future_complete(never, timeout_sec=0.0)
+            for _ in range(EXECUTOR_TURN):
+                executor.spin_once(timeout_sec=0.0)
             bus.drain()
         else:
-            executor.spin_until_future_complete(never, timeout_sec=CHECK_PERIOD_S)
+            executor.spin_once(timeout_sec=max(next_check - time.monotonic(), 0.0))
+        now = time.monotonic()
+        if now < next_check:
+            continue
+        next_check = now + CHECK_PERIOD_S
         if not rclpy.ok():
             break
         for node in nodes:
@@ -147,11 +156,11 @@ def _spin(nodes: list, ended_by: list[int]) -> int:
         if any(code not in (None, EXIT_OK) for code in codes):
             return _end(bus, next(code for code in codes if code not in (None, EXIT_OK)), nodes, codes)
         if EXIT_OK in codes:
-            ending_at = ending_at or time.monotonic() + END_TOGETHER_S
+            ending_at = ending_at or now + END_TOGETHER_S
             # every node that ends by itself has (or the wait is over): a recorder hosted here has then
             # every message of the run's last step, and the plant has its closing line out
             if all(code is not None for node, code in zip(nodes, codes) if node.ends_by_itself()) \
-                    or time.monotonic() > ending_at:
+                    or now > ending_at:
                 return _end(bus, EXIT_OK, nodes, codes)
     return EXIT_OK
 
