@@ -107,6 +107,8 @@ def main() -> int:
         started = time.monotonic()
         while procs["plant_sim"].poll() is None:
             time.sleep(args.period)
+            if procs["plant_sim"].poll() == 0:
+                break                     # the run is over: the others are tearing down, not running
             times.append(time.monotonic() - started)
             for role, p in procs.items():
                 samples[role].append(rss_mb(p.pid) if p.poll() is None else float("nan"))

@@ -130,7 +130,7 @@ def _spin(nodes: list, ended_by: list[int]) -> int:
     # spin_until_future_complete on a future that never completes, CHECK_PERIOD_S at a time: every call of
     # it keeps memory for good, 24 bytes in the Jazzy wheels' EventsExecutor whatever the future, a
     # done-callback on the future in rclpy's Python executors (the resident set of every process grew by
-    # ~0.18 MB a minute). spin_once costs 3-4 us more CPU per callback than the executor's own loop; both
+    # ~0.18 MB a minute). spin_once costs 3-7 us more CPU per callback than the executor's own loop; both
     # in bench/executor_ring.py. EventsExecutor.spin() of these wheels never dispatches (seen here).
     bus = handover.BUS
     ending_at = None                       # once a node has finished (0): how long the others ending by themselves get
