@@ -91,9 +91,10 @@ def test_lockstep_graph_runs_the_flexible_joint_like_the_offline_simulator(tmp_p
     path = tmp_path / "flexible.yaml"
     path.write_text(parameters_text(params))
     out = tmp_path / "run"
+    # composed: one process start instead of five (test_composed: every layout records the same bytes)
     proc = subprocess.run([console_script("ftc-launch"), "--params", str(path), "--out", str(out), "--domain-id",
-                           str(domain_id(10, 39)), "--quiet", "--no-figures"], capture_output=True, text=True,
-                          timeout=300)
+                           str(domain_id(10, 39)), "--quiet", "--no-figures", "--processes", "one"],
+                          capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     graph = load_run(out / "ftc")
     diff = compare(graph, RunData.from_sim(simulate(params), params=params))

@@ -159,9 +159,10 @@ def test_ftc_sim_runs_a_user_model_and_refuses_a_bad_one(user_plants, tmp_path):
 def test_lockstep_graph_runs_a_user_model_like_the_offline_simulator(user_plants, tmp_path):
     path, params = user_params(tmp_path, model="coulomb")
     out, summary = tmp_path / "run", tmp_path / "run.json"
+    # composed: one process start instead of five (test_composed: every layout records the same bytes)
     proc = subprocess.run([console_script("ftc-launch"), "--params", str(path), "--out", str(out),
                            "--summary-json", str(summary), "--domain-id", str(domain_id(10, 39)), "--quiet",
-                           "--no-figures"], capture_output=True, text=True, timeout=300)
+                           "--no-figures", "--processes", "one"], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     graph = load_run(out / "ftc")
     diff = compare(graph, RunData.from_sim(simulate(params), params=params))
