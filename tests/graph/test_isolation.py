@@ -199,7 +199,9 @@ def launch(tmp_path: Path, params: Path, name: str, *extra) -> subprocess.Popen:
 
 def test_two_launches_at_once_each_keep_their_own_graph(tmp_path):
     params = short_params(tmp_path)
-    procs = {name: launch(tmp_path, params, name) for name in ("a", "b")}
+    # each graph in one process (two process starts instead of ten), its nodes still talking over DDS
+    # (hand-over off), where a graph sharing the other's domain would add its messages to every topic
+    procs = {name: launch(tmp_path, params, name, "--processes", "one", "--handover", "off") for name in ("a", "b")}
     try:
         codes = {name: proc.wait(300) for name, proc in procs.items()}
     finally:
