@@ -1,6 +1,6 @@
 """Replaying recordings onto topics: the playback schedule (no ROS), and the player node driving live
 nodes as separate processes over real DDS (ftc-replay, and by hand with a parameter changed during
-the playback). The recording is a short graph run made by ftc-launch in the set-up."""
+the playback). The recording is the session's short graph run made by ftc-launch (conftest.snapshot_run)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 from conftest import console_script
 from rosgraph import domain_id, executable, ros_env, start, stop
-from test_graph import launch, short_params
 
 from ftc_core.graph import topics
 from ftc_core.parameters.schema import ParameterError
@@ -76,12 +75,10 @@ def test_loop_nodes_parameter_is_checked(practical):
 # --- live nodes on a recording -------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
-def recording(tmp_path_factory):
-    """A short graph run (fault at 2 s, detected shortly after), recorded by the launcher."""
-    tmp = tmp_path_factory.mktemp("recording")
-    path, params = short_params(tmp)
-    proc, out, doc = launch(tmp, path)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+def recording(snapshot_run):
+    """The session's short graph run through ftc-launch (conftest.snapshot_run: fault at 2 s, detected
+    shortly after); the snapshot node beside the loop only adds its status to the bag's /diagnostics."""
+    out, doc, params = snapshot_run
     return out / "ftc", doc, params
 
 
