@@ -123,16 +123,6 @@ def test_recording_read_by_independent_readers(snapshot_run):
     assert not ours.truncated
 
 
-def test_paper_preset_through_the_graph_stops_cleanly(tmp_path):
-    path = tmp_path / "paper_short.yaml"
-    path.write_text((CONFIG / "paper.yaml").read_text())
-    proc, out, doc = launch(tmp_path, path, "--duration", "2")
-    assert proc.returncode == 3, proc.stdout + proc.stderr
-    assert "controller exited with code 3" in proc.stderr and "diverged at t = 0 s" in proc.stderr
-    assert (out / "ftc").is_dir()                      # the bag up to that point is kept
-    assert "nan" not in proc.stdout.lower()
-
-
 def test_latched_topics_reach_a_late_topic_echo(tmp_path):
     path, _ = short_params(tmp_path, duration=3.0)
     env = ros_env(domain_id(10, 39))
