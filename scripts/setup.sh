@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Idempotent set-up of the development/CI environment:
 #   (a) .venv/ with CPython 3.11, (b) the pinned requirements, (c) ftc_core and ftc_bringup (editable),
-#   (d) a colcon build of the ROS 2 packages in ros2_ws/, (e) ftc_core's compiled kernels in the numba cache.
+#   (d) a colcon build of the ROS 2 packages in ros2_ws/, (e) ftc_core's compiled kernels in the numba cache
+#   (compiled while (d) runs).
 # Every step is skipped when its inputs have not changed since its last success
 # (sha256 stamps under .venv/.ftc_stamps/), so a rerun takes a few seconds.
 # Usage: bash scripts/setup.sh        (any cwd; no sudo, no stdin needed)
@@ -79,6 +80,17 @@ else
     stamp_set ftc_bringup "$bringup_sha"
 fi
 
+# --- (e, started) compiled kernels ------------------------------------------------------
+# numba compiles the scheme's kernels on first use (minutes from a clean cache) and caches them by source
+# digest; doing it here means the first test, or many nodes starting at once, load them from the cache.
+# It needs only ftc_core, so it runs while colcon builds. (One process: two compiling at once could add
+# different signatures of a shared kernel to its cache index together, and numba does not lock the index.)
+kernels_log="$(mktemp)"
+(cd / && exec "$PY" -m ftc_core.scheme.warm_up) >"$kernels_log" 2>&1 &
+kernels_pid=$!
+stop_kernels() { [[ -z "$kernels_pid" ]] || kill "$kernels_pid" 2>/dev/null; rm -f "$kernels_log"; }
+trap stop_kernels EXIT   # a failed set-up (colcon) leaves no compiling process behind
+
 # --- (d) colcon build ------------------------------------------------------------
 # Fingerprint: path + content of every file of the packages and config/,
 # plus the venv's interpreter (the shebangs of the installed executables point at it).
@@ -126,8 +138,12 @@ else
         die "colcon build failed (full log: $build_log)"
     fi
 fi
-# --- (e) compiled kernels ------------------------------------------------------------
-# numba compiles the scheme's kernels on first use (tens of seconds) and caches them by source digest;
-# doing it here means the first test, or many nodes starting at once, load them from the cache instead
-log "$(cd / && "$PY" -m ftc_core.scheme.warm_up)"
+# --- (e) compiled kernels: waiting for them -------------------------------------------------
+kernels_rc=0; wait "$kernels_pid" || kernels_rc=$?
+kernels_pid=""
+if [[ $kernels_rc -ne 0 ]]; then
+    cat "$kernels_log" >&2
+    die "compiling ftc_core's kernels failed (exit $kernels_rc)"
+fi
+log "$(cat "$kernels_log")"
 log "done"
