@@ -43,6 +43,8 @@ PLANT_STEP_TOPICS = (topics.MEASUREMENT, topics.PLANT_STATE)
 PLANT_CHECK_S = 0.1
 #: Realtime: how long a node whose output fell short of the scenario's last step waits once the plant is gone.
 END_GRACE_S = 2.0
+#: Lockstep: how long a stopping node waits for the recorder to be matched on /diagnostics (see stop).
+STOP_MATCH_S = 5.0
 
 
 class NodeStopped(Exception):
@@ -425,8 +427,19 @@ class LoopNode(Hosted, Node):
             return
         self.level, self.message = level, message
         (self.get_logger().error if level == ERROR else self.get_logger().info)(message)
+        self.wait_for_diagnostics_readers()
         self.publish_diagnostics()
         self.stopped = NodeStopped(code, message)
+
+    def wait_for_diagnostics_readers(self, timeout: float = STOP_MATCH_S) -> None:
+        """Lockstep: a node that stops before its first output (diverged at step 0) may not yet be matched
+        with the recorder on /diagnostics, and its last word would be lost for the bag: wait (bounded)
+        until the expected recorder and snapshot node read it."""
+        expected = self.p.get("wait_for_recorder", False) + self.p.get("wait_for_snapshot", False)
+        deadline = time.monotonic() + timeout
+        while (self.lockstep and not self.closing and self.diagnostics_pub.get_subscription_count() < expected
+               and time.monotonic() < deadline):
+            time.sleep(0.005)
 
     # --- the process (ftc_common.process.run) ----------------------------------------------------------
     def __init_subclass__(cls, **kwargs):
