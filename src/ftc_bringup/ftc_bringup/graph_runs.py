@@ -36,6 +36,8 @@ RECORDER_START_S = 60.0
 #: processes may take to exit: their work is done and recorded, and one seen spinning in its DDS teardown
 #: (rcl_node_fini) for minutes is killed after this, the run counted as complete and the stall reported.
 TEARDOWN_S = 15.0
+#: After a node failed: how long the recorder gets to take its last messages before everything is stopped.
+LAST_WORD_S = 0.5
 #: A run whose recorder reports no new step for this long, with every process alive, has stalled: stopped.
 NO_PROGRESS_S = 300.0
 
@@ -210,6 +212,9 @@ def run_processes(*, label: str, out: Path, env: dict, recorder_args: list[str],
                 break
             if dead:
                 failed = dead[0]
+                # its last messages (the ERROR status saying why) are on their way to the recorder, which a
+                # SIGINT now would close the bag before taking (seen lost in two full test runs)
+                time.sleep(LAST_WORD_S)
                 returncode = EXIT_DIVERGED if failed.returncode == EXIT_DIVERGED else EXIT_RUN_FAILED
                 if failed is recorder and last_lines(failed.log_path, 1, "recorder: error"):   # its host, by it
                     reason = f"recorder failed ({exit_text(failed.returncode)}): {failure_reason(failed, True)}"
