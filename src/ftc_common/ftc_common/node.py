@@ -363,7 +363,11 @@ class LoopNode(Hosted, Node):
         """How many subscriptions `topic` has once the graph is up: the loop nodes of `loop_nodes` that
         read it, and the recorder and the snapshot node when they are expected."""
         readers = [name for name in topics.topic(topic).subscribers if name in self.p["loop_nodes"]]
-        return len(readers) + self.p["wait_for_recorder"] + self.p["wait_for_snapshot"]
+        return len(readers) + self.expected_recorders()
+
+    def expected_recorders(self) -> int:
+        """The recorder and the snapshot node, as far as the node is told to expect them: they read every topic."""
+        return self.p.get("wait_for_recorder", False) + self.p.get("wait_for_snapshot", False)
 
     def readers_missing(self, publisher, topic: str) -> int:
         """How many expected readers `publisher` is not yet matched with. A count, not names: the loop's
@@ -435,7 +439,7 @@ class LoopNode(Hosted, Node):
         """Lockstep: a node that stops before its first output (diverged at step 0) may not yet be matched
         with the recorder on /diagnostics, and its last word would be lost for the bag: wait (bounded)
         until the expected recorder and snapshot node read it."""
-        expected = self.p.get("wait_for_recorder", False) + self.p.get("wait_for_snapshot", False)
+        expected = self.expected_recorders()
         deadline = time.monotonic() + timeout
         while (self.lockstep and not self.closing and self.diagnostics_pub.get_subscription_count() < expected
                and time.monotonic() < deadline):
