@@ -1,14 +1,18 @@
 """Node-graph speed (not a test; prints figures, all measured in this one run):
 
-1. bare rclpy rings of separate processes passing a 24-entry JointState: 3 hops (the lockstep loop's
+1. bare rclpy rings of separate processes passing one 24-entry JointState: 3 hops (the lockstep loop's
    critical path: command -> observer -> estimate -> diagnoser -> evaluation -> controller) and
    4 hops (one per node), both the plain rclpy way and the raw + EventsExecutor way the ftc_ros nodes use;
-2. the lockstep graph (four node processes), without and with the recorder, in steps/s, its ratios to
-   the rings (target >= 0.6), and the CPU time each node process spends per step; with the recorder also
-   with the loop nodes composed (the plant apart from the other three, and all four in one process), and
-   the CPU per step of each process there (what holds on a shared machine, where steps/s do not), each with
-   the recorder hosted in the composed process of the observer (ftc-launch's default there) and apart
-   (`--recorder apart`; bench/bench_recorder.py compares the two alone, start-up left out);
+2. the lockstep graph in the separate layout (five processes: the four nodes and the recorder), beside a
+   bare ring with the same messages (bench/graph_ring.py: five raw + EventsExecutor processes publishing and
+   reading what the graph's processes do in a step, the same topics, types, QoS, readers and bytes, taken
+   from the separate run's bag; the recorder's stand-in reads every recorded topic and writes nothing), and
+   the ratio (issue 20's target: >= 0.6); the four node processes without the recorder beside that ring
+   without its recorder; the CPU each process spends per step; then, with the recorder, the loop nodes
+   composed (the plant apart from the other three, and all four in one process), with the CPU per step of
+   each process (what holds on a shared machine, where steps/s do not), each with the recorder hosted in
+   the composed process of the observer (ftc-launch's default there) and apart (`--recorder apart`;
+   bench/bench_recorder.py compares the two alone, start-up left out);
 3. realtime at 1 kHz (--realtime-seconds, 40 s by default; 0 skips the realtime runs) and 200 Hz (5 s), for
    each of those layouts:
    the fraction of late plant steps (later than 0.2 dt; target: within 1 point of the floor), beside the
@@ -22,12 +26,13 @@ The composed layouts run with the intra-process hand-over (ftc_common.handover) 
 (FTC_HANDOVER=off, `ftc-launch --handover off`), in the same run, so that each figure has its comparison.
 
     python bench/bench_graph.py [--steps 5000] [--realtime-seconds 40 (0: lockstep only)] [--realtime-only]
-                                [--layouts one ...]
+                                [--separate-only] [--layouts one ...] [--domains LO HI]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 import subprocess
@@ -41,16 +46,22 @@ sys.path.insert(0, str(ROOT / "tests" / "graph"))   # rosgraph: the graph tests'
 from rosgraph import domain_id, executable, ros_env, start, stop  # noqa: E402
 
 from ftc_core.scheme.parameter_set import load_parameter_file  # noqa: E402
+from ftc_core.graph import topics  # noqa: E402
+from ftc_core.graph.lockstep import RECORDER_LAG  # noqa: E402
+from ftc_core.graph.qos import INFINITE, CLOCK_SUBSCRIPTION_QOS, QosProfile  # noqa: E402
 from ftc_core.recording.codec import deserialize  # noqa: E402
 from ftc_core.recording.reader import BagReader  # noqa: E402
 from ftc_core.analysis.runs import parameters_text  # noqa: E402
+from ftc_bag.recorder_node import MIN_DEPTH  # noqa: E402
 
 LAYOUTS = ("separate", "plant-apart", "one")     # ftc-launch --processes
+#: ROS_DOMAIN_ID ranges of the graph's runs and of the rings (--domains sets one range for both)
+DOMAINS, RING_DOMAINS = (62, 71), (72, 81)
 NODES = (("ftc_observer", "observer_node"), ("ftc_diagnoser", "diagnoser_node"), ("ftc_controller", "controller_node"))
 
 
 def ring(hops: int, loops: int, style: str) -> float:
-    env = ros_env(domain_id(72, 81))
+    env = ros_env(domain_id(*RING_DOMAINS))
     procs = [start([sys.executable, ROOT / "bench" / "ring_node.py", str(i), str(hops), str(loops), style], env)
              for i in range(1, hops)]
     try:
@@ -60,6 +71,93 @@ def ring(hops: int, loops: int, style: str) -> float:
         stop(*procs)
     match = re.search(r"([0-9.]+) loops/s", out)
     return float(match.group(1)) if match else float("nan")
+
+
+LOOP_ROLES = ("plant_sim", "observer", "diagnoser", "controller")
+
+
+def ring_qos(q: QosProfile) -> dict:
+    """A graph QoS profile as graph_ring.py takes it (the graph's durations are all infinite)."""
+    if any(getattr(q, name) != INFINITE for name in ("deadline", "lifespan", "liveliness_lease_duration")):
+        raise ValueError(f"graph_ring.py takes no finite durations: {q}")
+    return {"history": q.history, "depth": q.depth, "reliability": q.reliability, "durability": q.durability}
+
+
+def graph_ring_spec(bag: Path, steps: int, with_recorder: bool) -> dict:
+    """What each process of a lockstep run of the graph publishes and reads, for bench/graph_ring.py: the
+    topics, types and QoS of ftc_core.graph.topics, a real message of each topic from `bag` (its bytes as
+    recorded), the readers each step output waits for, and, with the recorder, one reading every topic the
+    bag holds with the QoS the recorder derives from the offers it records. Every node reads /clock (its
+    time source: use_sim_time), the plant reads the recorder's progress."""
+    reader = BagReader(bag)
+    sample: dict[str, bytes] = {}
+    for topic, _, data in reader.messages():
+        if topic == topics.DIAGNOSTICS:
+            for status in deserialize("diagnostic_msgs/msg/DiagnosticArray", data).status:
+                sample.setdefault(f"{topic} {status.name}", data)
+        else:
+            sample.setdefault(topic, data)
+    roles = [*LOOP_ROLES, *(("recorder",) if with_recorder else ())]
+    spec = {role: {"publishers": {}, "subscriptions": [], "step_inputs": [], "step_outputs": [], "once": [],
+                   "lead": int(role in ("plant_sim", "observer")), "finishes": role == "plant_sim",
+                   "holds_on": "", "counts": [], "announces": ""} for role in roles}
+    for t in topics.GRAPH:
+        writers = roles if t.name == topics.DIAGNOSTICS else [t.publisher] if t.publisher in roles else []
+        if t.name == topics.RECORDER_PROGRESS:
+            writers = ["recorder"] if with_recorder else []
+        readers = [role for role in t.subscribers if role in roles]
+        for role in writers:
+            data = sample.get(f"{t.name} {role}" if t.name == topics.DIAGNOSTICS else t.name, b"")
+            stepped = t.qos == "loop" or t.name == topics.CLOCK
+            spec[role]["publishers"][t.name] = {
+                "type": t.type, "qos": ring_qos(topics.qos_for(t.qos, True)), "data": data.hex(),
+                "readers": len(readers) + with_recorder if t.qos == "loop" else 0}
+            if stepped:
+                spec[role]["step_outputs"].append(t.name)
+            elif t.qos == "latched":
+                spec[role]["once"].append(t.name)
+        for role in readers:
+            spec[role]["subscriptions"].append({"topic": t.name, "type": t.type, "kind": "step",
+                                                "qos": ring_qos(topics.qos_for("input", True))})
+            spec[role]["step_inputs"].append(t.name)
+    for role in roles:
+        spec[role]["subscriptions"].append({"topic": topics.CLOCK, "type": "rosgraph_msgs/msg/Clock", "kind": "none",
+                                            "qos": ring_qos(CLOCK_SUBSCRIPTION_QOS)})
+    if with_recorder:
+        spec["plant_sim"]["holds_on"] = topics.RECORDER_PROGRESS
+        spec["plant_sim"]["subscriptions"].append({"topic": topics.RECORDER_PROGRESS, "type": "std_msgs/msg/UInt64",
+                                                   "kind": "progress", "qos": ring_qos(topics.qos_for("clock", True))})
+        recorder = spec["recorder"]
+        recorder["counts"], recorder["announces"] = [*topics.LOOP_TOPICS, topics.CLOCK], topics.RECORDER_PROGRESS
+        for topic, (type_name, offers) in reader.topics.items():
+            kind = "count" if topic in recorder["counts"] else "none"
+            recorder["subscriptions"].append({"topic": topic, "type": type_name, "kind": kind, "qos": {
+                "history": "keep_last", "depth": max([MIN_DEPTH] + [q.depth for q in offers]),
+                "reliability": "reliable" if all(q.reliability == "reliable" for q in offers) else "best_effort",
+                "durability": "transient_local" if all(q.durability == "transient_local" for q in offers) else "volatile"}})
+    return {"steps": steps, "recorder_lag": RECORDER_LAG, "roles": spec}
+
+
+def graph_ring(spec: dict, tmp: Path) -> tuple[float, dict[str, float]]:
+    """loops/s of bench/graph_ring.py's processes for `spec`, and the CPU seconds per loop of each (the
+    plant's from its first step to its last, the others' over the plant's run)."""
+    path = tmp / f"ring_{len(spec['roles'])}.json"
+    path.write_text(json.dumps(spec))
+    env = ros_env(domain_id(*RING_DOMAINS))
+    script = ROOT / "bench" / "graph_ring.py"
+    procs = {role: start([sys.executable, script, role, path], env) for role in spec["roles"] if role != "plant_sim"}
+    try:
+        time.sleep(2.0)                                   # past their start-up (imports, DDS discovery)
+        before = {role: cpu_seconds(proc.pid) for role, proc in procs.items()}
+        out = subprocess.run([sys.executable, script, "plant_sim", path], env=env, capture_output=True, text=True,
+                             timeout=600).stdout
+        cpu = {role: (cpu_seconds(proc.pid) - before[role]) / spec["steps"] for role, proc in procs.items()}
+    finally:
+        stop(*procs.values())
+    match = re.search(r"([0-9.]+) steps/s, ([0-9.]+) cpu s", out)
+    if not match:
+        return float("nan"), cpu
+    return float(match.group(1)), {"plant_sim": float(match.group(2)) / spec["steps"], **cpu}
 
 
 def cpu_seconds(pid: int) -> float:
@@ -74,7 +172,7 @@ def lockstep_graph(steps: int, tmp: Path) -> tuple[float, dict[str, float]]:
     params = load_parameter_file(ROOT / "config" / "practical.yaml").with_overrides(duration=steps * 1e-3)
     path = tmp / "bench.yaml"
     path.write_text(parameters_text(params))
-    env = ros_env(domain_id(62, 71))
+    env = ros_env(domain_id(*DOMAINS))
     nodes = {exe: start([executable(pkg, exe), "--ros-args", "--params-file", path], env) for pkg, exe in NODES}
     try:
         time.sleep(3.0)                                   # past their start-up (imports, DDS discovery)
@@ -136,7 +234,7 @@ def launched(seconds: float, tmp: Path, name: str, *extra: str, params: Path | N
     out = tmp / name
     launcher = start([str(Path(sys.executable).parent / "ftc-launch"), "--params", str(params or ROOT / "config" / "practical.yaml"),
                       "--duration", str(seconds), "--out", str(out), "--quiet", "--no-figures",
-                      "--domain-id", str(domain_id(62, 71)), *extra], ros_env(0))
+                      "--domain-id", str(domain_id(*DOMAINS)), *extra], ros_env(0))
     names: dict[int, str] = {}
     cpu: dict[int, float] = {}
     deadline = time.monotonic() + 900
@@ -182,16 +280,24 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=5000)
     ap.add_argument("--realtime-seconds", type=float, default=40.0, help="length of each 1 kHz realtime run")
     ap.add_argument("--realtime-only", action="store_true", help="only part 3 (the realtime runs)")
+    ap.add_argument("--separate-only", action="store_true",
+                    help="lockstep: only the separate layout and the four node processes, beside the rings with "
+                         "their messages")
+    ap.add_argument("--domains", nargs=2, type=int, metavar=("LO", "HI"),
+                    help="ROS_DOMAIN_ID range of every run (default: 62-71 for the graph, 72-81 for the rings)")
     ap.add_argument("--layouts", nargs="+", choices=(*LAYOUTS, "one-recorder-apart"),
                     default=[*LAYOUTS, "one-recorder-apart"],
                     help="realtime layouts (the composed ones with the recorder hosted; one-recorder-apart: the "
                          "four in one process, the recorder in its own)")
     args = ap.parse_args()
+    if args.domains:
+        global DOMAINS, RING_DOMAINS
+        DOMAINS = RING_DOMAINS = tuple(args.domains)
     print(f"machine: {os.cpu_count()} cores, load average {' '.join(f'{v:.1f}' for v in os.getloadavg())}")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         if not args.realtime_only:
-            lockstep_part(args.steps, tmp)
+            lockstep_part(args.steps, tmp, args.separate_only)
         if args.realtime_seconds > 0:
             for dt, label, seconds in ((0.001, "1 kHz", args.realtime_seconds), (0.005, "200 Hz", 5.0)):
                 for layout in args.layouts:
@@ -202,27 +308,50 @@ def main() -> None:
         print(f"load average at the end: {' '.join(f'{v:.1f}' for v in os.getloadavg())}")
 
 
-def lockstep_part(steps: int, tmp: Path) -> None:
-    """Parts 1 and 2: the rings, then the lockstep graph in each layout."""
-    rings = {(h, s): ring(h, 3000, s) for h in (3, 4) for s in ("plain", "fast")}
+def lockstep_part(steps: int, tmp: Path, separate_only: bool = False) -> None:
+    """Parts 1 and 2: the rings, then the lockstep graph in each layout (`separate_only`: the separate layout
+    and the four node processes beside the rings with their messages, nothing else)."""
+    rings = {} if separate_only else {(h, s): ring(h, 3000, s) for h in (3, 4) for s in ("plain", "fast")}
     for (hops, style), rate in rings.items():
-        print(f"bare ring, {hops} hops, {style:5s}: {rate:7.0f} loops/s")
+        print(f"bare ring of one 24-entry JointState, {hops} hops, {style:5s}: {rate:7.0f} loops/s")
+    # the separate layout first: its bag gives the message ring its bytes
+    short = steps // 10
+    _, _, short_cpu = launched(short * 1e-3, tmp, "rec-separate-short", "--processes", "separate")
+    out, _, cpu = launched(steps * 1e-3, tmp, "rec-separate", "--processes", "separate")
+    separate = plant_rate(out / "logs" / "ftc")
+    loop_cpu = {name: (seconds - short_cpu.get(name, 0.0)) / (steps - short) for name, seconds in cpu.items()}
+    spec = graph_ring_spec(out / "ftc", steps, with_recorder=True)
+    ring5, ring5_cpu = graph_ring(spec, tmp)
+    print(f"bare ring with the graph's messages, five processes (the recorder's reading everything, writing "
+          f"nothing): {ring5:.0f} loops/s; CPU per loop: " + per_step_text(ring5_cpu))
+    print(f"lockstep graph, separate (ftc-launch --processes separate, recorder apart): {separate:.0f} steps/s, "
+          f"ratio {separate / ring5:.2f} to that ring (target >= 0.6); CPU per step, start-up left out (a run of "
+          f"{steps} steps minus one of {short}): " + per_step_text(loop_cpu))
     bare, cpu = lockstep_graph(steps, tmp)
-    print(f"lockstep graph, 4 nodes, no recorder: {bare:.0f} steps/s; target >= 0.6 of a ring:")
+    ring4, ring4_cpu = graph_ring(graph_ring_spec(out / "ftc", steps, with_recorder=False), tmp)
+    print(f"bare ring with the graph's messages, four processes (no recorder): {ring4:.0f} loops/s; CPU per loop: "
+          + per_step_text(ring4_cpu))
+    print(f"lockstep graph, 4 node processes, no recorder: {bare:.0f} steps/s, ratio {bare / ring4:.2f} to that ring; "
+          f"CPU per step of the three that wait for the plant: "
+          + per_step_text({exe.removesuffix("_node"): seconds for exe, seconds in cpu.items()}))
     for (hops, style), rate in rings.items():
-        print(f"    ratio to the {hops}-hop {style} ring: {bare / rate:.2f}")
-    print("    CPU per step (observer, diagnoser, controller): "
-          + ", ".join(f"{exe.split('_')[0]} {seconds * 1e3:.2f} ms" for exe, seconds in cpu.items()))
-    for layout, handover, recorder in (("separate", "on", "apart"), ("plant-apart", "on", "hosted"),
+        print(f"    ratio to the 1-message {hops}-hop {style} ring: {bare / rate:.2f}")
+    if separate_only:
+        return
+    for layout, handover, recorder in (("plant-apart", "on", "hosted"),
                                        ("plant-apart", "on", "apart"), ("plant-apart", "off", "hosted"),
                                        ("one", "on", "hosted"), ("one", "on", "apart"), ("one", "off", "hosted")):
         out, _, cpu = launched(steps * 1e-3, tmp, f"rec-{layout}-{handover}-{recorder}", "--processes", layout,
                                "--handover", handover, "--recorder", recorder)
         rate = plant_rate(out / "logs" / "ftc")
         print(f"lockstep graph with the recorder (ftc-launch --processes {layout} --handover {handover} --recorder "
-              f"{recorder}): {rate:.0f} steps/s (ratio {rate / rings[(4, 'fast')]:.2f} to the fast 4-hop ring"
+              f"{recorder}): {rate:.0f} steps/s (ratio {rate / rings[(4, 'fast')]:.2f} to the 1-message fast 4-hop ring"
               f"{'; target >= 3000' if layout == 'one' else ''}); CPU per step, start-up included: "
-              + ", ".join(f"{name} {seconds / steps * 1e3:.2f} ms" for name, seconds in cpu.items()))
+              + per_step_text({name: seconds / steps for name, seconds in cpu.items()}))
+
+
+def per_step_text(cpu: dict[str, float]) -> str:
+    return ", ".join(f"{name} {seconds * 1e3:.2f} ms" for name, seconds in cpu.items())
 
 
 def realtime_run(dt: float, label: str, seconds: float, layout: str, tmp: Path, handover: str = "on") -> None:
