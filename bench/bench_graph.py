@@ -87,8 +87,8 @@ def graph_ring_spec(bag: Path, steps: int, with_recorder: bool) -> dict:
     """What each process of a lockstep run of the graph publishes and reads, for bench/graph_ring.py: the
     topics, types and QoS of ftc_core.graph.topics, a real message of each topic from `bag` (its bytes as
     recorded), the readers each step output waits for, and, with the recorder, one reading every topic the
-    bag holds with the QoS the recorder derives from the offers it records. Every node reads /clock (its
-    time source: use_sim_time), the plant reads the recorder's progress."""
+    bag holds with the QoS the recorder derives from the offers it records. Every loop node reads /clock
+    (its time source: use_sim_time; the recorder runs without one), the plant the recorder's progress."""
     reader = BagReader(bag)
     sample: dict[str, bytes] = {}
     for topic, _, data in reader.messages():
@@ -120,7 +120,7 @@ def graph_ring_spec(bag: Path, steps: int, with_recorder: bool) -> dict:
             spec[role]["subscriptions"].append({"topic": t.name, "type": t.type, "kind": "step",
                                                 "qos": ring_qos(topics.qos_for("input", True))})
             spec[role]["step_inputs"].append(t.name)
-    for role in roles:
+    for role in LOOP_ROLES:                               # their time sources (the recorder has none)
         spec[role]["subscriptions"].append({"topic": topics.CLOCK, "type": "rosgraph_msgs/msg/Clock", "kind": "none",
                                             "qos": ring_qos(CLOCK_SUBSCRIPTION_QOS)})
     if with_recorder:

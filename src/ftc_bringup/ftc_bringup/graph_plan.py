@@ -125,9 +125,11 @@ def recorder_end_args(end_topics, end_time: float) -> list[str]:
 
 def recorder_arguments(params_file: str | Path, *, dt: float, duration: float, lockstep: bool) -> list[str]:
     """ROS arguments of the recorder of a run (its `output` aside): every loop topic and /clock until the
-    run's last step, the graph's QoS from the start, the parameter file in the bag's metadata."""
+    run's last step, the graph's QoS from the start, the parameter file in the bag's metadata. Not on
+    simulated time whatever the file says: the recorder stamps from the /clock it records, and a time source
+    would read /clock once more, a delivery and a Python callback at every step for a clock it never reads."""
     steps = int(round(duration / dt))
-    return (["--params-file", str(params_file)]
+    return (["--params-file", str(params_file), "-p", "use_sim_time:=false"]
             + recorder_end_args(topics.LOOP_TOPICS + (topics.CLOCK,), (steps - 1) * dt)
             + ["-p", f"graph_mode:={'lockstep' if lockstep else 'realtime'}", *text_parameter("metadata_file", params_file)])
 
