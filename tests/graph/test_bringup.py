@@ -75,6 +75,7 @@ def test_the_plan_of_each_layout():
     args = recorder_arguments("p.yaml", dt=0.001, duration=2.0, lockstep=True)
     assert args[args.index("-p") + 1] == "end_time:=1.999"
     assert f"end_topics:=[{','.join(topics.LOOP_TOPICS + (topics.CLOCK,))}]" in args and "graph_mode:=lockstep" in args
+    assert args[-2:] == ["-p", "use_sim_time:=false"]      # after the file's /** use_sim_time: true
     # hosted: first in the composed process of the observer, its -p arguments addressed to it
     assert hosting_the_recorder(PROCESS_LAYOUTS["one"]) == (("recorder", "observer", "diagnoser", "controller", "plant_sim"),)
     assert hosting_the_recorder(PROCESS_LAYOUTS["plant-apart"]) == (("recorder", "observer", "diagnoser", "controller"),
@@ -84,6 +85,7 @@ def test_the_plan_of_each_layout():
         hosting_the_recorder(layout_groups("one", ("mujoco_plant", "robot_adapter", "observer")), "plant_sim")
     hosted = hosted_recorder_arguments(args)
     assert hosted[:2] == ["--params-file", "p.yaml"] and "recorder:end_time:=1.999" in hosted
+    assert hosted[-1] == "recorder:use_sim_time:=false"
     assert [a for a in hosted if a != "-p" and not a.startswith("recorder:")] == ["--params-file", "p.yaml"]
 
 

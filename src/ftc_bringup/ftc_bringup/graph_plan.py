@@ -129,9 +129,10 @@ def recorder_arguments(params_file: str | Path, *, dt: float, duration: float, l
     simulated time whatever the file says: the recorder stamps from the /clock it records, and a time source
     would read /clock once more, a delivery and a Python callback at every step for a clock it never reads."""
     steps = int(round(duration / dt))
-    return (["--params-file", str(params_file), "-p", "use_sim_time:=false"]
+    return (["--params-file", str(params_file)]
             + recorder_end_args(topics.LOOP_TOPICS + (topics.CLOCK,), (steps - 1) * dt)
-            + ["-p", f"graph_mode:={'lockstep' if lockstep else 'realtime'}", *text_parameter("metadata_file", params_file)])
+            + ["-p", f"graph_mode:={'lockstep' if lockstep else 'realtime'}", *text_parameter("metadata_file", params_file),
+               "-p", "use_sim_time:=false"])
 
 
 def hosted_recorder_arguments(recorder_args: list[str]) -> list[str]:
