@@ -107,7 +107,11 @@ def graph_ring_spec(bag: Path, steps: int, with_recorder: bool) -> dict:
             writers = ["recorder"] if with_recorder else []
         readers = [role for role in t.subscribers if role in roles]
         for role in writers:
-            data = sample.get(f"{t.name} {role}" if t.name == topics.DIAGNOSTICS else t.name, b"")
+            data = sample.get(f"{t.name} {role}" if t.name == topics.DIAGNOSTICS else t.name)
+            if data is None and t.name == topics.DIAGNOSTICS:
+                continue                                  # none recorded (a short run): the ring sends none either
+            if data is None:
+                raise ValueError(f"{bag}: no {t.name} message to take the ring's bytes from")
             stepped = t.qos == "loop" or t.name == topics.CLOCK
             spec[role]["publishers"][t.name] = {
                 "type": t.type, "qos": ring_qos(topics.qos_for(t.qos, True)), "data": data.hex(),
@@ -175,8 +179,7 @@ def lockstep_graph(steps: int, tmp: Path) -> tuple[float, dict[str, float]]:
     env = ros_env(domain_id(*DOMAINS))
     nodes = {exe: start([executable(pkg, exe), "--ros-args", "--params-file", path], env) for pkg, exe in NODES}
     try:
-        time.sleep(3.0)                                   # past their start-up (imports, DDS discovery)
-        before = {exe: cpu_seconds(proc.pid) for exe, proc in nodes.items()}
+        before = settled_cpu({exe: proc.pid for exe, proc in nodes.items()})
         log = tmp / "plant.log"
         plant = start([executable("ftc_plant_sim", "plant_sim_node"), "--ros-args", "--params-file", path], env, log=log)
         plant.wait(timeout=600)
@@ -185,6 +188,19 @@ def lockstep_graph(steps: int, tmp: Path) -> tuple[float, dict[str, float]]:
         stop(*nodes.values())
     match = re.search(r"\(([0-9.]+) steps/s\)", log.read_text())
     return (float(match.group(1)) if match else float("nan")), cpu
+
+
+def settled_cpu(pids: dict[str, int], timeout: float = 60.0) -> dict[str, float]:
+    """The CPU seconds of each process once none of them has used more than 20 ms of it in half a second
+    (their start-up, the compiled kernels' loading included, is over), or after `timeout`."""
+    deadline = time.monotonic() + timeout
+    before = {name: cpu_seconds(pid) for name, pid in pids.items()}
+    while True:
+        time.sleep(0.5)
+        now = {name: cpu_seconds(pid) for name, pid in pids.items()}
+        if all(now[name] - before[name] < 0.02 for name in pids) or time.monotonic() > deadline:
+            return now
+        before = now
 
 
 def bare_timer_loop(dt: float, seconds: float) -> float:
@@ -314,26 +330,30 @@ def lockstep_part(steps: int, tmp: Path, separate_only: bool = False) -> None:
     rings = {} if separate_only else {(h, s): ring(h, 3000, s) for h in (3, 4) for s in ("plain", "fast")}
     for (hops, style), rate in rings.items():
         print(f"bare ring of one 24-entry JointState, {hops} hops, {style:5s}: {rate:7.0f} loops/s")
-    # the separate layout first: its bag gives the message ring its bytes
+    # a short separate run first: its bag gives the message rings their bytes; each graph run between two
+    # runs of its ring (the machine's load moves), the ratio to their mean
     short = steps // 10
-    _, _, short_cpu = launched(short * 1e-3, tmp, "rec-separate-short", "--processes", "separate")
+    out, _, short_cpu = launched(short * 1e-3, tmp, "rec-separate-short", "--processes", "separate")
+    spec5, spec4 = (graph_ring_spec(out / "ftc", steps, with_recorder=recorder) for recorder in (True, False))
+    ring5 = [graph_ring(spec5, tmp)]
     out, _, cpu = launched(steps * 1e-3, tmp, "rec-separate", "--processes", "separate")
     separate = plant_rate(out / "logs" / "ftc")
     loop_cpu = {name: (seconds - short_cpu.get(name, 0.0)) / (steps - short) for name, seconds in cpu.items()}
-    spec = graph_ring_spec(out / "ftc", steps, with_recorder=True)
-    ring5, ring5_cpu = graph_ring(spec, tmp)
-    print(f"bare ring with the graph's messages, five processes (the recorder's reading everything, writing "
-          f"nothing): {ring5:.0f} loops/s; CPU per loop: " + per_step_text(ring5_cpu))
+    ring5.append(graph_ring(spec5, tmp))
+    print(f"bare ring with the graph's messages, five processes (the recorder's stand-in reading everything, "
+          f"writing nothing), before and after the graph's run: {ring5[0][0]:.0f} and {ring5[1][0]:.0f} loops/s; "
+          f"CPU per loop (after): " + per_step_text(ring5[1][1]))
     print(f"lockstep graph, separate (ftc-launch --processes separate, recorder apart): {separate:.0f} steps/s, "
-          f"ratio {separate / ring5:.2f} to that ring (target >= 0.6); CPU per step, start-up left out (a run of "
-          f"{steps} steps minus one of {short}): " + per_step_text(loop_cpu))
+          f"ratio {2 * separate / (ring5[0][0] + ring5[1][0]):.2f} to that ring (target >= 0.6); CPU per step, "
+          f"start-up left out (a run of {steps} steps minus one of {short}): " + per_step_text(loop_cpu))
+    ring4 = [graph_ring(spec4, tmp)]
     bare, cpu = lockstep_graph(steps, tmp)
-    ring4, ring4_cpu = graph_ring(graph_ring_spec(out / "ftc", steps, with_recorder=False), tmp)
-    print(f"bare ring with the graph's messages, four processes (no recorder): {ring4:.0f} loops/s; CPU per loop: "
-          + per_step_text(ring4_cpu))
-    print(f"lockstep graph, 4 node processes, no recorder: {bare:.0f} steps/s, ratio {bare / ring4:.2f} to that ring; "
-          f"CPU per step of the three that wait for the plant: "
-          + per_step_text({exe.removesuffix("_node"): seconds for exe, seconds in cpu.items()}))
+    ring4.append(graph_ring(spec4, tmp))
+    print(f"bare ring with the graph's messages, four processes (no recorder), before and after: {ring4[0][0]:.0f} "
+          f"and {ring4[1][0]:.0f} loops/s; CPU per loop (after): " + per_step_text(ring4[1][1]))
+    print(f"lockstep graph, 4 node processes, no recorder: {bare:.0f} steps/s, ratio "
+          f"{2 * bare / (ring4[0][0] + ring4[1][0]):.2f} to that ring; CPU per step of the three that wait for the "
+          f"plant: " + per_step_text({exe.removesuffix("_node"): seconds for exe, seconds in cpu.items()}))
     for (hops, style), rate in rings.items():
         print(f"    ratio to the 1-message {hops}-hop {style} ring: {bare / rate:.2f}")
     if separate_only:
