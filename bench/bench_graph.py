@@ -16,13 +16,15 @@
    machine's scheduler allows), the real-time factor (target >= 0.99), whether the run diverged and when,
    the periods the plant skipped after stalls, the command lag (steps between a command's stamp and the
    step it was applied at: p99 and max) and the steps the observer skipped (it reads the newest measurement);
-   at 1 kHz also the four in one process with the recorder apart (one-recorder-apart).
+   at 1 kHz also the four in one process with the recorder apart (one-recorder-apart); with --echo TOPIC,
+   each layout once more at 1 kHz while a `ros2 topic echo TOPIC` stand-in in another process prints
+   every message (what watching a loop topic costs the run).
 
 The composed layouts run with the intra-process hand-over (ftc_common.handover) and again without it
 (FTC_HANDOVER=off, `ftc-launch --handover off`), in the same run, so that each figure has its comparison.
 
     python bench/bench_graph.py [--steps 5000] [--realtime-seconds 40 (0: lockstep only)] [--realtime-only]
-                                [--layouts one ...]
+                                [--layouts one ...] [--echo /ftc/observer/estimate]
 """
 
 from __future__ import annotations
@@ -130,13 +132,23 @@ def process_name(pid: int) -> str:
     return exe.removesuffix("_node")
 
 
-def launched(seconds: float, tmp: Path, name: str, *extra: str, params: Path | None = None) -> tuple[Path, int, dict]:
+def launched(seconds: float, tmp: Path, name: str, *extra: str, params: Path | None = None,
+             echo: str = "") -> tuple[Path, int, dict]:
     """An ftc-launch run: its run directory, exit code and the CPU seconds of each of its Python processes
-    (sampled every 0.1 s, so the last tenth of a second of each is missing)."""
+    (sampled every 0.1 s, so the last tenth of a second of each is missing). `echo`: a topic that a
+    `ros2 topic echo` stand-in (tests/graph/topic_echo.py) in a process of its own prints throughout the
+    run, to out/echo.txt."""
     out = tmp / name
+    domain = domain_id(62, 71)
     launcher = start([str(Path(sys.executable).parent / "ftc-launch"), "--params", str(params or ROOT / "config" / "practical.yaml"),
                       "--duration", str(seconds), "--out", str(out), "--quiet", "--no-figures",
-                      "--domain-id", str(domain_id(62, 71)), *extra], ros_env(0))
+                      "--domain-id", str(domain), *(("--share-domain",) if echo else ()), *extra], ros_env(0))
+    echoing = None
+    if echo:
+        with open(tmp / f"{name}_echo.txt", "w") as sink:
+            echoing = subprocess.Popen([sys.executable, ROOT / "tests" / "graph" / "topic_echo.py", echo, "--count",
+                                        str(10**9), "--timeout", str(seconds + 120)], env=ros_env(domain),
+                                       stdout=sink, stderr=subprocess.DEVNULL)
     names: dict[int, str] = {}
     cpu: dict[int, float] = {}
     deadline = time.monotonic() + 900
@@ -149,6 +161,9 @@ def launched(seconds: float, tmp: Path, name: str, *extra: str, params: Path | N
                 pass
         time.sleep(0.1)
     stop(launcher)                                        # only if it overran the deadline
+    if echoing is not None:
+        stop(echoing)
+        (tmp / f"{name}_echo.txt").replace(out / "echo.txt")
     # the `ros2 run` wrappers (when the ROS CLI is installed) only start their node
     per_name = {names[pid]: seconds for pid, seconds in cpu.items() if names.get(pid) not in ("", None, "ros2")}
     return out, launcher.returncode, per_name
@@ -186,6 +201,9 @@ def main() -> None:
                     default=[*LAYOUTS, "one-recorder-apart"],
                     help="realtime layouts (the composed ones with the recorder hosted; one-recorder-apart: the "
                          "four in one process, the recorder in its own)")
+    ap.add_argument("--echo", metavar="TOPIC", default="",
+                    help="also run each 1 kHz layout (hand-over on) with TOPIC echoed throughout from another "
+                         "process, as `ros2 topic echo TOPIC` does (e.g. /ftc/observer/estimate)")
     args = ap.parse_args()
     print(f"machine: {os.cpu_count()} cores, load average {' '.join(f'{v:.1f}' for v in os.getloadavg())}")
     with tempfile.TemporaryDirectory() as tmp:
@@ -199,6 +217,8 @@ def main() -> None:
                         if layout == "one-recorder-apart" and dt != 0.001:
                             continue
                         realtime_run(dt, label, seconds, layout, tmp, handover)
+                        if args.echo and dt == 0.001 and handover == "on":
+                            realtime_run(dt, label, seconds, layout, tmp, handover, echo=args.echo)
         print(f"load average at the end: {' '.join(f'{v:.1f}' for v in os.getloadavg())}")
 
 
@@ -225,26 +245,34 @@ def lockstep_part(steps: int, tmp: Path) -> None:
               + ", ".join(f"{name} {seconds / steps * 1e3:.2f} ms" for name, seconds in cpu.items()))
 
 
-def realtime_run(dt: float, label: str, seconds: float, layout: str, tmp: Path, handover: str = "on") -> None:
+def realtime_run(dt: float, label: str, seconds: float, layout: str, tmp: Path, handover: str = "on",
+                 echo: str = "") -> None:
     params = load_parameter_file(ROOT / "config" / "practical.yaml").with_overrides(dt=dt)
     path = tmp / f"rt_{label.replace(' ', '')}.yaml"
     path.write_text(parameters_text(params))
     placement = ["--processes", "one", "--recorder", "apart"] if layout == "one-recorder-apart" else ["--processes", layout]
-    out, code, _ = launched(seconds, tmp, f"rt{dt}-{layout}-{handover}", "--mode", "realtime", *placement,
-                            "--handover", handover, params=path)
+    out, code, _ = launched(seconds, tmp, f"rt{dt}-{layout}-{handover}{'-echo' if echo else ''}", "--mode", "realtime",
+                            *placement, "--handover", handover, params=path, echo=echo)
     diverged = divergence(out / "logs" / "ftc")
     figures = loop_figures(out, float(diverged) if diverged else None)
     steps = int(figures.get("step", 0)) or 1
     late = int(figures.get("late_steps", 0))
     floor = bare_timer_loop(dt, min(seconds, 10.0))
     result = f"diverged at t = {diverged} s" if diverged else ("completed" if code == 0 else "failed")
-    print(f"realtime {label}, --processes {layout} --handover {handover}, {seconds:g} s: {late}/{steps} late steps ({100 * late / steps:.1f} %; "
+    echoed = f", with {echo} echoed from another process ({echo_count(out / 'echo.txt')} messages printed)" if echo else ""
+    print(f"realtime {label}, --processes {layout} --handover {handover}{echoed}, {seconds:g} s: {late}/{steps} late steps ({100 * late / steps:.1f} %; "
           f"a bare Python timer loop here: {100 * floor:.1f} %), real-time factor {figures.get('real_time_factor')}, "
           f"{result} (exit {code}); skipped periods {figures.get('skipped_periods')}, stale "
           f"{figures.get('stale_steps')}, max lateness {float(figures.get('max_lateness_s', 'nan')) * 1e3:.1f} ms, "
           f"ticker {figures.get('scheduling')}; command lag p99 {figures.get('command_lag_p99_steps')} max "
           f"{figures.get('max_command_lag_steps')} steps, "
           f"observer skipped {figures.get('observer_skipped')} steps (figures up to the divergence, if any)")
+
+
+def echo_count(path: Path) -> int:
+    """How many messages the echo stand-in printed (each ends with a `---` line)."""
+    with open(path) as text:
+        return sum(line == "---\n" for line in text)
 
 
 def divergence(logs: Path) -> str | None:
