@@ -150,6 +150,24 @@ def test_container_refuses_unknown_or_missing_roles_with_one_line(tmp_path):
         assert "Traceback" not in proc.stderr
 
 
+def test_a_container_leaves_no_hand_over_profile_behind_however_it_ends(tmp_path):
+    """The hand-over's Fast DDS profile is a temporary file: gone after a clean run, after a divergence and
+    when a node cannot be made (a bad parameter, exit 2)."""
+    from conftest import CONFIG
+    scratch = tmp_path / "tmpdir"
+    scratch.mkdir()
+    env = {**ros_env(domain_id(40, 69)), "TMPDIR": str(scratch)}
+    roles = ["observer", "diagnoser", "controller", "plant_sim"]
+    for extra, code in ((["-p", "dt:=-1.0"], 2), (["-p", "duration:=0.2"], 0), ([], 3)):
+        params = CONFIG / ("paper.yaml" if code == 3 else "practical.yaml")   # the paper's numbers diverge at once
+        proc = subprocess.run([str(executable(*CONTAINER)), *roles, "--ros-args", "--params-file", str(params),
+                               "-p", "wait_for_recorder:=false", "-p", "duration:=2.0", *extra], env=env,
+                              capture_output=True, text=True, timeout=120)
+        assert proc.returncode == code, (extra, proc.stderr[-2000:])
+        assert "intra-process hand-over on" in proc.stderr or code == 2, proc.stderr[-2000:]
+        assert not list(scratch.glob("ftc_handover_*")), (extra, sorted(scratch.iterdir()))
+
+
 def test_a_diverging_node_ends_its_container_with_code_3(tmp_path):
     from conftest import CONFIG
     env = ros_env(domain_id(40, 69))

@@ -213,6 +213,7 @@ def run(node_classes: Sequence[type], argv: list[str] | None = None) -> int:
         handover.enable()
     failed = _start_rclpy(node_classes, argv)
     if failed is not None:
+        handover.profile_loaded()         # its file removed: no node will read it
         return failed
     nodes: list = []
     ended_by: list[int] = []
@@ -244,6 +245,7 @@ def run(node_classes: Sequence[type], argv: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         code = EXIT_OK
     finally:
+        handover.profile_loaded()         # (again) also when a node could not be made
         signal_name = signal.Signals(ended_by[0]).name if ended_by else None
         for node in nodes:
             node.finish(signal_name)
