@@ -75,15 +75,11 @@ def test_the_plan_of_each_layout():
     args = recorder_arguments("p.yaml", dt=0.001, duration=2.0, lockstep=True)
     assert args[args.index("-p") + 1] == "end_time:=1.999"
     assert f"end_topics:=[{','.join(topics.LOOP_TOPICS + (topics.CLOCK,))}]" in args and "graph_mode:=lockstep" in args
-    # hosted: first in the process of the simulated plant (of the observer with a robot), its -p arguments
-    # addressed to it
+    # hosted: first in the composed process of the observer, its -p arguments addressed to it
     assert hosting_the_recorder(PROCESS_LAYOUTS["one"]) == (("recorder", "observer", "diagnoser", "controller", "plant_sim"),)
-    assert hosting_the_recorder(PROCESS_LAYOUTS["plant-apart"]) == (("observer", "diagnoser", "controller"),
-                                                                      ("recorder", "plant_sim"))
-    assert hosting_the_recorder(PROCESS_LAYOUTS["plant-apart"], "observer")[0] == ("recorder", "observer", "diagnoser",
-                                                                                    "controller")
-    robot = layout_groups("plant-apart", ("mujoco_plant", "robot_adapter", "observer", "diagnoser", "controller"))
-    assert hosting_the_recorder(robot) == (("recorder", *robot[0]), robot[1])
+    assert hosting_the_recorder(PROCESS_LAYOUTS["plant-apart"]) == (("recorder", "observer", "diagnoser", "controller"),
+                                                                      ("plant_sim",))
+    assert hosting_the_recorder(PROCESS_LAYOUTS["plant-apart"], "plant_sim")[1] == ("recorder", "plant_sim")
     with pytest.raises(ValueError, match="no process hosts plant_sim"):
         hosting_the_recorder(layout_groups("one", ("mujoco_plant", "robot_adapter", "observer")), "plant_sim")
     hosted = hosted_recorder_arguments(args)
@@ -97,11 +93,11 @@ def test_the_recorder_is_hosted_in_a_composed_layout_unless_told():
     assert [recorder_place(layout) for layout in ("separate", "plant-apart", "one")] == ["apart", "hosted", "hosted"]
     assert run_groups("separate", loop_nodes) == PROCESS_LAYOUTS["separate"]
     assert recorder_host(run_groups("separate", loop_nodes)) is None
-    assert run_groups("plant-apart", loop_nodes) == (("observer", "diagnoser", "controller"), ("recorder", "plant_sim"))
-    assert recorder_host(run_groups("plant-apart", loop_nodes)) == "recorder+plant_sim"
+    assert run_groups("plant-apart", loop_nodes) == (("recorder", "observer", "diagnoser", "controller"), ("plant_sim",))
+    assert recorder_host(run_groups("plant-apart", loop_nodes)) == "recorder+observer+diagnoser+controller"
     assert recorder_host(run_groups("one", loop_nodes)) == "recorder+observer+diagnoser+controller+plant_sim"
     assert run_groups("one", loop_nodes, "apart") == PROCESS_LAYOUTS["one"]
-    assert run_groups("plant-apart", loop_nodes, "hosted", "observer")[0] == ("recorder", "observer", "diagnoser", "controller")
+    assert run_groups("plant-apart", loop_nodes, "hosted", "plant_sim")[-1] == ("recorder", "plant_sim")
     with pytest.raises(ValueError, match="^hosted needs a composed layout"):
         run_groups("separate", loop_nodes, "hosted")
     with pytest.raises(ValueError, match="^aside is not a place of the recorder"):

@@ -82,9 +82,9 @@ def test_separate_two_process_and_one_process_runs_record_the_same_bytes(tmp_pat
         assert not any(rejected.values()), (name, rejected)
         logs = {log.name: log.read_text() for log in (out / "logs" / "ftc").glob("*.log")}
         assert ("recorder.log" in logs) == (recorder == "apart"), (name, sorted(logs))
-        if recorder == "hosted":         # first in the process of the plant, which has its closing line
+        if recorder == "hosted":         # first in the process of the observer, which has the plant's closing line
             (host,) = [log for log in logs if log.startswith("recorder+")]
-            assert "plant_sim" in host and ("observer" in host) == (layout == "one"), host
+            assert "observer" in host and ("plant_sim" in host) == (layout == "one"), host
             assert "scenario complete: 1500 steps" in "".join(logs.values()), name
         if layout != "separate":
             assert f"intra-process hand-over {'on' if handover == 'on' else 'off (FTC_HANDOVER)'}" in "".join(logs.values()), name

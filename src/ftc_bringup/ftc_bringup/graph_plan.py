@@ -51,26 +51,17 @@ def layout_groups(layout: str, loop_nodes) -> tuple[tuple[str, ...], ...]:
     return tuple(groups)
 
 
-def hosting_the_recorder(groups: tuple[tuple[str, ...], ...], beside: str | None = None) -> tuple[tuple[str, ...], ...]:
-    """`groups` with the recorder in the process of `beside` (`--recorder hosted`; by default the simulated
-    plant's): composed with the loop nodes there, it reads them from the process's hand-over instead of DDS.
-    It comes first, so that its bag is open before the process makes its loop nodes.
-
-    Beside the plant_sim rather than the observer: the plant publishes three topics at every step and the
-    other nodes one each, so the recorder there takes fewer messages over DDS, and the observer's process,
-    which has the most work per step, takes none of the recorder's. At 1 kHz realtime in `plant-apart`
-    that kept the command lag's p99 at 2 steps (3-5 beside the observer); lockstep is as fast either way
-    (docs/benchmarks.md). A robot's plant stands for the robot's own driver: there the recorder stays beside
-    the observer."""
-    if beside is None:
-        beside = "plant_sim" if any("plant_sim" in group for group in groups) else "observer"
+def hosting_the_recorder(groups: tuple[tuple[str, ...], ...], beside: str = "observer") -> tuple[tuple[str, ...], ...]:
+    """`groups` with the recorder in the process of `beside` (`--recorder hosted`): composed with the loop
+    nodes there, it reads the loop from the process's hand-over instead of DDS. It comes first, so that its
+    bag is open before the process makes its loop nodes."""
     if not any(beside in group for group in groups):
         raise ValueError(f"no process hosts {beside}")
     return tuple(("recorder", *group) if beside in group else group for group in groups)
 
 
-#: Where the recorder runs: in a composed process (`hosted`, reading the loop from the process's hand-over;
-#: see hosting_the_recorder), or in a process of its own (`apart`, the only place in `separate`).
+#: Where the recorder runs: in the composed process of the observer (`hosted`, reading the loop from the
+#: process's hand-over), or in a process of its own (`apart`, the only place in `separate`).
 RECORDER_PLACES = ("hosted", "apart")
 
 
@@ -87,11 +78,11 @@ def recorder_place(layout: str, recorder: str | None = None) -> str:
     return recorder
 
 
-def run_groups(layout: str, loop_nodes, recorder: str | None = None, beside: str | None = None
+def run_groups(layout: str, loop_nodes, recorder: str | None = None, beside: str = "observer"
                ) -> tuple[tuple[str, ...], ...]:
     """The node processes of a run, as ftc-launch and the launch file start them: layout_groups, and with
-    the recorder hosted (recorder_place) the recorder first in the process of `beside` (by default the
-    plant's: hosting_the_recorder); apart, the recorder is in none of them (it gets a process of its own)."""
+    the recorder hosted (recorder_place) the recorder first in the process of `beside`; apart, the recorder
+    is in none of them (it gets a process of its own)."""
     groups = layout_groups(layout, loop_nodes)
     return hosting_the_recorder(groups, beside) if recorder_place(layout, recorder) == "hosted" else groups
 

@@ -67,10 +67,10 @@ if TYPE_CHECKING:
 
 def run_graph(params, *, label: str, out: Path, env: dict, show_progress: bool = True,
               layout: str = "separate", snapshots: bool = False, recorder: str = "apart",
-              recorder_beside: str | None = None) -> dict:
+              recorder_beside: str = "observer") -> dict:
     """One run of the graph; returns {'returncode', 'reason', 'bag', 'wall_s'}. `snapshots`: with a
     snapshot node writing fault snapshots to out/snapshots_<label>/. `recorder`: 'apart' (a process of its
-    own) or 'hosted' (in the composed process of `recorder_beside`, by default the plant's: graph_plan)."""
+    own) or 'hosted' (in the composed process of `recorder_beside`)."""
     from ftc_core.analysis.runs import parameters_text
 
     p = params["plant_sim"]
@@ -107,8 +107,8 @@ def parse_arguments(argv):
                     help="where the four loop nodes run: a process each (default), the plant apart from the other "
                          "three composed in one, or all four in one")
     ap.add_argument("--recorder", choices=RECORDER_PLACES,
-                    help="where the recorder runs: in the composed process of the simulated plant (of the observer "
-                         "with a robot), reading the loop from the hand-over (hosted, the default of plant-apart and one), or in a process of its own "
+                    help="where the recorder runs: in the composed process of the observer, reading the loop from "
+                         "the hand-over (hosted, the default of plant-apart and one), or in a process of its own "
                          "(apart, the only choice with separate; for comparisons)")
     ap.add_argument("--handover", choices=("on", "off"), default="on",
                     help="composed layouts: hand messages between the nodes of a process directly, DDS only for "

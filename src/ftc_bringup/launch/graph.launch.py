@@ -4,8 +4,8 @@
                                             [recorder:=hosted|apart] [output:=BAG_DIRECTORY]
 
 The processes and their arguments are ftc-launch's (ftc_bringup.graph_plan.run_groups): in plant-apart
-and one the recorder is hosted in the simulated plant's process by default (the observer's with a robot),
-reading the loop from the process's hand-over (recorder:=apart gives it a process of its own, as separate always does). The loop
+and one the recorder is hosted in the observer's composed process by default, reading the loop from the
+process's hand-over (recorder:=apart gives it a process of its own, as separate always does). The loop
 nodes wait for the recorder before their first step, the recorder ends itself once it has the run's last
 step, and the launch ends when the recorder's process (its own or its host) and the plant's have ended (or
 when a process fails). A file whose loop_nodes name robot_adapter (config/mujoco_robot.yaml) starts the
@@ -65,8 +65,8 @@ def generate_launch_description():
                               description='where the four loop nodes run: a process each, the plant apart '
                                           'from the other three composed in one, or all four in one'),
         DeclareLaunchArgument('recorder', default_value=LayoutsRecorderPlace(), choices=list(RECORDER_PLACES),
-                              description='where the recorder runs: in the composed process of the simulated plant '
-                                          '(of the observer with a robot), reading the loop from the hand-over (hosted, the default of plant-apart '
+                              description='where the recorder runs: in the composed process of the observer, '
+                                          'reading the loop from the hand-over (hosted, the default of plant-apart '
                                           'and one), or in a process of its own (apart, the only place in separate)'),
         DeclareLaunchArgument('output', default_value='',
                               description='the bag directory (must not exist); empty: ftc_graph_<stamp> here'),
