@@ -251,8 +251,8 @@ def realtime_run(dt: float, label: str, seconds: float, layout: str, tmp: Path, 
     path = tmp / f"rt_{label.replace(' ', '')}.yaml"
     path.write_text(parameters_text(params))
     placement = ["--processes", "one", "--recorder", "apart"] if layout == "one-recorder-apart" else ["--processes", layout]
-    out, code, _ = launched(seconds, tmp, f"rt{dt}-{layout}-{handover}{'-echo' if echo else ''}", "--mode", "realtime",
-                            *placement, "--handover", handover, params=path, echo=echo)
+    out, code, cpu = launched(seconds, tmp, f"rt{dt}-{layout}-{handover}{'-echo' if echo else ''}", "--mode", "realtime",
+                              *placement, "--handover", handover, params=path, echo=echo)
     diverged = divergence(out / "logs" / "ftc")
     figures = loop_figures(out, float(diverged) if diverged else None)
     steps = int(figures.get("step", 0)) or 1
@@ -266,7 +266,8 @@ def realtime_run(dt: float, label: str, seconds: float, layout: str, tmp: Path, 
           f"{figures.get('stale_steps')}, max lateness {float(figures.get('max_lateness_s', 'nan')) * 1e3:.1f} ms, "
           f"ticker {figures.get('scheduling')}; command lag p99 {figures.get('command_lag_p99_steps')} max "
           f"{figures.get('max_command_lag_steps')} steps, "
-          f"observer skipped {figures.get('observer_skipped')} steps (figures up to the divergence, if any)")
+          f"observer skipped {figures.get('observer_skipped')} steps (figures up to the divergence, if any); CPU per "
+          f"step, start-up included: " + ", ".join(f"{name} {seconds_ / steps * 1e6:.0f} us" for name, seconds_ in cpu.items()))
 
 
 def echo_count(path: Path) -> int:
