@@ -380,15 +380,20 @@ class LoopNode(Hosted, Node):
         recorder, when one is expected). A sample written while a reader is still being matched can
         be lost even with transient_local (seen here with Fast DDS), so each node holds its first
         output until then; the DDS matching runs in its own threads, so waiting here is safe."""
-        if not self.lockstep:
-            return
-        start = time.monotonic()
-        while (missing := self.readers_missing(publisher, topic)) and not self.closing:
-            if time.monotonic() - start > timeout:
-                self.get_logger().warning(f"{topic}: {missing} of {self.expected_readers(topic)} subscribers not "
-                                          f"matched after {timeout:g} s; starting anyway")
-                return
+        if self.lockstep and not self.wait_until(lambda: not self.readers_missing(publisher, topic), timeout) \
+                and not self.closing:
+            self.get_logger().warning(f"{topic}: {self.readers_missing(publisher, topic)} of "
+                                      f"{self.expected_readers(topic)} subscribers not matched after {timeout:g} s; "
+                                      f"starting anyway")
+
+    def wait_until(self, done, timeout: float) -> bool:
+        """Poll `done()` until it holds (True), the node is closing or `timeout` s have passed (False)."""
+        deadline = time.monotonic() + timeout
+        while not done():
+            if self.closing or time.monotonic() > deadline:
+                return False
             time.sleep(0.005)
+        return True
 
     # --- health -------------------------------------------------------------------------------------
     def diagnostic_values(self) -> dict[str, object]:
@@ -440,10 +445,8 @@ class LoopNode(Hosted, Node):
         with the recorder on /diagnostics, and its last word would be lost for the bag: wait (bounded)
         until the expected recorder and snapshot node read it."""
         expected = self.expected_recorders()
-        deadline = time.monotonic() + timeout
-        while (self.lockstep and not self.closing and self.diagnostics_pub.get_subscription_count() < expected
-               and time.monotonic() < deadline):
-            time.sleep(0.005)
+        if self.lockstep:
+            self.wait_until(lambda: self.diagnostics_pub.get_subscription_count() >= expected, timeout)
 
     # --- the process (ftc_common.process.run) ----------------------------------------------------------
     def __init_subclass__(cls, **kwargs):
