@@ -50,6 +50,7 @@ from rosgraph import domain_id, executable, ros_env, start, stop  # noqa: E402
 
 from ftc_core.scheme.parameter_set import load_parameter_file  # noqa: E402
 from ftc_core.graph import topics  # noqa: E402
+from ftc_core.graph.cdr import serialize_uint64  # noqa: E402
 from ftc_core.graph.lockstep import RECORDER_LAG  # noqa: E402
 from ftc_core.graph.qos import INFINITE, CLOCK_SUBSCRIPTION_QOS, QosProfile  # noqa: E402
 from ftc_core.recording.codec import deserialize  # noqa: E402
@@ -111,6 +112,8 @@ def graph_ring_spec(bag: Path, steps: int, with_recorder: bool) -> dict:
         readers = [role for role in t.subscribers if role in roles]
         for role in writers:
             data = sample.get(f"{t.name} {role}" if t.name == topics.DIAGNOSTICS else t.name)
+            if t.name == topics.RECORDER_PROGRESS:
+                data = serialize_uint64(0)                # not recorded; graph_ring.py writes its counts into it
             if data is None and t.name == topics.DIAGNOSTICS:
                 continue                                  # none recorded (a short run): the ring sends none either
             if data is None:
@@ -270,7 +273,8 @@ def launched(seconds: float, tmp: Path, name: str, *extra: str, params: Path | N
     while launcher.poll() is None and time.monotonic() < deadline:
         for pid in descendants(launcher.pid):
             try:
-                names[pid] = names.get(pid) or process_name(pid)   # empty while the process execs
+                # read each time: a child forked but not yet exec'd shows the launcher's command line
+                names[pid] = process_name(pid) or names.get(pid, "")
                 cpu[pid] = cpu_seconds(pid)
             except (OSError, ValueError, IndexError):
                 pass
