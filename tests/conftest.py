@@ -3,6 +3,8 @@ DDS): the repository paths, the presets, a ROS domain of a test's own and the di
 
 from __future__ import annotations
 
+import fcntl
+import json
 import os
 import sys
 from pathlib import Path
@@ -36,14 +38,26 @@ def compiled_kernels():
 def snapshot_run(tmp_path_factory):
     """One short lockstep run through ftc-launch with the recorder and the snapshot node (1 s before the
     detection, 0.5 s after): (out directory, summary, parameters). The graph, layout, aggregator and
-    snapshot tests read this one run rather than each starting a graph of its own."""
+    snapshot tests read this one run rather than each starting a graph of its own. Under pytest-xdist
+    the workers share it too: the first to ask makes it, under a lock in the directory above the workers'
+    own temporary directories (this run's), and leaves its outcome there; the others wait and read that."""
     from test_graph import launch, short_params
-    tmp = tmp_path_factory.mktemp("snapshot_run")
-    path, params = short_params(tmp)
-    path.write_text(path.read_text() + "snapshot:\n  ros__parameters:\n    before: 1.0\n    after: 0.5\n")
-    proc, out, doc = launch(tmp, path, "--snapshots")
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    return out, doc, params
+    path, params = short_params(tmp_path_factory.mktemp("snapshot_params"))
+    shared = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        shared = shared.parent
+    outcome = shared / "snapshot_run.json"
+    with open(shared / "snapshot_run.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)           # released when the file is closed
+        if not outcome.exists():
+            tmp = tmp_path_factory.mktemp("snapshot_run")
+            path.write_text(path.read_text() + "snapshot:\n  ros__parameters:\n    before: 1.0\n    after: 0.5\n")
+            proc, out, doc = launch(tmp, path, "--snapshots")
+            outcome.write_text(json.dumps({"returncode": proc.returncode, "output": proc.stdout + proc.stderr,
+                                           "out": str(out), "summary": doc}))
+    made = json.loads(outcome.read_text())
+    assert made["returncode"] == 0, made["output"]
+    return Path(made["out"]), made["summary"], params
 
 
 @pytest.fixture(scope="session")

@@ -31,6 +31,7 @@ _counter = itertools.count()
 
 
 _held: dict[int, IO] = {}       # domain id -> its lock file, kept open while this process lives
+_handed_out: dict[int, int] = {}  # domain id -> when this process last gave it to a caller (a count)
 _LOCK_DIR = Path(tempfile.gettempdir())
 
 
@@ -44,25 +45,31 @@ def _release() -> None:
 def domain_id(lo: int, hi: int) -> int:
     """A ROS_DOMAIN_ID in lo..hi (inclusive, within 1..101) that no other process using this
     helper holds: each id is claimed with an flock on ``$TMPDIR/ros_domain_<id>.lock`` until this
-    process exits. Successive calls give different ids; once this process holds the whole range it
-    reuses its own (its earlier tests are over)."""
+    process exits. Successive calls give different ids. A process claims at most a third of the
+    range (at least 2 ids), then gives out again the one of its own it gave out longest ago (its
+    earlier tests are over): one claiming the whole range left no id to another process testing at
+    the same time (a pytest-xdist worker, another checkout's run), which then shared one."""
     span = hi - lo + 1
     first = (os.getpid() * 7 + next(_counter)) % span
-    for i in range(span):
-        d = lo + (first + i) % span
-        if d in _held:
-            continue
-        f = open(_LOCK_DIR / f"ros_domain_{d}.lock", "w")
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            f.close()
-            continue
-        _held[d] = f
+    own = sorted(d for d in _held if lo <= d <= hi)
+    if len(own) < max(2, span // 3):
+        for i in range(span):
+            d = lo + (first + i) % span
+            if d in _held:
+                continue
+            f = open(_LOCK_DIR / f"ros_domain_{d}.lock", "w")
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                f.close()
+                continue
+            _held[d] = f
+            _handed_out[d] = next(_counter)
+            return d
+    if own:
+        d = min(own, key=_handed_out.__getitem__)     # the one given out longest ago
+        _handed_out[d] = next(_counter)
         return d
-    if _held:
-        ids = sorted(_held)
-        return ids[next(_counter) % len(ids)]
     return lo + first   # every id held by others: share one (tests may then see each other)
 
 
