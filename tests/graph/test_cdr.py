@@ -5,7 +5,6 @@ read what the full decoder reads."""
 from __future__ import annotations
 
 import os
-import random
 import subprocess
 import sys
 import time
@@ -13,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rosgraph import domain_id
 
 from ftc_core.graph import cdr
 from ftc_core.recording import bag_writer, codec
@@ -129,7 +129,8 @@ def test_cdr_equals_fast_dds_wire_bytes() -> None:
     old = os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE")
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     context = rclpy.Context()
-    rclpy.init(context=context, domain_id=random.Random(os.getpid()).randrange(100, 200))
+    # a claimed id (above 101 the ports reach the ephemeral range; 100 and 101 are the hardening tests')
+    rclpy.init(context=context, domain_id=domain_id(60, 89))
     try:
         node = rclpy.create_node("ftc_bag_wire_check", context=context)
         executor = SingleThreadedExecutor(context=context)
