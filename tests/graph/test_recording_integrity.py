@@ -293,6 +293,8 @@ def test_report_and_tune_refuse_a_damaged_bag_by_name(damaged_run, tmp_path):
 CTRL_C_WHILE_WRITING = """
 import os, signal, sys
 from ftc_core.cli import montecarlo
+# Ctrl-C as in a terminal: a test run started in the background (`&`, nohup) passes SIGINT on ignored
+signal.signal(signal.SIGINT, signal.default_int_handler)
 from ftc_core.recording.bag_writer import BagWriter
 real, calls = BagWriter.write_steps, [0]
 def write_steps(self, *args, **kwargs):
