@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 from conftest import CONFIG, console_script
 from hardening import processes_mentioning
+from rosgraph import domain_id
 
 from ftc_bringup import processes
 from ftc_core.cli.common import make_run_directory
@@ -146,8 +147,14 @@ def test_the_ports_of_a_domain_are_read_from_the_udp_table(tmp_path):
 
 
 def free_domain() -> int:
+    """A domain no participant uses, claimed as every test claims its own (rosgraph.domain_id), so that no test
+    running at the same time (another pytest worker) starts a graph on it while this test binds its ports."""
     ports = processes.bound_udp_ports()
-    return next(d for d in range(101, 1, -1) if not processes.domain_has_participants(d, ports))
+    for _ in range(30):
+        domain = domain_id(60, 89)
+        if not processes.domain_has_participants(domain, ports):
+            return domain
+    raise AssertionError("every domain this process claimed has participants")
 
 
 def test_an_explicit_domain_in_use_is_refused_unless_shared(tmp_path, monkeypatch):
