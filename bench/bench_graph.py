@@ -56,7 +56,7 @@ from ftc_core.graph.qos import INFINITE, CLOCK_SUBSCRIPTION_QOS, QosProfile  # n
 from ftc_core.recording.codec import deserialize  # noqa: E402
 from ftc_core.recording.reader import BagReader  # noqa: E402
 from ftc_core.analysis.runs import parameters_text  # noqa: E402
-from ftc_bag.recorder_node import MIN_DEPTH  # noqa: E402
+from ftc_bag.recorder_node import adapted_policy  # noqa: E402
 
 LAYOUTS = ("separate", "plant-apart", "one")     # ftc-launch --processes
 #: ROS_DOMAIN_ID ranges of the graph's runs and of the rings (--domains sets one range for both)
@@ -141,10 +141,10 @@ def graph_ring_spec(bag: Path, steps: int, with_recorder: bool) -> dict:
         recorder["counts"], recorder["announces"] = [*topics.LOOP_TOPICS, topics.CLOCK], topics.RECORDER_PROGRESS
         for topic, (type_name, offers) in reader.topics.items():
             kind = "count" if topic in recorder["counts"] else "none"
+            depth, reliable, latched = adapted_policy(offers)
             recorder["subscriptions"].append({"topic": topic, "type": type_name, "kind": kind, "qos": {
-                "history": "keep_last", "depth": max([MIN_DEPTH] + [q.depth for q in offers]),
-                "reliability": "reliable" if all(q.reliability == "reliable" for q in offers) else "best_effort",
-                "durability": "transient_local" if all(q.durability == "transient_local" for q in offers) else "volatile"}})
+                "history": "keep_last", "depth": depth, "reliability": "reliable" if reliable else "best_effort",
+                "durability": "transient_local" if latched else "volatile"}})
     return {"steps": steps, "recorder_lag": RECORDER_LAG, "roles": spec}
 
 

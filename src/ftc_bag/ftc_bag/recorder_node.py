@@ -79,6 +79,13 @@ _STAMP_FIELDS = ("std_msgs/Header", "builtin_interfaces/Time")
 
 
 
+def adapted_policy(offered) -> tuple[int, bool, bool]:
+    """(depth, reliable, transient_local) of the subscription recording a topic with these offers:
+    rosbag2's adaptation, the strictest policy every publisher offers, at least MIN_DEPTH deep."""
+    return (max([MIN_DEPTH] + [q.depth for q in offered]), all(q.reliability == "reliable" for q in offered),
+            all(q.durability == "transient_local" for q in offered))
+
+
 def _offer_with_depth(topic: str, offered):
     """DDS discovery carries no history/depth (Fast DDS reports history 'unknown', depth 0). For the
     ftc_ros graph topics we know what the nodes offer (ftc_core.graph.topics): fill history and depth in
@@ -267,12 +274,10 @@ class Recorder(Hosted, Node):
             self.get_logger().warning(f"{topic}: type {type_name} is not installed; not recorded")
             self._skipped.add(topic)
             return
-        # rosbag2's adaptation: the strictest policy every publisher offers
-        reliable = all(q.reliability == "reliable" for q in offered)
-        latched = all(q.durability == "transient_local" for q in offered)
+        depth, reliable, latched = adapted_policy(offered)
         qos = QoSProfile(
             history=HistoryPolicy.KEEP_LAST,
-            depth=max([MIN_DEPTH] + [q.depth for q in offered]),
+            depth=depth,
             reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
             durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
         try:

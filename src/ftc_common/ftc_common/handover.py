@@ -89,7 +89,7 @@ def requested() -> tuple[bool, str]:
 
 def enable() -> None:
     """Before rclpy.init: the profile that keeps the process's endpoints apart, and the bus. The profile
-    file is removed by `profile_loaded` once the first node exists (Fast DDS has read it then)."""
+    file is removed by `remove_profile` once the first node exists (Fast DDS has read it then)."""
     global BUS
     with tempfile.NamedTemporaryFile("w", prefix="ftc_handover_", suffix=".xml", delete=False) as f:
         f.write(_PROFILE)
@@ -97,7 +97,8 @@ def enable() -> None:
     BUS = Bus(f.name)
 
 
-def profile_loaded() -> None:
+def remove_profile() -> None:
+    """The profile file removed (idempotent): once Fast DDS has read it, or when no node will."""
     if BUS is not None and BUS.profile_path:
         try:
             os.unlink(BUS.profile_path)

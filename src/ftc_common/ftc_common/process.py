@@ -213,7 +213,7 @@ def run(node_classes: Sequence[type], argv: list[str] | None = None) -> int:
         handover.enable()
     failed = _start_rclpy(node_classes, argv)
     if failed is not None:
-        handover.profile_loaded()         # its file removed: no node will read it
+        handover.remove_profile()         # no node will read it
         return failed
     nodes: list = []
     ended_by: list[int] = []
@@ -234,7 +234,7 @@ def run(node_classes: Sequence[type], argv: list[str] | None = None) -> int:
             except ParameterError as exc:
                 _one_line(node_class, exc)
                 return EXIT_BAD_INPUT
-        handover.profile_loaded()
+        handover.remove_profile()         # read by the first node's participant
         if handover_state:
             nodes[0].get_logger().info(f"intra-process hand-over {handover_state}")
         for node in nodes if ended_by else ():
@@ -245,7 +245,7 @@ def run(node_classes: Sequence[type], argv: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         code = EXIT_OK
     finally:
-        handover.profile_loaded()         # (again) also when a node could not be made
+        handover.remove_profile()         # also when a node could not be made
         signal_name = signal.Signals(ended_by[0]).name if ended_by else None
         for node in nodes:
             node.finish(signal_name)
