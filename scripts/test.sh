@@ -14,7 +14,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST
 
 cd "$ROOT"
 rc=0
-python -m pytest -q -n "${FTC_TEST_WORKERS:-2}" --dist loadfile tests "$@" || rc=$?
+python -m pytest -q -n "${FTC_TEST_WORKERS:-0}" --dist loadfile tests "$@" || rc=$?
 if [[ $rc -eq 5 ]]; then
     echo "[test] FAILED: pytest collected no tests (exit code 5); check the path and -k/-m filters" >&2
 fi
