@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Set up (idempotent), then run the test suite from the repository root.
 # Usage: bash scripts/test.sh [pytest args...]     e.g. bash scripts/test.sh -k packaging
-# The tests run on FTC_TEST_WORKERS pytest-xdist workers (default 2), each taking whole files (module
+# The tests run on FTC_TEST_WORKERS pytest-xdist workers (default 0: this one process), each taking whole files (module
 # fixtures made once); FTC_TEST_WORKERS=0, or -n 0 among the arguments, runs them in this one process.
 set -euo pipefail
 
