@@ -290,10 +290,12 @@ def test_realtime_too_fast_for_the_machine_degrades_instead_of_diverging_when_co
 
 @pytest.mark.realtime
 def test_realtime_too_fast_for_the_machine_skips_to_the_newest_sample_across_processes(tmp_path):
-    """dt = 0.5 ms with the plant in a process of its own: the composed nodes cannot follow its rate, so
+    """dt = 0.1 ms with the plant in a process of its own: the composed nodes cannot follow its rate, so
     they pass over the measurements a newer one has overtaken and bridge the steps; the command's age
-    stays bounded (a backlog worked through in order grew it without bound and diverged)."""
-    last = run_too_fast(tmp_path, [["observer", "diagnoser", "controller"], ["plant_sim"]], dt=5e-4, duration=2.0)
+    stays bounded (a backlog worked through in order grew it without bound and diverged). (At 0.5 ms
+    they kept up once their loop threads ran in SCHED_FIFO; the plant starts before they have loaded
+    their kernels, hence 4 s.)"""
+    last = run_too_fast(tmp_path, [["observer", "diagnoser", "controller"], ["plant_sim"]], dt=1e-4, duration=4.0)
     plant, observer = last["plant_sim"], last["observer"]
     assert int(observer["superseded_samples"]) > 0 and int(observer["skipped_steps"]) > 0, last
-    assert int(plant["command_lag_p99_steps"]) <= 10, last        # 5 ms: what the preset tolerates
+    assert int(plant["command_lag_p99_steps"]) <= 50, last        # 5 ms: what the preset tolerates

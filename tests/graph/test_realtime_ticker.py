@@ -94,3 +94,61 @@ def test_a_bad_priority_in_the_environment_is_one_line_and_exit_2(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == [
         "PlantSimNode: error: FTC_REALTIME_PRIORITY='urgent': expected an integer from 0 (none) to 99"]
+
+
+LOOP_THREADS_CHILD = """
+import os, threading, time
+from ftc_common import realtime
+realtime.BUDGET_WINDOW_S = 0.2
+def policy(thread_id=0):
+    return "FIFO" if os.sched_getscheduler(thread_id) == os.SCHED_FIFO else "OTHER"
+loop = realtime.LoopThreads(40, budget=0.05)
+print("raised:", loop.raise_to_fifo())
+if loop.in_fifo:
+    ticker_ready, stop = threading.Event(), threading.Event()
+    def ticker():                     # started by a loop thread, sets its own priority like the plant's ticker
+        realtime.raise_priority(40)
+        ticker_ready.set()
+        stop.wait()
+    worker = threading.Thread(target=stop.wait)       # inherits the loop threads' class
+    worker.start()
+    started = threading.Thread(target=ticker)
+    started.start()
+    ticker_ready.wait()
+    time.sleep(0.25)
+    print("idle:", loop.check(), policy(), policy(worker.native_id))
+    end = time.monotonic() + 0.25
+    while time.monotonic() < end:     # busy: a loop slower than its inputs
+        pass
+    print("busy:", loop.check(), policy(), policy(worker.native_id), os.sched_getparam(started.native_id).sched_priority)
+    time.sleep(0.25)
+    print("rested:", loop.check(), policy(), policy(worker.native_id))
+    stop.set()
+"""
+
+
+def test_loop_threads_leave_sched_fifo_while_busy_and_come_back_once_idle():
+    """LoopThreads in a child process with a tiny budget: SCHED_FIFO one below the ticker for the calling
+    thread and the threads it starts, SCHED_OTHER while they take more than the budget, SCHED_FIFO again
+    once they rest; a thread that chose its own priority (the ticker) keeps it. Without the privilege,
+    the refusal is said and nothing changes."""
+    out = subprocess.run([sys.executable, "-c", LOOP_THREADS_CHILD], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr
+    lines = dict(line.split(": ", 1) for line in out.stdout.splitlines())
+    if "refused" in lines["raised"]:
+        assert lines["raised"].startswith("loop threads SCHED_OTHER (SCHED_FIFO 39 refused: ") and len(lines) == 1
+        return
+    assert lines["raised"].startswith("loop threads SCHED_FIFO 39 (the executor and 0 DDS receive threads)"), lines
+    assert lines["idle"] == "None FIFO FIFO", lines
+    assert lines["busy"].startswith("loop threads back in SCHED_OTHER: they took "), lines
+    assert lines["busy"].endswith(" OTHER OTHER 40"), lines
+    assert lines["rested"].startswith("loop threads in SCHED_FIFO 39 again (") and lines["rested"].endswith(" FIFO FIFO"), lines
+
+
+def test_loop_threads_budget_is_the_process_share_of_the_graph_at_most_most_of_a_core():
+    cores = os.cpu_count() or 1
+    assert realtime.LoopThreads.budget_for(1, 4) == min(realtime.LOOP_THREADS_SHARE * cores / 4, realtime.MAX_BUDGET)
+    assert realtime.LoopThreads.budget_for(4, 4) == min(realtime.LOOP_THREADS_SHARE * cores, realtime.MAX_BUDGET)
+    assert realtime.LoopThreads.budget_for(2, 0) == min(realtime.LOOP_THREADS_SHARE * cores, realtime.MAX_BUDGET)
+    assert realtime.LoopThreads(0, 0.5).raise_to_fifo() == "loop threads SCHED_OTHER (FTC_REALTIME_PRIORITY=0)"

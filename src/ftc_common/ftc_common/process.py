@@ -121,7 +121,7 @@ def _start_rclpy(node_classes: Sequence[type], argv: list[str]) -> int | None:
     return None
 
 
-def _spin(nodes: list, ended_by: list[int]) -> int:
+def _spin(nodes: list, ended_by: list[int], loop_threads: realtime.LoopThreads | None = None) -> int:
     """Spin every node on one executor until one finishes or a signal arrives; the process's exit code."""
     executor = make_executor()
     for node in nodes:
@@ -152,6 +152,9 @@ def _spin(nodes: list, ended_by: list[int]) -> int:
             break
         for node in nodes:
             node.on_spin()
+        changed = loop_threads.check() if loop_threads is not None else None
+        if changed:
+            nodes[0].get_logger().warning(changed)
         codes = [node.exit_code() for node in nodes]
         if any(code not in (None, EXIT_OK) for code in codes):
             return _end(bus, next(code for code in codes if code not in (None, EXIT_OK)), nodes, codes)
@@ -189,15 +192,22 @@ def share_clock(nodes: list) -> None:
         simulated[0]._time_source.attach_clock(node.get_clock())
 
 
-def prepare_if_realtime(nodes: list, priority: int) -> None:
+def prepare_if_realtime(nodes: list, priority: int) -> realtime.LoopThreads | None:
     """A process hosting realtime loop nodes loads every compiled kernel before the loop starts (numba
     loads each from its cache at its first call: a stall of a tenth of a second in the first steps,
-    seen here as stale inputs), and runs ahead of the machine's other work (ftc_common.realtime)."""
-    if any(getattr(node, "lockstep", True) is False for node in nodes):
-        warm_up(parse_parameters({}))
-        realtime.hand_over_quickly()
-        granted = realtime.prioritize_process(priority)
-        nodes[0].get_logger().info(f"realtime process: {granted}, switch interval {sys.getswitchinterval() * 1e6:.0f} us")
+    seen here as stale inputs), runs ahead of the machine's other work (ftc_common.realtime), and puts
+    its loop threads in SCHED_FIFO under their budget (returned, for the spin loop to check)."""
+    loop_nodes = [node for node in nodes if getattr(node, "lockstep", True) is False]
+    if not loop_nodes:
+        return None
+    warm_up(parse_parameters({}))
+    realtime.hand_over_quickly()
+    granted = realtime.prioritize_process(priority)
+    budget = realtime.LoopThreads.budget_for(len(loop_nodes), len(loop_nodes[0].p["loop_nodes"]))
+    loop_threads = realtime.LoopThreads(priority, budget)
+    nodes[0].get_logger().info(f"realtime process: {granted}, {loop_threads.raise_to_fifo()}, switch interval "
+                               f"{sys.getswitchinterval() * 1e6:.0f} us")
+    return loop_threads
 
 
 def run(node_classes: Sequence[type], argv: list[str] | None = None) -> int:
@@ -240,8 +250,8 @@ def run(node_classes: Sequence[type], argv: list[str] | None = None) -> int:
         for node in nodes if ended_by else ():
             node.closing = True
         share_clock(nodes)
-        prepare_if_realtime(nodes, priority)
-        code = _spin(nodes, ended_by)
+        loop_threads = prepare_if_realtime(nodes, priority)
+        code = _spin(nodes, ended_by, loop_threads)
     except (KeyboardInterrupt, ExternalShutdownException):
         code = EXIT_OK
     finally:
