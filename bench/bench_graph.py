@@ -57,6 +57,7 @@ from ftc_core.recording.codec import deserialize  # noqa: E402
 from ftc_core.recording.reader import BagReader  # noqa: E402
 from ftc_core.analysis.runs import parameters_text  # noqa: E402
 from ftc_bag.recorder_node import adapted_policy  # noqa: E402
+from ftc_common import realtime  # noqa: E402
 
 LAYOUTS = ("separate", "plant-apart", "one")     # ftc-launch --processes
 #: ROS_DOMAIN_ID ranges of the graph's runs and of the rings (--domains sets one range for both)
@@ -176,6 +177,20 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def ticker_seconds(pid: int) -> float:
+    """CPU seconds of a live process's threads in SCHED_FIFO at the ticker's priority: the plant's ticker,
+    which in `one` runs every loop node's step (the hand-over delivers in its thread); 0 without one."""
+    total = 0
+    for thread_id in os.listdir(f"/proc/{pid}/task"):
+        try:
+            if os.sched_getscheduler(int(thread_id)) == os.SCHED_FIFO and \
+                    os.sched_getparam(int(thread_id)).sched_priority == realtime.DEFAULT_PRIORITY:
+                total += int(Path(f"/proc/{pid}/task/{thread_id}/schedstat").read_text().split()[0])
+        except (OSError, ValueError):
+            pass
+    return total / 1e9
+
+
 def lockstep_graph(steps: int, tmp: Path) -> tuple[float, dict[str, float]]:
     """steps/s of the four nodes without a recorder, and the CPU seconds per step of the three that
     wait for the plant (measured from the plant's start to its end)."""
@@ -269,6 +284,7 @@ def launched(seconds: float, tmp: Path, name: str, *extra: str, params: Path | N
                                        stdout=sink, stderr=subprocess.DEVNULL)
     names: dict[int, str] = {}
     cpu: dict[int, float] = {}
+    ticker: dict[int, float] = {}
     deadline = time.monotonic() + 900
     while launcher.poll() is None and time.monotonic() < deadline:
         for pid in descendants(launcher.pid):
@@ -276,6 +292,7 @@ def launched(seconds: float, tmp: Path, name: str, *extra: str, params: Path | N
                 # read each time: a child forked but not yet exec'd shows the launcher's command line
                 names[pid] = process_name(pid) or names.get(pid, "")
                 cpu[pid] = cpu_seconds(pid)
+                ticker[pid] = ticker_seconds(pid) or ticker.get(pid, 0.0)
             except (OSError, ValueError, IndexError):
                 pass
         time.sleep(0.1)
@@ -285,6 +302,8 @@ def launched(seconds: float, tmp: Path, name: str, *extra: str, params: Path | N
         (tmp / f"{name}_echo.txt").replace(out / "echo.txt")
     # the `ros2 run` wrappers (when the ROS CLI is installed) only start their node
     per_name = {names[pid]: seconds for pid, seconds in cpu.items() if names.get(pid) not in ("", None, "ros2")}
+    per_name.update({f"{names[pid]}'s ticker thread": seconds for pid, seconds in ticker.items()
+                     if seconds and names.get(pid) not in ("", None, "ros2")})
     return out, launcher.returncode, per_name
 
 

@@ -76,6 +76,9 @@ class LoopNode(Hosted, Node):
 
     schema = ""
     runtime_parameters: tuple[str, ...] = ()
+    #: realtime: the node's own thread runs the loop (the plant's ticker; composed with every other loop
+    #: node, the hand-over runs their steps in it too)
+    ticks = False
 
     def __init__(self, node_name: str, argv: list[str]):
         super().__init__(node_name)

@@ -40,7 +40,7 @@ LOOP_NICE = -10
 DDS_RECEIVE_THREAD = re.compile(r"dds\.(shm|udp)\.\d+")
 #: the share of the machine's cores that the loop threads of all the graph's processes may take in
 #: SCHED_FIFO; a process's part of it is its share of the graph's loop nodes
-LOOP_THREADS_SHARE = 0.6
+LOOP_THREADS_SHARE = 0.7
 #: how often the loop threads' CPU is measured against their budget (long enough to average out the
 #: start-up's discovery and a stall's catching up)
 BUDGET_WINDOW_S = 2.0

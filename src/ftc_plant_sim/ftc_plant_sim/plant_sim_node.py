@@ -37,6 +37,7 @@ RECORDER_WAIT_S = 30.0    # after the last step: how long a lockstep plant waits
 
 class PlantSimNode(LoopNode):
     schema = "plant_sim"
+    ticks = True
 
     def __init__(self, argv):
         super().__init__("plant_sim", argv)
