@@ -66,11 +66,12 @@ if TYPE_CHECKING:
 
 
 def run_graph(params, *, label: str, out: Path, env: dict, show_progress: bool = True,
-              layout: str = "separate", snapshots: bool = False, recorder: str = "apart",
+              layout: str = "separate", snapshots: bool = False, recorder: str | None = None,
               recorder_beside: str = "observer") -> dict:
     """One run of the graph; returns {'returncode', 'reason', 'bag', 'wall_s'}. `snapshots`: with a
     snapshot node writing fault snapshots to out/snapshots_<label>/. `recorder`: 'apart' (a process of its
-    own) or 'hosted' (in the composed process of `recorder_beside`)."""
+    own) or 'hosted' (in the composed process of `recorder_beside`); by default the layout's, as ftc-launch
+    chooses it (graph_plan.recorder_place)."""
     from ftc_core.analysis.runs import parameters_text
 
     p = params["plant_sim"]

@@ -188,8 +188,9 @@ def process_arguments(args, live: list[str], lockstep: bool, params_path: Path, 
     common = ["--params-file", str(params_path)]
     node_args = common + ["-p", "wait_for_recorder:=true"]
     outputs = recorded_topics + (topics.CLOCK,)
+    # off simulated time as in a run (graph_plan.recorder_arguments): it stamps from the /clock it records
     recorder_args = common + ["-p", f"topics:=[{','.join(outputs)}]", *text_parameter("metadata_file", params_path),
-                              "-p", f"graph_mode:={'lockstep' if lockstep else 'realtime'}"]
+                              "-p", f"graph_mode:={'lockstep' if lockstep else 'realtime'}", "-p", "use_sim_time:=false"]
     # the live nodes' own QoS, whatever mode the recording was made in; a subscriber that cannot match it
     # would wait for ever: the player ends the replay at once, naming it
     player_args = [*text_parameter("bag", Path(args.bag).resolve()), "-p", f"topics:=[{','.join(played)}]",
