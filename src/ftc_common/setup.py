@@ -10,6 +10,8 @@ setup(
     name=package_name,
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*']),
+    # the hand-over's Fast DDS profile (ftc_common.handover.PROFILE)
+    package_data={package_name: ['handover_profile.xml']},
     data_files=[
         # marker that makes the package visible in the ament index
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),

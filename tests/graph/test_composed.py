@@ -151,8 +151,9 @@ def test_container_refuses_unknown_or_missing_roles_with_one_line(tmp_path):
 
 
 def test_a_container_leaves_no_hand_over_profile_behind_however_it_ends(tmp_path):
-    """The hand-over's Fast DDS profile is a temporary file: gone after a clean run, after a divergence and
-    when a node cannot be made (a bad parameter, exit 2)."""
+    """The hand-over's Fast DDS profile is a file installed with ftc_common, not a temporary one: nothing is
+    left in TMPDIR after a clean run, after a divergence and when a node cannot be made (a bad parameter,
+    exit 2). (Temporary profiles leaked whenever a process was killed.)"""
     from conftest import CONFIG
     scratch = tmp_path / "tmpdir"
     scratch.mkdir()

@@ -37,10 +37,10 @@ from __future__ import annotations
 
 import os
 import struct
-import tempfile
 import threading
 import time
 from collections import deque
+from pathlib import Path
 
 from builtin_interfaces.msg import Time
 from rclpy.qos import DurabilityPolicy, HistoryPolicy
@@ -54,19 +54,8 @@ from ftc_core.graph.cdr import serialize_bool, serialize_string, serialize_uint6
 #: how long one drain runs in the publishing thread before it leaves the rest to the executor
 DRAIN_BUDGET_S = 0.02
 
-_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
-<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
-  <participant profile_name="ftc_handover" is_default_profile="true">
-    <rtps>
-      <propertiesPolicy>
-        <properties>
-          <property><name>fastdds.ignore_local_endpoints</name><value>true</value></property>
-        </properties>
-      </propertiesPolicy>
-    </rtps>
-  </participant>
-</profiles>
-"""
+#: the Fast DDS profile that keeps the process's endpoints apart (installed beside this module)
+PROFILE = Path(__file__).with_name("handover_profile.xml")
 
 #: the process's bus while the hand-over is on (set by `enable`, before any node is made)
 BUS: Bus | None = None
@@ -88,24 +77,18 @@ def requested() -> tuple[bool, str]:
 
 
 def enable() -> None:
-    """Before rclpy.init: the profile that keeps the process's endpoints apart, and the bus. The profile
-    file is removed by `remove_profile` once the first node exists (Fast DDS has read it then)."""
+    """Before rclpy.init: the profile that keeps the process's endpoints apart, named for the first
+    participant (`profile_read` takes it back once the first node exists), and the bus."""
     global BUS
-    with tempfile.NamedTemporaryFile("w", prefix="ftc_handover_", suffix=".xml", delete=False) as f:
-        f.write(_PROFILE)
-    os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = f.name
-    BUS = Bus(f.name)
+    os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(PROFILE)
+    BUS = Bus()
 
 
-def remove_profile() -> None:
-    """The profile file removed (idempotent): once Fast DDS has read it, or when no node will."""
-    if BUS is not None and BUS.profile_path:
-        try:
-            os.unlink(BUS.profile_path)
-        except OSError:
-            pass
-        os.environ.pop("FASTRTPS_DEFAULT_PROFILES_FILE", None)
-        BUS.profile_path = ""
+def profile_read() -> None:
+    """The profile no longer named in the environment (idempotent): once the first node's participant has
+    read it, or when no node will. (An installed file: nothing to clean up however the process ends.)"""
+    if BUS is not None and os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE") == str(PROFILE):
+        del os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"]
 
 
 def _keeps(qos) -> int | None:
@@ -191,8 +174,7 @@ def _serialized(msg) -> bytes:
 class Bus:
     """The process's local subscriptions by topic, and the queue of deliveries the draining thread runs."""
 
-    def __init__(self, profile_path: str = ""):
-        self.profile_path = profile_path
+    def __init__(self):
         self._subscriptions: dict[str, list[LocalSubscription]] = {}
         self._by_subscription: dict[int, LocalSubscription] = {}
         self._publishers: dict[str, list[LocalPublisher]] = {}

@@ -228,7 +228,7 @@ def run(node_classes: Sequence[type], argv: list[str] | None = None) -> int:
         handover.enable()
     failed = _start_rclpy(node_classes, argv)
     if failed is not None:
-        handover.remove_profile()         # no node will read it
+        handover.profile_read()           # no node will read it
         return failed
     nodes: list = []
     ended_by: list[int] = []
@@ -249,7 +249,7 @@ def run(node_classes: Sequence[type], argv: list[str] | None = None) -> int:
             except ParameterError as exc:
                 _one_line(node_class, exc)
                 return EXIT_BAD_INPUT
-        handover.remove_profile()         # read by the first node's participant
+        handover.profile_read()           # read by the first node's participant
         if handover_state:
             nodes[0].get_logger().info(f"intra-process hand-over {handover_state}")
         for node in nodes if ended_by else ():
@@ -260,7 +260,7 @@ def run(node_classes: Sequence[type], argv: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         code = EXIT_OK
     finally:
-        handover.remove_profile()         # also when a node could not be made
+        handover.profile_read()           # also when a node could not be made
         signal_name = signal.Signals(ended_by[0]).name if ended_by else None
         for node in nodes:
             node.finish(signal_name)
