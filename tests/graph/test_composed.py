@@ -246,12 +246,13 @@ def realtime_too_fast(tmp_path, dt: float, duration: float) -> Path:
     return path
 
 
-def run_too_fast(tmp_path, groups: list[list[str]], dt: float, duration: float) -> dict[str, dict[str, str]]:
+def run_too_fast(tmp_path, groups: list[list[str]], dt: float, duration: float,
+                 **env_extra: str) -> dict[str, dict[str, str]]:
     """Realtime at a rate no 2-core machine keeps in Python: the processes of `groups` (the plant's last),
     to the end of the scenario; the last /diagnostics values of each node."""
     from probe import Probe
     domain = domain_id(40, 69)
-    env = ros_env(domain)
+    env = ros_env(domain, **env_extra)
     path = realtime_too_fast(tmp_path, dt, duration)
     probe = Probe(domain, lockstep=False)
     probe.watch_diagnostics()
@@ -291,12 +292,13 @@ def test_realtime_too_fast_for_the_machine_degrades_instead_of_diverging_when_co
 
 @pytest.mark.realtime
 def test_realtime_too_fast_for_the_machine_skips_to_the_newest_sample_across_processes(tmp_path):
-    """dt = 0.1 ms with the plant in a process of its own: the composed nodes cannot follow its rate, so
+    """dt = 0.5 ms with the plant in a process of its own: the composed nodes cannot follow its rate, so
     they pass over the measurements a newer one has overtaken and bridge the steps; the command's age
-    stays bounded (a backlog worked through in order grew it without bound and diverged). (At 0.5 ms
-    they kept up once their loop threads ran in SCHED_FIFO; the plant starts before they have loaded
-    their kernels, hence 4 s.)"""
-    last = run_too_fast(tmp_path, [["observer", "diagnoser", "controller"], ["plant_sim"]], dt=1e-4, duration=4.0)
+    stays bounded (a backlog worked through in order grew it without bound and diverged). Scheduling left
+    alone (FTC_REALTIME_PRIORITY=0): with their loop threads in SCHED_FIFO the three kept up with 2 kHz
+    here, and at 10 kHz a loaded machine's stalls were longer than the preset tolerates."""
+    last = run_too_fast(tmp_path, [["observer", "diagnoser", "controller"], ["plant_sim"]], dt=5e-4, duration=2.0,
+                        FTC_REALTIME_PRIORITY="0")
     plant, observer = last["plant_sim"], last["observer"]
     assert int(observer["superseded_samples"]) > 0 and int(observer["skipped_steps"]) > 0, last
-    assert int(plant["command_lag_p99_steps"]) <= 50, last        # 5 ms: what the preset tolerates
+    assert int(plant["command_lag_p99_steps"]) <= 10, last        # 5 ms: what the preset tolerates
