@@ -146,6 +146,19 @@ def test_the_ports_of_a_domain_are_read_from_the_udp_table(tmp_path):
     assert not processes.domain_has_participants(16, ports) and not processes.domain_has_participants(18, ports)
 
 
+def test_an_ephemeral_port_in_the_span_of_domain_101_is_not_a_participant(tmp_path):
+    # 32650..32899 is domain 101's span; from 32768 on, any socket bound to port 0 may get one
+    low = RTPS_PORT_BASE + RTPS_DOMAIN_GAIN * 101
+    ephemeral = range(32768, 61000)
+    table = port_table(tmp_path / "udp", [32800])
+    assert not processes.domain_has_participants(101, processes.bound_udp_ports((str(table),)), ephemeral)
+    table = port_table(tmp_path / "udp", [low + 10, 32800])         # participant 0's metatraffic unicast
+    assert processes.domain_has_participants(101, processes.bound_udp_ports((str(table),)), ephemeral)
+    assert processes.ephemeral_ports(str(tmp_path / "missing")) == processes.DEFAULT_EPHEMERAL_PORTS
+    (tmp_path / "range").write_text("40000\t50000\n")
+    assert processes.ephemeral_ports(str(tmp_path / "range")) == range(40000, 50001)
+
+
 def free_domain() -> int:
     """A domain no participant uses, claimed as every test claims its own (rosgraph.domain_id), so that no test
     running at the same time (another pytest worker) starts a graph on it while this test binds its ports."""

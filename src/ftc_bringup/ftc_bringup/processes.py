@@ -76,6 +76,8 @@ def graph_environment(domain_id: int | None = None, discovery: str = "localhost"
 #: participant of `domain` binds is in [PB + DG * domain, PB + DG * (domain + 1)).
 RTPS_PORT_BASE, RTPS_DOMAIN_GAIN = 7400, 250
 DOMAIN_IDS = range(1, 102)          # 0 is everybody's default; above 101 the ports reach the ephemeral range
+#: Linux's default ip_local_port_range, for a machine where it cannot be read
+DEFAULT_EPHEMERAL_PORTS = range(32768, 61000)
 _LOCK_DIR = Path(tempfile.gettempdir())
 
 
@@ -97,10 +99,24 @@ def bound_udp_ports(tables=("/proc/net/udp", "/proc/net/udp6")) -> set[int]:
     return ports
 
 
-def domain_has_participants(domain: int, ports: set[int] | None = None) -> bool:
-    """Whether a DDS participant of `domain` lives on this machine (it binds that domain's RTPS ports)."""
+def ephemeral_ports(path: str = "/proc/sys/net/ipv4/ip_local_port_range") -> range:
+    """The ports the kernel gives a socket bound to port 0."""
+    try:
+        low, high = map(int, Path(path).read_text().split())
+    except (OSError, ValueError):
+        return DEFAULT_EPHEMERAL_PORTS
+    return range(low, high + 1)
+
+
+def domain_has_participants(domain: int, ports: set[int] | None = None, ephemeral: range | None = None) -> bool:
+    """Whether a DDS participant of `domain` lives on this machine (it binds that domain's RTPS ports).
+    Ports of the kernel's ephemeral range do not count: any socket may be given one (every Fast DDS
+    participant sends from one), and the span of domain 101, 32650..32899, reaches into 32768.. (a free
+    101 was refused now and then while another graph ran)."""
     low = RTPS_PORT_BASE + RTPS_DOMAIN_GAIN * domain
-    return any(low <= port < low + RTPS_DOMAIN_GAIN for port in (bound_udp_ports() if ports is None else ports))
+    ephemeral = ephemeral_ports() if ephemeral is None else ephemeral
+    return any(low <= port < low + RTPS_DOMAIN_GAIN and port not in ephemeral
+               for port in (bound_udp_ports() if ports is None else ports))
 
 
 def _try_lock(domain: int):
