@@ -415,10 +415,29 @@ class Recorder(Hosted, Node):
         return self._end_ns is not None          # hosted with the plant: the process ends once both have
 
     def finish(self, signal_name: str | None) -> None:
+        if signal_name is not None:
+            self._take_delivered(signal_name)
         if self._writing is not None:
             self._writing.stop()                 # what was handed over is written first
         # "process ended": hosted, another node ended the process (a failure) before the last step
         self.finalize("end_time" if self.done else "write failed" if self._write_failed else signal_name or "process ended")
+
+    def _take_delivered(self, signal_name: str) -> None:
+        """Stopped by a signal: record what DDS has already delivered to the subscriptions and the executor
+        has not yet handed over. A node's last word (a diverged node's ERROR status) is acknowledged before
+        its process exits, and a launcher then stops the recorder, which on a loaded machine may not have
+        run its callback yet. Each subscription holds at most its depth."""
+        count = 0
+        for subscription in self._subs.values():
+            for _ in range(subscription.qos_profile.depth):
+                with subscription.handle:
+                    taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+                if taken is None:
+                    break
+                subscription.callback(taken[0])
+                count += 1
+        if count:
+            self.get_logger().info(f"recorded {count} message(s) still queued at {signal_name}")
 
     def finalize(self, reason: str) -> None:
         """Close the bag (idempotent) and say where it went. ``reason``: why the recording ended,

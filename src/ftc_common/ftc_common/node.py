@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, String
@@ -438,6 +439,7 @@ class LoopNode(Hosted, Node):
         (self.get_logger().error if level == ERROR else self.get_logger().info)(message)
         self.wait_for_diagnostics_readers()
         self.publish_diagnostics()
+        self.wait_for_diagnostics_acknowledged()
         self.stopped = NodeStopped(code, message)
 
     def wait_for_diagnostics_readers(self, timeout: float = STOP_MATCH_S) -> None:
@@ -447,6 +449,15 @@ class LoopNode(Hosted, Node):
         expected = self.expected_recorders()
         if self.lockstep:
             self.wait_until(lambda: self.diagnostics_pub.get_subscription_count() >= expected, timeout)
+
+    def wait_for_diagnostics_acknowledged(self, timeout: float = STOP_MATCH_S) -> None:
+        """Until every matched reader has acknowledged the final diagnostics (bounded). A reader the writer
+        has matched may not yet have matched the writer: it drops the sample, which is sent again only
+        once it asks, and the process exits LINGER_S after this callback, its writer with it (a diverged
+        node's ERROR status was missing from the bag under load)."""
+        if not self.diagnostics_pub.wait_for_all_acked(Duration(seconds=timeout)):
+            self.get_logger().warning(f"{topics.DIAGNOSTICS}: the final status not acknowledged by every reader "
+                                      f"after {timeout:g} s")
 
     # --- the process (ftc_common.process.run) ----------------------------------------------------------
     def __init_subclass__(cls, **kwargs):
