@@ -257,6 +257,7 @@ def test_realtime_node_killed_and_restarted_resumes(rig):
     assert rig.proc.wait(5) == -signal.SIGKILL
     time.sleep(0.5)
     killed_at = rig.feeder.k
+    statuses_before = len(rig.statuses())
     rig.start(log_suffix="_restarted")
     # the restarted process's outputs are told from the killed one's by their writer, not by when they
     # arrived: on a loaded machine the probe took the killed process's last output after this point
@@ -265,9 +266,14 @@ def test_realtime_node_killed_and_restarted_resumes(rig):
                                "an output of the restarted node", [rig.proc])
         rig.wait_outputs(100, since=since)
     except AssertionError as exc:
+        # which side a silent restart is on: the probe's writers matched with its readers or not, and what
+        # the node said of its inputs (rejected, superseded) in its last status
+        matched = {topic: rig.probe.publisher(topic).get_subscription_count() for topic in INPUTS[rig.role]}
         raise AssertionError(f"{exc}; killed at step {killed_at}, the feeder at step {rig.feeder.k}, its longest "
-                             f"publishing (s, step) {rig.feeder.longest_publish}; the restarted node's log:\n"
-                             f"{rig.log()}") from None
+                             f"publishing (s, step) {rig.feeder.longest_publish}; readers matched by the probe's "
+                             f"writers (the killed node's included until its lease ends) {matched}; the node's "
+                             f"statuses since the restart {rig.statuses(statuses_before)[-2:]}; the restarted node's "
+                             f"log:\n{rig.log()}") from None
     first = rig.outputs()[since][0]
     if rig.role == "plant_sim":          # a new scenario: it restarts from its initial state at t = 0
         assert first < 50 < last, (first, last)
