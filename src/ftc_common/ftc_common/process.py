@@ -195,9 +195,10 @@ def share_clock(nodes: list) -> None:
 def prepare_if_realtime(nodes: list, priority: int) -> realtime.LoopThreads | None:
     """A process hosting realtime loop nodes loads every compiled kernel before the loop starts (numba
     loads each from its cache at its first call: a stall of a tenth of a second in the first steps,
-    seen here as stale inputs) and runs ahead of the machine's other work (ftc_common.realtime); unless it
-    hosts the whole loop with the plant's ticker, its loop nodes get inputs from other processes, and it
-    puts its loop threads in SCHED_FIFO under their budget (returned, for the spin loop to check)."""
+    seen here as stale inputs) and runs ahead of the machine's other work (ftc_common.realtime). The plant's
+    process and a composed one, unless it hosts the whole loop with the plant's ticker, get their inputs
+    from other processes: they put their loop threads in SCHED_FIFO under their budget (returned, for the
+    spin loop to check)."""
     loop_nodes = [node for node in nodes if getattr(node, "lockstep", True) is False]
     if not loop_nodes:
         return None
@@ -206,9 +207,13 @@ def prepare_if_realtime(nodes: list, priority: int) -> realtime.LoopThreads | No
     granted = realtime.prioritize_process(priority)
     graph_loop_nodes = len(loop_nodes[0].p["loop_nodes"])
     loop_threads = None
-    if len(loop_nodes) < graph_loop_nodes or not any(node.ticks for node in loop_nodes):
-        # inputs from other processes come through the executor and DDS; with the plant's ticker and every
-        # other loop node here, every step runs in the ticker's thread, and the other threads can wait
+    ticker_here = any(node.ticks for node in loop_nodes)
+    whole_loop = ticker_here and len(loop_nodes) >= graph_loop_nodes
+    if (ticker_here or len(loop_nodes) > 1) and not whole_loop:
+        # inputs from other processes come through the executor and DDS. With the plant's ticker and every
+        # other loop node here, every step runs in the ticker's thread, and the other threads can wait; a
+        # lone observer, diagnoser or controller (`separate`) is left alone too: four processes in
+        # SCHED_FIFO at 1 kHz starved the recorder apart (its bag stopped after 14 messages)
         loop_threads = realtime.LoopThreads(priority, realtime.LoopThreads.budget_for(len(loop_nodes), graph_loop_nodes))
         granted = f"{granted}, {loop_threads.raise_to_fifo()}"
     nodes[0].get_logger().info(f"realtime process: {granted}, switch interval {sys.getswitchinterval() * 1e6:.0f} us")
