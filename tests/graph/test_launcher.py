@@ -182,6 +182,32 @@ def test_sigkill_of_the_recorder_leaves_a_readable_truncated_bag(tmp_path, domai
     assert "unfinished MCAP file" in output
 
 
+def test_a_recorder_that_does_not_close_its_bag_when_stopped_fails_the_run(tmp_path, domain):
+    """The recorder stops responding (SIGSTOP, as a starved or hung process would) while a realtime run goes
+    on to its end: the launcher waits for the last step, stops it, has to kill it, and says the bag is
+    unfinished with exit 4, not 0. (A recorder starved of CPU once left such a bag under an exit 0.)"""
+    params = write_params(tmp_path / "short.yaml", dt=0.005, duration=2.0)
+    out = tmp_path / f"recstop_{os.getpid()}"
+    proc = launcher(tmp_path, params, out, domain, None, "--mode", "realtime", "--processes", "separate")
+    try:
+        deadline = time.monotonic() + 60
+        while recorded_time(out) < 0.5:
+            assert time.monotonic() < deadline and proc.poll() is None, "the run did not start"
+            time.sleep(0.05)
+        (recorder,) = [pid for pid, cmd in processes_mentioning(str(out)) if "recorder_node" in cmd]
+        os.kill(recorder, signal.SIGSTOP)
+        assert proc.wait(120) == 4
+        output = (tmp_path / f"{out.name}.log").read_text()
+        assert "the recorder did not close its bag when stopped and was killed: the bag is unfinished" in output, output
+        assert processes_mentioning(str(out)) == []
+    finally:
+        kill_pids(processes_mentioning(str(out)))
+        stop(proc)
+    with pytest.warns(UserWarning, match="unfinished MCAP file"):
+        reader = BagReader(out / "ftc")
+    assert reader.truncated
+
+
 def shared_memory_locked_by(pid: int) -> list[Path]:
     """The Fast DDS participant segments (and their lock files) of a live process, from /proc/locks."""
     inodes = {int(f.split()[5].rsplit(":", 1)[1]) for f in Path("/proc/locks").read_text().splitlines()

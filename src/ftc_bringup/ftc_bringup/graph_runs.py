@@ -238,6 +238,12 @@ def run_processes(*, label: str, out: Path, env: dict, recorder_args: list[str],
         stop_all(children)
         if progress is not None:
             progress.done()
+    if returncode == 0 and recorder is not None and recorder.returncode == -signal.SIGKILL and progress.ended_by is None:
+        # it did not close its bag when told to (a recorder starved of CPU, stopped, hung): the bag lacks its
+        # summary and completion mark, and the run is not one to use as it is
+        returncode, reason = EXIT_RUN_FAILED, (f"{reason + '; ' if reason else ''}the recorder did not close its "
+                                               f"bag when stopped and was killed: the bag is unfinished "
+                                               f"(readable, marked truncated)")
     return {"returncode": returncode, "reason": reason, "bag": bag, "wall_s": time.monotonic() - started}
 
 
