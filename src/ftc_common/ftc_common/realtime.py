@@ -142,8 +142,8 @@ class LoopThreads:
     """What a realtime loop step waits on in a process of loop nodes, in SCHED_FIFO one below the ticker:
     the executor's thread (the caller of `raise_to_fifo`) and Fast DDS's receive threads. Without it,
     a loop step that arrives from another process waits for these ordinary threads to get a core, and on
-    a busy machine the command grows tens of steps old (plant-apart at 1 kHz diverged in half the runs
-    at load 4-6, docs/benchmarks.md).
+    a busy machine the command grows tens of steps old (plant-apart at 1 kHz diverged in 4 of 10 runs at
+    load 2-6, docs/benchmarks.md).
 
     They sleep between their steps, so they leave the other threads their time, as long as the loop keeps
     up. A loop slower than its inputs would be busy without a pause, and in SCHED_FIFO it would starve the
