@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+import time
 from collections import defaultdict
 from pathlib import Path
 
@@ -334,5 +335,14 @@ def recorded_time(out: Path) -> float:
         return -1.0
     times = [float(line.split("t=", 1)[1].split()[0]) for line in lines if line.startswith("recorder: t=")]
     return times[-1] if times else -1.0
+
+
+def wait_until_recorded(out: Path, seconds: float, proc, timeout: float = 60.0) -> None:
+    """Until the run's recorder reports at least `seconds` of simulated time; fails if `proc` (the launcher)
+    exits first or `timeout` passes."""
+    deadline = time.monotonic() + timeout
+    while recorded_time(out) < seconds:
+        assert time.monotonic() < deadline and proc.poll() is None, "the run did not start"
+        time.sleep(0.1)
 
 

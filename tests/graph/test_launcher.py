@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import CONFIG, console_script
-from hardening import NODES, kill_pids, launcher, level_of, processes_mentioning, recorded_time, write_params
+from hardening import NODES, kill_pids, launcher, level_of, processes_mentioning, wait_until_recorded, write_params
 from rosgraph import stop, wait_for_line
 
 from ftc_bringup.processes import participant_segments, remove_stale_shared_memory
@@ -36,10 +36,7 @@ def test_launcher_signal_stops_everything_and_finalizes_the_bag(signals, when, l
     proc = launcher(tmp_path, params, out, domain, None, "--processes", layout)
     try:
         if when == "running":
-            deadline = time.monotonic() + 60
-            while recorded_time(out) <= 0.0:
-                assert time.monotonic() < deadline and proc.poll() is None, "the run did not start"
-                time.sleep(0.1)
+            wait_until_recorded(out, 1e-9, proc)          # past t = 0
         else:
             # the recorder has its bag open: from that line on the launcher starts the nodes
             assert wait_for_line(out / "logs" / "ftc" / "recorder.log", f"recorder: {RECORDER_READY} ", 60, proc)
@@ -156,10 +153,7 @@ def test_sigkill_of_the_recorder_leaves_a_readable_truncated_bag(tmp_path, domai
     out = tmp_path / f"reckill_{os.getpid()}"
     proc = launcher(tmp_path, params, out, domain)
     try:
-        deadline = time.monotonic() + 60
-        while recorded_time(out) < 1.0:
-            assert time.monotonic() < deadline and proc.poll() is None, "the run did not start"
-            time.sleep(0.1)
+        wait_until_recorded(out, 1.0, proc)
         (recorder,) = [pid for pid, cmd in processes_mentioning(str(out)) if "recorder_node" in cmd]
         os.kill(recorder, signal.SIGKILL)
         assert proc.wait(60) == 4
@@ -186,14 +180,12 @@ def test_a_recorder_that_does_not_close_its_bag_when_stopped_fails_the_run(tmp_p
     """The recorder stops responding (SIGSTOP, as a starved or hung process would) while a realtime run goes
     on to its end: the launcher waits for the last step, stops it, has to kill it, and says the bag is
     unfinished with exit 4, not 0. (A recorder starved of CPU once left such a bag under an exit 0.)"""
-    params = write_params(tmp_path / "short.yaml", dt=0.005, duration=2.0)
+    # 5 s: a shorter run could end, on a loaded machine, before the recorder's progress line came out
+    params = write_params(tmp_path / "short.yaml", dt=0.005, duration=5.0)
     out = tmp_path / f"recstop_{os.getpid()}"
     proc = launcher(tmp_path, params, out, domain, None, "--mode", "realtime", "--processes", "separate")
     try:
-        deadline = time.monotonic() + 60
-        while recorded_time(out) < 0.5:
-            assert time.monotonic() < deadline and proc.poll() is None, "the run did not start"
-            time.sleep(0.05)
+        wait_until_recorded(out, 0.5, proc)
         (recorder,) = [pid for pid, cmd in processes_mentioning(str(out)) if "recorder_node" in cmd]
         os.kill(recorder, signal.SIGSTOP)
         assert proc.wait(120) == 4
@@ -264,10 +256,7 @@ def test_launcher_stops_the_run_when_a_node_is_killed(role, tmp_path, domain):
     out = tmp_path / f"nodekill_{os.getpid()}"
     proc = launcher(tmp_path, params, out, domain)
     try:
-        deadline = time.monotonic() + 60
-        while recorded_time(out) < 0.5:
-            assert time.monotonic() < deadline and proc.poll() is None, "the run did not start"
-            time.sleep(0.1)
+        wait_until_recorded(out, 0.5, proc)
         (pid,) = [pid for pid, cmd in processes_mentioning(str(out)) if f"{role}_node" in cmd]
         segments = shared_memory_locked_by(pid)
         assert segments, "the node's shared-memory segment was not found"

@@ -385,17 +385,14 @@ def graph_env() -> dict:
 
 
 def test_sigkill_of_the_launcher_leaves_a_marked_bag_with_every_step_written_before(tmp_path, domain):
-    from hardening import kill_pids, processes_mentioning, recorded_time
+    from hardening import kill_pids, processes_mentioning, wait_until_recorded
     params = params_file(tmp_path, 60.0)
     out = tmp_path / "killed"
     proc = subprocess.Popen([console_script("ftc-launch"), "--params", params, "--out", out, "--quiet", "--no-figures",
                              "--domain-id", str(domain)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             env=graph_env(), start_new_session=True)
     try:
-        deadline = time.monotonic() + 90
-        while recorded_time(out) < 1.0:
-            assert time.monotonic() < deadline and proc.poll() is None, "the run did not start"
-            time.sleep(0.1)
+        wait_until_recorded(out, 1.0, proc, timeout=90)
         proc.kill()
         proc.wait(10)
         deadline = time.monotonic() + 20              # the recorder finishes on the SIGTERM of PDEATHSIG
