@@ -438,7 +438,8 @@ def realtime_run(dt: float, label: str, seconds: float, layout: str, tmp: Path, 
           f"{result} (exit {code}); skipped periods {figures.get('skipped_periods')}, stale "
           f"{figures.get('stale_steps')}, max lateness {float(figures.get('max_lateness_s', 'nan')) * 1e3:.1f} ms, "
           f"ticker {figures.get('scheduling')}; command lag p99 {figures.get('command_lag_p99_steps')} max "
-          f"{figures.get('max_command_lag_steps')} steps, "
+          f"{figures.get('max_command_lag_steps')} steps, the ticker's CPU in its steps {figures.get('step_cpu_us')} us "
+          f"a step (the clock poll left out), "
           f"observer skipped {figures.get('observer_skipped')} steps (figures up to the divergence, if any); CPU per "
           f"step, start-up included: " + ", ".join(f"{name} {seconds_ / steps * 1e6:.0f} us" for name, seconds_ in cpu.items()))
 

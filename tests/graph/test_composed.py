@@ -288,6 +288,8 @@ def test_realtime_too_fast_for_the_machine_degrades_instead_of_diverging_when_co
     assert int(plant["command_lag_p99_steps"]) <= 2, plant
     assert int(plant["stale_steps"]) == 0, plant
     assert all(float(values["loop_rate_hz"]) >= 0 for values in last.values()), last
+    # the ticker's CPU a step (the whole loop's here) is some, and no more than the wall time a step took
+    assert 0 < float(plant["step_cpu_us"]) * 1e-6 <= 1e-4 / float(plant["real_time_factor"]), plant
 
 
 @pytest.mark.realtime

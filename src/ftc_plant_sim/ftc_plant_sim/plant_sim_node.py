@@ -63,6 +63,8 @@ class PlantSimNode(LoopNode):
         self.skipped_periods = 0             # realtime: wall-clock periods without a step (stalls)
         self.ticker_started = None           # realtime: time.monotonic() of the first tick
         self.max_lateness = 0.0
+        self.ticked_steps = 0                # realtime: the ticker's steps, and the CPU its thread spent in them
+        self.tick_cpu_ns = 0
         self.stale_steps = 0
         self.command_lag = self.max_command_lag = 0   # realtime: steps between a command's stamp and its use
         self.lag_counts: Counter[int] = Counter()      # realtime: steps of each command lag (its distribution)
@@ -220,7 +222,12 @@ class PlantSimNode(LoopNode):
                 missed = int(lateness // self.dt)
                 self.skipped_periods += missed
                 tick += (missed + 1) * self.dt
+                # the step's own CPU, apart from the sleep and the clock poll before it (composed, the
+                # hand-over runs the other loop nodes' steps in this thread: theirs too)
+                cpu_at = time.thread_time_ns()
                 self.advance(self.command_now())
+                self.tick_cpu_ns += time.thread_time_ns() - cpu_at
+                self.ticked_steps += 1
         except Exception as exc:
             if not self.closing:              # else: shutting down (Ctrl-C), not a failure
                 self.stop(1, f"realtime loop failed: {exc!r}")
@@ -261,6 +268,7 @@ class PlantSimNode(LoopNode):
                 "real_time_factor": f"{real_time_factor:.4f}", "stale_steps": self.stale_steps,
                 "command_lag_steps": self.command_lag, "max_command_lag_steps": self.max_command_lag,
                 "command_lag_p99_steps": self.lag_quantile(0.99),
+                "step_cpu_us": f"{self.tick_cpu_ns / 1e3 / max(self.ticked_steps, 1):.0f}",
                 "scheduling": self.scheduling}
 
 
