@@ -28,7 +28,7 @@ The composed layouts run with the intra-process hand-over (ftc_common.handover) 
 (FTC_HANDOVER=off, `ftc-launch --handover off`), in the same run, so that each figure has its comparison.
 
     python bench/bench_graph.py [--steps 5000] [--realtime-seconds 40 (0: lockstep only)] [--realtime-only]
-                                [--separate-only] [--layouts one ...] [--echo /ftc/observer/estimate]
+                                [--separate-only [--rounds 5]] [--layouts one ...] [--echo /ftc/observer/estimate]
                                 [--domains LO HI]
 """
 
@@ -38,6 +38,7 @@ import argparse
 import json
 import os
 import re
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -338,6 +339,9 @@ def main() -> None:
     ap.add_argument("--separate-only", action="store_true",
                     help="lockstep: only the separate layout and the four node processes, beside the rings with "
                          "their messages")
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="separate runs with the recorder, each between two runs of its ring; with more than one, "
+                         "the median ratio too (the load moves a single ratio by 0.1 and more)")
     ap.add_argument("--domains", nargs=2, type=int, metavar=("LO", "HI"),
                     help="ROS_DOMAIN_ID range of every run (default: 62-71 for the graph, 72-81 for the rings)")
     ap.add_argument("--layouts", nargs="+", choices=(*LAYOUTS, "one-recorder-apart"),
@@ -355,7 +359,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         if not args.realtime_only:
-            lockstep_part(args.steps, tmp, args.separate_only)
+            lockstep_part(args.steps, tmp, args.separate_only, args.rounds)
         if args.realtime_seconds > 0:
             for dt, label, seconds in ((0.001, "1 kHz", args.realtime_seconds), (0.005, "200 Hz", 5.0)):
                 for layout in args.layouts:
@@ -368,9 +372,10 @@ def main() -> None:
         print(f"load average at the end: {' '.join(f'{v:.1f}' for v in os.getloadavg())}")
 
 
-def lockstep_part(steps: int, tmp: Path, separate_only: bool = False) -> None:
+def lockstep_part(steps: int, tmp: Path, separate_only: bool = False, rounds: int = 1) -> None:
     """Parts 1 and 2: the rings, then the lockstep graph in each layout (`separate_only`: the separate layout
-    and the four node processes beside the rings with their messages, nothing else)."""
+    and the four node processes beside the rings with their messages, nothing else; `rounds` separate runs
+    with the recorder, each between two runs of its ring)."""
     rings = {} if separate_only else {(h, s): ring(h, 3000, s) for h in (3, 4) for s in ("plain", "fast")}
     for (hops, style), rate in rings.items():
         print(f"bare ring of one 24-entry JointState, {hops} hops, {style:5s}: {rate:7.0f} loops/s")
@@ -380,16 +385,23 @@ def lockstep_part(steps: int, tmp: Path, separate_only: bool = False) -> None:
     out, _, short_cpu = launched(short * 1e-3, tmp, "rec-separate-short", "--processes", "separate")
     spec5, spec4 = (graph_ring_spec(out / "ftc", steps, with_recorder=recorder) for recorder in (True, False))
     ring5 = [graph_ring(spec5, tmp)]
-    out, _, cpu = launched(steps * 1e-3, tmp, "rec-separate", "--processes", "separate")
-    separate = plant_rate(out / "logs" / "ftc")
-    loop_cpu = {name: (seconds - short_cpu.get(name, 0.0)) / (steps - short) for name, seconds in cpu.items()}
-    ring5.append(graph_ring(spec5, tmp))
-    print(f"bare ring with the graph's messages, five processes (the recorder's stand-in reading everything, "
-          f"writing nothing), before and after the graph's run: {ring5[0][0]:.0f} and {ring5[1][0]:.0f} loops/s; "
-          f"CPU per loop (after): " + per_step_text(ring5[1][1]))
-    print(f"lockstep graph, separate (ftc-launch --processes separate, recorder apart): {separate:.0f} steps/s, "
-          f"ratio {2 * separate / (ring5[0][0] + ring5[1][0]):.2f} to that ring (target >= 0.6); CPU per step, "
-          f"start-up left out (a run of {steps} steps minus one of {short}): " + per_step_text(loop_cpu))
+    ratios = []
+    for round_ in range(1, rounds + 1):
+        out, _, cpu = launched(steps * 1e-3, tmp, f"rec-separate-{round_}", "--processes", "separate")
+        separate = plant_rate(out / "logs" / "ftc")
+        loop_cpu = {name: (seconds - short_cpu.get(name, 0.0)) / (steps - short) for name, seconds in cpu.items()}
+        ring5.append(graph_ring(spec5, tmp))
+        ratios.append(2 * separate / (ring5[-2][0] + ring5[-1][0]))
+        of_rounds = f" (round {round_} of {rounds})" if rounds > 1 else ""
+        print(f"bare ring with the graph's messages, five processes (the recorder's stand-in reading everything, "
+              f"writing nothing), before and after the graph's run{of_rounds}: {ring5[-2][0]:.0f} and "
+              f"{ring5[-1][0]:.0f} loops/s; CPU per loop (after): " + per_step_text(ring5[-1][1]))
+        print(f"lockstep graph, separate (ftc-launch --processes separate, recorder apart){of_rounds}: {separate:.0f} "
+              f"steps/s, ratio {ratios[-1]:.2f} to that ring (target >= 0.6); CPU per step, start-up left out (a run "
+              f"of {steps} steps minus one of {short}): " + per_step_text(loop_cpu))
+    if rounds > 1:
+        print(f"separate with the recorder against its ring, {rounds} rounds: ratios "
+              f"{', '.join(f'{r:.2f}' for r in ratios)}, median {statistics.median(ratios):.2f} (target >= 0.6)")
     ring4 = [graph_ring(spec4, tmp)]
     bare, cpu = lockstep_graph(steps, tmp)
     ring4.append(graph_ring(spec4, tmp))
