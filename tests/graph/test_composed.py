@@ -303,9 +303,9 @@ def test_realtime_too_fast_for_the_machine_skips_to_the_newest_sample_across_pro
                         FTC_REALTIME_PRIORITY="0")
     plant, observer = last["plant_sim"], last["observer"]
     assert int(observer["superseded_samples"]) > 0 and int(observer["skipped_steps"]) > 0, last
-    # Bounded, not small: worked through in order, the backlog of three nodes slower than the plant grows
-    # with every step (hundreds of steps within these 4,000), and they diverge. How small the age stays
-    # is the scheduler's: without SCHED_FIFO and with other work on the machine, p99 was 22-104 steps.
+    # The command's age stays bounded; how small is the scheduler's. Without SCHED_FIFO and with other work
+    # on the machine, p99 was 22-104 steps; with the passing-over disabled (a scratch run) 51 and 88, as
+    # the plant fell behind its 2 kHz too: the counts above are what tell the passing-over works.
     lag = {key: plant[key] for key in ("command_lag_p99_steps", "max_command_lag_steps", "late_steps",
                                        "skipped_periods", "real_time_factor")}
     assert int(plant["command_lag_p99_steps"]) <= 250, lag
