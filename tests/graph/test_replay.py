@@ -13,6 +13,7 @@ from conftest import console_script
 from rosgraph import domain_id, executable, ros_env, start, stop
 
 from ftc_core.graph import topics
+from ftc_core.graph.lockstep import RECORDER_LAG
 from ftc_core.parameters.schema import ParameterError
 from ftc_core.recording.playback import Playback, PlaybackError
 from ftc_core.recording.reader import BagReader
@@ -254,6 +255,31 @@ def test_player_gives_up_when_the_followed_topic_stalls(recording, tmp_path):
     text = log.read_text()
     assert "playing anyway" in text and "stalled at nothing" in text
     assert "played 16 steps" in text       # the lead, and not one step more
+
+
+def test_a_player_held_back_by_a_recorder_without_end_topics_says_so_when_it_gives_up(recording, tmp_path):
+    """Following a live diagnoser and waiting for a recorder that has no end_topics (so reports no
+    progress): the player stops RECORDER_LAG steps ahead of the recorder's count, the diagnoser with it,
+    and the stall it gives up on names the recorder, not only the followed topic."""
+    bag, _, params = recording
+    env = ros_env(domain_id(*DOMAINS))
+    params_file = tmp_path / "live.yaml"
+    params_file.write_text(parameters_text(params.with_overrides(loop_nodes=["diagnoser"])))
+    recorder = start([executable("ftc_bag", "recorder_node"), "--ros-args", "-p", f"output:={tmp_path / 'bag'}",
+                      "-p", f"topics:=[{topics.EVALUATION},{topics.CLOCK}]"], env, log=tmp_path / "recorder.log")
+    diagnoser = start([executable("ftc_diagnoser", "diagnoser_node"), "--ros-args", "--params-file", params_file],
+                      env, log=tmp_path / "diagnoser.log")
+    log = tmp_path / "player.log"
+    player = start([executable("ftc_bag", "player_node"), "--ros-args", "-p", f"bag:={bag}",
+                    "-p", f"topics:=[{topics.ESTIMATE},{topics.MEASUREMENT}]", "-p", "wait_for_recorder:=true",
+                    "-p", f"follow:={topics.EVALUATION}", "-p", "wait_timeout:=5.0"], env, log=log)
+    try:
+        assert player.wait(timeout=90) == 4, log.read_text()
+    finally:
+        stop(player, diagnoser, recorder)
+    text = log.read_text()
+    assert f"({RECORDER_LAG} of " in text, text
+    assert "stalled at t = " in text and "held back by the recorder, which has reported no progress" in text, text
 
 
 def test_player_warns_when_a_subscriber_cannot_match_the_recorded_qos(tmp_path, practical):

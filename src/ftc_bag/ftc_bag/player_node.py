@@ -260,8 +260,19 @@ class Player(Hosted, Node):
                 and time.monotonic() - self.last_progress > self.p["wait_timeout"]):
             at = "nothing" if self.followed_ns is None else f"t = {self.followed_ns / 1e9:.6f} s"
             self.get_logger().error(f"{self.p['follow']} stalled at {at} for {self.p['wait_timeout']:g} s "
-                                    f"({self.sent} of {len(self.playback)} steps played); giving up")
+                                    f"({self.sent} of {len(self.playback)} steps played{self._held_by_recorder()}); "
+                                    f"giving up")
             self._finish(EXIT_RUN_FAILED)
+
+    def _held_by_recorder(self) -> str:
+        """What a stall message adds when the recorder's progress, not the followed topic, held the playback
+        back (the followed nodes then stop too, for want of steps)."""
+        if not self.p["wait_for_recorder"] or self.sent < (self.recorded or 0) + RECORDER_LAG:
+            return ""
+        if self.recorded is None:
+            return ("; held back by the recorder, which has reported no progress: a recorder without end_topics "
+                    "reports none")
+        return f"; held back by the recorder, whose progress stopped at {self.recorded} steps"
 
     def _finish(self, code: int) -> None:
         if self.result is None:
