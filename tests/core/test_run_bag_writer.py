@@ -2,14 +2,18 @@
 byte for byte, as mcap's own writer message by message, read the same by BagReader and by mcap's reader
 with its CRC checks."""
 
+import gc
 import io
 import math
 import struct
+import tracemalloc
 from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap.data_stream import RecordBuilder
 from mcap.reader import make_reader
+from mcap.records import ChunkIndex
 from mcap.writer import CompressionType, Writer
 
 from ftc_core.graph import topics as T
@@ -173,3 +177,58 @@ def test_a_run_bag_is_the_file_written_message_by_message(tmp_path, run, fault_s
     np.testing.assert_array_equal(back.e0, r.e0)
     assert back.fault_time == pytest.approx(r.fault_time, abs=1e-9) if fault_step is not None else back.fault_time == math.inf
     assert (back.detection_time == r.t[detection_step]) if detection_step is not None else math.isnan(back.detection_time)
+
+
+class _CountingSink:
+    """A file that only counts: what the stream keeps in memory is then all the memory the writing holds."""
+
+    def __init__(self):
+        self.position = 0
+
+    def write(self, data) -> int:
+        self.position += len(data)
+        return len(data)
+
+    def tell(self) -> int:
+        return self.position
+
+
+def test_mcap_stream_keeps_only_each_chunk_index_record_until_the_file_is_closed():
+    """A recording's writer keeps, per finished chunk, its chunk index for the summary, and nothing else: the
+    Python memory it holds grows by the size of that record, not by the ~900 bytes a ChunkIndex object with its
+    dict took (the recorder's resident set grew by those, two chunks a second at the recorder's flush period)."""
+    channels = 8
+    stream = McapStream(_CountingSink(), chunk_size=1 << 19, compression="")
+    stream.start(profile="ros2", library="test")
+    sid = stream.register_schema(name="a/msg/B", encoding="ros2msg", data=b"float64 x")
+    for c in range(channels):
+        stream.register_channel(topic=f"/t{c}", message_encoding="cdr", schema_id=sid, metadata={})
+    payload, t = bytes(40), 1_800_000_000 * 10**9
+
+    def chunks(count):
+        nonlocal t
+        for _ in range(count):
+            for c in range(1, channels + 1):
+                t += 1_000_000
+                stream.add_message(channel_id=c, log_time=t, data=payload, publish_time=t, sequence=1)
+            stream.flush()
+
+    chunks(50)                          # buffers and caches at their working size
+    gc.collect()
+    tracemalloc.start()
+    try:
+        before = tracemalloc.get_traced_memory()[0]
+        chunks(2000)
+        gc.collect()
+        per_chunk = (tracemalloc.get_traced_memory()[0] - before) / 2000
+    finally:
+        tracemalloc.stop()
+    # the record the summary holds for such a chunk, as mcap's record class writes it
+    record = RecordBuilder()
+    ChunkIndex(message_start_time=t, message_end_time=t, chunk_start_offset=10**9, chunk_length=1000,
+               message_index_offsets={c: 10**9 for c in range(1, channels + 1)}, message_index_length=500,
+               compression="", compressed_size=900, uncompressed_size=900).write(record)
+    index_size = len(record.end())
+    assert index_size <= per_chunk * 1.05     # the records are kept (else this is no test of what is kept)
+    assert per_chunk <= 1.25 * index_size     # and nothing much more: a buffer's spare room at most
+    stream.finish()

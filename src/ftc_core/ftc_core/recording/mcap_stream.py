@@ -48,6 +48,13 @@ def _compressor(compression: str, zstd_level: int):
     return None
 
 
+def _serialized(records) -> bytes:
+    builder = RecordBuilder()
+    for record in records:
+        record.write(builder)
+    return builder.end()
+
+
 class McapStream:
     """MCAP records into ``sink`` (``write(bytes)``, ``tell()``); ``compression`` 'zstd' (at ``zstd_level``,
     3 as in mcap's writer), 'lz4' or ''. A chunk is finished after the message that takes it beyond
@@ -60,7 +67,10 @@ class McapStream:
         self._records = RecordBuilder()
         self._schemas: OrderedDict[int, Schema] = OrderedDict()
         self._channels: OrderedDict[int, Channel] = OrderedDict()
-        self._chunk_indexes: list[ChunkIndex] = []
+        # the summary's chunk indexes, one per chunk until the file is closed, as the records the summary
+        # holds: ~160 bytes a chunk, where a ChunkIndex object with its dict took ~900 (the recorder's
+        # RSS grew by that, two chunks a second)
+        self._chunk_indexes = RecordBuilder()
         self._metadata_indexes: list[MetadataIndex] = []
         self._stats = Statistics(message_count=0, schema_count=0, channel_count=0, attachment_count=0,
                                  metadata_count=0, chunk_count=0, message_start_time=0, message_end_time=0,
@@ -222,7 +232,7 @@ class McapStream:
             length += len(parts[-1])
         index.message_index_length = length
         self._sink.write(b"".join(parts))
-        self._chunk_indexes.append(index)
+        index.write(self._chunk_indexes)
         self._reset_chunk()
 
     def flush(self) -> None:
@@ -239,16 +249,15 @@ class McapStream:
         self._emit()
         summary_start = self._sink.tell()
         summary = RecordBuilder()
-        groups = ((Opcode.SCHEMA, self._schemas.values()), (Opcode.CHANNEL, self._channels.values()),
-                  (Opcode.STATISTICS, [self._stats]), (Opcode.CHUNK_INDEX, self._chunk_indexes),
-                  (Opcode.ATTACHMENT_INDEX, []), (Opcode.METADATA_INDEX, self._metadata_indexes))
+        groups = ((Opcode.SCHEMA, _serialized(self._schemas.values())),
+                  (Opcode.CHANNEL, _serialized(self._channels.values())),
+                  (Opcode.STATISTICS, _serialized([self._stats])), (Opcode.CHUNK_INDEX, self._chunk_indexes.end()),
+                  (Opcode.ATTACHMENT_INDEX, b""), (Opcode.METADATA_INDEX, _serialized(self._metadata_indexes)))
         offsets = []
         for opcode, records in groups:
-            group_start = summary.count
-            for record in records:
-                record.write(summary)
-            offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + group_start,
-                                         group_length=summary.count - group_start))
+            offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + summary.count,
+                                         group_length=len(records)))
+            summary.write(records)
         offset_start = summary_start + summary.count
         for offset in offsets:
             offset.write(summary)
