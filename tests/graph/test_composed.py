@@ -281,8 +281,9 @@ def test_realtime_too_fast_for_the_machine_degrades_instead_of_diverging_when_co
     runs the whole loop in the ticker's thread, so the plant falls behind the wall clock (skipped periods,
     real-time factor below 1) while the command it applies stays at most a step old: the run ends
     normally instead of diverging on an ever older command."""
-    # 1.2 s: at the lean step's rate a shorter run can end before the probe has discovered the container
-    last = run_too_fast(tmp_path, [["observer", "diagnoser", "controller", "plant_sim"]], dt=1e-4, duration=1.2)
+    # 3 s: a shorter run can end before the probe has discovered the container (1.2 s did once, on a quiet
+    # machine: no /diagnostics from any node); the probe reads the nodes' /diagnostics, which are volatile
+    last = run_too_fast(tmp_path, [["observer", "diagnoser", "controller", "plant_sim"]], dt=1e-4, duration=3.0)
     plant = last["plant_sim"]
     assert int(plant["skipped_periods"]) > 0 and float(plant["real_time_factor"]) < 0.9, plant
     assert int(plant["command_lag_p99_steps"]) <= 2, plant

@@ -309,3 +309,44 @@ def test_a_node_stuck_in_teardown_after_a_recorded_run_is_killed_and_the_run_cou
     assert "read back 1000 steps" in log, log
     assert BagReader(out / "ftc").completeness.complete
     assert not processes_mentioning(str(wrapper)), "the stuck wrapper is still running"
+
+
+def test_a_time_limit_that_runs_out_while_a_child_starts_is_raised_once_the_child_is_listed(monkeypatch):
+    """The limit's SIGALRM while a child is being started: raised then, within the fork's handlers, the
+    exception would be printed and dropped (a replay once ran to its end past its --timeout so). It is held
+    back until the child is in the list that is stopped, then raised."""
+    from ftc_bringup import graph_runs
+
+    def start_as_the_time_runs_out(*_args, **_kwargs):
+        graph_runs._time_is_up(signal.SIGALRM, None)
+        return "the child"
+
+    monkeypatch.setattr(graph_runs, "start", start_as_the_time_runs_out)
+    children = []
+    disarm = graph_runs.fail_after(600)
+    try:
+        with pytest.raises(graph_runs.TimedOut):
+            graph_runs._start_child(children, "observer")
+        assert children == ["the child"]
+    finally:
+        disarm()
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")     # the dropped one, on purpose
+def test_a_time_limit_whose_exception_was_dropped_is_raised_at_the_next_check():
+    """Raised where Python drops exceptions (here a finalizer), the TimedOut is lost, but the run's loop
+    checks the limit again and raises it; once the limit is taken back, nothing is raised."""
+    from ftc_bringup import graph_runs
+
+    class Finalized:
+        def __del__(self):
+            graph_runs._time_is_up(signal.SIGALRM, None)
+
+    disarm = graph_runs.fail_after(600)
+    try:
+        Finalized()                           # collected at once: its exception is printed and dropped
+        with pytest.raises(graph_runs.TimedOut):
+            graph_runs._check_timed_out()
+    finally:
+        disarm()
+    graph_runs._check_timed_out()

@@ -46,7 +46,20 @@ class Interrupted(Exception):
     pass
 
 
-_signals = {"deferred": False, "pending": None}
+class TimedOut(Exception):
+    """The wall-clock limit set with fail_after went by."""
+
+
+_signals = {"deferred": False, "pending": None, "timed_out": False}
+
+
+def _raise_unless_deferred(exc: Exception) -> None:
+    # held back while a child starts: raised within the fork's handlers, the exception is printed and
+    # dropped ("Exception ignored"), and the child would not be in the list that stop_all stops
+    if _signals["deferred"]:
+        _signals["pending"] = exc
+        return
+    raise exc
 
 
 def _interrupt(signum, _frame):
@@ -54,17 +67,39 @@ def _interrupt(signum, _frame):
     # (stop_all escalates to SIGKILL by itself), else a child that ignores SIGINT is left running
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    name = signal.Signals(signum).name
-    if _signals["deferred"]:
-        _signals["pending"] = name
-        return
-    raise Interrupted(name)
+    _raise_unless_deferred(Interrupted(signal.Signals(signum).name))
 
 
 def catch_interrupts() -> None:
     """From now on, the first SIGINT or SIGTERM raises Interrupted (the children are then stopped)."""
     signal.signal(signal.SIGINT, _interrupt)
     signal.signal(signal.SIGTERM, _interrupt)
+
+
+def _time_is_up(_signum, _frame):
+    _signals["timed_out"] = True
+    _raise_unless_deferred(TimedOut())
+
+
+def fail_after(seconds: float):
+    """From now on, TimedOut is raised once `seconds` of wall time have gone by (SIGALRM); returns the
+    function that takes the limit back."""
+    previous = signal.signal(signal.SIGALRM, _time_is_up)
+    signal.alarm(max(1, round(seconds)))
+
+    def disarm() -> None:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
+        _signals["timed_out"] = False
+
+    return disarm
+
+
+def _check_timed_out() -> None:
+    """TimedOut, if the limit went by: again, for a raise from the signal handler that landed where Python
+    drops exceptions (a finalizer, a fork's handler) and was lost (seen once: a replay ran to its end)."""
+    if _signals["timed_out"]:
+        raise TimedOut()
 
 
 def _start_child(children: list[Child], *args, **kwargs) -> Child:
@@ -75,8 +110,9 @@ def _start_child(children: list[Child], *args, **kwargs) -> Child:
         children.append(child)
     finally:
         _signals["deferred"] = False
-    if _signals["pending"]:
-        raise Interrupted(_signals["pending"])
+    pending, _signals["pending"] = _signals["pending"], None
+    if pending is not None:
+        raise pending
     return child
 
 
@@ -116,6 +152,7 @@ class Progress:
         """Until the recorder says its bag is open; False if it exited or said nothing within `timeout`."""
         deadline = time.monotonic() + timeout
         while not self.ready.wait(0.05):
+            _check_timed_out()
             if self.child.returncode is not None or time.monotonic() > deadline:
                 return False
         return True
@@ -193,6 +230,7 @@ def run_processes(*, label: str, out: Path, env: dict, recorder_args: list[str],
         progress_seen = (progress.t, time.monotonic())
         while True:
             time.sleep(0.05)
+            _check_timed_out()
             now = time.monotonic()
             dead = [c for c in loop if c.returncode is not None]
             if driver in dead and driver.returncode == 0:

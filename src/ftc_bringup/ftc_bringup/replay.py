@@ -16,7 +16,6 @@ after it the recorded command came from law (51).
 from __future__ import annotations
 
 import json
-import signal
 import sys
 from datetime import datetime
 from pathlib import Path
@@ -27,8 +26,10 @@ import yaml
 from ftc_bringup.graph_plan import recorder_end_args, text_parameter
 from ftc_bringup.graph_runs import (
     Interrupted,
+    TimedOut,
     add_graph_options,
     catch_interrupts,
+    fail_after,
     graph_domain,
     run_processes,
 )
@@ -232,30 +233,20 @@ def main(argv=None) -> int:
         print(f"ftc-replay: warning: {schedule.describe()}", file=sys.stderr)
 
     catch_interrupts()
-    previous_alarm = signal.signal(signal.SIGALRM, _time_is_up)
-    signal.alarm(max(1, round(args.timeout)))
+    disarm = fail_after(args.timeout)
     try:
         outcome = run_processes(label="replay", out=out, env=env, recorder_args=recorder_args, nodes=nodes,
                                 duration=last, show_progress=not args.quiet, recorder_ends_itself=lockstep)
     except Interrupted as exc:
         print(f"\nftc-replay: {exc}: stopped every node; the bag so far is kept in {out}", file=sys.stderr)
         return EXIT_INTERRUPTED
-    except ReplayTimeout:
+    except TimedOut:
         print(f"\nftc-replay: error: the replay did not finish within --timeout {args.timeout:g} s: stopped every "
               f"node; the bag so far is kept in {out}", file=sys.stderr)
         return EXIT_RUN_FAILED
     finally:
-        signal.alarm(0)
-        signal.signal(signal.SIGALRM, previous_alarm)
+        disarm()
     return report(args, reader, live, lockstep, out, outcome)
-
-
-class ReplayTimeout(Exception):
-    """--timeout wall seconds went by before the replay finished."""
-
-
-def _time_is_up(_signum, _frame):
-    raise ReplayTimeout
 
 
 def report(args, reader, live: list[str], lockstep: bool, out: Path, outcome: dict) -> int:
