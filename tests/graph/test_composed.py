@@ -300,7 +300,8 @@ def test_realtime_too_fast_for_the_machine_skips_to_the_newest_sample_across_pro
     stays bounded (a backlog worked through in order grew it without bound and diverged). Scheduling left
     alone (FTC_REALTIME_PRIORITY=0): with their loop threads in SCHED_FIFO the three kept up with 2 kHz
     here, and at 10 kHz a loaded machine's stalls were longer than the preset tolerates."""
-    last = run_too_fast(tmp_path, [["observer", "diagnoser", "controller"], ["plant_sim"]], dt=5e-4, duration=2.0,
+    # 5 s: in 2 s runs on a quiet machine the probe twice had the observer's /diagnostics alone
+    last = run_too_fast(tmp_path, [["observer", "diagnoser", "controller"], ["plant_sim"]], dt=5e-4, duration=5.0,
                         FTC_REALTIME_PRIORITY="0")
     plant, observer = last["plant_sim"], last["observer"]
     assert int(observer["superseded_samples"]) > 0 and int(observer["skipped_steps"]) > 0, last
