@@ -148,21 +148,28 @@ def test_divergence_through_the_launcher_keeps_the_bag_with_the_error(tmp_path, 
 
 
 
-def test_sigkill_of_the_recorder_leaves_a_readable_truncated_bag(tmp_path, domain):
-    params = write_params(tmp_path / "long.yaml", duration=30.0)
-    out = tmp_path / f"reckill_{os.getpid()}"
-    proc = launcher(tmp_path, params, out, domain)
+def run_with_the_recorder_signalled(tmp_path, params, out, domain, signum, recorded_s, exit_within, *options) -> str:
+    """ftc-launch with `options`; `signum` to its recorder once it has recorded `recorded_s` of the run; the
+    launcher's output, once it has exited 4 within `exit_within` s leaving no process of the run behind."""
+    proc = launcher(tmp_path, params, out, domain, None, *options)
     try:
-        wait_until_recorded(out, 1.0, proc)
+        wait_until_recorded(out, recorded_s, proc)
         (recorder,) = [pid for pid, cmd in processes_mentioning(str(out)) if "recorder_node" in cmd]
-        os.kill(recorder, signal.SIGKILL)
-        assert proc.wait(60) == 4
+        os.kill(recorder, signum)
+        assert proc.wait(exit_within) == 4
         output = (tmp_path / f"{out.name}.log").read_text()
-        assert "recorder failed (code -9 (SIGKILL))" in output, output
         assert processes_mentioning(str(out)) == []
+        return output
     finally:
         kill_pids(processes_mentioning(str(out)))
         stop(proc)
+
+
+def test_sigkill_of_the_recorder_leaves_a_readable_truncated_bag(tmp_path, domain):
+    params = write_params(tmp_path / "long.yaml", duration=30.0)
+    out = tmp_path / f"reckill_{os.getpid()}"
+    output = run_with_the_recorder_signalled(tmp_path, params, out, domain, signal.SIGKILL, 1.0, 60)
+    assert "recorder failed (code -9 (SIGKILL))" in output, output
     with pytest.warns(UserWarning, match="unfinished MCAP file"):
         reader = BagReader(out / "ftc")
     assert reader.truncated and reader.counts[topics.COMMAND] > 500
@@ -183,18 +190,9 @@ def test_a_recorder_that_does_not_close_its_bag_when_stopped_fails_the_run(tmp_p
     # 5 s: a shorter run could end, on a loaded machine, before the recorder's progress line came out
     params = write_params(tmp_path / "short.yaml", dt=0.005, duration=5.0)
     out = tmp_path / f"recstop_{os.getpid()}"
-    proc = launcher(tmp_path, params, out, domain, None, "--mode", "realtime", "--processes", "separate")
-    try:
-        wait_until_recorded(out, 0.5, proc)
-        (recorder,) = [pid for pid, cmd in processes_mentioning(str(out)) if "recorder_node" in cmd]
-        os.kill(recorder, signal.SIGSTOP)
-        assert proc.wait(120) == 4
-        output = (tmp_path / f"{out.name}.log").read_text()
-        assert "the recorder did not close its bag when stopped and was killed: the bag is unfinished" in output, output
-        assert processes_mentioning(str(out)) == []
-    finally:
-        kill_pids(processes_mentioning(str(out)))
-        stop(proc)
+    output = run_with_the_recorder_signalled(tmp_path, params, out, domain, signal.SIGSTOP, 0.5, 120,
+                                             "--mode", "realtime", "--processes", "separate")
+    assert "the recorder did not close its bag when stopped and was killed: the bag is unfinished" in output, output
     with pytest.warns(UserWarning, match="unfinished MCAP file"):
         reader = BagReader(out / "ftc")
     assert reader.truncated
