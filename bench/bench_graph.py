@@ -181,15 +181,8 @@ def cpu_seconds(pid: int) -> float:
 def ticker_seconds(pid: int) -> float:
     """CPU seconds of a live process's threads in SCHED_FIFO at the ticker's priority: the plant's ticker,
     which in `one` runs every loop node's step (the hand-over delivers in its thread); 0 without one."""
-    total = 0
-    for thread_id in os.listdir(f"/proc/{pid}/task"):
-        try:
-            if os.sched_getscheduler(int(thread_id)) == os.SCHED_FIFO and \
-                    os.sched_getparam(int(thread_id)).sched_priority == realtime.DEFAULT_PRIORITY:
-                total += int(Path(f"/proc/{pid}/task/{thread_id}/schedstat").read_text().split()[0])
-        except (OSError, ValueError):
-            pass
-    return total / 1e9
+    return sum(realtime.thread_cpu_ns(int(thread_id), pid) for thread_id in os.listdir(f"/proc/{pid}/task")
+               if realtime.fifo_priority(int(thread_id)) == realtime.DEFAULT_PRIORITY) / 1e9
 
 
 def lockstep_graph(steps: int, tmp: Path) -> tuple[float, dict[str, float]]:

@@ -121,16 +121,16 @@ def _threads() -> list[tuple[int, str]]:
     return found
 
 
-def _cpu_ns(thread_id: int) -> int:
-    """CPU time a thread of this process has run, in ns (0 once it has ended)."""
+def thread_cpu_ns(thread_id: int, pid: int | str = "self") -> int:
+    """CPU time a thread (of this process, or of `pid`) has run, in ns (0 once it has ended)."""
     try:
-        with open(f"/proc/self/task/{thread_id}/schedstat") as f:
+        with open(f"/proc/{pid}/task/{thread_id}/schedstat") as f:
             return int(f.read().split()[0])
     except (OSError, ValueError, IndexError):
         return 0
 
 
-def _fifo_priority(thread_id: int) -> int:
+def fifo_priority(thread_id: int) -> int:
     """A thread's SCHED_FIFO priority; 0 for another class (or a thread that has ended)."""
     try:
         return os.sched_getparam(thread_id).sched_priority if os.sched_getscheduler(thread_id) == os.SCHED_FIFO else 0
@@ -189,10 +189,10 @@ class LoopThreads:
         elapsed, self._checked = now - self._checked, now
         if self.in_fifo:                      # threads started since by a loop thread inherit its class
             self._watch([thread_id for thread_id, _ in _threads()
-                         if thread_id not in self._cpu_seen and _fifo_priority(thread_id) == self.priority])
+                         if thread_id not in self._cpu_seen and fifo_priority(thread_id) == self.priority])
         used = 0
         for thread_id, seen in self._cpu_seen.items():
-            cpu = _cpu_ns(thread_id)
+            cpu = thread_cpu_ns(thread_id)
             used += max(cpu - seen, 0)
             self._cpu_seen[thread_id] = cpu
         cores = used / 1e9 / elapsed
@@ -206,13 +206,13 @@ class LoopThreads:
 
     def _watch(self, thread_ids: list[int]) -> None:
         for thread_id in thread_ids:
-            self._cpu_seen[thread_id] = _cpu_ns(thread_id)
+            self._cpu_seen[thread_id] = thread_cpu_ns(thread_id)
 
     def _set(self, policy: int, priority: int) -> str:
         """Every loop thread in `policy`; the refusal's reason, or "". Threads that have ended are dropped,
         and so are those that set a priority of their own (the plant's ticker, started by a loop thread)."""
         for thread_id in list(self._cpu_seen):
-            if _fifo_priority(thread_id) not in (0, self.priority):
+            if fifo_priority(thread_id) not in (0, self.priority):
                 del self._cpu_seen[thread_id]
                 continue
             try:
